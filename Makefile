@@ -1,0 +1,44 @@
+# The README's two commands: `make demo` and `make test`. Each sets up .venv from the
+# registries (and Debian's GL libraries for headless rendering when they are missing).
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+CORES  ?= 2
+DEBIAN_PKGS := libegl1 libegl-mesa0 libgl1-mesa-dri
+
+.PHONY: demo test lint install sysdeps bench clean-results slurm-test
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $@
+
+install: $(BIN)/.installed sysdeps
+
+# Headless OpenGL (EGL + Mesa llvmpipe) for the renderer; installed only when missing.
+sysdeps:
+	@missing=""; for p in $(DEBIAN_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+demo: install
+	$(BIN)/snakemake --cores $(CORES)
+
+lint: install
+	$(BIN)/ruff check animepipe tests
+	$(BIN)/snakemake --lint
+
+test: lint
+	$(BIN)/python -m pytest -q -x --durations=15
+
+bench: install
+	@for b in $$($(BIN)/animepipe bench --help >/dev/null; $(BIN)/python -c "from animepipe.commands.bench import _names; print(' '.join(_names()))"); do \
+	  echo "== $$b"; $(BIN)/animepipe bench $$b | tail -1; done
+
+clean-results:
+	rm -rf results logs benchmarks .snakemake

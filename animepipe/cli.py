@@ -1,0 +1,70 @@
+"""The ``animepipe`` command line: parses arguments and calls one package function per stage.
+
+Subcommands live in :mod:`animepipe.commands`, one module per stage, each with
+``add_arguments(parser)`` and ``run(args)``. Modules import their heavy dependencies inside
+``run`` so that ``animepipe --help`` and every Snakemake job start fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from .errors import InputError
+
+#: subcommand -> (module in animepipe.commands, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("simulate", "make the demo capture session (C3D + WAV + session sheet)"),
+    "validate": ("validate", "check a config and a session sheet against data_schemas/"),
+    "clean": ("clean", "ingest one capture (C3D + WAV) and clean it: gaps, noise, swaps, head motion"),
+    "qc-table": ("clean", "gather per-utterance QC rows into one table"),
+    "align": ("align", "forced phoneme alignment and RASTA-PLP prosody for one utterance"),
+    "decompose": ("decompose", "fit PCA (95%) + FastICA per motion group on the training tracks"),
+    "graph": ("graph", "build the Anime Graph (node table + curves) from tracks and alignments"),
+    "synthesize": ("synthesize", "synthesize facial motion for new audio from a built database"),
+    "evaluate": ("evaluate", "held-out regression: synthesized vs recorded motion, with baselines"),
+    "emotion-map": ("emotion_map", "learn the RBF maps between emotion spaces"),
+    "classify-fit": ("classify", "train the SVM emotion classifier on audio"),
+    "classify": ("classify", "classify the emotion of audio files"),
+    "table1": ("classify", "the paper's Table I harness"),
+    "render": ("render", "map a motion onto a face mesh and render frames, video and contact sheet"),
+    "track-video": ("track_video", "track face landmarks in a talking-face video into a capture"),
+    "export": ("export", "export blendshape weights (ARKit CSV, glTF) and marker CSV"),
+    "regress": ("regress", "compare regression metrics with the reference table"),
+    "bench": ("bench", "run one benchmark and print its figures as JSON"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="animepipe", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_) in COMMANDS.items():
+        try:
+            mod = importlib.import_module(f"animepipe.commands.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"animepipe.commands.{module}":
+                continue  # stage not built yet
+            raise
+        p = sub.add_parser(name, help=help_, description=help_)
+        getattr(mod, "add_arguments_" + name.replace("-", "_"), getattr(mod, "add_arguments", None))(p)
+        p.set_defaults(_run=getattr(mod, "run_" + name.replace("-", "_"), getattr(mod, "run", None)))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        rc = args._run(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,23 @@
+"""``animepipe validate``: check a config and (optionally) a session sheet."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="config YAML")
+    p.add_argument("--sheet", help="session sheet TSV")
+    p.add_argument("--check-files", action="store_true", help="also require the sheet's files to exist")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..sheet import read_sheet
+
+    load_config(args.config)
+    n = 0
+    if args.sheet:
+        n = len(read_sheet(args.sheet, check_files=args.check_files))
+    print(f"ok: {args.config}" + (f", {args.sheet} ({n} rows)" if args.sheet else ""))
+    return 0

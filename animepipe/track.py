@@ -1,0 +1,166 @@
+"""The motion data model that every stage shares.
+
+A :class:`Track` holds marker trajectories of one utterance with everything needed to
+interpret them: frame rate, marker names, motion groups, units, and (after cleaning) the
+rigid head motion that was removed from the markers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import h5py
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import InputError
+
+#: The paper's three motion groups (section 3.2).
+GROUPS = ("head", "upper", "lips")
+
+FORMAT = "animepipe.track/1"
+
+
+@dataclass
+class Track:
+    """Marker trajectories of one take.
+
+    Parameters
+    ----------
+    markers : ndarray, shape (n_frames, n_markers, 3)
+        Positions, float64, in ``units``. NaN marks a gap (marker not seen in that frame).
+    rate : float
+        Frame rate in Hz.
+    names : list of str, length n_markers
+        Marker labels.
+    groups : dict of str to list of str
+        Motion group name (``head``, ``upper``, ``lips``) to the labels it holds.
+    units : str
+        Length unit of ``markers`` (``"mm"`` throughout the pipeline).
+    head : ndarray, shape (n_frames, 4, 4), optional
+        Rigid head transform per frame (head coordinates to world), set by the cleaning
+        stage once it has removed head motion; ``markers`` are then in head coordinates.
+    meta : dict
+        JSON-serialisable facts (utterance id, emotion, take, source file, ...).
+    """
+
+    markers: np.ndarray
+    rate: float
+    names: list[str]
+    groups: dict[str, list[str]] = field(default_factory=dict)
+    units: str = "mm"
+    head: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.markers = np.asarray(self.markers, dtype=np.float64)
+        self.names = [str(n) for n in self.names]
+        if self.markers.ndim != 3 or self.markers.shape[2] != 3:
+            raise ValueError(f"markers must be (n_frames, n_markers, 3), got {self.markers.shape}")
+        if self.markers.shape[1] != len(self.names):
+            raise ValueError(f"{self.markers.shape[1]} marker columns but {len(self.names)} names")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError("marker names must be unique")
+        if not self.rate > 0:
+            raise ValueError(f"rate must be positive, got {self.rate}")
+        if self.head is not None:
+            self.head = np.asarray(self.head, dtype=np.float64)
+            if self.head.shape != (self.n_frames, 4, 4):
+                raise ValueError(f"head must be ({self.n_frames}, 4, 4), got {self.head.shape}")
+        known = set(self.names)
+        for g, labels in self.groups.items():
+            missing = [n for n in labels if n not in known]
+            if missing:
+                raise ValueError(f"group {g!r} names unknown markers {missing[:5]}")
+
+    # ------------------------------------------------------------------ shape
+    @property
+    def n_frames(self) -> int:
+        return self.markers.shape[0]
+
+    @property
+    def n_markers(self) -> int:
+        return self.markers.shape[1]
+
+    @property
+    def duration(self) -> float:
+        """Length in seconds (n_frames / rate)."""
+        return self.n_frames / self.rate
+
+    @property
+    def times(self) -> np.ndarray:
+        """Frame times in seconds, shape (n_frames,)."""
+        return np.arange(self.n_frames) / self.rate
+
+    # ------------------------------------------------------------- selection
+    def index(self, names: list[str] | str) -> np.ndarray:
+        """Column indices of the given marker names (or of a group's markers)."""
+        if isinstance(names, str):
+            names = self.groups[names]
+        pos = {n: i for i, n in enumerate(self.names)}
+        try:
+            return np.array([pos[n] for n in names], dtype=np.int64)
+        except KeyError as exc:
+            raise KeyError(f"unknown marker {exc.args[0]!r}") from None
+
+    def select(self, names: list[str] | str) -> Track:
+        """A new track holding only the given markers (or one group's markers)."""
+        if isinstance(names, str):
+            names = self.groups[names]
+        idx = self.index(names)
+        keep = set(names)
+        groups = {g: [n for n in labels if n in keep] for g, labels in self.groups.items()}
+        return replace(self, markers=self.markers[:, idx].copy(), names=list(names),
+                       groups={g: v for g, v in groups.items() if v}, meta=dict(self.meta))
+
+    def flat(self, group: str | None = None) -> np.ndarray:
+        """Markers as a (n_frames, 3 * n_markers) matrix (x, y, z of each marker in turn)."""
+        m = self.markers if group is None else self.markers[:, self.index(group)]
+        return m.reshape(m.shape[0], -1)
+
+    def with_markers(self, markers: np.ndarray, **changes: Any) -> Track:
+        """A copy with new marker positions (same names), plus any other field changes."""
+        return replace(self, markers=np.asarray(markers, dtype=np.float64), **changes)
+
+    def world(self) -> np.ndarray:
+        """Markers in world coordinates: ``head`` applied when present, shape (n_frames, n_markers, 3)."""
+        if self.head is None:
+            return self.markers.copy()
+        r, t = self.head[:, :3, :3], self.head[:, :3, 3]
+        return np.einsum("fij,fmj->fmi", r, self.markers) + t[:, None, :]
+
+    # -------------------------------------------------------------------- I/O
+    def save(self, path: str | os.PathLike) -> None:
+        """Write to HDF5 atomically (layout in ``data_schemas/track.md``)."""
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["rate"] = float(self.rate)
+            f.attrs["units"] = self.units
+            f.attrs["meta"] = json.dumps(self.meta, sort_keys=True)
+            f.create_dataset("markers", data=self.markers)
+            f.create_dataset("names", data=np.array(self.names, dtype=h5py.string_dtype()))
+            g = f.create_group("groups")
+            for name, labels in self.groups.items():
+                g.create_dataset(name, data=np.array(labels, dtype=h5py.string_dtype()))
+            if self.head is not None:
+                f.create_dataset("head", data=self.head)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Track:
+        """Read a track written by :meth:`save`."""
+        try:
+            with h5py.File(path, "r") as f:
+                if f.attrs.get("format") != FORMAT:
+                    raise InputError(path, f"not an animepipe track (format {f.attrs.get('format')!r})")
+                names = [s.decode() if isinstance(s, bytes) else s for s in f["names"][()]]
+                groups = {k: [s.decode() if isinstance(s, bytes) else s for s in v[()]]
+                          for k, v in f["groups"].items()}
+                head = f["head"][()] if "head" in f else None
+                return cls(markers=f["markers"][()], rate=float(f.attrs["rate"]), names=names,
+                           groups=groups, units=str(f.attrs["units"]), head=head,
+                           meta=json.loads(f.attrs["meta"]))
+        except OSError as exc:
+            raise InputError(path, f"cannot read HDF5 track: {exc}") from None
