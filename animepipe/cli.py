@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "graph": ("graph", "build the Anime Graph (node table + curves) from tracks and alignments"),
     "synthesize": ("synthesize", "synthesize facial motion for new audio from a built database"),
     "evaluate": ("evaluate", "held-out regression: synthesized vs recorded motion, with baselines"),
+    "smoother-fit": ("synthesize", "learn the smoothing cut-offs (99% energy per component) of a database"),
+    "baselines-fit": ("evaluate", "fit the two regression baselines (mean phoneme pose, ridge) on the training set"),
     "emotion-map": ("emotion_map", "learn the RBF maps between emotion spaces"),
     "classify-fit": ("classify", "train the SVM emotion classifier on audio"),
     "classify": ("classify", "classify the emotion of audio files"),

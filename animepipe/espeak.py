@@ -14,6 +14,9 @@ parallel synthesis needs processes, not threads.
 from __future__ import annotations
 
 import ctypes
+import json
+import os
+import struct
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -136,7 +139,7 @@ class PhonemeEvent:
 
 def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: int = 50,
                pitch_range: int = 50, volume: int = 100, word_gap: int = 0, ssml: bool = False,
-               sample_rate: int | None = None) -> tuple[Audio, list[PhonemeEvent]]:
+               sample_rate: int | None = None, deterministic: bool = True) -> tuple[Audio, list[PhonemeEvent]]:
     """Speak ``text`` with libespeak-ng; return the audio and its phoneme events.
 
     Parameters
@@ -155,6 +158,11 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
         Extra pause between words, units of 10 ms.
     sample_rate : int, optional
         Resample the audio (soxr) and the event positions to this rate; default: native.
+    deterministic : bool
+        libespeak-ng carries synthesis state from one call to the next (the same text comes
+        out a few samples different each time), so by default each synthesis runs in a
+        forked child of a process whose library has never synthesized: the same call then
+        gives the same samples in any process, in any order (about 10-30 ms extra).
 
     Returns
     -------
@@ -164,21 +172,15 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
         In time order. The last one is a pause (``_``) at the end of the speech.
     """
     data = text.encode("utf-8")
+    flags = _CHARS_UTF8 | (_SSML if ssml else 0)
+    params = ((_P_RATE, rate_wpm), (_P_VOLUME, volume), (_P_PITCH, pitch), (_P_RANGE, pitch_range),
+              (_P_WORDGAP, word_gap))
     with _LOCK:
-        lib, rate = _lib()
-        _set_voice(lib, voice)
-        for param, value in ((_P_RATE, rate_wpm), (_P_VOLUME, volume), (_P_PITCH, pitch),
-                             (_P_RANGE, pitch_range), (_P_WORDGAP, word_gap)):
-            lib.espeak_SetParameter(param, int(value), 0)
-        _STATE["chunks"].clear()
-        _STATE["events"].clear()
-        flags = _CHARS_UTF8 | (_SSML if ssml else 0)
-        err = lib.espeak_Synth(data, len(data) + 1, 0, _POS_CHARACTER, 0, flags, None, None)
-        lib.espeak_Synchronize()
-        if err != 0:
-            raise RuntimeError(f"espeak_Synth failed with code {err}")
-        chunks, raw = list(_STATE["chunks"]), list(_STATE["events"])
-    pcm = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
+        _, rate = _lib()
+        if deterministic and hasattr(os, "fork"):
+            pcm, raw = _in_child(_synth_raw, data, flags, params, voice)
+        else:
+            pcm, raw = _synth_raw(data, flags, params, voice)
     audio = Audio(pcm.astype(np.float32) / 32768.0, rate)
     # Word events give the character span of each word; phoneme events name the position of
     # the word they belong to.
@@ -205,6 +207,55 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
             idx, word = words.get(pos, (-1, ""))
         out.append(PhonemeEvent(name, stress, s, s / audio.rate, word, idx))
     return audio, out
+
+
+def _synth_raw(data: bytes, flags: int, params: tuple, voice: str) -> tuple[np.ndarray, list]:
+    """Synthesize in this process; returns int16 samples and the raw event tuples."""
+    lib, _ = _lib()
+    _set_voice(lib, voice)
+    for param, value in params:
+        lib.espeak_SetParameter(param, int(value), 0)
+    _STATE["chunks"].clear()
+    _STATE["events"].clear()
+    err = lib.espeak_Synth(data, len(data) + 1, 0, _POS_CHARACTER, 0, flags, None, None)
+    lib.espeak_Synchronize()
+    if err != 0:
+        raise RuntimeError(f"espeak_Synth failed with code {err}")
+    chunks = _STATE["chunks"]
+    pcm = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
+    return pcm.astype(np.int16), [list(e) for e in _STATE["events"]]
+
+
+def _in_child(fn, *args) -> tuple[np.ndarray, list]:
+    """Run ``fn(*args) -> (int16 array, JSON-able list)`` in a forked child, so this
+    process's libespeak-ng state stays as initialised."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: compute, send, leave without running any Python clean-up
+        code = 0
+        try:
+            os.close(r)
+            try:
+                pcm, events = fn(*args)
+                head = json.dumps(events).encode()
+                msg = struct.pack("<QQ", len(head), pcm.nbytes) + head + pcm.tobytes()
+            except Exception as exc:  # noqa: BLE001 - reported to the parent
+                code = 1
+                msg = struct.pack("<QQ", 0, 0) + repr(exc).encode()
+            with os.fdopen(w, "wb") as f:
+                f.write(msg)
+        finally:
+            os._exit(code)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        data = f.read()
+    _, status = os.waitpid(pid, 0)
+    if status != 0 or len(data) < 16:
+        raise RuntimeError(f"espeak-ng synthesis failed in child process: {data[16:].decode(errors='replace')}")
+    n_head, n_pcm = struct.unpack("<QQ", data[:16])
+    events = [tuple(e) for e in json.loads(data[16:16 + n_head])]
+    pcm = np.frombuffer(data[16 + n_head:16 + n_head + n_pcm], dtype=np.int16).copy()
+    return pcm, events
 
 
 def phonemize(text: str, *, voice: str = "en-us", separator: str = "_") -> str:
@@ -249,7 +300,7 @@ ESPEAK_ARPABET: dict[str, tuple[str, ...]] = {
     "N": ("NG",), "t#": ("T",), "d#": ("D",), "z#": ("Z",), "r-": ("R",), "n-": ("AH", "N"),
     "m-": ("AH", "M"), "l-": ("AH", "L"), "?": ("T",), "x": ("K",), "W": ("W",), "hw": ("W",), "C": ("HH",),
 }
-_R_VOWELS = {k for k, v in ESPEAK_ARPABET.items() if len(v) == 2 and v[1] == "R"}
+R_VOWELS = {k for k, v in ESPEAK_ARPABET.items() if len(v) == 2 and v[1] == "R"}
 _IGNORED = {";", "", "||", "|", "=", "%"}
 
 
@@ -287,7 +338,7 @@ def espeak_to_arpabet(phonemes: str | Iterable[str]) -> list[str]:
     prev = ""
     for item in items:
         m = item.strip().lstrip("',%=")
-        if m in ("r", "r-") and prev in _R_VOWELS:
+        if m in ("r", "r-") and prev in R_VOWELS:
             prev = m
             continue
         out.extend(espeak_arpabet_one(m))

@@ -17,14 +17,88 @@ markers:
     lips: ["LIP_*", "JAW_*", "MOUTH_*", "CHIN_*"]
 
 clean: {}
-align: {}
-prosody: {}
-decompose: {}
-graph: {}
-synthesis: {}
-emotion_map: {}
-classify: {}
-render: {}
+align:
+  # Phoneme segmentation (paper 4.1). pocketsphinx: forced alignment of each transcript
+  # (CMU dictionary + espeak-ng for missing words); textgrid: import
+  # {textgrid_dir}/{utt}.TextGrid made elsewhere (e.g. Montreal Forced Aligner).
+  source: pocketsphinx
+  textgrid_dir: null
+  time_offset_ms: 10.0         # decoder frame time -> acoustic time (half a window)
+  max_speech_in_pause_ms: 1000 # voiced speech hidden in one pause => transcript mismatch (0: off)
+prosody:
+  # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
+  n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)
+  model_order: 12
+  rasta: true
+decompose:
+  variance: 0.95           # PCA keeps 95% of each group's variance (paper 4.1), then FastICA
+  max_ica_iter: 1000
+  max_ica_frames: 200000   # FastICA sample (even stride over all training frames)
+  head_ica: false          # head: the 6 pose parameters (rotation vector, translation) as they are
+graph:
+  min_candidates: 10       # prefer the wanted emotion's nodes when at least this many exist
+synthesis:
+  search:                  # graph search (paper 4.2, equation 2)
+    method: exact          # exact: dynamic programming (global optimum); windowed: the paper's
+    lookahead: 4           # phones per window of the windowed search (paper: 3-6)
+    weights: [100, 1, 0.01]  # jump count, jump cost, audio cost
+  # post-processing (paper 4.3) and the held-out regression (animepipe.synthesize / evaluate)
+  blend: true              # join jump matches (transition example, else extension + cross-blend)
+  examples: true           # use a connected pair with the same two phones as the transition example
+  smooth: true             # low-pass with the cut-offs learned from the database
+  smoothing:
+    energy: 0.99           # per independent component: the frequency below which 99% of its energy lies
+    order: 4               # Butterworth order (run forwards and backwards: zero phase)
+    min_cutoff_hz: 1.0     # floor of the learned cut-offs
+    passband_gain: 0.95    # filter gain at the cut-off (the cut-off is the top of the kept band)
+  min_gap_s: 0.02          # a gap between phonemes longer than this becomes silence
+  baselines:
+    ridge: {context: 24, stride: 4, alphas: [1, 10, 100, 1000], n_folds: 5}  # frames of context each side
+  evaluate:
+    mouth: null            # [marker, marker] of the mouth opening; null: the pair that varies most
+emotion_map:               # paper section 5: ICA style/content split + RBF maps between emotions
+  variance: 0.99           # PCA share of face-motion variance kept before FastICA
+  max_components: 40       # upper bound on independent components
+  threshold: 0.5           # split criterion from which a component is an emotion (style) component
+  n_emotion: null          # or a fixed number of emotion components (largest criteria)
+  n_centres: 250           # K-means centres per map (paper: 250)
+  width_scale: 1.0         # RBF width = this x distance between the two closest centres (paper: 1)
+  affine: true             # least-squares affine term under the RBFs (beyond the paper; false = eq. 7)
+  blend_s: 0.3             # blend at each change of wanted emotion within a motion, s
+classify:
+  # The pipeline's classifier (classify-fit) is the paper's: mean, variance, RMS and the first
+  # 500 real-cepstrum coefficients, scaled to [-1, 1], linear C-SVC, Platt-calibrated probabilities.
+  kernel: linear
+  features: paper
+  n_cepstrum: 500
+  C: 1.0
+  gamma: scale
+  table1:                  # paper Table I: both kernels x these cepstrum sizes
+    n_cepstrum: [50, 100, 500, 1000]
+    kernels: [linear, rbf]
+  best:                    # for real multi-speaker speech (bench classify, best_ figures)
+    kernel: rbf
+    features: best         # log-mel / MFCC / pitch / energy statistics + MFCC Fisher vector
+    speaker_norm: true
+    C_grid: [1.0, 10.0, 100.0]
+    gamma_grid: [0.5, 1.0, 2.0]   # multiples of gamma "scale"
+    n_components: 16
+render:
+  # Paper section 7: markers bound to a face mesh at rest, region-wise RBF mapping, headless
+  # OpenGL (moderngl + EGL). Every key and its default: data_schemas/config.schema.yaml.
+  mesh: null               # user face OBJ; null: the demo face (R/capture/face/face.obj)
+  binding: null            # its marker binding JSON (markers -> vertices, vertex regions)
+  rest: null               # one-frame track of marker rest positions; null: the demo face's rest.h5
+  fps: 30                  # video frame rate; the 120 Hz motion is resampled
+  width: 640
+  height: 480
+  formats: [png, exr]      # frames: 8-bit sRGB PNG and linear half-float EXR
+  threads: 2               # frame writer threads
+  rbf: {kernel: linear, blend_rings: 4}
+  shading: gouraud         # or phong (per pixel, slower on a CPU)
+  camera: {fov_deg: 22, azimuth_deg: 15, elevation_deg: 5, forward: [0, 0, 1], up: [0, 1, 0]}
+  video: {crf: 20, preset: medium}
+  contact: {columns: 6, rows: 4, width: 200}
 export: {}
 batch: {}
 regression: {}

@@ -37,14 +37,279 @@ properties:
           upper: {type: array, items: {type: string}, minItems: 1}
           lips: {type: array, items: {type: string}, minItems: 1}
   clean: {type: object, default: {}}
-  align: {type: object, default: {}}
-  prosody: {type: object, default: {}}
-  decompose: {type: object, default: {}}
-  graph: {type: object, default: {}}
-  synthesis: {type: object, default: {}}
-  emotion_map: {type: object, default: {}}
-  classify: {type: object, default: {}}
-  render: {type: object, default: {}}
+  align:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: phoneme alignment (animepipe.align)
+    properties:
+      source: {type: string, enum: [pocketsphinx, textgrid], default: pocketsphinx}
+      textgrid_dir: {type: [string, "null"], default: null, description: "folder of {utt}.TextGrid (source textgrid)"}
+      beam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-120}
+      wbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-100}
+      pbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-120}
+      retry_beam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-200}
+      time_offset_ms: {type: number, minimum: -50, maximum: 50, default: 10.0}
+      edge_silence_ms: {type: number, minimum: 0, default: 20.0}
+      g2p: {type: string, enum: [espeak], default: espeak}
+      max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
+  prosody:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: RASTA-PLP prosody features (animepipe.prosody)
+    properties:
+      n_coeffs: {type: integer, minimum: 1, maximum: 13, default: 9}
+      model_order: {type: integer, minimum: 2, maximum: 20, default: 12}
+      n_filters: {type: integer, minimum: 13, maximum: 40, default: 21}
+      win_s: {type: number, exclusiveMinimum: 0, maximum: 0.1, default: 0.025}
+      hop_s: {type: number, exclusiveMinimum: 0, maximum: 0.05, default: 0.010}
+      nfft: {type: integer, minimum: 256, default: 512}
+      rasta: {type: boolean, default: true}
+      lifter: {type: number, minimum: 0, maximum: 2, default: 0.6}
+      sample_rate: {type: integer, enum: [8000, 16000], default: 16000}
+  decompose:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: motion decomposition, PCA + FastICA per group (animepipe.decompose, paper 4.1)
+    properties:
+      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.95, description: PCA share of each group's variance kept}
+      max_ica_iter: {type: integer, minimum: 1, default: 1000, description: FastICA iteration limit}
+      ica_tol: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: FastICA tolerance}
+      max_ica_frames: {type: integer, minimum: 100, default: 200000, description: FastICA fits on at most this many frames (even stride); PCA uses all}
+      head_ica: {type: boolean, default: false, description: also PCA + ICA the 6 head pose parameters (else they are used as they are)}
+  graph:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: the Anime Graph (animepipe.graph, paper 4.1)
+    properties:
+      min_candidates: {type: integer, minimum: 1, default: 10, description: "candidates of the wanted emotion are used only if at least this many exist, else all of the phone"}
+  synthesis:
+    type: object
+    default: {}
+    properties:
+      search:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: graph search (animepipe.search, paper 4.2), passed to animepipe.search.search
+        properties:
+          method: {type: string, enum: [exact, windowed], default: exact, description: "exact: DP global optimum; windowed: the paper's branch and bound"}
+          lookahead: {type: integer, minimum: 1, maximum: 64, default: 4, description: phones per window of the windowed method (paper 3-6)}
+          weights:
+            type: array
+            items: {type: number, minimum: 0}
+            minItems: 3
+            maxItems: 3
+            default: [100.0, 1.0, 0.01]
+            description: "equation 2: weights of jump count, jump cost, audio cost"
+          max_candidates: {type: [integer, "null"], minimum: 1, default: null, description: keep only this many lowest-audio-cost candidates per phone}
+          group: {type: string, enum: [lips, upper, head], default: lips, description: motion group of the jump cost}
+      blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
+      examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
+      smooth: {type: boolean, default: true, description: low-pass every group with the cut-offs learned from the database}
+      smoothing:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: the learned low-pass filter (animepipe.postprocess.LowPassSmoother)
+        properties:
+          energy: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.99, description: share of each component's energy below its cut-off}
+          order: {type: integer, minimum: 1, maximum: 10, default: 4, description: Butterworth order (applied forwards and backwards)}
+          min_cutoff_hz: {type: number, exclusiveMinimum: 0, default: 1.0, description: floor of the learned cut-offs (Hz)}
+          passband_gain: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95, description: filter gain at the cut-off}
+      min_gap_s: {type: number, minimum: 0, default: 0.02, description: a gap between phonemes longer than this (s) becomes silence}
+      baselines:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: the held-out regression's baselines (animepipe.baselines)
+        properties:
+          ridge:
+            type: object
+            default: {}
+            additionalProperties: false
+            properties:
+              context: {type: integer, minimum: 0, default: 24, description: frames of audio context on each side}
+              stride: {type: integer, minimum: 1, default: 4, description: step between context frames}
+              alphas: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [1.0, 10.0, 100.0, 1000.0], description: ridge strengths tried (leave-utterances-out CV)}
+              n_folds: {type: integer, minimum: 2, default: 5}
+      evaluate:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          mouth:
+            type: [array, "null"]
+            items: {type: string}
+            minItems: 2
+            maxItems: 2
+            default: null
+            description: "the two markers whose distance is the mouth opening; null: the lip pair that varies most in the recording"
+  emotion_map:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: emotion mapping (paper section 5)
+    properties:
+      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.99}
+      max_components: {type: integer, minimum: 2, default: 40}
+      threshold: {type: number, minimum: 0, default: 0.5}
+      n_emotion: {type: [integer, "null"], minimum: 1, default: null}
+      n_centres: {type: integer, minimum: 2, default: 250}
+      width_scale: {type: number, exclusiveMinimum: 0, default: 1.0}
+      ridge: {type: number, minimum: 0, default: 1.0e-9}
+      affine: {type: boolean, default: true}
+      blend_s: {type: number, minimum: 0, default: 0.3}
+  classify:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: SVM emotion classifier from speech (animepipe.classify, paper section 6 and Table I)
+    properties:
+      kernel: {type: string, enum: [linear, rbf], default: linear}
+      features: {type: string, enum: [paper, best], default: paper}
+      n_cepstrum: {type: integer, minimum: 1, maximum: 4000, default: 500}
+      C: {type: number, exclusiveMinimum: 0, default: 1.0}
+      gamma: {oneOf: [{const: scale}, {type: number, exclusiveMinimum: 0}], default: scale}
+      speaker_norm: {type: [boolean, "null"], default: null}
+      C_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: null}
+      gamma_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: null}
+      n_components: {type: integer, minimum: 1, maximum: 256, default: 16}
+      calibration_folds: {type: integer, minimum: 2, maximum: 20, default: 5}
+      table1:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: the Table I harness (paper features, the section's C and gamma)
+        properties:
+          n_cepstrum: {type: array, items: {type: integer, minimum: 1, maximum: 4000}, minItems: 1, default: [50, 100, 500, 1000]}
+          kernels: {type: array, items: {type: string, enum: [linear, rbf]}, minItems: 1, default: [linear, rbf]}
+      best:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: the configuration for real multi-speaker speech (benchmark best_ figures)
+        properties:
+          kernel: {type: string, enum: [linear, rbf], default: rbf}
+          features: {type: string, enum: [paper, best], default: best}
+          n_cepstrum: {type: integer, minimum: 1, maximum: 4000, default: 500, description: only with paper features}
+          C: {type: number, exclusiveMinimum: 0, default: 1.0, description: used when C_grid is null}
+          gamma: {oneOf: [{const: scale}, {type: number, exclusiveMinimum: 0}], default: scale}
+          speaker_norm: {type: [boolean, "null"], default: true}
+          C_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [1.0, 10.0, 100.0]}
+          gamma_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [0.5, 1.0, 2.0]}
+          n_components: {type: integer, minimum: 1, maximum: 256, default: 16, description: GMM components of the Fisher vector}
+          calibration_folds: {type: integer, minimum: 2, maximum: 20, default: 5}
+  render:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: mapping motion onto a face mesh and rendering frames, video, contact sheet (animepipe.render)
+    properties:
+      mesh: {type: [string, "null"], default: null, description: "user face OBJ (null: the demo face R/capture/face/face.obj)"}
+      binding: {type: [string, "null"], default: null, description: "marker binding JSON of that mesh"}
+      regions: {type: [string, "null"], default: null, description: "separate vertex-region JSON (else the binding's)"}
+      rest: {type: [string, "null"], default: null, description: "one-frame track of marker rest positions"}
+      units: {type: [string, "null"], enum: [mm, cm, m, in, null], default: null, description: "mesh units (null: the binding's)"}
+      fps: {type: number, exclusiveMinimum: 0, maximum: 240, default: 30}
+      width: {type: integer, minimum: 16, maximum: 8192, multipleOf: 2, default: 640}
+      height: {type: integer, minimum: 16, maximum: 8192, multipleOf: 2, default: 480}
+      formats:
+        type: array
+        items: {type: string, enum: [png, exr]}
+        uniqueItems: true
+        default: [png, exr]
+      png_compression: {type: integer, minimum: 0, maximum: 9, default: 1}
+      exr_dtype: {type: string, enum: [half, float], default: half}
+      exr_compression: {type: string, enum: [none, rle, zip, zips, piz, pxr24, b44, dwaa, dwab], default: zip}
+      threads: {type: integer, minimum: 1, maximum: 64, default: 2, description: frame writer threads}
+      rbf:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          kernel:
+            type: string
+            enum: [linear, thin_plate_spline, cubic, quintic, multiquadric, inverse_multiquadric,
+                   inverse_quadratic, gaussian]
+            default: linear
+          degree: {type: [integer, "null"], enum: [0, 1, null], default: null, description: "null: 1 where a region's markers span 3D, else 0"}
+          smoothing: {type: number, minimum: 0, default: 0.0}
+          epsilon: {type: [number, "null"], exclusiveMinimum: 0, default: null}
+          blend_rings: {type: integer, minimum: 0, maximum: 100, default: 4, description: region blend band, mesh edges}
+      head_motion: {type: boolean, default: true, description: apply the rigid head motion}
+      shading: {type: string, enum: [gouraud, phong], default: gouraud}
+      cull: {type: boolean, default: true, description: skip back faces (oriented meshes)}
+      samples: {type: integer, enum: [0, 2, 4, 8], default: 0, description: MSAA samples}
+      camera:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          fov_deg: {type: number, exclusiveMinimum: 1, maximum: 120, default: 22}
+          azimuth_deg: {type: number, minimum: -180, maximum: 180, default: 15}
+          elevation_deg: {type: number, minimum: -89, maximum: 89, default: 5}
+          distance_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "null: fit the framed points"}
+          frame: {type: string, enum: [markers, mesh], default: markers, description: what the view must hold}
+          margin: {type: number, exclusiveMinimum: 0, default: 1.4}
+          forward: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0, 0, 1], description: "face's forward axis, head coordinates"}
+          up: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0, 1, 0]}
+      lights:
+        type: array
+        maxItems: 8
+        items:
+          type: object
+          additionalProperties: false
+          required: [direction]
+          properties:
+            direction: {type: array, items: {type: number}, minItems: 3, maxItems: 3, description: "towards the light, camera coordinates"}
+            color: {type: array, items: {type: number, minimum: 0}, minItems: 3, maxItems: 3, default: [1, 1, 1]}
+            intensity: {type: number, minimum: 0, default: 1.0}
+        default:
+          - {direction: [0.45, 0.55, 1.0], color: [1.0, 0.96, 0.9], intensity: 1.5}
+          - {direction: [-0.9, 0.1, 0.5], color: [0.8, 0.86, 1.0], intensity: 0.45}
+          - {direction: [0.0, 0.7, -1.0], color: [1.0, 1.0, 1.0], intensity: 0.5}
+      ambient: {type: number, minimum: 0, default: 0.06}
+      material:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          color: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [0.86, 0.67, 0.57], description: sRGB skin}
+          specular: {type: number, minimum: 0, default: 0.12}
+          shininess: {type: number, minimum: 1, default: 24}
+          colors:
+            type: object
+            additionalProperties: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3}
+            default: {"*Teeth*": [0.92, 0.89, 0.8], "*Gums*": [0.7, 0.32, 0.32], "*Sclera*": [0.93, 0.93, 0.9],
+                      "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08]}
+            description: "sRGB colour per OBJ material name pattern (usemtl)"
+          hide:
+            type: array
+            items: {type: string}
+            default: ["*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*"]
+            description: material name patterns not drawn
+      texture: {type: [string, "null"], default: null, description: "sRGB image for the mesh's UVs"}
+      background: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [0.11, 0.11, 0.13]}
+      video:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          crf: {type: integer, minimum: 0, maximum: 51, default: 20}
+          preset: {type: string, enum: [ultrafast, superfast, veryfast, faster, fast, medium, slow, slower, veryslow], default: medium}
+          threads: {type: integer, minimum: 1, maximum: 16, default: 1}
+      contact:
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          columns: {type: integer, minimum: 1, default: 6}
+          rows: {type: integer, minimum: 1, default: 4}
+          width: {type: integer, minimum: 16, default: 200, description: thumbnail width, pixels}
   export: {type: object, default: {}}
   batch: {type: object, default: {}}
   regression: {type: object, default: {}}

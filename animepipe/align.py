@@ -1,0 +1,508 @@
+"""Phoneme segmentation of an utterance (paper section 4.1): forced alignment with pocketsphinx.
+
+The transcript is normalised (:mod:`animepipe.textnorm`), looked up in pocketsphinx's CMU
+dictionary, words it lacks get pronunciations from libespeak-ng (:mod:`animepipe.espeak`), and
+the word sequence is aligned to the audio in two passes (words with optional pauses, then
+phones and states). Without a transcript, phones are recognised with pocketsphinx's phone
+loop instead (lower quality, logged as a warning). TextGrids made elsewhere (Montreal Forced
+Aligner, Praat) can replace our alignment (:func:`table_from_textgrid`).
+
+Output: a phoneme table, one row per phone, contiguous from 0 to the end of the audio::
+
+    utterance  index  phone  start  end    word
+    utt01      0      sil    0.000  0.310  ""
+    utt01      1      M      0.310  0.380  mary
+
+pocketsphinx's frames are 10 ms apart and frame ``t`` is analysed over a 25.6 ms window that
+starts at ``t * 10 ms``, so a phone that starts at frame ``t`` starts acoustically about
+``t * 10 ms + 10 ms`` (half a window, less half a frame step): the ``time_offset_ms`` setting.
+Measured on both references of ``animepipe bench align`` (TTS phoneme times and the hand-made
+praatio TextGrids), the raw frame times were 10-11 ms early.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .audio import Audio
+from .errors import InputError
+from .textnorm import normalize_text
+from .vocab import PHONES, SILENCE, normalize_phone
+
+log = logging.getLogger(__name__)
+
+#: Columns of a phoneme table, in order.
+COLUMNS = ("utterance", "index", "phone", "start", "end", "word")
+
+#: Defaults of the ``align:`` config section.
+DEFAULTS = {
+    "source": "pocketsphinx",  # or "textgrid": import TextGrids made elsewhere
+    "textgrid_dir": None,  # with source textgrid: the folder of {utt}.TextGrid
+    "beam": 1e-120,  # wide beams: the defaults lose long or abruptly ending utterances
+    "wbeam": 1e-100,
+    "pbeam": 1e-120,
+    "retry_beam": 1e-200,  # one retry with wider beams before giving up
+    "time_offset_ms": 10.0,  # frame-time to acoustic-time correction (module docstring)
+    "edge_silence_ms": 20.0,  # gaps at the ends shorter than this join the next phone
+    "g2p": "espeak",  # pronunciations of words the CMU dictionary lacks
+    # A transcript that lacks words makes the aligner hide speech in long "silences": more
+    # than this much voiced speech-level sound in one pause means audio and text do not
+    # match (0 switches the check off). Pauses of real speech reached 0.9 s (RAVDESS).
+    "max_speech_in_pause_ms": 1000.0,
+}
+
+_FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "[SPEECH]", "(NULL)"}
+_SILENCE_PHONES = {"SIL", "+NSN+", "+SPN+", "+NOISE+", "+BREATH+"}
+_DECODERS: dict[tuple, object] = {}
+
+#: IPA (and a few other) phone labels seen in imported TextGrids -> ARPAbet.
+IPA_ARPABET = {
+    "ɑ": "AA", "ɑː": "AA", "a": "AA", "aː": "AA", "ɒ": "AA", "æ": "AE", "ʌ": "AH", "ə": "AH", "ɐ": "AH",
+    "ɔ": "AO", "ɔː": "AO", "aʊ": "AW", "aɪ": "AY", "ɛ": "EH", "e": "EY", "eɪ": "EY", "ɝ": "ER",
+    "ɚ": "ER", "ɜ": "ER", "ɜː": "ER", "ɪ": "IH", "i": "IY", "iː": "IY", "o": "OW", "oʊ": "OW",
+    "əʊ": "OW", "ɔɪ": "OY", "ʊ": "UH", "u": "UW", "uː": "UW", "ʉ": "UW", "ʉː": "UW",
+    "œ": "AH",  # not an English phoneme; the praatio example labels barrel's vowel with it
+    "b": "B", "tʃ": "CH", "d": "D", "ð": "DH", "f": "F", "ɡ": "G", "g": "G", "h": "HH", "dʒ": "JH",
+    "k": "K", "l": "L", "ɫ": "L", "l̩": "L", "m": "M", "m̩": "M", "n": "N", "n̩": "N", "ŋ": "NG", "p": "P",
+    "ɹ": "R", "r": "R", "s": "S", "ʃ": "SH", "t": "T", "θ": "TH", "v": "V", "w": "W", "j": "Y",
+    "z": "Z", "ʒ": "ZH", "ɾ": "T", "ʔ": "T", "ç": "HH", "c": "K", "ɟ": "G", "tʰ": "T", "pʰ": "P",
+    "kʰ": "K", "cʰ": "K", "ʎ": "L", "ɲ": "N", "ɱ": "M", "ɾ̃": "N", "ɫ̩": "L", "dʲ": "D", "tʲ": "T",
+    "PT": "P",  # praatio's bobby example: one interval for the cluster of "ripped"
+}
+_ARPABET = set(PHONES)
+
+
+def settings(config: dict | None) -> dict:
+    """The ``align`` settings: defaults updated by ``config["align"]`` (or a bare section)."""
+    config = config or {}
+    section = config.get("align", config) if isinstance(config, dict) else {}
+    return {**DEFAULTS, **{k: v for k, v in (section or {}).items() if k in DEFAULTS}}
+
+
+def to_arpabet(label: str) -> str | None:
+    """An imported phone label as ARPAbet without stress (``sil`` for pauses), or None."""
+    lab = label.strip()
+    sil = normalize_phone(lab)
+    if sil == SILENCE:
+        return SILENCE
+    if sil in _ARPABET:
+        return sil
+    lab = lab.replace("ˈ", "").replace("ˌ", "")
+    for key in (lab, lab.replace("ː", ""), lab.lower()):
+        if key in IPA_ARPABET:
+            return IPA_ARPABET[key]
+    return None
+
+
+# ----------------------------------------------------------------------------- decoder
+def decoder(config: dict | None = None, *, wide: bool = False):
+    """One pocketsphinx Decoder per process and setting (start-up costs about 0.3 s).
+
+    ``wide`` selects the retry beams.
+    """
+    s = settings(config)
+    beams = (s["retry_beam"],) * 3 if wide else (s["beam"], s["wbeam"], s["pbeam"])
+    key = tuple(float(b) for b in beams)
+    if key not in _DECODERS:
+        from pocketsphinx import Decoder
+
+        # bestpath=False: with the lattice rescoring the second (phone) pass can fail.
+        _DECODERS[key] = Decoder(samprate=16000, bestpath=False, beam=key[0], wbeam=key[1],
+                                 pbeam=key[2], loglevel="FATAL")
+    return _DECODERS[key]
+
+
+def _pcm16(audio: Audio) -> bytes:
+    a = audio.mono().resample(16000)
+    return (np.clip(a.samples, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()
+
+
+def pronunciations(words: list[str], *, config: dict | None = None,
+                   where: str | None = None) -> dict[str, str]:
+    """Make sure every word is in the decoder's dictionary; returns the words that were added.
+
+    Words missing from the CMU dictionary get an ARPAbet pronunciation from libespeak-ng;
+    each is logged. A word without one raises :class:`InputError` naming ``where``.
+    """
+    dec = decoder(config)
+    added: dict[str, str] = {}
+    for w in dict.fromkeys(words):
+        if dec.lookup_word(w) is not None:
+            continue
+        phones = _g2p(w)
+        if not phones:
+            raise InputError(where, f"no pronunciation for the word {w!r} (not in the CMU dictionary, "
+                                    "and the grapheme-to-phoneme step gave none)")
+        pron = " ".join(phones)
+        for d in {id(x): x for x in (dec, decoder(config, wide=True))}.values():
+            if d.lookup_word(w) is None:
+                d.add_word(w, pron, True)
+        added[w] = pron
+        log.info("out-of-vocabulary word %r: pronunciation %s (espeak-ng)", w, pron)
+    return added
+
+
+def _g2p(word: str) -> list[str]:
+    from .espeak import espeak_to_arpabet, phonemize
+
+    phones = [p for p in espeak_to_arpabet(phonemize(word.replace("'", ""))) if p != SILENCE]
+    return [p for p in phones if p in _ARPABET]
+
+
+def _decode_align(dec, pcm: bytes, text: str):
+    dec.set_align_text(text)
+    dec.start_utt()
+    dec.process_raw(pcm, full_utt=True)
+    dec.end_utt()
+    dec.set_alignment()  # RuntimeError when the first pass found no path through the words
+    dec.start_utt()
+    dec.process_raw(pcm, full_utt=True)
+    dec.end_utt()
+    out = []
+    for wi, w in enumerate(dec.get_alignment()):
+        word = "" if w.name in _FILLERS else re.sub(r"\(\d+\)$", "", w.name)
+        for p in w:
+            out.append((p.name, p.start, p.start + p.duration, word, wi))
+    if not out:
+        raise RuntimeError("empty alignment")
+    return out
+
+
+def _recognise_phones(dec, pcm: bytes):
+    if "allphone" not in _ALLPHONE:
+        from pocketsphinx import get_model_path
+
+        dec.add_allphone_file("allphone", os.path.join(get_model_path(), "en-us", "en-us-phone.lm.bin"))
+        _ALLPHONE.add("allphone")
+    dec.activate_search("allphone")
+    dec.start_utt()
+    dec.process_raw(pcm, full_utt=True)
+    dec.end_utt()
+    return [(s.word, s.start_frame, s.end_frame + 1, "", i) for i, s in enumerate(dec.seg())]
+
+
+_ALLPHONE: set[str] = set()
+
+
+def _table(segments, *, duration: float, utterance: str, offset: float, edge: float,
+           frame: float = 0.01) -> pd.DataFrame:
+    """Frame segments (name, start_frame, end_frame, word, word_id) -> a phoneme table."""
+    rows = []
+    for name, f0, f1, word, wid in segments:
+        phone = SILENCE if name.upper() in _SILENCE_PHONES else normalize_phone(name)
+        word = "" if phone == SILENCE else word
+        rows.append([phone, round(f0 * frame + offset, 6), round(f1 * frame + offset, 6), word,
+                     wid if word else -1])
+    return _finish(rows, duration=duration, utterance=utterance, edge=edge)
+
+
+def _finish(rows: list[list], *, duration: float, utterance: str, edge: float) -> pd.DataFrame:
+    """Rows [phone, start, end, word, word_id] -> a table contiguous over [0, duration].
+
+    Adjacent silences are merged; ``attrs["words"]`` gets the word intervals (phones with the
+    same word id), so that a repeated word ("that that") stays two words.
+    """
+    rows = [list(r) for r in rows if r[1] < duration]
+    if not rows:
+        rows = [[SILENCE, 0.0, duration, "", -1]]
+    for a, b in zip(rows[:-1], rows[1:]):  # each phone ends where the next starts
+        a[2] = b[1]
+    if rows[0][1] > 0:
+        if rows[0][0] == SILENCE or rows[0][1] < edge:
+            rows[0][1] = 0.0
+        else:
+            rows.insert(0, [SILENCE, 0.0, rows[0][1], "", -1])
+    if rows[-1][0] == SILENCE or duration - rows[-1][2] < edge:
+        rows[-1][2] = duration
+    else:
+        rows.append([SILENCE, rows[-1][2], duration, "", -1])
+    merged: list[list] = []
+    for r in rows:
+        if r[2] <= r[1] and merged:
+            continue  # zero length after clipping
+        if merged and r[0] == SILENCE and merged[-1][0] == SILENCE:
+            merged[-1][2] = r[2]
+        else:
+            merged.append(r)
+    merged[-1][2] = duration
+    words: dict[int, list] = {}
+    for _phone, a, b, word, wid in merged:
+        if word:
+            words.setdefault(wid, [a, b, word])[1] = b
+    df = pd.DataFrame([r[:4] for r in merged], columns=["phone", "start", "end", "word"])
+    df.insert(0, "index", np.arange(len(df), dtype=np.int64))
+    df.insert(0, "utterance", str(utterance))
+    df["start"] = df["start"].astype(np.float64)
+    df["end"] = df["end"].astype(np.float64)
+    df = df[list(COLUMNS)]
+    df.attrs["words"] = [(float(a), float(b), w) for a, b, w in words.values()]
+    return df
+
+
+def word_intervals(table: pd.DataFrame) -> list[tuple[float, float, str]]:
+    """Word intervals ``(start, end, word)`` of a phoneme table.
+
+    Tables made here keep their word boundaries in ``table.attrs["words"]``; otherwise (a
+    table read back from Parquet) consecutive phones with the same non-empty word form one.
+    """
+    if table.attrs.get("words") is not None:
+        return [tuple(w) for w in table.attrs["words"]]
+    out: list[list] = []
+    prev = None
+    for r in table.itertuples(index=False):
+        if r.word and r.word == prev:
+            out[-1][1] = r.end
+        elif r.word:
+            out.append([r.start, r.end, r.word])
+        prev = r.word
+    return [tuple(w) for w in out]
+
+
+# ----------------------------------------------------------------------------- API
+def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: dict | None = None,
+          path: str | os.PathLike | None = None) -> pd.DataFrame:
+    """Phoneme table of one utterance.
+
+    Parameters
+    ----------
+    audio : Audio
+        Speech, normally 16 kHz mono (other layouts are converted).
+    transcript : str or None
+        What is said, free text (normalised here). None: phone recognition without words,
+        with a logged warning that quality is lower.
+    utterance : str
+        The ``utterance`` column value.
+    config : dict, optional
+        Workflow config (its ``align`` section is used) or the section itself.
+    path : path-like, optional
+        The audio's file, named by errors (default: the utterance).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``utterance, index, phone, start, end, word``; phones ARPAbet without stress,
+        pauses ``sil`` with word ""; times in seconds, contiguous from 0 to the audio's end.
+        ``attrs["words"]`` holds the word intervals, ``attrs["oov"]`` the added pronunciations.
+
+    Raises
+    ------
+    InputError
+        Empty audio or transcript, a word without pronunciation, or audio the decoder cannot
+        align to the transcript.
+    """
+    s = settings(config)
+    where = os.fspath(path) if path is not None else (utterance or None)
+    duration = audio.duration
+    if audio.samples.shape[0] < 1600:
+        raise InputError(where, f"audio too short to align ({duration:.3f} s)")
+    pcm = _pcm16(audio)
+    offset = float(s["time_offset_ms"]) / 1000.0
+    edge = float(s["edge_silence_ms"]) / 1000.0
+    if transcript is None:
+        log.warning("%s: no transcript: phone recognition instead of forced alignment "
+                    "(lower quality segmentation, no words)", where or "audio")
+        segs = _recognise_phones(decoder(config), pcm)
+        df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+        df.attrs["oov"] = {}
+        return df
+    words = normalize_text(transcript)
+    if not words:
+        raise InputError(where, f"transcript has no words to align: {transcript!r}")
+    oov = pronunciations(words, config=config, where=where)
+    text = " ".join(words)
+    segs = None
+    for wide in (False, True):
+        try:
+            segs = _decode_align(decoder(config, wide=wide), pcm, text)
+            break
+        except RuntimeError as exc:
+            log.info("%s: alignment failed with %s beams (%s)", where, "wide" if wide else "default", exc)
+    if segs is None:
+        raise InputError(where, "the decoder could not align the audio to the transcript "
+                                f"({len(words)} words, {duration:.2f} s): audio and text do not match?")
+    df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+    df.attrs["oov"] = oov
+    limit = float(s["max_speech_in_pause_ms"]) / 1000.0
+    if limit > 0:
+        found = speech_in_pauses(audio, df)
+        if found and found[0][2] > limit:
+            a, b, run = found[0]
+            raise InputError(where, f"audio does not match the transcript: {run:.2f} s of voiced speech "
+                                    f"in the pause at {a:.2f}-{b:.2f} s (words missing from the transcript?)")
+    return df
+
+
+def speech_in_pauses(audio: Audio, table: pd.DataFrame, *, hop_s: float = 0.01) -> list[tuple]:
+    """Pauses of a phoneme table that contain voiced, speech-level sound, longest run first.
+
+    A frame (40 ms window, 10 ms apart) counts as speech when it is voiced (normalised
+    autocorrelation peak above 0.6 at a lag of 2.5-16 ms, 60-400 Hz) and its level is above
+    halfway between the noise floor (10th percentile) and the median level of the phones.
+    Breath and noise in real pauses are unvoiced, so they do not count.
+
+    Returns
+    -------
+    list of (start s, end s, speech inside s)
+    """
+    a = audio.mono().resample(16000)
+    x = a.samples.astype(np.float64)
+    hop, win = int(round(hop_s * a.rate)), int(0.04 * a.rate)
+    if x.shape[0] < win:
+        return []
+    n = (x.shape[0] - win) // hop + 1
+    frames = x[np.arange(n)[:, None] * hop + np.arange(win)[None, :]]
+    frames = frames - frames.mean(axis=1, keepdims=True)
+    level = 10.0 * np.log10(np.mean(frames**2, axis=1) + 1e-12)
+    spec = np.fft.rfft(frames * np.hanning(win), 2 * win)
+    ac = np.fft.irfft(np.abs(spec) ** 2)[:, :win]
+    lo, hi = int(a.rate / 400), int(a.rate / 60)
+    voiced = ac[:, lo:hi].max(axis=1) / np.maximum(ac[:, 0], 1e-12) > 0.6
+    t = (np.arange(n) * hop + win / 2) / a.rate  # window centres
+    phone = np.zeros(n, bool)
+    for r in table.itertuples(index=False):
+        if r.phone != SILENCE:
+            phone |= (t >= r.start) & (t < r.end)
+    if not phone.any():
+        return []
+    floor = np.percentile(level, 10)
+    speech = voiced & (level > floor + 0.5 * (np.median(level[phone]) - floor))
+    out = []
+    for r in table.itertuples(index=False):
+        if r.phone != SILENCE:
+            continue
+        total = int(np.count_nonzero(speech[(t >= r.start) & (t < r.end)]))
+        if total:
+            out.append((float(r.start), float(r.end), total * hop_s))
+    return sorted(out, key=lambda o: -o[2])
+
+
+def table_from_textgrid(path: str | os.PathLike, *, utterance: str = "", duration: float | None = None,
+                        phone_tier: str | None = None, word_tier: str | None = None) -> pd.DataFrame:
+    """A phoneme table from a TextGrid made elsewhere (Montreal Forced Aligner, Praat, ...).
+
+    Phone labels are mapped to ARPAbet (stress digits dropped; IPA mapped by
+    :data:`IPA_ARPABET`); empty intervals and gaps become ``sil``; each phone's word is the
+    word interval containing its midpoint. ``duration`` (the audio's) extends or clips the end.
+    """
+    from .io.textgrid import read_textgrid
+
+    phones, words, xmax = read_textgrid(path, phone_tier=phone_tier, word_tier=word_tier)
+    end = float(duration) if duration is not None else xmax
+    rows: list[list] = []
+    t = 0.0
+    for a, b, label in phones:
+        if a > t + 1e-6:
+            rows.append([SILENCE, t, a, "", -1])
+        ph = to_arpabet(label)
+        if ph is None:
+            raise InputError(path, f"phone label {label!r} at {a:.3f} s is not ARPAbet or a known IPA symbol")
+        mid = 0.5 * (a + b)
+        wid = next((k for k, (wa, wb, _) in enumerate(words) if wa <= mid < wb), -1) if ph != SILENCE else -1
+        word = normalize_word(words[wid][2]) if wid >= 0 else ""
+        rows.append([ph, a, b, word, wid if word else -1])
+        t = b
+    if not rows:
+        raise InputError(path, "TextGrid has no phone intervals")
+    return _finish(rows, duration=end, utterance=utterance, edge=0.0)
+
+
+def normalize_word(word: str) -> str:
+    """A TextGrid word label in the table's form (lower case, letters and apostrophes)."""
+    return " ".join(normalize_text(word)) if word.strip() else ""
+
+
+def validate_table(table: pd.DataFrame, *, duration: float | None = None, where=None) -> None:
+    """Check the phoneme-table contract; raises InputError naming ``where``."""
+    if list(table.columns) != list(COLUMNS):
+        raise InputError(where, f"phoneme table columns {list(table.columns)} != {list(COLUMNS)}")
+    if len(table) == 0:
+        raise InputError(where, "empty phoneme table")
+    st, en = table["start"].to_numpy(), table["end"].to_numpy()
+    if abs(st[0]) > 1e-9 or np.any(en <= st) or np.any(np.abs(st[1:] - en[:-1]) > 1e-9):
+        raise InputError(where, "phone intervals are not contiguous and increasing from 0")
+    if duration is not None and abs(en[-1] - duration) > 1e-6:
+        raise InputError(where, f"phones end at {en[-1]:.4f} s, audio at {duration:.4f} s")
+    bad = set(table["phone"]) - _ARPABET
+    if bad:
+        raise InputError(where, f"phones outside the ARPAbet set: {sorted(bad)}")
+
+
+def save_phones(path: str | os.PathLike, table: pd.DataFrame) -> None:
+    """Write a phoneme table as Parquet, atomically."""
+    from .atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        out = table[list(COLUMNS)].copy()
+        out.attrs = {}
+        out.to_parquet(tmp, index=False)
+
+
+def load_phones(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a phoneme table written by :func:`save_phones`."""
+    try:
+        df = pd.read_parquet(Path(path))
+    except Exception as exc:  # pyarrow raises several types
+        raise InputError(path, f"cannot read phoneme table: {exc}") from None
+    validate_table(df, where=path)
+    return df
+
+
+def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utterance: str,
+               config: dict | None = None, textgrid_in: str | os.PathLike | None = None,
+               phones: str | os.PathLike, textgrid: str | os.PathLike | None = None,
+               prosody: str | os.PathLike | None = None, rate: float = 120.0,
+               n_frames: int | None = None) -> pd.DataFrame:
+    """Align (or import) one utterance and write its phoneme table, TextGrid and prosody.
+
+    Everything is computed before anything is written; each file is written atomically and
+    a failure removes the files this call already wrote.
+
+    Parameters
+    ----------
+    rate : float
+        Prosody frame rate in Hz (the motion rate).
+    n_frames : int, optional
+        Prosody frames; default ``int(round(duration * rate))``, the cleaned track's length
+        when the track spans the audio.
+    """
+    from .audio import read_audio
+    from .io.textgrid import write_textgrid
+    from .prosody import prosody_features, save_prosody
+    from .prosody import settings as prosody_settings
+
+    audio = read_audio(audio_path).mono()
+    if textgrid_in is not None:
+        table = table_from_textgrid(textgrid_in, utterance=utterance, duration=audio.duration)
+        table.attrs["oov"] = {}
+    else:
+        table = align(audio, transcript, utterance=utterance, config=config, path=audio_path)
+    validate_table(table, duration=audio.duration, where=textgrid_in or audio_path)
+    feats = None
+    if prosody is not None:
+        if n_frames is None:
+            n_frames = int(round(audio.duration * rate))
+        feats = prosody_features(audio, frame_rate=rate, n_frames=n_frames, config=config,
+                                 n_coeffs=int(prosody_settings(config)["n_coeffs"]))
+    written: list[Path] = []
+    try:
+        save_phones(phones, table)
+        written.append(Path(phones))
+        if textgrid is not None:
+            write_textgrid(textgrid, [(r.start, r.end, r.phone) for r in table.itertuples(index=False)],
+                           word_intervals(table), duration=audio.duration)
+            written.append(Path(textgrid))
+        if feats is not None:
+            save_prosody(prosody, feats, rate, attrs={"utterance": utterance,
+                                                      "audio_duration_s": audio.duration})
+            written.append(Path(prosody))
+    except BaseException:
+        for p in written:
+            p.unlink(missing_ok=True)
+        raise
+    return table

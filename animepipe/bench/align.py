@@ -1,0 +1,180 @@
+"""``animepipe bench align``: phone boundary accuracy and speed of the forced aligner.
+
+Two references:
+
+- the demo corpus (simulated, ``animepipe.simulate``): the TTS engine's own phoneme times,
+  ``truth/{utt}.phones.tsv``; its 48 kHz WAVs are resampled to 16 kHz as the clean stage does;
+- real English recordings with hand-checked phone TextGrids (praatio's bobby and mary in
+  ``../shared/data/alignment/praatio``), IPA labels mapped to ARPAbet.
+
+A boundary is the start of a reference segment after the first (pauses merged). Reference and
+aligned phone sequences are matched by edit distance on their labels; the error of a boundary is
+the start of the matched aligned segment minus the reference start. Boundaries whose segment
+has no match are counted in ``*_boundaries_matched`` and left out of the error figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ._util import shared_data, workdir
+
+log = logging.getLogger(__name__)
+
+REAL = (("bobby", "bobby_phones.TextGrid", "Bobby ripped the ledger."),
+        ("mary", "mary.TextGrid", "Mary rolled the barrel."))
+
+
+def _segments(table: pd.DataFrame) -> list[tuple[str, float]]:
+    """(phone, start) per segment with consecutive pauses merged."""
+    out: list[tuple[str, float]] = []
+    for r in table.itertuples(index=False):
+        if out and r.phone == "sil" and out[-1][0] == "sil":
+            continue
+        out.append((r.phone, float(r.start)))
+    return out
+
+
+def _match(ref: list[str], hyp: list[str]) -> list[tuple[int, int]]:
+    """Index pairs of an edit-distance alignment (matches and substitutions)."""
+    n, m = len(ref), len(hyp)
+    cost = np.zeros((n + 1, m + 1))
+    cost[:, 0] = np.arange(n + 1)
+    cost[0, :] = np.arange(m + 1)
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            cost[i, j] = min(cost[i - 1, j] + 1, cost[i, j - 1] + 1,
+                             cost[i - 1, j - 1] + (ref[i - 1] != hyp[j - 1]))
+    pairs, i, j = [], n, m
+    while i > 0 and j > 0:
+        if cost[i, j] == cost[i - 1, j - 1] + (ref[i - 1] != hyp[j - 1]):
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif cost[i, j] == cost[i - 1, j] + 1:
+            i -= 1
+        else:
+            j -= 1
+    return pairs[::-1]
+
+
+def boundary_errors(ref: pd.DataFrame, hyp: pd.DataFrame) -> tuple[np.ndarray, int]:
+    """Signed boundary errors in seconds (hyp - ref) and the number of reference boundaries."""
+    r, h = _segments(ref), _segments(hyp)
+    errs = [h[j][1] - r[i][1] for i, j in _match([p for p, _ in r], [p for p, _ in h]) if i > 0 and j > 0]
+    return np.asarray(errs, dtype=np.float64), max(len(r) - 1, 0)
+
+
+def _figures(errs: list[np.ndarray], n_ref: int, prefix: str) -> dict:
+    e = np.abs(np.concatenate(errs)) * 1000.0 if errs else np.zeros(0)
+    if e.size == 0:
+        return {f"{prefix}median_boundary_error_ms": None, f"{prefix}within_20ms": None}
+    return {
+        f"{prefix}median_boundary_error_ms": round(float(np.median(e)), 2),
+        f"{prefix}within_20ms": round(float(np.mean(e <= 20.0)), 4),
+        f"{prefix}mean_boundary_error_ms": round(float(np.mean(e)), 2),
+        f"{prefix}bias_ms": round(float(np.median(np.concatenate(errs)) * 1000.0), 2),
+        f"{prefix}boundaries": int(e.size),
+        f"{prefix}boundaries_matched": round(e.size / max(n_ref, 1), 4),
+    }
+
+
+def _read_truth(path: Path, utterance: str, duration: float) -> pd.DataFrame:
+    """The simulator's ``{utt}.phones.tsv`` (columns phone, start, end, ...) as a phoneme table."""
+    from ..align import _finish
+    from ..vocab import normalize_phone
+
+    df = pd.read_csv(path, sep="\t")
+    cols = {c.lower(): c for c in df.columns}
+    if not {"phone", "start", "end"} <= set(cols):
+        df = pd.read_csv(path, sep="\t", header=None)
+        cols = {"phone": df.columns[0], "start": df.columns[1], "end": df.columns[2]}
+    rows = [[normalize_phone(str(p)), float(s), float(e), "", -1]
+            for p, s, e in zip(df[cols["phone"]], df[cols["start"]], df[cols["end"]])]
+    return _finish(rows, duration=duration, utterance=utterance, edge=0.0)
+
+
+def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict) -> dict:
+    from ..align import align
+    from ..audio import read_audio
+    from ..sheet import read_sheet
+
+    cap = wd / "capture"
+    preset = "tiny" if args.quick else "demo"
+    if not (cap / "sessions.tsv").exists():
+        from ..simulate import simulate_session
+
+        log.info("simulating the %s corpus into %s", preset, cap)
+        simulate_session(cap, preset=preset, seed=int(cfg.get("seed", 2005)))
+    sheet = read_sheet(cap / "sessions.tsv")
+    errs, n_ref, failed = [], 0, []
+    for row in sheet.itertuples(index=False):
+        utt = row.utterance
+        audio = read_audio(cap / f"{utt}.wav").mono().resample(16000)
+        t0 = time.perf_counter()
+        try:
+            hyp = align(audio, row.transcript, utterance=utt, config=cfg)
+        except Exception as exc:  # report, and go on with the rest
+            failed.append(f"{utt}: {exc}")
+            continue
+        timing["wall"] += time.perf_counter() - t0
+        timing["audio"] += audio.duration
+        ref = _read_truth(cap / "truth" / f"{utt}.phones.tsv", utt, audio.duration)
+        e, n = boundary_errors(ref, hyp)
+        errs.append(e)
+        n_ref += n
+    out = _figures(errs, n_ref, "")
+    out["utterances"] = len(sheet) - len(failed)
+    out["failed"] = failed
+    return out
+
+
+def _real(cfg: dict, timing: dict) -> dict:
+    from ..align import align, table_from_textgrid
+    from ..audio import read_audio
+
+    data = shared_data()
+    folder = data / "alignment" / "praatio" if data else None
+    if folder is None or not (folder / "mary.wav").exists():
+        return {"real_note": "praatio recordings not found"}
+    errs, n_ref = [], 0
+    for name, tg, text in REAL:
+        audio = read_audio(folder / f"{name}.wav").mono().resample(16000)
+        t0 = time.perf_counter()
+        hyp = align(audio, text, utterance=name, config=cfg)
+        timing["wall"] += time.perf_counter() - t0
+        timing["audio"] += audio.duration
+        ref = table_from_textgrid(folder / tg, utterance=name, duration=audio.duration)
+        e, n = boundary_errors(ref, hyp)
+        errs.append(e)
+        n_ref += n
+    return _figures(errs, n_ref, "real_")
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ..align import decoder
+    from ..config import load_config
+
+    cfg = load_config(args.config)
+    t0 = time.perf_counter()
+    decoder(cfg)
+    startup = time.perf_counter() - t0
+    timing = {"wall": 0.0, "audio": 0.0}
+    out: dict = {}
+    with workdir(args.workdir) as wd:
+        try:
+            out.update(_demo(args, cfg, Path(wd), timing))
+        except Exception as exc:  # the simulator may be missing; the real figures still count
+            log.warning("demo corpus unavailable: %s", exc)
+            out.update({"median_boundary_error_ms": None, "within_20ms": None,
+                        "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
+        out.update(_real(cfg, timing))
+    out["realtime_factor"] = round(timing["audio"] / timing["wall"], 2) if timing["wall"] else None
+    out["audio_seconds"] = round(timing["audio"], 2)
+    out["decoder_startup_s"] = round(startup, 3)
+    return out

@@ -1,0 +1,310 @@
+"""Gap filling: cubic splines for short gaps, low-rank (PPCA) reconstruction for long ones.
+
+Facial markers move together: a marker's trajectory during a gap is well predicted from the
+markers that stay visible, through the low-rank structure of the whole marker set (in the style
+of PCA-based gap filling, Gløersen & Federolf 2016, and probabilistic-PCA imputation). The
+basis is fitted to the take itself by a few EM-like rounds (fill, refit, refill); each frame's
+missing coordinates are the posterior mean given its visible ones. The reconstruction is then
+tied to the observed trajectory at both ends of the gap by a linear offset ramp, so the filled
+segment joins the data without a step. Gaps never get a flat hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Gap:
+    """One run of missing frames of one marker: frames ``start`` to ``end`` inclusive."""
+
+    marker: int
+    start: int
+    end: int
+
+    @property
+    def length(self) -> int:
+        return self.end - self.start + 1
+
+
+def find_gaps(visible: np.ndarray) -> list[Gap]:
+    """Runs of missing frames per marker.
+
+    Parameters
+    ----------
+    visible : ndarray of bool, shape (n_frames, n_markers)
+
+    Returns
+    -------
+    list of Gap, ordered by marker then start.
+    """
+    miss = ~visible
+    pad = np.zeros((1, miss.shape[1]), dtype=bool)
+    d = np.diff(np.concatenate([pad, miss, pad]).astype(np.int8), axis=0)
+    sm, sf = np.nonzero(d.T == 1)
+    em, ef = np.nonzero(d.T == -1)
+    return [Gap(int(m), int(s), int(e) - 1) for m, s, e in zip(sm, sf, ef)]
+
+
+def _interp_init(x: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """Linear interpolation in time per column (edges held): the starting point of the EM rounds."""
+    out = x.copy()
+    t = np.arange(x.shape[0])
+    for j in np.flatnonzero(~obs.all(axis=0)):
+        o = obs[:, j]
+        out[~o, j] = np.interp(t[~o], t[o], x[o, j])
+    return out
+
+
+@dataclass
+class LowRankModel:
+    """PPCA model of one take's flattened marker frames.
+
+    Attributes
+    ----------
+    mean_ : ndarray, shape (n_coords,)
+    basis_ : ndarray, shape (n_coords, rank)
+        Orthonormal principal directions.
+    var_ : ndarray, shape (rank,)
+        Variance along each direction, mm^2.
+    noise_ : float
+        Isotropic residual variance per coordinate, mm^2.
+    """
+
+    mean_: np.ndarray
+    basis_: np.ndarray
+    var_: np.ndarray
+    noise_: float
+
+    @classmethod
+    def fit(cls, x: np.ndarray, *, energy: float, max_rank: int, noise_var: float | None = None,
+            noise_factor: float = 1.0) -> LowRankModel:
+        """Fit to a gap-free matrix ``x`` (n_frames, n_coords).
+
+        The rank is the number of components above the noise: eigenvalues over ``noise_factor``
+        times the Marchenko-Pastur edge of white noise of variance ``noise_var`` (when given),
+        at most enough for ``energy`` of the variance and at most ``max_rank``.
+        """
+        mu = x.mean(axis=0)
+        xc = x - mu
+        n, d = xc.shape
+        if n >= d:
+            evals, evecs = np.linalg.eigh(xc.T @ xc / n)
+            evals, evecs = evals[::-1], evecs[:, ::-1]
+        else:
+            g_vals, g_vecs = np.linalg.eigh(xc @ xc.T / n)
+            g_vals, g_vecs = g_vals[::-1], g_vecs[:, ::-1]
+            keep = g_vals > g_vals[0] * 1e-12
+            evals = g_vals[keep]
+            evecs = xc.T @ g_vecs[:, keep] / np.sqrt(n * evals)
+        evals = np.maximum(evals, 0.0)
+        total = evals.sum()
+        if total <= 0:
+            return cls(mu, np.zeros((d, 0)), np.zeros(0), 1e-6)
+        cum = np.cumsum(evals) / total
+        rank = int(min(np.searchsorted(cum, energy) + 1, max_rank, len(evals) - 1 if len(evals) > 1 else 1))
+        if noise_var is not None:
+            edge = noise_factor * noise_var * (1.0 + np.sqrt(d / n)) ** 2
+            rank = min(rank, int((evals > edge).sum()))
+        rank = max(rank, 1)
+        rest = evals[rank:]
+        noise = float(rest.sum() / max(d - rank, 1)) if len(rest) else 1e-6
+        return cls(mu, evecs[:, :rank].copy(), evals[:rank].copy(), max(noise, 1e-6))
+
+    def complete(self, x: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Posterior mean of the unobserved entries of each row given its observed ones.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n_frames, n_coords)
+            Values; unobserved entries are ignored.
+        obs : ndarray of bool, shape (n_frames, n_coords)
+
+        Returns
+        -------
+        ndarray, shape (n_frames, n_coords)
+            ``x`` with unobserved entries replaced by their reconstruction.
+        """
+        out = x.copy()
+        v, mu = self.basis_, self.mean_
+        if v.shape[1] == 0:
+            out[~obs] = np.broadcast_to(mu, x.shape)[~obs]
+            return out
+        rows = np.flatnonzero(~obs.all(axis=1))
+        if len(rows) == 0:
+            return out
+        prior = self.noise_ / self.var_
+        gram = v.T @ v  # identity, kept general
+        patterns, inverse = np.unique(obs[rows], axis=0, return_inverse=True)
+        xc = np.where(obs, x - mu, 0.0)
+        for p, pat in enumerate(patterns):
+            r = rows[inverse.ravel() == p]
+            miss = ~pat
+            vm = v[miss]
+            a = gram - vm.T @ vm
+            a[np.diag_indices_from(a)] += prior
+            coef = np.linalg.solve(a, v.T @ xc[r].T)  # (rank, n_rows); unobserved entries are 0 in xc
+            out[np.ix_(r, np.flatnonzero(miss))] = (mu[miss][:, None] + vm @ coef).T
+        return out
+
+
+def noise_variance(x: np.ndarray, obs: np.ndarray) -> float:
+    """White-noise variance per coordinate from second differences in time, mm^2.
+
+    Smooth motion has almost no energy in the second difference at the frame rate, white noise
+    of variance s^2 gives 6 s^2 there; the median over coordinates resists fast-moving ones.
+    """
+    d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+    ok = obs[2:] & obs[1:-1] & obs[:-2]
+    v = [np.median(d2[ok[:, j], j] ** 2) / 6.0 for j in range(x.shape[1]) if ok[:, j].sum() > 10]
+    return float(np.median(v)) / 0.455 if v else 0.0  # median of chi2(1) is 0.455 of its mean
+
+
+def lowrank_fill(x: np.ndarray, obs: np.ndarray, *, energy: float, max_rank: int,
+                 n_iter: int, noise_factor: float | None = None) -> tuple[np.ndarray, LowRankModel]:
+    """Complete a matrix by alternating PPCA fits and posterior-mean refills.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_frames, n_coords)
+    obs : ndarray of bool, shape (n_frames, n_coords)
+    energy, max_rank :
+        Rank choice of each fit (share of variance kept, cap).
+    n_iter : int
+        Rounds of fit and refill.
+
+    Returns
+    -------
+    filled : ndarray, shape (n_frames, n_coords)
+    model : LowRankModel
+        The last fit.
+    """
+    filled = _interp_init(np.where(obs, x, 0.0), obs)
+    noise = noise_variance(filled, obs) if noise_factor else None
+    model = None
+    for _ in range(max(n_iter, 1)):
+        model = LowRankModel.fit(filled, energy=energy, max_rank=max_rank, noise_var=noise,
+                                 noise_factor=noise_factor or 1.0)
+        filled = model.complete(filled, obs)
+    return filled, model
+
+
+def _boundary_offsets(h: np.ndarray, visible: np.ndarray, model: LowRankModel, filled: np.ndarray,
+                      gap: Gap, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Mean (observed - reconstructed) offset of the gap's marker over up to ``k`` frames each side.
+
+    The reconstruction at the boundary frames hides the gap's marker, as inside the gap.
+    """
+    f, m, _ = h.shape
+    out = []
+    for lo, hi in ((gap.start - k, gap.start), (gap.end + 1, gap.end + 1 + k)):
+        fr = np.arange(max(lo, 0), min(hi, f))
+        fr = fr[visible[fr, gap.marker]]
+        if len(fr) == 0:
+            out.append(None)
+            continue
+        obs = np.repeat(visible[fr], 3, axis=1)
+        obs[:, 3 * gap.marker:3 * gap.marker + 3] = False
+        pred = model.complete(filled[fr], obs)[:, 3 * gap.marker:3 * gap.marker + 3]
+        out.append((h[fr, gap.marker] - pred).mean(axis=0))
+    return out[0], out[1]
+
+
+def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int) -> np.ndarray:
+    """Cubic-spline values for the frames of one gap from ``context`` visible frames each side.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n_frames, 3)
+        One marker's trajectory.
+    visible : ndarray of bool, shape (n_frames,)
+
+    Returns
+    -------
+    ndarray, shape (gap.length, 3)
+    """
+    from scipy.interpolate import CubicSpline
+
+    t = np.arange(len(y))
+    before = t[: gap.start][visible[: gap.start]][-context:]
+    after = t[gap.end + 1:][visible[gap.end + 1:]][:context]
+    knots = np.concatenate([before, after])
+    inside = np.arange(gap.start, gap.end + 1)
+    if len(before) == 0 or len(after) == 0 or len(knots) < 4:
+        return np.array([np.interp(inside, knots, y[knots, d]) for d in range(3)]).T
+    return CubicSpline(knots, y[knots], axis=0, bc_type="natural")(inside)
+
+
+@dataclass
+class FillReport:
+    """What :func:`fill_gaps` did."""
+
+    gaps: int = 0
+    spline: int = 0
+    lowrank: int = 0
+    over_max: int = 0
+    frames_filled: int = 0
+    longest_frames: int = 0
+    rank: int = 0
+
+
+def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max_gap_frames: int,
+              energy: float, max_rank: int, n_iter: int, ramp_frames: int,
+              spline_context: int, noise_factor: float | None = 4.0) -> tuple[np.ndarray, FillReport]:
+    """Fill every gap of a take.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n_frames, n_markers, 3)
+        Positions (head coordinates), mm, NaN in gaps.
+    visible : ndarray of bool, shape (n_frames, n_markers)
+    spline_max_frames : int
+        Gaps up to this length are spline-interpolated; longer ones are reconstructed.
+    max_gap_frames : int
+        Longer gaps are still reconstructed, but counted in ``over_max``.
+    energy, max_rank, n_iter :
+        Low-rank model (see :func:`lowrank_fill`).
+    ramp_frames : int
+        Frames each side of a gap used to tie the reconstruction to the data.
+    spline_context : int
+        Visible frames each side the spline goes through.
+
+    Returns
+    -------
+    filled : ndarray, shape (n_frames, n_markers, 3)
+        No NaN left.
+    report : FillReport
+    """
+    f, m, _ = h.shape
+    gaps = find_gaps(visible)
+    rep = FillReport(gaps=len(gaps), frames_filled=int((~visible).sum()))
+    out = h.copy()
+    if not gaps:
+        return out, rep
+    rep.longest_frames = max(g.length for g in gaps)
+    rep.over_max = sum(g.length > max_gap_frames for g in gaps)
+    x = h.reshape(f, 3 * m)
+    obs = np.repeat(visible, 3, axis=1)
+    filled, model = lowrank_fill(x, obs, energy=energy, max_rank=max_rank, n_iter=n_iter,
+                                 noise_factor=noise_factor)
+    rep.rank = int(model.basis_.shape[1])
+    recon = filled.reshape(f, m, 3)
+    for g in gaps:
+        if g.length <= spline_max_frames and 0 < g.start and g.end < f - 1:
+            out[g.start:g.end + 1, g.marker] = spline_fill(h[:, g.marker], visible[:, g.marker], g,
+                                                           context=spline_context)
+            rep.spline += 1
+            continue
+        d0, d1 = _boundary_offsets(h, visible, model, filled, g, ramp_frames)
+        if d0 is None and d1 is None:
+            d0 = d1 = np.zeros(3)
+        elif d0 is None:
+            d0 = d1
+        elif d1 is None:
+            d1 = d0
+        s = (np.arange(1, g.length + 1) / (g.length + 1))[:, None]
+        out[g.start:g.end + 1, g.marker] = recon[g.start:g.end + 1, g.marker] + d0 * (1 - s) + d1 * s
+        rep.lowrank += 1
+    return out, rep

@@ -1,0 +1,151 @@
+"""The cleaning pipeline of one take: swaps, spikes, rigid head motion, gaps, low-pass.
+
+Order matters: label swaps are undone first (they would otherwise look like two long spikes
+and pull the head fit), spikes are cut to one-frame gaps, the head transform is fitted to the
+head markers and removed, gaps are filled in head coordinates (where the remaining motion is
+the face's own low-rank deformation), and finally markers and head motion are low-passed
+with a zero-phase filter.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..track import Track
+from . import filter as flt
+from . import gaps, rigid, swaps
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CleanParams:
+    """Cleaning settings (config section ``clean``; see ``data_schemas/config.schema.yaml``)."""
+
+    spline_max_gap_s: float = 0.05
+    max_gap_s: float = 1.0
+    lowrank_energy: float = 0.999
+    lowrank_max_rank: int = 30
+    lowrank_iterations: int = 4
+    lowrank_noise_factor: float = 4.0
+    ramp_frames: int = 4
+    spline_context: int = 6
+    lowpass_hz: float = 12.0
+    head_lowpass_hz: float = 6.0
+    filter_order: int = 4
+    spike_min_mm: float = 3.0
+    spike_sigma: float = 8.0
+    swap_neighbours: int = 4
+    swap_min_flip_mm: float = 2.0
+    swap_min_frames: int = 1
+    head_scale_mm: float = 1.0
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> CleanParams:
+        sec = dict(cfg.get("clean", {}))
+        names = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in sec.items() if k in names})
+
+
+@dataclass
+class CleanReport:
+    """QC facts of one cleaning run (one row of the QC table)."""
+
+    values: dict[str, Any] = field(default_factory=dict)
+    swaps: list[swaps.Swap] = field(default_factory=list)
+    spikes: np.ndarray | None = None
+    filled: np.ndarray | None = None  # (n_frames, n_markers) bool: frames that were filled
+
+
+def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanReport]:
+    """Clean one raw take.
+
+    Parameters
+    ----------
+    track : Track
+        Raw markers in world coordinates (mm, NaN gaps), ``groups`` set (``head`` needed).
+    params : CleanParams
+
+    Returns
+    -------
+    cleaned : Track
+        Markers in head coordinates, gap-free and filtered; ``head`` the per-frame rigid
+        transform head -> world (n_frames, 4, 4). ``meta`` and ``groups`` are kept.
+    report : CleanReport
+    """
+    t0 = time.perf_counter()
+    x = track.markers
+    f, m, _ = x.shape
+    visible = ~np.isnan(x).any(axis=2)
+    rep = CleanReport()
+    v = rep.values
+    v["n_frames"], v["n_markers"], v["rate_hz"] = f, m, float(track.rate)
+    v["gap_percent"] = round(100.0 * float((~visible).mean()), 4)
+
+    # 1. spikes become one-frame gaps
+    spikes = flt.find_spikes(x, min_mm=params.spike_min_mm, n_sigma=params.spike_sigma)
+    x = x.copy()
+    x[spikes] = np.nan
+    visible &= ~spikes
+    v["spikes_removed"] = int(spikes.sum())
+
+    # 2. label swaps (world coordinates)
+    x, found = swaps.detect_swaps(x, visible, k=params.swap_neighbours, min_flip_mm=params.swap_min_flip_mm,
+                                  min_frames=params.swap_min_frames)
+    visible = ~np.isnan(x).any(axis=2)
+    rep.spikes = swaps.apply_swaps(spikes, found)
+    rep.swaps = found
+    v["swaps_repaired"] = len(found)
+    v["swap_frames"] = int(sum(s.end - s.start + 1 for s in found))
+
+    # 3. rigid head motion from the head markers
+    hi = track.index("head")
+    ref = rigid.reference_shape(x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
+    rot, trans, res, ok = rigid.robust_fit(ref, x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
+    if not ok.all():
+        rot, trans = _interpolate_pose(rot, trans, ok)
+    q = rigid.to_quaternion(rot)
+    q = flt.lowpass(q, rate=track.rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
+    trans = flt.lowpass(trans, rate=track.rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
+    rot = rigid.from_quaternion(q)
+    fit_res = np.linalg.norm(x[:, hi] - rigid.apply(rot, trans, ref), axis=-1)
+    fit_res_ok = fit_res[visible[:, hi]]
+    v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(fit_res_ok ** 2))), 4) if fit_res_ok.size else float("nan")
+    v["rigid_max_mm"] = round(float(fit_res_ok.max()), 4) if fit_res_ok.size else float("nan")
+    v["head_outliers"] = int((res[visible[:, hi]] > 5 * params.head_scale_mm).sum())
+    v["head_unfitted_frames"] = int((~ok).sum())
+    h = rigid.apply_inverse(rot, trans, x)
+
+    # 4. gaps, in head coordinates
+    rate = track.rate
+    h, fill = gaps.fill_gaps(h, visible, spline_max_frames=int(round(params.spline_max_gap_s * rate)),
+                             max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
+                             max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
+                             ramp_frames=params.ramp_frames, spline_context=params.spline_context,
+                             noise_factor=params.lowrank_noise_factor)
+    if fill.over_max:
+        log.warning("%d gap(s) longer than %.2f s were reconstructed", fill.over_max, params.max_gap_s)
+    rep.filled = ~visible
+    v.update(gaps=fill.gaps, gaps_spline=fill.spline, gaps_lowrank=fill.lowrank, gaps_over_max=fill.over_max,
+             frames_filled=fill.frames_filled, longest_gap_s=round(fill.longest_frames / rate, 4),
+             lowrank_rank=fill.rank)
+
+    # 5. zero-phase low-pass
+    h = flt.lowpass(h, rate=rate, cutoff_hz=params.lowpass_hz, order=params.filter_order)
+    head = rigid.to_homogeneous(rot, trans)
+    v["clean_seconds"] = round(time.perf_counter() - t0, 4)
+    return track.with_markers(h, head=head), rep
+
+
+def _interpolate_pose(rot: np.ndarray, trans: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of frames without three head markers, interpolated from the fitted ones."""
+    t = np.arange(len(ok))
+    q = rigid.to_quaternion(rot[ok])
+    qi = np.stack([np.interp(t, t[ok], q[:, j]) for j in range(4)], axis=1)
+    ti = np.stack([np.interp(t, t[ok], trans[ok, j]) for j in range(3)], axis=1)
+    return rigid.from_quaternion(qi), ti

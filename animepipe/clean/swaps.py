@@ -1,0 +1,217 @@
+"""Label-swap detection and repair.
+
+Two neighbouring markers that exchange labels for some frames show two signs: the vector
+between them reverses (faces do not fold, so neighbours never trade places for real), and both
+trajectories jump by the distance between them where the swap starts and ends. Frames are
+flagged by the first sign (distances and directions to the neighbour, robust to head
+rotation), runs of flagged frames are bridged across frames where one of the pair is unseen,
+and the run ends are moved to the biggest jump of the visible marker (trajectory continuity).
+Pairs are repaired greedily, strongest evidence first, and the test is re-run, because one
+swap also upsets the pair of a swapped marker and a third marker nearby.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .filter import nanmedian
+
+
+@dataclass(frozen=True)
+class Swap:
+    """Markers ``a`` and ``b`` carried each other's labels in frames ``start`` to ``end`` inclusive."""
+
+    a: int
+    b: int
+    start: int
+    end: int
+
+
+def neighbour_pairs(markers: np.ndarray, visible: np.ndarray, *, k: int, groups: list[np.ndarray] | None = None,
+                    max_frames: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """Each marker with its ``k`` nearest markers (median distance over frames, so head motion does not matter).
+
+    Parameters
+    ----------
+    markers : ndarray, shape (n_frames, n_markers, 3)
+    visible : ndarray of bool, shape (n_frames, n_markers)
+    k : int
+    groups : list of index arrays, optional
+        Unused here; kept so callers can restrict pairs later.
+    max_frames : int
+        Frames sampled for the medians.
+
+    Returns
+    -------
+    pairs : ndarray of int, shape (n_pairs, 2)
+        Unordered pairs (a < b).
+    dist : ndarray, shape (n_pairs,)
+        Their median distance, mm.
+    """
+    f, m, _ = markers.shape
+    step = max(1, f // max_frames)
+    x = markers[::step]
+    d = np.linalg.norm(x[:, :, None] - x[:, None, :], axis=-1)  # (F', M, M)
+    med = nanmedian(d, axis=0)
+    med[np.isnan(med)] = np.inf
+    np.fill_diagonal(med, np.inf)
+    kk = min(k, m - 1)
+    nn = np.argsort(med, axis=1)[:, :kk]
+    a = np.repeat(np.arange(m), kk)
+    b = nn.ravel()
+    pairs = np.unique(np.sort(np.stack([a, b], axis=1), axis=1), axis=0)
+    dist = med[pairs[:, 0], pairs[:, 1]]
+    keep = np.isfinite(dist)
+    return pairs[keep], dist[keep]
+
+
+def apply_swaps(arr: np.ndarray, found: list[Swap]) -> np.ndarray:
+    """Exchange the columns of each swap over its frames, in order: ``arr`` (n_frames, n_markers, ...)."""
+    out = arr.copy()
+    for sw in found:
+        sl = slice(sw.start, sw.end + 1)
+        out[sl, [sw.a, sw.b]] = out[sl, [sw.b, sw.a]]
+    return out
+
+
+def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) inclusive of True runs of a 1-D boolean array."""
+    d = np.diff(np.concatenate([[0], flag.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+def _pair_scores(markers: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed projection of each pair's current vector on its median vector, mm, (n_frames, n_pairs).
+
+    Positive: the pair is the usual way round; strongly negative: swapped. NaN where either is unseen.
+    """
+    rel = markers[:, pairs[:, 1]] - markers[:, pairs[:, 0]]  # (F, P, 3)
+    ref = nanmedian(rel, axis=0)  # (P, 3)
+    norm = np.linalg.norm(ref, axis=1)
+    unit = ref / np.maximum(norm, 1e-9)[:, None]
+    proj = np.einsum("fpd,pd->fp", rel, unit)
+    return proj, norm
+
+
+def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_flip_mm: float = 2.0,
+                 min_frames: int = 1, max_iter: int = 4) -> tuple[np.ndarray, list[Swap]]:
+    """Find and undo label swaps between neighbouring markers.
+
+    Parameters
+    ----------
+    markers : ndarray, shape (n_frames, n_markers, 3)
+        World positions, mm, NaN in gaps.
+    visible : ndarray of bool, shape (n_frames, n_markers)
+    k : int
+        Neighbours per marker that it may swap with.
+    min_flip_mm : float
+        A frame counts as swapped when the pair's vector points backwards by more than this.
+    min_frames : int
+        Shortest run of flagged frames that counts as a swap.
+    max_iter : int
+        Rounds of detect-and-repair.
+
+    Returns
+    -------
+    repaired : ndarray, shape (n_frames, n_markers, 3)
+        Copy with the swapped frames exchanged back.
+    swaps : list of Swap
+    """
+    x = markers.copy()
+    vis = visible.copy()
+    pairs, _ = neighbour_pairs(x, vis, k=k)
+    found: list[Swap] = []
+    if len(pairs) == 0:
+        return x, found
+    for _ in range(max_iter):
+        proj, norm = _pair_scores(x, pairs)
+        # a flip must be clearly backwards, relative both to noise and to the pair's own spacing
+        thresh = -np.maximum(min_flip_mm, 0.25 * norm)
+        with np.errstate(invalid="ignore"):
+            flag = proj < thresh[None, :]
+        known = ~np.isnan(proj)
+        cand_pairs = np.flatnonzero(flag.any(axis=0))
+        candidates = []
+        for p in cand_pairs:
+            a, b = (int(v) for v in pairs[p])
+            for s, e in _runs(_bridge(flag[:, p], known[:, p])):
+                if e - s + 1 < min_frames or not flag[s:e + 1, p].sum() >= min_frames:
+                    continue
+                s, e = _refine(x, vis, a, b, s, e, known[:, p])
+                strength = float(-np.nansum(np.where(flag[s:e + 1, p], proj[s:e + 1, p], 0.0)))
+                candidates.append((strength, Swap(a, b, s, e)))
+        if not candidates:
+            break
+        candidates.sort(key=lambda c: -c[0])
+        taken: list[Swap] = []
+        for _, sw in candidates:
+            clash = any({sw.a, sw.b} & {t.a, t.b} and sw.start <= t.end and t.start <= sw.end for t in taken)
+            if not clash:
+                taken.append(sw)
+        for sw in taken:
+            sl = slice(sw.start, sw.end + 1)
+            x[sl, [sw.a, sw.b]] = x[sl, [sw.b, sw.a]]
+            vis[sl, [sw.a, sw.b]] = vis[sl, [sw.b, sw.a]]
+        found.extend(taken)
+    return x, _merge(found)
+
+
+def _bridge(flag: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Flagged runs joined across frames with no evidence (one of the pair unseen)."""
+    out = flag.copy()
+    idx = np.flatnonzero(known)
+    if len(idx) < 2:
+        return out
+    kf = flag[idx]
+    # consecutive known frames both flagged: everything between them is swapped too
+    both = kf[:-1] & kf[1:]
+    for i in np.flatnonzero(both & (np.diff(idx) > 1)):
+        out[idx[i]:idx[i + 1] + 1] = True
+    return out
+
+
+def _refine(x: np.ndarray, vis: np.ndarray, a: int, b: int, s: int, e: int,
+            known: np.ndarray) -> tuple[int, int]:
+    """Move run ends into the stretch of frames without pair evidence, to the visible marker's jump."""
+    f = x.shape[0]
+    # frames before s back to the previous known frame have no evidence; so do frames after e
+    lo = s
+    while lo > 0 and not known[lo - 1]:
+        lo -= 1
+    hi = e
+    while hi < f - 1 and not known[hi + 1]:
+        hi += 1
+    if lo < s:
+        s = _jump(x, vis, a, b, lo, s, start=True)
+    if hi > e:
+        e = _jump(x, vis, a, b, e, hi, start=False)
+    return s, e
+
+
+def _jump(x, vis, a, b, lo, hi, *, start: bool) -> int:
+    """The frame in [lo, hi] where a visible member of the pair jumps most (the swap's edge)."""
+    best, where = -1.0, (hi if start else lo)
+    for m in (a, b):
+        seg = x[max(lo - 1, 0):hi + 2, m]
+        v = vis[max(lo - 1, 0):hi + 2, m]
+        for i in range(1, len(seg)):
+            if v[i] and v[i - 1]:
+                j = float(np.linalg.norm(seg[i] - seg[i - 1]))
+                frame = max(lo - 1, 0) + i
+                if j > best and lo <= frame <= hi + 1:
+                    best = j
+                    where = frame if start else frame - 1
+    return int(min(max(where, lo), hi))
+
+
+def _merge(swaps: list[Swap]) -> list[Swap]:
+    """Adjacent or overlapping repairs of the same pair reported as one swap."""
+    out: list[Swap] = []
+    for sw in sorted(swaps, key=lambda s: (s.a, s.b, s.start)):
+        if out and (out[-1].a, out[-1].b) == (sw.a, sw.b) and sw.start <= out[-1].end + 1:
+            out[-1] = Swap(sw.a, sw.b, out[-1].start, max(out[-1].end, sw.end))
+        else:
+            out.append(sw)
+    return out

@@ -1,0 +1,24 @@
+"""``animepipe simulate``: make the demo capture session (C3D + WAV + session sheet + truth)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="demo", choices=["tiny", "demo", "paper"],
+                   help="session size (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=2005, help="session seed (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="worker processes (default: %(default)s)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N utterances of the plan")
+    p.add_argument("-o", "--output", required=True, help="output folder (replaced atomically)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..simulate import simulate_session
+
+    summary = simulate_session(args.output, preset=args.preset, seed=args.seed,
+                               threads=max(1, args.threads), limit=args.limit)
+    print(json.dumps(summary))
+    return 0

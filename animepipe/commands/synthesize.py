@@ -1,0 +1,142 @@
+"""``animepipe synthesize``: facial motion for one clip of speech from a built database;
+``animepipe smoother-fit``: learn the smoothing cut-offs of a database."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
+    p.add_argument("audio", help="speech (WAV, FLAC, ...)")
+    p.add_argument("--transcript", help="what is said (forced alignment); without it: phone recognition")
+    p.add_argument("--phones", help="a phoneme table (Parquet from `animepipe align`) instead of aligning")
+    p.add_argument("--emotion", help="neutral, happy, sad, angry or frustrated (default: the classifier's)")
+    p.add_argument("--intensity", type=float, default=None, help="emotion intensity in [0, 1] (default: 1)")
+    p.add_argument("--spans", help="emotion per time span: JSON text or a .json file holding a list of "
+                                   "[start_s, end_s, emotion, intensity] (or objects with those keys)")
+    p.add_argument("--db", required=True, help="the built database (the workflow's results folder)")
+    p.add_argument("--config", help="workflow config (synthesis, align and prosody settings)")
+    p.add_argument("--name", help="clip id used in meta (default: --clip, else the audio file's stem)")
+    p.add_argument("--sheet", help="a batch sheet (TSV: clip, audio, transcript, emotion, intensity) whose "
+                                   "row --clip supplies the options not given here")
+    p.add_argument("--clip", help="the batch sheet row to use")
+    p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json")
+
+
+def _spans(text: str | None):
+    from ..errors import InputError
+
+    if text is None:
+        return None
+    src = None
+    if not text.lstrip().startswith("["):
+        src = text
+        try:
+            text = Path(text).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise InputError(src, f"cannot read spans: {exc}") from None
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise InputError(src, f"spans are not JSON: {exc}") from None
+    if not isinstance(data, list):
+        raise InputError(src, "spans must be a JSON list")
+    out = []
+    for s in data:
+        if isinstance(s, dict):
+            try:
+                s = [s["start"], s["end"], s["emotion"], s.get("intensity", 1.0)]
+            except KeyError as exc:
+                raise InputError(src, f"a span lacks {exc}") from None
+        out.append(s)
+    return out
+
+
+def batch_row(sheet: str, clip: str) -> dict:
+    """One row of a batch sheet as {transcript, emotion, intensity, spans} (None where empty)."""
+    import pandas as pd
+
+    from ..errors import InputError
+
+    try:
+        df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputError(sheet, f"cannot read batch sheet: {exc}") from None
+    if "clip" not in df.columns:
+        raise InputError(sheet, "a batch sheet needs a 'clip' column")
+    rows = df[df["clip"] == clip]
+    if len(rows) != 1:
+        raise InputError(sheet, f"clip {clip!r} appears {len(rows)} times (need exactly once)")
+    r = {k: (v.strip() or None) for k, v in rows.iloc[0].items()}
+    out = {k: r.get(k) for k in ("audio", "transcript", "emotion", "spans")}
+    if r.get("intensity") is not None:
+        try:
+            out["intensity"] = float(r["intensity"])
+        except ValueError:
+            raise InputError(sheet, f"clip {clip!r}: intensity {r['intensity']!r} is not a number") from None
+    return out
+
+
+def run_synthesize(args: argparse.Namespace) -> int:
+    from ..audio import read_audio
+    from ..config import load_config
+    from ..synthesize import Database, synthesize, write_synthesis
+
+    cfg = load_config(args.config) if args.config else None
+    if args.sheet or args.clip:
+        from ..errors import InputError
+
+        if not (args.sheet and args.clip):
+            raise InputError(args.sheet, "--sheet and --clip go together")
+        row = batch_row(args.sheet, args.clip)
+        args.transcript = args.transcript if args.transcript is not None else row.get("transcript")
+        args.emotion = args.emotion if args.emotion is not None else row.get("emotion")
+        args.spans = args.spans if args.spans is not None else row.get("spans")
+        if args.intensity is None:
+            args.intensity = row.get("intensity")
+        args.name = args.name or args.clip
+    if args.intensity is None:
+        args.intensity = 1.0
+    audio = read_audio(args.audio)
+    phones = None
+    if args.phones:
+        from ..align import load_phones
+
+        phones = load_phones(args.phones)
+    db = Database.load(args.db, config=cfg)
+    name = args.name or Path(args.audio).stem
+    syn = synthesize(audio, db=db, transcript=args.transcript, phones=phones, emotion=args.emotion,
+                     intensity=args.intensity, spans=_spans(args.spans), config=cfg,
+                     progress=sys.stderr.isatty(), name=name)
+    syn.meta["audio"] = str(args.audio)
+    write_synthesis(args.outdir, syn, audio=audio)
+    c = syn.meta["cost"]
+    log.info("%s: %d frames, %d phones, %s jumps, cost %s, emotion %s -> %s", name, syn.track.n_frames,
+             len(syn.meta["phones"]), c.get("n_jumps"), c.get("cost"), syn.meta["emotion"], args.outdir)
+    return 0
+
+
+def add_arguments_smoother_fit(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--db", required=True, help="the built database (reads DB/graph)")
+    p.add_argument("--config", help="workflow config (synthesis.smoothing settings)")
+    p.add_argument("-o", "--output", required=True, help="smoother JSON (e.g. DB/models/smoother.json)")
+
+
+def run_smoother_fit(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..graph import AnimeGraph
+    from ..synthesize import fit_smoother
+
+    cfg = load_config(args.config) if args.config else None
+    graph = AnimeGraph.load(Path(args.db) / "graph")
+    sm = fit_smoother(graph, config=cfg)
+    sm.save(args.output)
+    for g, c in sorted(sm.cutoffs_.items()):
+        log.info("%s: cut-offs %s Hz", g, ", ".join(f"{v:.2f}" for v in c))
+    return 0

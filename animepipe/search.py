@@ -1,0 +1,345 @@
+"""Graph search (paper section 4.2): the anime node sequence that best matches an input phone sequence.
+
+Each input phone i becomes a search node ``sv_i = <P, C, E>`` (phone, prosody curve, emotion);
+its candidates are the graph's nodes of the same phone (``AnimeGraph.candidates``: the wanted
+emotion preferred, viseme-class fallback with a warning). A path picks one candidate per input
+phone and costs (paper equation 2)::
+
+    cost = w1 * sum_i jump_i + w2 * sum_i jumpcost_i + w3 * sum_i audio_i
+
+``jump_i`` is 1 when node i+1 is not the graph successor of node i (a jump match), else 0;
+``jumpcost_i`` is 0 on a perfect match and otherwise the RMS distance (root of the mean
+squared difference over the k ICA coefficients of ``group``) between the last frame of node i
+and the first frame of node i+1 (equation 4); ``audio_i`` is the DTW cost
+(:func:`animepipe.dtw.dtw`: summed Euclidean frame distances along the warp) between the
+input prosody curve of phone i and the node's (equation 5). Default weights are the paper's
+(100, 1, 0.01).
+
+Methods
+-------
+``exact``
+    Dynamic programming (Viterbi) over the chain of candidate sets, one vectorised
+    candidate x candidate transition matrix per step: the global optimum.
+``windowed``
+    The paper's search: a priority-queue branch and bound (best-first, with an admissible
+    bound from the cheapest remaining audio costs) over ``lookahead`` phones at a time,
+    starting from the node committed last; the window's best sequence is committed and the
+    next window starts after it. A local optimum; equal to ``exact`` when
+    ``lookahead >= len(phones)``.
+
+API (stable)
+------------
+``search(graph, *, phones, prosody, emotion, method="exact", weights=(100, 1, 0.01), lookahead=4,
+max_candidates=None, group="lips") -> SearchResult``
+    ``phones``: list of labels; ``prosody``: list of (n_i, 9) curves sampled at ``graph.rate``
+    (see ``animepipe.graph.phone_curves``). ``max_candidates`` keeps, per phone, only that many
+    candidates with the lowest audio cost (faster, approximate).
+``search_table(graph, phones_df, features, *, features_rate, emotion, **kw)``: the same from an
+    alignment's phone table and the utterance's prosody features.
+``prepare(graph, ...) -> SearchProblem`` (candidates, audio costs, transition matrices) and
+``path_cost(problem, path) -> SearchResult`` (cost of any node path), ``brute_force(problem)``
+(reference, small problems only).
+
+``SearchResult``: ``path`` (n,) node ids; totals ``cost``, ``n_jumps``, ``jump_cost``,
+``audio_cost``; ``steps`` DataFrame, one row per input phone: ``step, phone, node, node_phone,
+utterance, emotion, n_candidates, fallback, jump`` (True when reaching this node from the
+previous one was a jump match; False for step 0), ``jump_cost`` (of that step; 0 for step 0),
+``audio_cost``; plus ``method``, ``weights``, ``seconds``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .dtw import dtw_costs
+from .graph import PROSODY, AnimeGraph, phone_curves
+from .vocab import normalize_phone
+
+log = logging.getLogger(__name__)
+
+METHODS = ("exact", "windowed")
+DEFAULT_WEIGHTS = (100.0, 1.0, 0.01)
+
+
+@dataclass
+class SearchResult:
+    """The chosen node path and its cost breakdown (see the module docstring)."""
+
+    path: np.ndarray
+    cost: float
+    n_jumps: int
+    jump_cost: float
+    audio_cost: float
+    steps: pd.DataFrame
+    method: str = ""
+    weights: tuple[float, float, float] = DEFAULT_WEIGHTS
+    seconds: float = 0.0
+
+
+@dataclass
+class SearchProblem:
+    """Candidates and costs of one search, shared by the methods.
+
+    Attributes
+    ----------
+    graph : AnimeGraph
+    phones : list of str (n,)
+    candidates : list of int64 arrays; ``candidates[i]`` are node ids for phone i
+    audio : list of float arrays; ``audio[i][c]`` = DTW cost of phone i against candidate c
+    fallback : bool array (n,): phone i is absent from the graph (viseme fallback used)
+    weights : (w1, w2, w3)
+    group : motion group of the jump costs
+    """
+
+    graph: AnimeGraph
+    phones: list[str]
+    candidates: list[np.ndarray]
+    audio: list[np.ndarray]
+    fallback: np.ndarray
+    weights: tuple[float, float, float]
+    group: str
+    _trans: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n(self) -> int:
+        return len(self.phones)
+
+    def transition(self, i: int) -> np.ndarray:
+        """(K_i, K_{i+1}) cost of stepping from each candidate of phone i to each of phone i+1.
+
+        ``w1 + w2 * RMS(last frame, first frame)`` for a jump, 0 for a graph edge.
+        """
+        if i not in self._trans:
+            self._trans[i] = _transition(self.graph, self.candidates[i], self.candidates[i + 1],
+                                         self.weights, self.group)
+        return self._trans[i]
+
+
+def _transition(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, weights, group: str) -> np.ndarray:
+    w1, w2, _ = weights
+    last = graph.last_frames(group)[a]
+    first = graph.first_frames(group)[b]
+    k = last.shape[1]
+    sq = (np.einsum("ij,ij->i", last, last)[:, None] + np.einsum("ij,ij->i", first, first)[None, :]
+          - 2.0 * (last @ first.T))
+    np.maximum(sq, 0.0, out=sq)
+    cost = np.sqrt(sq / k)
+    cost *= w2
+    cost += w1
+    # Perfect matches: b holds a's graph successor.
+    nxt = graph.next_[a]
+    pos = np.searchsorted(b, nxt)
+    pos = np.minimum(pos, len(b) - 1)
+    hit = (nxt >= 0) & (b[pos] == nxt)
+    cost[np.flatnonzero(hit), pos[hit]] = 0.0
+    return cost
+
+
+def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
+            weights=DEFAULT_WEIGHTS, max_candidates: int | None = None, group: str = "lips") -> SearchProblem:
+    """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
+    if len(phones) != len(prosody):
+        raise ValueError(f"{len(phones)} phones but {len(prosody)} prosody curves")
+    weights = tuple(float(w) for w in weights)
+    if len(weights) != 3 or min(weights) < 0:
+        raise ValueError(f"weights must be three non-negative numbers, got {weights}")
+    if group not in graph.groups:
+        raise ValueError(f"unknown motion group {group!r}; graph has {graph.groups}")
+    phones = [normalize_phone(p) for p in phones]
+    present = set(graph.phones_present)
+    flat, offsets = graph.curve(PROSODY), graph.offsets
+    cands, audio = [], []
+    for i, (p, c) in enumerate(zip(phones, prosody)):
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim != 2 or c.shape[1] != flat.shape[1] or len(c) == 0:
+            raise ValueError(f"prosody of phone {i} ({p}) must be (n >= 1, {flat.shape[1]}), got {c.shape}")
+        ids = graph.candidates(p, emotion)
+        cost = dtw_costs(c, flat, offsets, index=ids)
+        if max_candidates is not None and len(ids) > max_candidates:
+            keep = np.sort(np.argsort(cost, kind="stable")[:max_candidates])
+            ids, cost = ids[keep], cost[keep]
+        cands.append(ids)
+        audio.append(cost)
+    return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
+                         fallback=np.array([p not in present for p in phones], dtype=bool),
+                         weights=weights, group=group)
+
+
+def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float = 0.0) -> SearchResult:
+    """The cost breakdown of a node path (one node id per input phone, each a candidate)."""
+    g, (w1, w2, w3) = problem.graph, problem.weights
+    path = np.asarray(path, dtype=np.int64)
+    if len(path) != problem.n:
+        raise ValueError(f"path has {len(path)} nodes for {problem.n} phones")
+    audio = np.empty(problem.n)
+    for i, node in enumerate(path):
+        j = np.searchsorted(problem.candidates[i], node)
+        if j >= len(problem.candidates[i]) or problem.candidates[i][j] != node:
+            raise ValueError(f"node {node} is not a candidate of phone {i} ({problem.phones[i]})")
+        audio[i] = problem.audio[i][j]
+    jump = np.zeros(problem.n, dtype=bool)
+    jc = np.zeros(problem.n)
+    if problem.n > 1:
+        jump[1:] = g.next_[path[:-1]] != path[1:]
+        d = g.last_frames(problem.group)[path[:-1]] - g.first_frames(problem.group)[path[1:]]
+        jc[1:] = np.where(jump[1:], np.sqrt(np.mean(d * d, axis=1)), 0.0)
+    nodes = g.nodes
+    steps = pd.DataFrame({
+        "step": np.arange(problem.n), "phone": problem.phones, "node": path,
+        "node_phone": nodes["phone"].to_numpy()[path] if problem.n else [],
+        "utterance": nodes["utterance"].to_numpy()[path] if problem.n else [],
+        "emotion": nodes["emotion"].to_numpy()[path] if problem.n else [],
+        "n_candidates": [len(c) for c in problem.candidates], "fallback": problem.fallback,
+        "jump": jump, "jump_cost": jc, "audio_cost": audio,
+    })
+    n_jumps, jsum, asum = int(jump.sum()), float(jc.sum()), float(audio.sum())
+    return SearchResult(path=path, cost=w1 * n_jumps + w2 * jsum + w3 * asum, n_jumps=n_jumps,
+                        jump_cost=jsum, audio_cost=asum, steps=steps, method=method,
+                        weights=problem.weights, seconds=seconds)
+
+
+# --------------------------------------------------------------------------- methods
+def _exact(problem: SearchProblem) -> np.ndarray:
+    """Viterbi over the candidate chain; returns the candidate index per step."""
+    w3 = problem.weights[2]
+    n = problem.n
+    best = w3 * problem.audio[0]
+    back = []
+    for i in range(n - 1):
+        total = problem.transition(i) + best[:, None]
+        arg = np.argmin(total, axis=0)
+        best = total[arg, np.arange(total.shape[1])] + w3 * problem.audio[i + 1]
+        back.append(arg)
+    idx = np.empty(n, dtype=np.int64)
+    idx[-1] = int(np.argmin(best))
+    for i in range(n - 2, -1, -1):
+        idx[i] = back[i][idx[i + 1]]
+    return idx
+
+
+def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) -> np.ndarray:
+    """Best-first branch and bound over phones s..e-1; ``start`` = cost of entering phone s."""
+    w3 = problem.weights[2]
+    audio = [w3 * problem.audio[q] for q in range(s, e)]
+    m = e - s
+    # Admissible bound: the cheapest audio cost of every remaining phone (transitions >= 0).
+    mins = np.array([a.min() for a in audio])
+    h = np.concatenate([np.cumsum(mins[::-1])[::-1][1:], [0.0]])
+    best = [np.full(len(a), np.inf) for a in audio]
+    parent = [np.full(len(a), -1, dtype=np.int64) for a in audio]
+    closed = [np.zeros(len(a), dtype=bool) for a in audio]
+    best[0] = audio[0] + (0.0 if start is None else start)
+    heap = [(float(best[0][c] + h[0]), 0, int(c)) for c in range(len(audio[0]))]
+    heapq.heapify(heap)
+    goal = -1
+    while heap:
+        f, j, c = heapq.heappop(heap)
+        if closed[j][c] or f > best[j][c] + h[j]:
+            continue  # stale entry
+        closed[j][c] = True
+        if j == m - 1:
+            goal = c
+            break
+        g_next = best[j][c] + problem.transition(s + j)[c] + audio[j + 1]
+        better = np.flatnonzero((g_next < best[j + 1]) & ~closed[j + 1])
+        if len(better):
+            best[j + 1][better] = g_next[better]
+            parent[j + 1][better] = c
+            fb = g_next[better] + h[j + 1]
+            for q, fq in zip(better.tolist(), fb.tolist()):
+                heapq.heappush(heap, (fq, j + 1, q))
+    idx = np.empty(m, dtype=np.int64)
+    idx[-1] = goal
+    for j in range(m - 1, 0, -1):
+        idx[j - 1] = parent[j][idx[j]]
+    return idx
+
+
+def _windowed(problem: SearchProblem, lookahead: int) -> np.ndarray:
+    n = problem.n
+    idx = np.empty(n, dtype=np.int64)
+    for s in range(0, n, lookahead):
+        e = min(s + lookahead, n)
+        start = None if s == 0 else problem.transition(s - 1)[idx[s - 1]]
+        idx[s:e] = _window(problem, s, e, start)
+    return idx
+
+
+def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult:
+    """Try every path (reference for tests); refuses more than ``limit`` paths."""
+    total = int(np.prod([len(c) for c in problem.candidates], dtype=np.float64))
+    if total > limit:
+        raise ValueError(f"{total} paths: too many for brute force")
+    g, (w1, w2, w3) = problem.graph, problem.weights
+    last, first = g.last_frames(problem.group), g.first_frames(problem.group)
+    audio = [dict(zip(c.tolist(), a.tolist())) for c, a in zip(problem.candidates, problem.audio)]
+    best, best_path = np.inf, None
+    for path in itertools.product(*(c.tolist() for c in problem.candidates)):
+        # Equation 2 straight from the graph, independent of the transition matrices.
+        cost = w3 * sum(audio[i][node] for i, node in enumerate(path))
+        for a, b in zip(path[:-1], path[1:]):
+            if g.next_[a] != b:
+                cost += w1 + w2 * float(np.sqrt(np.mean((last[a] - first[b]) ** 2)))
+        if cost < best:
+            best, best_path = cost, path
+    return path_cost(problem, np.array(best_path, dtype=np.int64), method="brute_force")
+
+
+def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
+           method: str = "exact", weights=DEFAULT_WEIGHTS, lookahead: int = 4,
+           max_candidates: int | None = None, group: str = "lips") -> SearchResult:
+    """The anime node path for an input phone sequence.
+
+    Parameters
+    ----------
+    graph : AnimeGraph
+    phones : list of str (n,)
+        Input phone labels (ARPAbet, ``sil`` for silence).
+    prosody : list of ndarray (n_i, 9)
+        The input's prosody curve over each phone, sampled at ``graph.rate``.
+    emotion : str or None
+        Wanted emotion (candidates of that emotion preferred), or None for any.
+    method : "exact" or "windowed"
+    weights : (w1, w2, w3)
+        Weights of jump count, jump cost and audio cost (paper: 100, 1, 0.01).
+    lookahead : int
+        Window length of the windowed method (the paper uses 3 to 6).
+    max_candidates : int, optional
+        Keep only this many candidates per phone (lowest audio cost first).
+    group : str
+        Motion group whose ICA coefficients define the jump cost.
+
+    Returns
+    -------
+    SearchResult
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if lookahead < 1:
+        raise ValueError(f"lookahead must be >= 1, got {lookahead}")
+    t0 = time.perf_counter()
+    problem = prepare(graph, phones=phones, prosody=prosody, emotion=emotion, weights=weights,
+                      max_candidates=max_candidates, group=group)
+    if problem.n == 0:
+        return path_cost(problem, [], method=method)
+    idx = _exact(problem) if method == "exact" else _windowed(problem, int(lookahead))
+    path = np.array([problem.candidates[i][j] for i, j in enumerate(idx)], dtype=np.int64)
+    result = path_cost(problem, path, method=method)
+    result.seconds = time.perf_counter() - t0
+    log.debug("search %s: %d phones, %d jumps, cost %.3f, %.3f s", method, problem.n, result.n_jumps,
+              result.cost, result.seconds)
+    return result
+
+
+def search_table(graph: AnimeGraph, phones: pd.DataFrame, features: np.ndarray, *, features_rate: float,
+                 emotion: str | None, **kwargs) -> SearchResult:
+    """:func:`search` from a phone table (``phone, start, end``) and the utterance's prosody features."""
+    curves = phone_curves(phones, features, rate=graph.rate, features_rate=features_rate)
+    return search(graph, phones=list(phones["phone"]), prosody=curves, emotion=emotion, **kwargs)

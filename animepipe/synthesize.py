@@ -1,0 +1,510 @@
+"""Speech-driven synthesis of one clip from a built database (paper sections 4.2-4.3).
+
+``synthesize(audio, db=...)`` runs the whole chain for new speech:
+
+1. phonemes: given, or forced alignment of the transcript (phone recognition without one);
+2. prosody: the nine RASTA-PLP trajectories at the motion frame rate;
+3. emotion: given, or the classifier's most probable class (its probabilities go into meta);
+4. graph search (:func:`animepipe.search.search`) over the lip motion of the Anime Graph;
+5. post-processing (:mod:`animepipe.postprocess`): time-warping, blending and the learned
+   low-pass smoothing of every group (lips from the search; upper face and head taken along
+   with the chosen nodes);
+6. back to markers (head coordinates + the head transforms), then, when emotion maps exist
+   and another emotion, an intensity below 1 or time spans are asked for, emotion mapping.
+
+:class:`Database` bundles what a built results folder holds: the graph, the motion model,
+the smoother's cut-offs and, where present, the emotion maps and the emotion classifier.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .audio import Audio
+from .errors import InputError
+from .postprocess import LowPassSmoother, Stitched, stitch
+from .track import Track
+from .vocab import EMOTIONS, SILENCE, normalize_phone
+
+log = logging.getLogger(__name__)
+
+#: A time span with its own emotion: (start s, end s, emotion, intensity in [0, 1]).
+Span = tuple[float, float, str, float]
+
+NEUTRAL = "neutral"
+
+
+# --------------------------------------------------------------------------- settings
+def settings(config: dict | None) -> dict:
+    """The ``synthesis`` section of a config (or that section itself) with defaults filled."""
+    s = dict(config.get("synthesis", config) if config else {})
+    out = {"blend": True, "examples": True, "smooth": True,
+           "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
+           "search": {}, "min_gap_s": 0.02}
+    for k, v in s.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+# --------------------------------------------------------------------------- database
+@dataclass
+class Database:
+    """A built database (the results folder of a workflow run).
+
+    Attributes
+    ----------
+    graph : AnimeGraph
+        Nodes and curves (``R/graph``).
+    model : MotionModel
+        PCA + ICA per group (``R/models/pca_ica.npz``).
+    smoother : LowPassSmoother
+        Learned cut-offs (``R/models/smoother.json``, or fitted from the graph at load).
+    template : Track
+        One frame giving the marker names, groups, units and rate of synthesized tracks.
+    emotion_maps : EmotionMapper or None
+        ``R/models/emotion_maps.h5`` when present.
+    classifier : EmotionClassifier or None
+        ``R/models/svm.h5`` when present.
+    path : Path
+        The folder.
+    """
+
+    graph: Any
+    model: Any
+    smoother: LowPassSmoother
+    template: Track
+    emotion_maps: Any = None
+    classifier: Any = None
+    path: Path | None = None
+    info: dict = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, db_dir: str | os.PathLike, *, config: dict | None = None,
+             emotion_maps: bool = True, classifier: bool = True) -> Database:
+        """Load ``db_dir/graph``, ``db_dir/models/pca_ica.npz`` and the optional models.
+
+        Parameters
+        ----------
+        db_dir : path-like
+            The results folder R.
+        config : dict, optional
+            The workflow config: its marker groups name the head markers of the template and
+            its ``synthesis.smoothing`` settings are used when the smoother is fitted here.
+        emotion_maps, classifier : bool
+            Load these optional models when their files exist.
+        """
+        from .decompose import MotionModel
+        from .graph import AnimeGraph
+
+        db = Path(db_dir)
+        model_path = db / "models" / "pca_ica.npz"
+        graph_dir = db / "graph"
+        if not graph_dir.is_dir():
+            raise InputError(graph_dir, "no Anime Graph here (build the database first)")
+        t0 = time.perf_counter()
+        model = MotionModel.load(model_path) if model_path.exists() else None
+        graph = AnimeGraph.load(graph_dir, model_path=model_path if model_path.exists() else None)
+        model = model or graph.model
+        if model is None:
+            raise InputError(model_path, "missing: the database has no motion model")
+        sm_path = db / "models" / "smoother.json"
+        if sm_path.exists():
+            smoother = LowPassSmoother.load(sm_path)
+        else:
+            log.info("%s missing: learning the smoothing cut-offs from the graph", sm_path)
+            smoother = fit_smoother(graph, config=config)
+        maps = clf = None
+        maps_path, clf_path = db / "models" / "emotion_maps.h5", db / "models" / "svm.h5"
+        if emotion_maps and maps_path.exists():
+            from .emotion_map import EmotionMapper
+
+            maps = EmotionMapper.load(maps_path)
+        if classifier and clf_path.exists():
+            try:
+                from .classify import EmotionClassifier
+            except ImportError:  # the classifier stage is optional
+                log.warning("%s exists but animepipe.classify is not available", clf_path)
+            else:
+                clf = EmotionClassifier.load(clf_path)
+        template = _template(model, config)
+        info = {"load_seconds": time.perf_counter() - t0, "nodes": len(graph),
+                "emotion_maps": maps is not None, "classifier": clf is not None}
+        return cls(graph=graph, model=model, smoother=smoother, template=template, emotion_maps=maps,
+                   classifier=clf, path=db, info=info)
+
+
+def _template(model: Any, config: dict | None) -> Track:
+    names = list(model.names_)
+    groups = None
+    if config and "markers" in config:
+        from .config import marker_groups
+
+        try:
+            groups = marker_groups(config, names)
+        except KeyError as exc:
+            log.warning("config marker groups do not fit the model's markers (%s); using the model's", exc)
+    if groups is None:
+        lips, upper = list(model.groups_["lips"].names_), list(model.groups_["upper"].names_)
+        used = set(lips) | set(upper)
+        groups = {"head": [n for n in names if n not in used], "upper": upper, "lips": lips}
+        groups = {g: v for g, v in groups.items() if v}
+    return Track(np.asarray(model.rest_mean_, dtype=np.float64)[None].copy(), float(model.rate_), names,
+                 groups, meta={})
+
+
+def graph_curves(graph: Any, group: str) -> list[np.ndarray]:
+    """Every training utterance's curve (T_u, k) of one group, from the graph's context frames."""
+    return [np.asarray(graph.utterance_curve(u, group)) for u in graph.utterances]
+
+
+def fit_smoother(graph: Any, *, config: dict | None = None) -> LowPassSmoother:
+    """Learn the per-component cut-offs from every training utterance in the graph."""
+    opts = settings(config)["smoothing"]
+    sm = LowPassSmoother(energy=float(opts["energy"]), order=int(opts["order"]),
+                         min_cutoff_hz=float(opts["min_cutoff_hz"]), passband_gain=float(opts["passband_gain"]))
+    return sm.fit({g: graph_curves(graph, g) for g in graph.groups}, rate=graph.rate)
+
+
+# --------------------------------------------------------------------------- phonemes
+def segment(phones: pd.DataFrame, *, n_frames: int, rate: float, min_gap_s: float = 0.02) -> pd.DataFrame:
+    """A phoneme table that tiles the clip: one row per phoneme with whole frames.
+
+    Silence is inserted where the table leaves a gap longer than ``min_gap_s`` (also before the
+    first and after the last phoneme); each phoneme gets at least one frame.
+
+    Returns
+    -------
+    DataFrame
+        Columns phone, start, end (seconds), word, start_frame, end_frame (half-open; the first
+        starts at 0, the last ends at ``n_frames``, each follows the previous one).
+    """
+    if n_frames < 1:
+        raise InputError(None, "the audio is shorter than one motion frame")
+    need = {"phone", "start", "end"}
+    if not need <= set(phones.columns):
+        raise InputError(None, f"phoneme table lacks columns {sorted(need - set(phones.columns))}")
+    ph = phones.sort_values("start", kind="stable").reset_index(drop=True)
+    dur = n_frames / rate
+    rows: list[dict] = []
+    t = 0.0
+    for _, r in ph.iterrows():
+        s, e = max(float(r["start"]), 0.0), min(float(r["end"]), dur)
+        if e <= s:
+            continue
+        if s - t > min_gap_s:
+            rows.append({"phone": SILENCE, "start": t, "end": s, "word": ""})
+        rows.append({"phone": normalize_phone(str(r["phone"])), "start": max(s, t), "end": e,
+                     "word": "" if pd.isna(r.get("word", "")) else str(r.get("word", ""))})
+        t = e
+    if dur - t > min_gap_s or not rows:
+        rows.append({"phone": SILENCE, "start": t, "end": dur, "word": ""})
+    out = pd.DataFrame(rows)
+    if len(out) > n_frames:
+        raise InputError(None, f"{len(out)} phonemes do not fit into {n_frames} frames")
+    # merge consecutive silences
+    keep = ~((out["phone"] == SILENCE) & (out["phone"].shift() == SILENCE))
+    if not keep.all():
+        grp = keep.cumsum()
+        out = out.groupby(grp, sort=False).agg(phone=("phone", "first"), start=("start", "first"),
+                                               end=("end", "last"), word=("word", "first")).reset_index(drop=True)
+    b = np.rint(out["start"].to_numpy(float) * rate).astype(np.int64)
+    b[0] = 0
+    b = np.append(b, n_frames)
+    n = len(out)
+    for i in range(1, n + 1):               # at least one frame each, forwards ...
+        b[i] = max(b[i], b[i - 1] + 1)
+    b[n] = n_frames
+    for i in range(n - 1, 0, -1):           # ... and backwards from the end
+        b[i] = min(b[i], b[i + 1] - 1)
+    out["start_frame"], out["end_frame"] = b[:-1], b[1:]
+    return out
+
+
+# --------------------------------------------------------------------------- synthesis
+@dataclass
+class Synthesis:
+    """The result of :func:`synthesize`.
+
+    Attributes
+    ----------
+    track : Track
+        All markers (n_frames, n_markers, 3) in head coordinates, mm, with ``head`` (n_frames, 4, 4).
+    search : SearchResult
+        The graph search's result (path, costs).
+    meta : dict
+        JSON-serialisable: phones, path node ids, costs, emotion used (and classifier
+        probabilities), joins, smoothing cut-offs used, timings in seconds.
+    curves : dict of str to ndarray
+        The smoothed coefficient curves (n_frames, k) per group.
+    """
+
+    track: Track
+    search: Any
+    meta: dict
+    curves: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
+    acc: dict[str, float] = {}
+    for lab, w in zip(labels, weights):
+        acc[lab] = acc.get(lab, 0.0) + float(w)
+    return max(sorted(acc), key=acc.__getitem__)
+
+
+def _check_spans(spans: Sequence[Sequence[Any]] | None) -> list[Span] | None:
+    if spans is None:
+        return None
+    out = []
+    for s in spans:
+        if len(s) != 4:
+            raise InputError(None, f"a span is (start_s, end_s, emotion, intensity), got {list(s)!r}")
+        start, end, emo, level = float(s[0]), float(s[1]), str(s[2]), float(s[3])
+        if emo not in EMOTIONS:
+            raise InputError(None, f"unknown emotion {emo!r} in a span; known: {', '.join(EMOTIONS)}")
+        if not end > start or not 0 <= level <= 1:
+            raise InputError(None, f"bad span {list(s)!r}: need end > start and intensity in [0, 1]")
+        out.append((start, end, emo, level))
+    return out
+
+
+def synthesize(audio: Audio, *, db: Database, transcript: str | None = None, phones: pd.DataFrame | None = None,
+               emotion: str | None = None, intensity: float = 1.0, spans: Sequence[Sequence[Any]] | None = None,
+               config: dict | None = None, progress: bool = False, name: str = "clip") -> Synthesis:
+    """Synthesize facial motion for speech.
+
+    Parameters
+    ----------
+    audio : Audio
+        The speech (any rate, mono or stereo).
+    db : Database
+        A loaded database.
+    transcript : str, optional
+        Words, for forced alignment (phone recognition without one). Ignored with ``phones``.
+    phones : DataFrame, optional
+        A phoneme table (phone, start, end in seconds[, word]) to use instead of aligning.
+    emotion : str, optional
+        One of :data:`animepipe.vocab.EMOTIONS`; default: the classifier's most probable class
+        (no emotion preference when the database has no classifier).
+    intensity : float
+        In [0, 1]: how strongly the emotion is applied through the emotion maps (1 = fully).
+    spans : list of (start_s, end_s, emotion, intensity), optional
+        Emotion per time span, applied through the emotion maps to neutral motion.
+    config : dict, optional
+        The workflow config (its ``synthesis`` section).
+    progress : bool
+        Show a tqdm progress bar (on stderr).
+    name : str
+        Utterance id used for the alignment and in meta.
+
+    Returns
+    -------
+    Synthesis
+    """
+    from .search import search as graph_search
+
+    opts = settings(config)
+    sopts = dict(opts.get("search") or {})
+    graph, rate = db.graph, float(db.graph.rate)
+    if emotion is not None and emotion not in EMOTIONS:
+        raise InputError(None, f"unknown emotion {emotion!r}; known: {', '.join(EMOTIONS)}")
+    if not 0.0 <= float(intensity) <= 1.0:
+        raise InputError(None, f"intensity must lie in [0, 1], got {intensity}")
+    spans = _check_spans(spans)
+    steps = ["phonemes", "prosody", "emotion", "search", "post-processing", "markers"]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(steps), desc=name, unit="step", leave=False)
+    timings: dict[str, float] = {}
+
+    def tick(step: str, t0: float) -> float:
+        timings[step] = time.perf_counter() - t0
+        if bar is not None:
+            bar.set_postfix_str(step)
+            bar.update(1)
+        return time.perf_counter()
+
+    t = time.perf_counter()
+    mono = audio.mono()
+    n_frames = int(round(mono.duration * rate))
+    # 1. phonemes
+    if phones is None:
+        from .align import align
+
+        phones = align(mono.resample(16000), transcript, utterance=name, config=config)
+    table = segment(phones, n_frames=n_frames, rate=rate, min_gap_s=float(opts["min_gap_s"]))
+    t = tick("phonemes", t)
+    # 2. prosody at the motion frame rate
+    from .prosody import prosody_features
+
+    feats = prosody_features(mono, frame_rate=rate, n_frames=n_frames, config=config)
+    targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
+    t = tick("prosody", t)
+    # 3. emotion
+    probs = None
+    source_of_emotion = "given" if emotion is not None else None
+    if emotion is None and db.classifier is not None:
+        p = np.asarray(db.classifier.predict_proba([mono]))[0]
+        classes = [str(c) for c in db.classifier.classes_]
+        probs = {c: float(v) for c, v in zip(classes, p)}
+        emotion = classes[int(np.argmax(p))]
+        source_of_emotion = "classifier"
+    elif emotion is None:
+        log.info("no emotion given and no classifier in the database: no emotion preference")
+        source_of_emotion = "none"
+    mapping = db.emotion_maps is not None and emotion is not None and (spans is not None or intensity < 1.0)
+    if spans is not None and db.emotion_maps is None:
+        log.warning("emotion spans given but the database has no emotion maps: spans ignored")
+    # With spans or a partial intensity the base motion is neutral and the maps add the emotion.
+    search_emotion = NEUTRAL if mapping else emotion
+    t = tick("emotion", t)
+    # 4. search
+    kwargs = {k: sopts[k] for k in ("method", "lookahead", "weights", "max_candidates", "group")
+              if sopts.get(k) is not None}
+    if "weights" in kwargs:
+        kwargs["weights"] = tuple(float(w) for w in kwargs["weights"])
+    result = graph_search(graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion, **kwargs)
+    path = [int(i) for i in result.path]
+    t = tick("search", t)
+    # 5. post-processing
+    st: Stitched = stitch(graph, path, targets, groups=graph.groups, examples=bool(opts["examples"]),
+                          blend=bool(opts["blend"]))
+    curves = db.smoother.transform(st.curves) if opts["smooth"] else st.curves
+    t = tick("post-processing", t)
+    # 6. markers (+ emotion mapping)
+    template = db.template
+    meta_track = {"utterance": name, "method": "anime", "source": "animepipe.synthesize"}
+    tmpl = Track(template.markers, template.rate, template.names, template.groups, template.units, meta=meta_track)
+    track = db.model.inverse_transform({g: curves[g] for g in graph.groups}, template=tmpl)
+    lengths = (table["end_frame"] - table["start_frame"]).to_numpy()
+    path_emotion = _majority([str(graph.emotion_[i]) for i in path], lengths)
+    applied = None
+    maps = db.emotion_maps
+    if maps is not None and emotion is not None:
+        if spans is not None:
+            track = maps.apply(track, source=path_emotion, spans=spans, intensity=1.0)
+            applied = {"source": path_emotion, "spans": [list(s) for s in spans]}
+        elif path_emotion != emotion or intensity < 1.0:
+            track = maps.apply(track, source=path_emotion, target=emotion, intensity=float(intensity))
+            applied = {"source": path_emotion, "target": emotion, "intensity": float(intensity)}
+    track.meta["emotion"] = emotion if emotion is not None else path_emotion
+    t = tick("markers", t)
+    if bar is not None:
+        bar.close()
+
+    nodes = graph.nodes
+    meta = {
+        "utterance": name,
+        "n_frames": n_frames, "rate": rate, "duration_s": mono.duration,
+        "phones": [{"phone": str(r.phone), "start": float(r.start), "end": float(r.end), "word": str(r.word),
+                    "start_frame": int(r.start_frame), "end_frame": int(r.end_frame)}
+                   for r in table.itertuples(index=False)],
+        "path": path,
+        "path_nodes": [{"node_id": int(i), "utterance": str(nodes["utterance"].iat[i]),
+                        "phone": str(nodes["phone"].iat[i]), "emotion": str(nodes["emotion"].iat[i])}
+                       for i in path],
+        "cost": {k: _num(getattr(result, k, None)) for k in ("cost", "n_jumps", "jump_cost", "audio_cost")},
+        "search": {"emotion": search_emotion, **{k: (list(v) if isinstance(v, tuple) else v)
+                                                 for k, v in kwargs.items()}},
+        "emotion": track.meta["emotion"], "emotion_source": source_of_emotion, "emotion_probabilities": probs,
+        "path_emotion": path_emotion, "intensity": float(intensity), "emotion_map": applied,
+        "joins": {k: sum(j.kind == k for j in st.joins) for k in ("edge", "example", "extend")},
+        "smoothing": ({g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
+                      if opts["smooth"] else None),
+        "timings_s": timings,
+    }
+    return Synthesis(track=track, search=result, meta=meta, curves=curves)
+
+
+def _num(v: Any) -> Any:
+    if v is None:
+        return None
+    v = float(v)
+    return int(v) if v.is_integer() and abs(v) < 2 ** 53 else v
+
+
+def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) -> None:
+    """Write ``outdir/motion.h5`` (Track), ``outdir/motion.c3d`` (with the audio) and ``meta.json``.
+
+    The three files are written atomically, meta.json last.
+    """
+    import json
+
+    from .atomic import write_text
+    from .io.c3d import write_c3d
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    syn.track.save(out / "motion.h5")
+    write_c3d(out / "motion.c3d", syn.track, audio=audio.mono())
+    write_text(out / "meta.json", json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(o)!r}")
+
+
+# --------------------------------------------------------------------------- workflow helpers
+def database_files(db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False) -> dict[str, str]:
+    """The files of a database that :meth:`Database.load` reads (the synthesis rules' inputs)."""
+    r = Path(db)
+    out = {"nodes": r / "graph" / "nodes.parquet", "curves": r / "graph" / "curves.h5",
+           "model": r / "models" / "pca_ica.npz", "smoother": r / "models" / "smoother.json"}
+    if emotion_maps:
+        out["emotion_maps"] = r / "models" / "emotion_maps.h5"
+    if classifier:
+        out["svm"] = r / "models" / "svm.h5"
+    return {k: os.fspath(v) for k, v in out.items()}
+
+
+def batch_table(*, sheet: str | os.PathLike | None, default_sheet: str | os.PathLike,
+                demo_clips: Sequence[str] = ()) -> pd.DataFrame:
+    """Clips of a batch sheet with their audio paths, known before any job runs.
+
+    Parameters
+    ----------
+    sheet : path-like, optional
+        A batch sheet (TSV: clip, audio[, transcript, emotion, intensity, spans]) that exists
+        now; audio paths are relative to its folder.
+    default_sheet : path-like
+        The simulator's demo sheet (written by a job, so not read here): used with ``demo_clips``.
+    demo_clips : sequence of str
+        The demo clips' names (their audio is ``{clip}.wav`` beside ``default_sheet``).
+
+    Returns
+    -------
+    DataFrame
+        Columns clip, audio (paths usable from the workflow's folder).
+    """
+    if sheet:
+        try:
+            df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
+        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+            raise InputError(sheet, f"cannot read batch sheet: {exc}") from None
+        if not {"clip", "audio"} <= set(df.columns):
+            raise InputError(sheet, "a batch sheet needs columns 'clip' and 'audio'")
+        if df["clip"].duplicated().any():
+            raise InputError(sheet, f"clip {df['clip'][df['clip'].duplicated()].iloc[0]!r} appears twice")
+        base = Path(sheet).parent
+        audio = [a if Path(a).is_absolute() else os.fspath(base / a) for a in df["audio"]]
+        return pd.DataFrame({"clip": list(df["clip"]), "audio": audio})
+    base = Path(default_sheet).parent
+    clips = list(demo_clips)
+    return pd.DataFrame({"clip": clips, "audio": [os.fspath(base / f"{c}.wav") for c in clips]})

@@ -1,0 +1,211 @@
+"""Forced alignment with pocketsphinx: contract of the phoneme table, accuracy on real speech with
+hand-made phone TextGrids, OOV words through espeak-ng, phone recognition, TextGrid import/export,
+bad input, and the CLI."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from animepipe import align as A
+from animepipe.audio import Audio, read_audio, write_wav
+from animepipe.errors import InputError
+from animepipe.io.textgrid import read_textgrid, write_textgrid
+from animepipe.vocab import PHONES
+
+REAL = {"mary": ("mary.TextGrid", "Mary rolled the barrel."),
+        "bobby": ("bobby_phones.TextGrid", "Bobby ripped the ledger.")}
+
+
+@pytest.fixture(scope="module")
+def praatio(shared_data):
+    d = shared_data / "alignment" / "praatio"
+    if not (d / "mary.wav").exists():
+        pytest.skip(f"praatio recordings not found in {d}")
+    return d
+
+
+def _check_contract(df: pd.DataFrame, duration: float) -> None:
+    assert list(df.columns) == list(A.COLUMNS)
+    assert df["index"].tolist() == list(range(len(df)))
+    assert df["start"].iloc[0] == 0.0
+    assert df["end"].iloc[-1] == pytest.approx(duration, abs=1e-9)
+    np.testing.assert_allclose(df["start"].to_numpy()[1:], df["end"].to_numpy()[:-1])
+    assert (df["end"] > df["start"]).all()
+    assert set(df["phone"]) <= set(PHONES)
+    assert (df.loc[df["phone"] == "sil", "word"] == "").all()
+    assert not ((df["phone"] == "sil") & (df["phone"].shift() == "sil")).any()  # pauses merged
+    A.validate_table(df, duration=duration)
+
+
+def _starts(df: pd.DataFrame) -> list[tuple[str, float]]:
+    return [(r.phone, r.start) for r in df.itertuples() if r.index > 0]
+
+
+def test_real_speech_alignment_matches_hand_labels(praatio):
+    errors = []
+    for name, (tg, text) in REAL.items():
+        audio = read_audio(praatio / f"{name}.wav").resample(16000)
+        df = A.align(audio, text, utterance=name)
+        _check_contract(df, audio.duration)
+        assert df["utterance"].eq(name).all()
+        ref = A.table_from_textgrid(praatio / tg, utterance=name, duration=audio.duration)
+        hyp_words = [w for _, _, w in A.word_intervals(df)]
+        assert hyp_words == text.lower().rstrip(".").split()
+        # same phone sequence up to the references' own labelling choices
+        ref_speech = [p for p in ref["phone"] if p != "sil"]
+        hyp_speech = [p for p in df["phone"] if p != "sil"]
+        assert abs(len(ref_speech) - len(hyp_speech)) <= 1
+        for (rp, rt), (hp, ht) in zip(_starts(ref), _starts(df)):
+            if rp == hp:
+                errors.append(abs(rt - ht))
+    errors = np.array(errors)
+    assert len(errors) >= 15
+    assert np.median(errors) < 0.025  # seconds
+    assert np.mean(errors < 0.05) > 0.8
+
+
+def test_decoder_is_reused(praatio):
+    assert A.decoder() is A.decoder()
+    assert A.decoder(wide=True) is not A.decoder()
+
+
+def test_oov_words_get_espeak_pronunciations(praatio, caplog):
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    with caplog.at_level(logging.INFO, logger="animepipe.align"):
+        df = A.align(audio, "Mary zorbled the barrel", utterance="m")
+    _check_contract(df, audio.duration)
+    assert "zorbled" in df.attrs["oov"]
+    pron = df.attrs["oov"]["zorbled"].split()
+    assert pron[0] == "Z" and "B" in pron and pron[-1] == "D"
+    assert df.loc[df["word"] == "zorbled", "phone"].tolist() == pron
+    assert any("zorbled" in r.getMessage() and "pronunciation" in r.getMessage() for r in caplog.records)
+
+
+def test_word_without_pronunciation_is_an_input_error(praatio, monkeypatch):
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    monkeypatch.setattr(A, "_g2p", lambda word: [])  # a G2P that knows nothing
+    with pytest.raises(InputError, match="no pronunciation for the word 'qxzvbnrk'") as exc:
+        A.align(audio, "Mary qxzvbnrk the barrel", utterance="m", path="some/file.wav")
+    assert exc.value.path == "some/file.wav"
+
+
+def test_audio_that_does_not_match_the_transcript_is_an_input_error(praatio):
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    long_text = "Mary had a little lamb whose fleece was white as snow and everywhere that Mary went"
+    with pytest.raises(InputError, match="could not align"):
+        A.align(audio, long_text, path="mary.wav")
+    with pytest.raises(InputError, match="no words"):
+        A.align(audio, " ?! ", path="mary.wav")
+    with pytest.raises(InputError, match="too short"):
+        A.align(Audio(np.zeros(100, np.float32), 16000), "hello", path="short.wav")
+
+
+def test_missing_words_hide_speech_in_pauses(praatio):
+    # Recordings joined, transcript of the first only: the others' speech lands in a pause.
+    a = read_audio(praatio / "mary.wav").resample(16000)
+    b = read_audio(praatio / "bobby.wav").resample(16000)
+    joined = Audio(np.concatenate([a.samples] + [b.samples] * 4), 16000)
+    with pytest.raises(InputError, match="does not match the transcript"):
+        A.align(joined, "Mary rolled the barrel", path="joined.wav")
+    full = A.align(joined, "Mary rolled the barrel." + " Bobby ripped the ledger." * 4)
+    _check_contract(full, joined.duration)
+    assert [w for _, _, w in A.word_intervals(full)].count("bobby") == 4
+    found = A.speech_in_pauses(joined, full)
+    assert not found or found[0][2] < 0.3
+
+
+def test_phone_recognition_without_transcript(praatio, caplog):
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    with caplog.at_level(logging.WARNING, logger="animepipe.align"):
+        df = A.align(audio, None, utterance="m")
+    _check_contract(df, audio.duration)
+    assert (df["word"] == "").all()
+    assert (df["phone"] != "sil").sum() >= 8
+    assert any("no transcript" in r.getMessage() and r.levelno == logging.WARNING for r in caplog.records)
+
+
+def test_textgrid_roundtrip_and_repeated_words(tmp_path):
+    rows = [["sil", 0.0, 0.1, "", -1], ["DH", 0.1, 0.15, "that", 0], ["AE", 0.15, 0.25, "that", 0],
+            ["T", 0.25, 0.3, "that", 0], ["DH", 0.3, 0.35, "that", 1], ["AE", 0.35, 0.45, "that", 1],
+            ["T", 0.45, 0.5, "that", 1], ["sil", 0.5, 0.8, "", -1]]
+    df = A._finish(rows, duration=0.8, utterance="u", edge=0.02)
+    assert A.word_intervals(df) == [(0.1, 0.3, "that"), (0.3, 0.5, "that")]
+    p = tmp_path / "u.TextGrid"
+    write_textgrid(p, [(r.start, r.end, r.phone) for r in df.itertuples()], A.word_intervals(df), duration=0.8)
+    phones, words, xmax = read_textgrid(p)
+    assert xmax == pytest.approx(0.8)
+    assert [w[2] for w in words] == ["that", "that"]
+    back = A.table_from_textgrid(p, utterance="u")
+    pd.testing.assert_frame_equal(back, df)
+    assert A.word_intervals(back) == A.word_intervals(df)
+
+
+def test_import_external_textgrids(praatio):
+    mary = A.table_from_textgrid(praatio / "mary.TextGrid", utterance="mary")  # IPA labels
+    _check_contract(mary, mary["end"].iloc[-1])
+    assert mary["phone"].tolist()[:5] == ["sil", "M", "AH", "R", "IY"]
+    assert mary.loc[mary["phone"] == "M", "word"].tolist() == ["mary"]
+    bobby = A.table_from_textgrid(praatio / "bobby_phones.TextGrid", utterance="b", duration=1.2)
+    assert bobby["phone"].tolist()[:4] == ["sil", "B", "AA", "B"]  # ARPAbet with stress digits
+    assert bobby["end"].iloc[-1] == 1.2  # extended to the audio's length
+    assert (bobby["word"] == "").all()  # no word tier
+
+
+def test_import_rejects_unknown_labels(tmp_path):
+    p = tmp_path / "x.TextGrid"
+    write_textgrid(p, [(0.0, 0.2, "M"), (0.2, 0.4, "qq")], [], duration=0.4)
+    with pytest.raises(InputError, match="'qq'"):
+        A.table_from_textgrid(p)
+    (tmp_path / "y.TextGrid").write_text("garbage")
+    with pytest.raises(InputError, match="y.TextGrid"):
+        A.table_from_textgrid(tmp_path / "y.TextGrid")
+
+
+def test_long_utterance_is_aligned(shared_data):
+    """About 35 s of real emotional speech (RAVDESS, ten clips joined) in one alignment."""
+    clips = sorted((shared_data / "real" / "ravdess16k").glob("Actor_0[1-5]/03-01-0[1-5]-01-0[12]-01-*.flac"))
+    if len(clips) < 10:
+        pytest.skip("RAVDESS clips not found")
+    sentences = {"01": "Kids are talking by the door.", "02": "Dogs are sitting by the door."}
+    clips = clips[:: max(1, len(clips) // 10)][:10]
+    audio = Audio(np.concatenate([read_audio(c).samples for c in clips]), 16000)
+    text = " ".join(sentences[c.name.split("-")[4]] for c in clips)
+    df = A.align(audio, text, utterance="long")
+    _check_contract(df, audio.duration)
+    assert audio.duration > 30
+    assert [w for _, _, w in A.word_intervals(df)] == A.normalize_text(text)
+
+
+def test_cli_writes_three_files_or_none(praatio, tmp_path):
+    from animepipe.cli import main
+    from animepipe.prosody import load_prosody
+
+    wav = tmp_path / "mary16k.wav"
+    write_wav(wav, read_audio(praatio / "mary.wav").resample(16000))
+    out = {k: tmp_path / "out" / f"mary.{k}" for k in ("parquet", "TextGrid", "h5")}
+    args = [str(wav), "--transcript", "Mary rolled the barrel.", "--utterance", "mary", "--rate", "120",
+            "--phones", str(out["parquet"]), "--textgrid", str(out["TextGrid"]), "--prosody", str(out["h5"])]
+    assert main(["align", *args]) == 0
+    df = A.load_phones(out["parquet"])
+    _check_contract(df, read_audio(wav).duration)
+    feats, rate = load_prosody(out["h5"])
+    assert rate == 120.0 and feats.shape == (int(round(read_audio(wav).duration * 120)), 9)
+    phones, words, _ = read_textgrid(out["TextGrid"])
+    assert [p[2] for p in phones] == df["phone"].tolist()
+    assert [w[2] for w in words] == ["mary", "rolled", "the", "barrel"]
+    # --n-frames, and an imported TextGrid instead of alignment
+    args2 = [str(wav), "--textgrid-in", str(praatio / "mary.TextGrid"), "--n-frames", "300",
+             "--phones", str(tmp_path / "imp.parquet"), "--prosody", str(tmp_path / "imp.h5")]
+    assert main(["align", *args2]) == 0
+    assert load_prosody(tmp_path / "imp.h5")[0].shape == (300, 9)
+    assert A.load_phones(tmp_path / "imp.parquet")["phone"].tolist()[1] == "M"
+    # a failing utterance: exit status 2, nothing written
+    bad = {k: tmp_path / "bad" / f"mary.{k}" for k in ("parquet", "TextGrid", "h5")}
+    args3 = [str(wav), "--transcript", "one two three four five six seven eight nine ten eleven twelve",
+             "--phones", str(bad["parquet"]), "--textgrid", str(bad["TextGrid"]), "--prosody", str(bad["h5"])]
+    assert main(["align", *args3]) == 2
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())

@@ -1,0 +1,164 @@
+"""Graph search: the exact DP equals brute force, never costs more than the paper's windowed search."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pytest
+from test_decompose import synth_corpus
+
+from animepipe.decompose import MotionModel
+from animepipe.graph import build_graph, phone_curves
+from animepipe.search import brute_force, path_cost, prepare, search, search_table
+
+
+def _graph(n_utts: int, seed: int):
+    tracks, phones, prosody, sheet = synth_corpus(n_utts, seed=seed)
+    model = MotionModel(seed=0).fit(list(tracks.values()))
+    g = build_graph(tracks=tracks, phones=phones, prosody=prosody, sheet=sheet, model=model,
+                    prosody_rate=100.0, min_candidates=2)
+    return g, phones, prosody
+
+
+@pytest.fixture(scope="module")
+def small():
+    return _graph(4, seed=5)
+
+
+@pytest.fixture(scope="module")
+def medium():
+    return _graph(40, seed=6)
+
+
+def _inputs(graph, n_phones: int, seed: int):
+    """A novel input: random phones the graph has, prosody curves of random length."""
+    rng = np.random.default_rng(seed)
+    present = [p for p in graph.phones_present if p != "sil"]
+    phones = ["sil", *rng.choice(present, size=n_phones - 2), "sil"]
+    prosody = [rng.normal(size=(int(rng.integers(2, 10)), 9)) for _ in phones]
+    return list(phones), prosody
+
+
+def test_cost_is_equation_2(small):
+    g = small[0]
+    phones, prosody = _inputs(g, 5, seed=0)
+    r = search(g, phones=phones, prosody=prosody, emotion=None)
+    w1, w2, w3 = r.weights
+    assert r.weights == (100.0, 1.0, 0.01)
+    assert np.isclose(r.cost, w1 * r.n_jumps + w2 * r.jump_cost + w3 * r.audio_cost)
+    st = r.steps
+    assert len(st) == len(phones) and not st["jump"][0] and st["jump_cost"][0] == 0
+    for i in range(1, len(phones)):
+        a, b = r.path[i - 1], r.path[i]
+        assert st["jump"][i] == (g.successor(a) != b)
+        d = g.motion(a)[-1] - g.motion(b)[0]
+        assert np.isclose(st["jump_cost"][i], np.sqrt(np.mean(d ** 2)) if st["jump"][i] else 0.0)
+    from animepipe.dtw import dtw
+    for i in range(len(phones)):
+        assert np.isclose(st["audio_cost"][i], dtw(prosody[i], g.prosody(r.path[i]))[0])
+        assert st["node_phone"][i] == phones[i]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_exact_equals_brute_force(small, seed):
+    g = small[0]
+    phones, prosody = _inputs(g, 5, seed=seed)
+    problem = prepare(g, phones=phones, prosody=prosody, emotion=None)
+    ref = brute_force(problem)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, method="exact")
+    assert np.isclose(r.cost, ref.cost, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(r.path, ref.path)
+
+
+@pytest.mark.parametrize("weights", [(100.0, 1.0, 0.01), (0.0, 1.0, 1.0), (1.0, 0.0, 0.0), (0.5, 2.0, 0.3)])
+def test_exact_equals_brute_force_any_weights(small, weights):
+    g = small[0]
+    phones, prosody = _inputs(g, 4, seed=11)
+    problem = prepare(g, phones=phones, prosody=prosody, emotion="happy", weights=weights)
+    ref = brute_force(problem)
+    r = search(g, phones=phones, prosody=prosody, emotion="happy", weights=weights)
+    assert np.isclose(r.cost, ref.cost, rtol=1e-12, atol=1e-9)
+
+
+def test_training_utterance_finds_itself(medium):
+    g, phones, prosody = medium
+    utt = "u007"
+    curves = phone_curves(phones[utt], prosody[utt], rate=g.rate, features_rate=100.0,
+                          n_frames=int(g.nodes.loc[g.nodes["utterance"] == utt, "end_frame"].max()))
+    r = search(g, phones=list(phones[utt]["phone"]), prosody=curves, emotion=None)
+    own = g.nodes.index[g.nodes["utterance"] == utt].to_numpy()
+    assert r.n_jumps == 0 and np.isclose(r.cost, 0.0, atol=1e-9)
+    assert np.array_equal(r.path, own)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_exact_never_costs_more_than_windowed(medium, seed):
+    g = medium[0]
+    phones, prosody = _inputs(g, 14, seed=100 + seed)
+    ex = search(g, phones=phones, prosody=prosody, emotion="sad", method="exact")
+    for look in (1, 3, 6):
+        win = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed", lookahead=look)
+        assert ex.cost <= win.cost + 1e-9
+        assert len(win.path) == len(phones)
+    full = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed", lookahead=len(phones))
+    assert np.isclose(full.cost, ex.cost, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(full.path, ex.path)
+
+
+def test_windowed_is_a_local_optimum_per_window(medium):
+    """Each committed window is the best continuation of what came before it."""
+    g = medium[0]
+    phones, prosody = _inputs(g, 9, seed=7)
+    look = 3
+    win = search(g, phones=phones, prosody=prosody, emotion=None, method="windowed", lookahead=look)
+    problem = prepare(g, phones=phones, prosody=prosody, emotion=None)
+    # The first window equals the exact optimum of the first `look` phones alone.
+    head = search(g, phones=phones[:look], prosody=prosody[:look], emotion=None)
+    assert np.array_equal(win.path[:look], head.path)
+    assert np.isclose(path_cost(problem, win.path).cost, win.cost)
+
+
+def test_max_candidates_and_fallback(medium, caplog):
+    g = medium[0]
+    phones, prosody = _inputs(g, 8, seed=3)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, max_candidates=3)
+    assert (r.steps["n_candidates"] <= 3).all()
+    full = search(g, phones=phones, prosody=prosody, emotion=None)
+    assert full.cost <= r.cost + 1e-9
+    phones[2] = "P"  # not in the graph: bilabial stand-ins
+    with caplog.at_level(logging.WARNING, logger="animepipe.graph"):
+        r = search(g, phones=phones, prosody=prosody, emotion=None)
+    assert r.steps["fallback"][2] and r.steps["node_phone"][2] in ("B", "M")
+    assert "not in the graph" in caplog.text
+
+
+def test_bad_arguments(small):
+    g = small[0]
+    phones, prosody = _inputs(g, 4, seed=0)
+    with pytest.raises(ValueError, match="method"):
+        search(g, phones=phones, prosody=prosody, emotion=None, method="greedy")
+    with pytest.raises(ValueError, match="prosody curves"):
+        search(g, phones=phones, prosody=prosody[:-1], emotion=None)
+    with pytest.raises(ValueError, match="prosody of phone"):
+        search(g, phones=phones, prosody=[p[:0] for p in prosody], emotion=None)
+    r = search(g, phones=[], prosody=[], emotion=None)
+    assert len(r.path) == 0 and r.cost == 0
+
+
+def test_search_table(medium):
+    g, phones, prosody = medium
+    r = search_table(g, phones["u003"], prosody["u003"], features_rate=100.0, emotion=None, method="windowed")
+    assert len(r.path) == len(phones["u003"]) and r.method == "windowed"
+
+
+def test_exact_search_speed(medium):
+    """A 100-phone input on this graph: the DP is vectorised (loose bound for a shared machine)."""
+    g = medium[0]
+    phones, prosody = _inputs(g, 100, seed=9)
+    search(g, phones=phones[:3], prosody=prosody[:3], emotion=None)  # compile / warm up
+    t0 = time.perf_counter()
+    r = search(g, phones=phones, prosody=prosody, emotion=None)
+    assert len(r.path) == 100
+    assert time.perf_counter() - t0 < 2.0

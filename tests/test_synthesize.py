@@ -1,0 +1,305 @@
+"""Synthesis from a built database: Database.load, synthesize, the CLI, and the held-out regression.
+
+The database is built here through the real stages (MotionModel, build_graph, RASTA-PLP prosody)
+from real espeak-ng speech and a small articulation model of our own: lip markers follow viseme
+targets of the speech's own phoneme timing, smoothed over neighbouring phonemes (co-articulation),
+the brows follow loudness, and the head sways.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from animepipe.audio import Audio, write_wav
+from animepipe.track import Track
+from animepipe.vocab import viseme_of
+
+RATE = 120.0
+TRAIN = ["Bob ate a plum by the moon.", "Move the map up to the boat.", "Pass me the fish and the soup.",
+         "We buy five pies at noon.", "My father found five maps.", "Please move the blue boat before noon.",
+         "The big brown bear ate my pumpkin pie.", "She opened the window and saw the sea.",
+         "The old man keeps sheep on the hill.", "Bring me a bowl of warm bread."]
+HELDOUT = ["The farmer found a blue bowl.", "Move the sheep to the windy hill."]
+
+# viseme -> (lip opening mm, mouth width change mm, protrusion mm)
+VISEME_POSE = {"bilabial": (0.0, 0.0, 1.0), "labiodental": (3.0, 1.0, -1.0), "dental": (5.0, 1.0, 0.0),
+               "alveolar": (6.0, 1.0, 0.0), "postalveolar": (5.0, -2.0, 4.0), "velar": (8.0, 0.0, 0.0),
+               "approximant_r": (5.0, -3.0, 3.0), "rounded": (7.0, -8.0, 6.0), "spread": (5.0, 6.0, -1.0),
+               "open": (14.0, 2.0, 0.0), "silence": (1.0, 0.0, 0.0)}
+LIPS = ["LIP_UC", "LIP_LC", "LIP_L", "LIP_R", "LIP_UL", "LIP_LL", "JAW_C"]
+UPPER = ["BROW_L", "BROW_R", "FORE_C"]
+HEAD = ["HEAD_L", "HEAD_R", "HEAD_T"]
+CONFIG = {"markers": {"groups": {"head": ["HEAD_*"], "upper": ["BROW_*", "FORE_*"],
+                                 "lips": ["LIP_*", "JAW_*"]}}}
+
+
+def speak(text: str, take: int):
+    """espeak-ng speech (16 kHz) and its ARPAbet phoneme table."""
+    from animepipe.espeak import espeak_arpabet_one, synthesize
+
+    audio, events = synthesize(text, rate_wpm=160 + 15 * take, pitch=45 + 5 * take, sample_rate=16000)
+    rows = []
+    for k, ev in enumerate(events):
+        end = events[k + 1].time if k + 1 < len(events) else audio.duration
+        phones = espeak_arpabet_one(ev.phoneme)
+        if not phones or end <= ev.time:
+            continue
+        step = (end - ev.time) / len(phones)
+        for j, p in enumerate(phones):
+            rows.append({"phone": p, "start": ev.time + j * step, "end": ev.time + (j + 1) * step,
+                         "word": ev.word if p != "sil" else ""})
+    df = pd.DataFrame(rows)
+    if df["start"].iloc[0] > 0:
+        df = pd.concat([pd.DataFrame([{"phone": "sil", "start": 0.0, "end": df["start"].iloc[0], "word": ""}]), df])
+    df["end"] = np.append(df["start"].to_numpy()[1:], audio.duration)
+    df = df[df["end"] > df["start"]].reset_index(drop=True)
+    return audio, df
+
+
+def articulate(phones: pd.DataFrame, audio: Audio, *, take: int, seed: int) -> Track:
+    """The marker motion (head coordinates + head transforms) for a phoneme table."""
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(seed)
+    n = int(round(audio.duration * RATE))
+    params = np.zeros((n, 3))
+    for r in phones.itertuples(index=False):
+        s, e = int(round(r.start * RATE)), max(int(round(r.end * RATE)), int(round(r.start * RATE)) + 1)
+        params[s:e] = VISEME_POSE[viseme_of(r.phone)]
+    params = gaussian_filter1d(params, sigma=4.0, axis=0, mode="nearest") * (1.0 + 0.05 * (take - 1))
+    op, wd, pr = params.T
+    m = np.zeros((n, len(LIPS) + len(UPPER) + len(HEAD), 3))
+    m[:, 0] = np.stack([0 * op, 6 + 0.3 * op, 80 + pr], 1)
+    m[:, 1] = np.stack([0 * op, -6 - 0.7 * op, 80 + pr], 1)
+    m[:, 2] = np.stack([25 + wd / 2, -0.2 * op, 72 + 0.5 * pr], 1)
+    m[:, 3] = np.stack([-25 - wd / 2, -0.2 * op, 72 + 0.5 * pr], 1)
+    m[:, 4] = np.stack([12 + wd / 4, 5 + 0.25 * op, 77 + 0.8 * pr], 1)
+    m[:, 5] = np.stack([12 + wd / 4, -5 - 0.6 * op, 77 + 0.8 * pr], 1)
+    m[:, 6] = np.stack([0 * op, -45 - 0.9 * op, 70 + 0 * op], 1)
+    env = np.abs(audio.samples)
+    hop = len(env) / n
+    loud = np.array([env[int(i * hop):int((i + 1) * hop) + 1].mean() for i in range(n)])
+    loud = gaussian_filter1d(loud / (loud.max() + 1e-9), sigma=10.0)
+    for j, (x, y, z) in enumerate([(30, 45, 75), (-30, 45, 75), (0, 65, 80)]):
+        m[:, len(LIPS) + j] = np.stack([np.full(n, x), y + 2.0 * loud, np.full(n, z)], 1)
+    for j, (x, y, z) in enumerate([(70, 20, 0), (-70, 20, 0), (0, 110, 10)]):
+        m[:, len(LIPS) + len(UPPER) + j] = (x, y, z)
+    m[:, : len(LIPS) + len(UPPER)] += rng.normal(scale=0.05, size=(n, len(LIPS) + len(UPPER), 3))
+    t = np.arange(n) / RATE
+    ang = 0.03 * np.sin(2 * np.pi * 0.4 * t + take)
+    head = np.tile(np.eye(4), (n, 1, 1))
+    head[:, 0, 0], head[:, 0, 2], head[:, 2, 0], head[:, 2, 2] = np.cos(ang), np.sin(ang), -np.sin(ang), np.cos(ang)
+    head[:, :3, 3] = np.stack([2 * np.sin(t), 1000 + 0 * t, 5 * np.cos(0.5 * t)], 1)
+    groups = {"head": HEAD, "upper": UPPER, "lips": LIPS}
+    return Track(m, RATE, LIPS + UPPER + HEAD, groups, head=head, meta={"take": take})
+
+
+def _phone_table(df: pd.DataFrame, utt: str) -> pd.DataFrame:
+    out = df.copy()
+    out.insert(0, "utterance", utt)
+    out.insert(1, "index", np.arange(len(out)))
+    return out[["utterance", "index", "phone", "start", "end", "word"]]
+
+
+@pytest.fixture(scope="session")
+def db(tmp_path_factory):
+    """A results folder R with tracks/, audio/, phones/, prosody/, models/pca_ica.npz, graph/."""
+    from animepipe.align import save_phones
+    from animepipe.decompose import MotionModel
+    from animepipe.graph import build_graph
+    from animepipe.prosody import prosody_features, save_prosody
+
+    r = tmp_path_factory.mktemp("R")
+    rows, tracks, phones, pros, truth = [], {}, {}, {}, {}
+    items = [(f"s{i:02d}_t{take}", f"s{i:02d}", s, take, "train") for i, s in enumerate(TRAIN) for take in (1, 2)]
+    items += [(f"h{i:02d}_t1", f"h{i:02d}", s, 1, "heldout") for i, s in enumerate(HELDOUT)]
+    for k, (utt, sentence, text, take, split) in enumerate(items):
+        audio, ph = speak(text, take)
+        table = _phone_table(ph, utt)
+        track = articulate(table, audio, take=take, seed=k)
+        track.meta["utterance"] = utt
+        track.save(r / "tracks" / f"{utt}.h5")
+        write_wav(r / "audio" / f"{utt}.wav", audio)
+        save_phones(r / "phones" / f"{utt}.parquet", table)
+        feats = prosody_features(audio, frame_rate=RATE, n_frames=track.n_frames)
+        save_prosody(r / "prosody" / f"{utt}.h5", feats, RATE)
+        rows.append({"utterance": utt, "sentence": sentence, "transcript": text, "emotion": "neutral",
+                     "take": take, "split": split})
+        truth[utt] = (audio, table, track, feats)
+        if split == "train":
+            tracks[utt], phones[utt], pros[utt] = track, table, feats
+    sheet = pd.DataFrame(rows)
+    sheet.to_csv(r / "sessions.tsv", sep="\t", index=False)
+    model = MotionModel(seed=0).fit(list(tracks.values()))
+    model.save(r / "models" / "pca_ica.npz")
+    graph = build_graph(tracks=tracks, phones=phones, prosody=pros, sheet=sheet, model=model, min_candidates=1)
+    graph.save(r / "graph")
+    (r / "config.yaml").write_text(json.dumps(CONFIG))
+    return {"path": r, "truth": truth, "sheet": sheet}
+
+
+def _lip_rmse(a: Track, b: Track) -> float:
+    n = min(a.n_frames, b.n_frames)
+    d = a.markers[:n, a.index("lips")] - b.markers[:n, b.index("lips")]
+    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=-1))))
+
+
+def test_database_load_learns_smoothing_when_missing(db):
+    from animepipe.postprocess import LowPassSmoother
+    from animepipe.synthesize import Database, fit_smoother
+
+    d = Database.load(db["path"], config=CONFIG)
+    assert len(d.graph) > 100 and d.emotion_maps is None and d.classifier is None
+    assert set(d.smoother.cutoffs_) == {"lips", "upper", "head"}
+    lips_cut = d.smoother.cutoffs_["lips"]
+    assert lips_cut.shape == (d.model.n_components_["lips"],)
+    assert np.all((lips_cut >= 1.0) & (lips_cut < 30.0))  # speech motion lives below ~15 Hz
+    assert d.template.groups == {"head": HEAD, "upper": UPPER, "lips": LIPS}
+    # the saved smoother (the smoother-fit command) is what Database.load uses when present
+    sm = fit_smoother(d.graph)
+    np.testing.assert_array_equal(sm.cutoffs_["lips"], lips_cut)
+    assert isinstance(sm, LowPassSmoother)
+
+
+def test_synthesize_training_utterance_reproduces_the_recording(db):
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, track, _ = db["truth"]["s03_t1"]
+    syn = synthesize(audio, db=d, phones=table, emotion="neutral", name="s03_t1")
+    # its own phonemes and audio: the search follows the recorded utterance with no jump
+    assert syn.meta["cost"]["n_jumps"] == 0
+    nodes = d.graph.nodes
+    assert set(nodes["utterance"].iloc[syn.meta["path"]]) == {"s03_t1"}
+    assert _lip_rmse(syn.track, track) < 0.6
+    assert syn.track.n_frames == int(round(audio.duration * RATE))
+
+
+def test_synthesize_new_sentence(db):
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, truth, _ = db["truth"]["h00_t1"]
+    syn = synthesize(audio, db=d, phones=table, emotion="neutral", name="h00_t1")
+    t = syn.track
+    assert t.n_frames == int(round(audio.duration * RATE)) and t.names == d.template.names
+    assert t.head is not None and t.head.shape == (t.n_frames, 4, 4)
+    assert np.isfinite(t.markers[:, t.index("lips")]).all() and np.isfinite(t.markers[:, t.index("upper")]).all()
+    m = syn.meta
+    assert len(m["path"]) == len(m["phones"]) and m["phones"][0]["start_frame"] == 0
+    assert m["phones"][-1]["end_frame"] == t.n_frames
+    assert m["cost"]["n_jumps"] >= 1 and m["joins"]["edge"] + m["joins"]["example"] + m["joins"]["extend"] == \
+        len(m["path"]) - 1
+    assert set(m["timings_s"]) == {"phonemes", "prosody", "emotion", "search", "post-processing", "markers"}
+    json.dumps(m)  # meta is JSON-serialisable
+    # better than the mean-pose baseline fitted on the same training set
+    from animepipe.baselines import MeanPoseBaseline
+
+    train = [u for u in db["truth"] if u.startswith("s")]
+    mp = MeanPoseBaseline().fit([db["truth"][u][2] for u in train], [db["truth"][u][1] for u in train])
+    base = mp.predict(table, n_frames=truth.n_frames, rate=RATE)
+    assert _lip_rmse(t, truth) < 0.8 * _lip_rmse(base, truth)
+    # deterministic
+    again = synthesize(audio, db=d, phones=table, emotion="neutral", name="h00_t1")
+    np.testing.assert_array_equal(again.track.markers, t.markers)
+
+
+def test_postprocessing_steps_each_help(db):
+    """Blending and smoothing lower the frame-to-frame jerk at the joins of jump matches."""
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, _, _ = db["truth"]["h01_t1"]
+
+    def jerk(cfg):
+        syn = synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+        x = syn.curves["lips"]
+        return float(np.abs(np.diff(x, n=2, axis=0)).max())
+
+    raw = jerk({"blend": False, "smooth": False})
+    blended = jerk({"blend": True, "smooth": False})
+    full = jerk({})
+    assert blended < raw and full < blended
+
+
+def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
+    from animepipe.io.c3d import read_c3d
+
+    audio_path = db["path"] / "audio" / "h01_t1.wav"
+    phones = db["path"] / "phones" / "h01_t1.parquet"
+    out = tmp_path / "clip"
+    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--phones", str(phones),
+                        "--emotion", "neutral", "--db", str(db["path"]), "--config", str(db["path"] / "config.yaml"),
+                        "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "it/s" not in r.stderr and "step/s" not in r.stderr  # no progress bar off a terminal
+    t = Track.load(out / "motion.h5")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["utterance"] == "h01_t1" and meta["emotion"] == "neutral" and len(meta["path"]) > 5
+    cap = read_c3d(out / "motion.c3d")
+    assert cap.track.n_frames == t.n_frames
+    np.testing.assert_allclose(cap.track.markers, t.world(), atol=1e-3)  # world coordinates, float32
+    assert cap.analog is not None and abs(cap.analog.duration - t.duration) < 0.01
+    # bad input: one line on stderr, exit 2, nothing written
+    bad = tmp_path / "bad"
+    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--phones", str(phones),
+                        "--emotion", "bored", "--db", str(db["path"]), "-o", str(bad)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error:")
+    assert not bad.exists() or not any(bad.iterdir())
+
+
+def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):
+    audio_path = db["path"] / "audio" / "h00_t1.wav"
+    out = tmp_path / "clip"
+    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--transcript",
+                        HELDOUT[0], "--db", str(db["path"]), "-o", str(out)],
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "meta.json").read_text())
+    words = {p["word"].lower() for p in meta["phones"]}
+    assert {"farmer", "blue", "bowl"} <= words
+    assert meta["emotion_source"] == "none"
+
+
+def test_cli_heldout_regression_with_baselines(db, tmp_path):
+    """smoother-fit, baselines-fit, synthesize per held-out utterance, then evaluate."""
+    r_dir = db["path"]
+    cfg = str(r_dir / "config.yaml")
+    run = [sys.executable, "-m", "animepipe"]
+    assert subprocess.run(run + ["smoother-fit", "--db", str(r_dir), "-o", str(r_dir / "models" / "smoother.json")],
+                          capture_output=True, timeout=120).returncode == 0
+    r = subprocess.run(run + ["baselines-fit", "--db", str(r_dir), "--sheet", str(r_dir / "sessions.tsv"),
+                              "-o", str(r_dir / "models" / "baselines.npz")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for i in range(len(HELDOUT)):
+        utt = f"h{i:02d}_t1"
+        r = subprocess.run(run + ["synthesize", str(r_dir / "audio" / f"{utt}.wav"), "--phones",
+                                  str(r_dir / "phones" / f"{utt}.parquet"), "--emotion", "neutral", "--db",
+                                  str(r_dir), "--config", cfg, "-o", str(r_dir / "clips" / f"heldout-{utt}")],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+    out = tmp_path / "heldout.tsv"
+    r = subprocess.run(run + ["evaluate", "--config", cfg, "--db", str(r_dir), "--sheet", str(r_dir / "sessions.tsv"),
+                              "-o", str(out), "--plot", str(tmp_path / "heldout.png"),
+                              "--metrics", str(tmp_path / "metrics.tsv")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    table = pd.read_csv(out, sep="\t")
+    assert set(table["method"]) == {"anime", "mean_pose", "ridge"}
+    assert set(table["utterance"]) == {"h00_t1", "h01_t1", "overall"}
+    ov = table[table["utterance"] == "overall"].set_index("method")
+    assert ov.loc["anime", "lip_rmse_mm"] < ov.loc["mean_pose", "lip_rmse_mm"]
+    assert ov.loc["anime", "lip_rmse_mm"] < ov.loc["ridge", "lip_rmse_mm"]
+    assert ov.loc["anime", "mouth_open_corr"] > 0.5
+    assert (tmp_path / "heldout.png").stat().st_size > 10_000
+    metrics = pd.read_csv(tmp_path / "metrics.tsv", sep="\t").set_index("metric")["value"]
+    assert metrics["lip_rmse_mm"] == pytest.approx(ov.loc["anime", "lip_rmse_mm"], rel=1e-3)
+    assert "baseline_ridge_lip_rmse_mm" in metrics

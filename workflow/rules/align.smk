@@ -1,0 +1,51 @@
+# Phoneme alignment and prosody features (paper section 4.1), one job per utterance: the
+# phoneme table + TextGrid (pocketsphinx forced alignment of the session sheet's transcript,
+# or an imported TextGrid with align.source: textgrid) and RASTA-PLP trajectories with as
+# many frames as the cleaned track.
+
+import shlex
+
+
+def _align_inputs(wildcards):
+    inputs = {
+        "audio": f"{R}/audio/{wildcards.utt}.wav",
+        "track": f"{R}/tracks/{wildcards.utt}.h5",
+    }
+    if config["align"].get("source", "pocketsphinx") == "textgrid":
+        inputs["textgrid"] = f"{config['align']['textgrid_dir']}/{wildcards.utt}.TextGrid"
+    return inputs
+
+
+rule align:
+    input:
+        unpack(_align_inputs),
+    output:
+        phones=f"{R}/phones/{{utt}}.parquet",
+        textgrid=f"{R}/phones/{{utt}}.TextGrid",
+        prosody=f"{R}/prosody/{{utt}}.h5",
+    params:
+        config=CFG_PATH,
+        # an empty transcript means phone recognition (with a warning in the log)
+        transcript=lambda wc: str(TRANSCRIPT.get(wc.utt) or "").strip(),
+        textgrid_in=lambda wc, input: (
+            f"--textgrid-in {shlex.quote(input.textgrid)}" if "textgrid" in input.keys() else ""
+        ),
+    log:
+        f"{LOGS}/align/{{utt}}.log",
+    benchmark:
+        f"{BENCH}/align/{{utt}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    shell:
+        "animepipe align --config {params.config:q} {input.audio:q} "
+        "--transcript {params.transcript:q} --utterance {wildcards.utt:q} --track {input.track:q} "
+        "{params.textgrid_in} --phones {output.phones:q} --textgrid {output.textgrid:q} "
+        "--prosody {output.prosody:q} > {log:q} 2>&1"
+
+
+add_targets(
+    *expand(f"{R}/phones/{{utt}}.parquet", utt=UTTS),
+    *expand(f"{R}/prosody/{{utt}}.h5", utt=UTTS),
+)

@@ -1,0 +1,27 @@
+# Emotion mapping (paper section 5): ICA style/content split + one RBF map per ordered pair of
+# emotions, learned from the training sentences spoken in all five emotions.
+
+
+rule emotion_map:
+    input:
+        sheet=SHEET,
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+    output:
+        model=f"{R}/models/emotion_maps.h5",
+        report=f"{R}/emotion_map/split.tsv",
+    params:
+        config=CFG_PATH,
+    log:
+        f"{LOGS}/emotion_map.log",
+    benchmark:
+        f"{BENCH}/emotion_map.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=20,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe emotion-map --config {params.config:q} --sheet {input.sheet:q} "
+        "--tracks {input.tracks:q} -o {output.model:q} --report {output.report:q} > {log:q} 2>&1"
+
+
+add_targets(f"{R}/models/emotion_maps.h5", f"{R}/emotion_map/split.tsv")

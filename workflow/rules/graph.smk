@@ -1,0 +1,53 @@
+# Motion decomposition (PCA 95% + FastICA per group) and the Anime Graph (paper section 4.1),
+# both over the training utterances: clean tracks (clean stage), phones and prosody (align stage).
+
+
+rule decompose:
+    input:
+        sheet=SHEET,
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+    output:
+        model=f"{R}/models/pca_ica.npz",
+    params:
+        config=CFG_PATH,
+    log:
+        f"{LOGS}/decompose.log",
+    benchmark:
+        f"{BENCH}/decompose.tsv"
+    threads: 2
+    resources:
+        mem_mb=4000,
+        runtime=30,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe decompose --config {params.config:q} --sheet {input.sheet:q} "
+        "--tracks {input.tracks:q} -o {output.model:q} > {log:q} 2>&1"
+
+
+rule graph:
+    input:
+        sheet=SHEET,
+        model=f"{R}/models/pca_ica.npz",
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
+        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
+    output:
+        nodes=f"{R}/graph/nodes.parquet",
+        curves=f"{R}/graph/curves.h5",
+    params:
+        config=CFG_PATH,
+        outdir=f"{R}/graph",
+    log:
+        f"{LOGS}/graph.log",
+    benchmark:
+        f"{BENCH}/graph.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=30,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe graph --config {params.config:q} --sheet {input.sheet:q} "
+        "--model {input.model:q} --tracks {input.tracks:q} --phones {input.phones:q} "
+        "--prosody {input.prosody:q} -o {params.outdir:q} > {log:q} 2>&1"
+
+
+add_targets(f"{R}/models/pca_ica.npz", f"{R}/graph/nodes.parquet", f"{R}/graph/curves.h5")

@@ -1,0 +1,164 @@
+# Lip-sync synthesis (paper sections 4.2-4.3) and the held-out regression (issue 6):
+# smoothing cut-offs and baselines learned from the database, one synthesis job per held-out
+# utterance and per batch clip, and the regression table against the recorded motion.
+
+from animepipe.simulate.corpus import demo_clips as _demo_clips
+from animepipe.synthesize import batch_table, database_files
+
+BATCH_SHEET = config["batch"].get("sheet") or f"{CAPTURE}/demo/clips.tsv"
+BATCH = batch_table(
+    sheet=config["batch"].get("sheet"),
+    default_sheet=BATCH_SHEET,
+    demo_clips=(
+        [c[0] for c in _demo_clips(config["capture"]["preset"])]
+        if config["capture"]["source"] == "simulate"
+        else []
+    ),
+)
+CLIPS = list(BATCH["clip"])
+BATCH_AUDIO = dict(zip(BATCH["clip"], BATCH["audio"]))
+# What a synthesis job reads: the database, plus the optional models once their rules exist.
+SYNTH_DB = lambda wc: database_files(
+    R, emotion_maps=rules.has("emotion_map"), classifier=rules.has("classify_fit")
+)
+
+
+rule smoother:
+    input:
+        nodes=f"{R}/graph/nodes.parquet",
+        curves=f"{R}/graph/curves.h5",
+    output:
+        smoother=f"{R}/models/smoother.json",
+    params:
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.nodes).parents[1]),
+    log:
+        f"{LOGS}/smoother.log",
+    benchmark:
+        f"{BENCH}/smoother.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    shell:
+        "animepipe smoother-fit --config {params.config:q} --db {params.db:q} "
+        "-o {output.smoother:q} > {log:q} 2>&1"
+
+
+rule baselines:
+    input:
+        sheet=SHEET,
+        model=f"{R}/models/pca_ica.npz",
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
+        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
+    output:
+        baselines=f"{R}/models/baselines.npz",
+    params:
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+    log:
+        f"{LOGS}/baselines.log",
+    benchmark:
+        f"{BENCH}/baselines.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=15,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe baselines-fit --config {params.config:q} --db {params.db:q} "
+        "--sheet {input.sheet:q} -o {output.baselines:q} > {log:q} 2>&1"
+
+
+rule synthesize_heldout:
+    input:
+        unpack(SYNTH_DB),
+        audio=f"{R}/audio/{{utt}}.wav",
+        phones=f"{R}/phones/{{utt}}.parquet",
+    output:
+        motion=f"{R}/clips/heldout-{{utt}}/motion.h5",
+        c3d=f"{R}/clips/heldout-{{utt}}/motion.c3d",
+        meta=f"{R}/clips/heldout-{{utt}}/meta.json",
+    params:
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+        outdir=f"{R}/clips/heldout-{{utt}}",
+        emotion=lambda wc: EMOTION[wc.utt],
+    log:
+        f"{LOGS}/synthesize/heldout-{{utt}}.log",
+    benchmark:
+        f"{BENCH}/synthesize/heldout-{{utt}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe synthesize {input.audio:q} --phones {input.phones:q} "
+        "--emotion {params.emotion:q} --name {wildcards.utt:q} --db {params.db:q} "
+        "--config {params.config:q} -o {params.outdir:q} > {log:q} 2>&1"
+
+
+rule synthesize_batch:
+    input:
+        unpack(SYNTH_DB),
+        sheet=BATCH_SHEET,
+        audio=lambda wc: BATCH_AUDIO[wc.clip],
+    output:
+        motion=f"{R}/clips/{{clip}}/motion.h5",
+        c3d=f"{R}/clips/{{clip}}/motion.c3d",
+        meta=f"{R}/clips/{{clip}}/meta.json",
+    wildcard_constraints:
+        clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
+    params:
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+        outdir=f"{R}/clips/{{clip}}",
+    log:
+        f"{LOGS}/synthesize/{{clip}}.log",
+    benchmark:
+        f"{BENCH}/synthesize/{{clip}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe synthesize {input.audio:q} --sheet {input.sheet:q} "
+        "--clip {wildcards.clip:q} --db {params.db:q} --config {params.config:q} "
+        "-o {params.outdir:q} > {log:q} 2>&1"
+
+
+rule evaluate:
+    input:
+        sheet=SHEET,
+        model=f"{R}/models/pca_ica.npz",
+        baselines=f"{R}/models/baselines.npz",
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=HELDOUT),
+        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=HELDOUT),
+        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=HELDOUT),
+        clips=expand(f"{R}/clips/heldout-{{utt}}/motion.h5", utt=HELDOUT),
+    output:
+        table=f"{R}/regression/heldout.tsv",
+        plot=f"{R}/regression/heldout.png",
+        metrics=f"{R}/regression/heldout_metrics.tsv",
+    params:
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+        heldout=HELDOUT,
+    log:
+        f"{LOGS}/evaluate.log",
+    benchmark:
+        f"{BENCH}/evaluate.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    shell:
+        "animepipe evaluate --config {params.config:q} --db {params.db:q} --sheet {input.sheet:q} "
+        "--heldout {params.heldout:q} --baselines {input.baselines:q} -o {output.table:q} "
+        "--plot {output.plot:q} --metrics {output.metrics:q} > {log:q} 2>&1"
+
+
+if HELDOUT:
+    add_targets(f"{R}/regression/heldout.tsv", f"{R}/regression/heldout.png",
+                f"{R}/regression/heldout_metrics.tsv")
+add_targets(*expand(f"{R}/clips/{{clip}}/motion.h5", clip=CLIPS))
