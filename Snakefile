@@ -25,6 +25,11 @@ BENCH = "benchmarks"
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/capture.smk"
+include: "workflow/rules/align.smk"
+include: "workflow/rules/graph.smk"
+include: "workflow/rules/classify.smk"
+include: "workflow/rules/emotion_map.smk"
+include: "workflow/rules/synthesis.smk"
 
 
 rule all:

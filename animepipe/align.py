@@ -48,6 +48,7 @@ DEFAULTS = {
     "wbeam": 1e-100,
     "pbeam": 1e-120,
     "retry_beam": 1e-200,  # one retry with wider beams before giving up
+    "silprob": 0.1,  # prior of an optional pause between words (pocketsphinx default 0.005)
     "time_offset_ms": 10.0,  # frame-time to acoustic-time correction (module docstring)
     "edge_silence_ms": 20.0,  # gaps at the ends shorter than this join the next phone
     "g2p": "espeak",  # pronunciations of words the CMU dictionary lacks
@@ -55,6 +56,10 @@ DEFAULTS = {
     # than this much voiced speech-level sound in one pause means audio and text do not
     # match (0 switches the check off). Pauses of real speech reached 0.9 s (RAVDESS).
     "max_speech_in_pause_ms": 1000.0,
+    # Speech/pause boundaries moved to the steepest level change within +-refine_window_ms
+    # (decoder frames are 10 ms and its 25.6 ms window smears onsets and offsets).
+    "refine_pauses": True,
+    "refine_window_ms": 50.0,
 }
 
 _FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "[SPEECH]", "(NULL)"}
@@ -108,13 +113,13 @@ def decoder(config: dict | None = None, *, wide: bool = False):
     """
     s = settings(config)
     beams = (s["retry_beam"],) * 3 if wide else (s["beam"], s["wbeam"], s["pbeam"])
-    key = tuple(float(b) for b in beams)
+    key = (*(float(b) for b in beams), float(s["silprob"]))
     if key not in _DECODERS:
         from pocketsphinx import Decoder
 
         # bestpath=False: with the lattice rescoring the second (phone) pass can fail.
         _DECODERS[key] = Decoder(samprate=16000, bestpath=False, beam=key[0], wbeam=key[1],
-                                 pbeam=key[2], loglevel="FATAL")
+                                 pbeam=key[2], silprob=key[3], loglevel="FATAL")
     return _DECODERS[key]
 
 
@@ -327,10 +332,12 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
         raise InputError(where, "the decoder could not align the audio to the transcript "
                                 f"({len(words)} words, {duration:.2f} s): audio and text do not match?")
     df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+    if s["refine_pauses"]:
+        df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
     df.attrs["oov"] = oov
     limit = float(s["max_speech_in_pause_ms"]) / 1000.0
     if limit > 0:
-        found = speech_in_pauses(audio, df)
+        found = speech_in_pauses(audio, df, min_pause=limit)
         if found and found[0][2] > limit:
             a, b, run = found[0]
             raise InputError(where, f"audio does not match the transcript: {run:.2f} s of voiced speech "
@@ -338,13 +345,80 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
     return df
 
 
-def speech_in_pauses(audio: Audio, table: pd.DataFrame, *, hop_s: float = 0.01) -> list[tuple]:
+def _level_db(x: np.ndarray, rate: int, *, win_s: float = 0.005, hop_s: float = 0.001):
+    """Short-time level in dB (window ``win_s``, step ``hop_s``) and the window centres in s."""
+    w, h = max(1, int(win_s * rate)), max(1, int(hop_s * rate))
+    n = max(0, (x.shape[0] - w) // h + 1)
+    c = np.concatenate([[0.0], np.cumsum(x.astype(np.float64) ** 2)])
+    starts = np.arange(n) * h
+    energy = (c[starts + w] - c[starts]) / w
+    return 10.0 * np.log10(energy + 1e-12), (starts + w / 2) / rate
+
+
+def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, lag: float = 0.005,
+                  min_phone: float = 0.01) -> pd.DataFrame:
+    """Move each speech/pause boundary to the steepest level change near it.
+
+    The level is taken in 5 ms windows every 1 ms; its change over ``lag`` either side is
+    searched within ``window`` seconds of the boundary: the steepest rise for a
+    pause-to-speech boundary, the steepest fall for speech-to-pause. Scale-free, so it works
+    on quiet and noisy recordings alike; no segment gets shorter than ``min_phone``.
+
+    Parameters
+    ----------
+    table : DataFrame
+        A phoneme table (contiguous).
+    audio : Audio
+        The utterance's audio.
+
+    Returns
+    -------
+    DataFrame
+        A copy with moved ``start``/``end`` times (same rows; ``attrs`` kept, words moved).
+    """
+    a = audio.mono()
+    level, t = _level_db(a.samples, a.rate)
+    k = max(1, int(round(lag / 0.001)))
+    if level.size <= 2 * k:
+        return table
+    slope = np.zeros_like(level)
+    slope[k:-k] = level[2 * k:] - level[:-2 * k]
+    st = table["start"].to_numpy().copy()
+    en = table["end"].to_numpy()
+    ph = table["phone"].to_numpy()
+    for i in range(1, len(st)):
+        onset = ph[i - 1] == SILENCE and ph[i] != SILENCE
+        offset = ph[i - 1] != SILENCE and ph[i] == SILENCE
+        if not (onset or offset):
+            continue
+        lo, hi = st[i - 1] + min_phone, en[i] - min_phone
+        idx = np.flatnonzero((t > max(st[i] - window, lo)) & (t < min(st[i] + window, hi)))
+        if idx.size < 3:
+            continue
+        j = idx[np.argmax(slope[idx])] if onset else idx[np.argmin(slope[idx])]
+        st[i] = round(float(min(max(t[j], lo), hi)), 6)
+    out = table.copy()
+    out["start"] = st
+    out["end"] = np.r_[st[1:], en[-1]]
+    out.attrs = dict(table.attrs)
+    if out.attrs.get("words"):
+        # word edges move with their first / last phone
+        moved = dict(zip(table["start"].to_numpy()[1:], st[1:]))
+        moved_end = dict(zip(en[:-1], st[1:]))
+        out.attrs["words"] = [(moved.get(a0, a0), moved_end.get(b0, b0), w)
+                              for a0, b0, w in out.attrs["words"]]
+    return out
+
+
+def speech_in_pauses(audio: Audio, table: pd.DataFrame, *, hop_s: float = 0.01,
+                     min_pause: float = 0.0) -> list[tuple]:
     """Pauses of a phoneme table that contain voiced, speech-level sound, longest run first.
 
     A frame (40 ms window, 10 ms apart) counts as speech when it is voiced (normalised
     autocorrelation peak above 0.6 at a lag of 2.5-16 ms, 60-400 Hz) and its level is above
     halfway between the noise floor (10th percentile) and the median level of the phones.
-    Breath and noise in real pauses are unvoiced, so they do not count.
+    Breath and noise in real pauses are unvoiced, so they do not count. Pauses shorter
+    than ``min_pause`` seconds are skipped.
 
     Returns
     -------
@@ -356,29 +430,35 @@ def speech_in_pauses(audio: Audio, table: pd.DataFrame, *, hop_s: float = 0.01) 
     if x.shape[0] < win:
         return []
     n = (x.shape[0] - win) // hop + 1
-    frames = x[np.arange(n)[:, None] * hop + np.arange(win)[None, :]]
-    frames = frames - frames.mean(axis=1, keepdims=True)
-    level = 10.0 * np.log10(np.mean(frames**2, axis=1) + 1e-12)
-    spec = np.fft.rfft(frames * np.hanning(win), 2 * win)
-    ac = np.fft.irfft(np.abs(spec) ** 2)[:, :win]
-    lo, hi = int(a.rate / 400), int(a.rate / 60)
-    voiced = ac[:, lo:hi].max(axis=1) / np.maximum(ac[:, 0], 1e-12) > 0.6
     t = (np.arange(n) * hop + win / 2) / a.rate  # window centres
+    pauses = [(float(r.start), float(r.end)) for r in table.itertuples(index=False)
+              if r.phone == SILENCE and r.end - r.start >= min_pause]
+    if not pauses or (table["phone"] == SILENCE).all():
+        return []
+    starts = np.arange(n) * hop
+    c = np.concatenate([[0.0], np.cumsum(x**2)])
+    s1 = np.concatenate([[0.0], np.cumsum(x)])
+    power = (c[starts + win] - c[starts]) / win - ((s1[starts + win] - s1[starts]) / win) ** 2
+    level = 10.0 * np.log10(np.maximum(power, 0.0) + 1e-12)
     phone = np.zeros(n, bool)
     for r in table.itertuples(index=False):
         if r.phone != SILENCE:
             phone |= (t >= r.start) & (t < r.end)
-    if not phone.any():
-        return []
     floor = np.percentile(level, 10)
-    speech = voiced & (level > floor + 0.5 * (np.median(level[phone]) - floor))
+    loud = level > floor + 0.5 * (np.median(level[phone]) - floor) if phone.any() else np.zeros(n, bool)
+    lo, hi = int(a.rate / 400), int(a.rate / 60)
     out = []
-    for r in table.itertuples(index=False):
-        if r.phone != SILENCE:
+    for p0, p1 in pauses:
+        idx = np.flatnonzero((t >= p0) & (t < p1) & loud)  # only loud frames need the voicing test
+        if idx.size == 0:
             continue
-        total = int(np.count_nonzero(speech[(t >= r.start) & (t < r.end)]))
+        frames = x[starts[idx, None] + np.arange(win)[None, :]]
+        frames = frames - frames.mean(axis=1, keepdims=True)
+        ac = np.fft.irfft(np.abs(np.fft.rfft(frames * np.hanning(win), 2 * win)) ** 2)[:, :win]
+        voiced = ac[:, lo:hi].max(axis=1) / np.maximum(ac[:, 0], 1e-12) > 0.6
+        total = int(np.count_nonzero(voiced))
         if total:
-            out.append((float(r.start), float(r.end), total * hop_s))
+            out.append((p0, p1, total * hop_s))
     return sorted(out, key=lambda o: -o[2])
 
 

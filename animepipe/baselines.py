@@ -81,8 +81,9 @@ class MeanPoseBaseline:
             raise InputError(None, "no phoneme of the training tables falls inside its track")
         self.global_ = all_sum / np.maximum(all_cnt, 1)
         self.phones_ = sorted(sums)
-        self.poses_ = np.stack([np.where(cnts[p] > 0, sums[p] / np.maximum(cnts[p], 1), self.global_)
-                                for p in self.phones_])
+        self.poses_ = np.stack(
+            [np.where(cnts[p] > 0, sums[p] / np.maximum(cnts[p], 1), self.global_) for p in self.phones_]
+        )
         self.counts_ = np.array([int(cnts[p].max()) for p in self.phones_], dtype=np.int64)
         return self
 
@@ -120,20 +121,30 @@ class MeanPoseBaseline:
         if len(phones) == 0:
             keys_t, keys = np.array([0.0]), self.pose(SILENCE)[None]
         else:
-            keys_t = ((phones["start"].to_numpy(float) + phones["end"].to_numpy(float)) / 2.0)
+            keys_t = (phones["start"].to_numpy(float) + phones["end"].to_numpy(float)) / 2.0
             keys = np.stack([self.pose(str(p)) for p in phones["phone"]])
         t = np.arange(int(n_frames)) / float(rate)
         flat = keys.reshape(len(keys), -1)
         out = np.empty((len(t), flat.shape[1]))
         for j in range(flat.shape[1]):
             out[:, j] = np.interp(t, keys_t, flat[:, j])
-        return Track(out.reshape(len(t), len(self.names_), 3), float(rate), list(self.names_),
-                     {g: list(v) for g, v in self.groups_.items()}, meta={"method": "mean_pose"})
+        return Track(
+            out.reshape(len(t), len(self.names_), 3),
+            float(rate),
+            list(self.names_),
+            {g: list(v) for g, v in self.groups_.items()},
+            meta={"method": "mean_pose"},
+        )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"names": np.array(self.names_, dtype=str), "groups": np.array(json.dumps(self.groups_)),
-                "phones": np.array(self.phones_, dtype=str), "poses": self.poses_,
-                "counts": self.counts_, "global": self.global_}
+        return {
+            "names": np.array(self.names_, dtype=str),
+            "groups": np.array(json.dumps(self.groups_)),
+            "phones": np.array(self.phones_, dtype=str),
+            "poses": self.poses_,
+            "counts": self.counts_,
+            "global": self.global_,
+        }
 
     @classmethod
     def from_arrays(cls, d: dict) -> MeanPoseBaseline:
@@ -206,8 +217,14 @@ class RidgeBaseline:
         Cross-validated mean squared error per alpha (coefficient units).
     """
 
-    def __init__(self, *, context: int = 24, stride: int = 4, alphas: Sequence[float] = (1.0, 10.0, 100.0, 1000.0),
-                 n_folds: int = 5):
+    def __init__(
+        self,
+        *,
+        context: int = 24,
+        stride: int = 4,
+        alphas: Sequence[float] = (1.0, 10.0, 100.0, 1000.0),
+        n_folds: int = 5,
+    ):
         self.context = int(context)
         self.stride = int(stride)
         self.alphas = tuple(float(a) for a in alphas)
@@ -216,8 +233,13 @@ class RidgeBaseline:
     def _features(self, x: np.ndarray) -> np.ndarray:
         return context_features(x, context=self.context, stride=self.stride)
 
-    def fit(self, features: Sequence[np.ndarray], coeffs: Sequence[dict[str, np.ndarray]], *,
-            groups: Sequence[str] = ("lips", "upper")) -> RidgeBaseline:
+    def fit(
+        self,
+        features: Sequence[np.ndarray],
+        coeffs: Sequence[dict[str, np.ndarray]],
+        *,
+        groups: Sequence[str] = ("lips", "upper"),
+    ) -> RidgeBaseline:
         """Fit on training utterances.
 
         Parameters
@@ -230,7 +252,9 @@ class RidgeBaseline:
             Groups to predict.
         """
         if len(features) != len(coeffs) or not features:
-            raise ValueError(f"need one coefficient set per feature curve, got {len(features)} and {len(coeffs)}")
+            raise ValueError(
+                f"need one coefficient set per feature curve, got {len(features)} and {len(coeffs)}"
+            )
         self.groups_ = list(groups)
         self.sizes_ = [int(np.asarray(coeffs[0][g]).shape[1]) for g in self.groups_]
         xs, ys, fold = [], [], []
@@ -261,8 +285,13 @@ class RidgeBaseline:
         self.cv_errors_ = errs
         self.alpha_ = self.alphas[int(np.argmin(errs))]
         self.coef_, self.intercept_ = _ridge_solve(*_ridge_stats(z, y), self.alpha_)
-        log.info("ridge baseline: alpha %g (cv errors %s), %d features, %d frames", self.alpha_,
-                 np.round(errs, 4).tolist(), z.shape[1], len(y))
+        log.info(
+            "ridge baseline: alpha %g (cv errors %s), %d features, %d frames",
+            self.alpha_,
+            np.round(errs, 4).tolist(),
+            z.shape[1],
+            len(y),
+        )
         return self
 
     def predict(self, features: np.ndarray) -> dict[str, np.ndarray]:
@@ -273,17 +302,28 @@ class RidgeBaseline:
         y = z @ self.coef_ + self.intercept_
         out, at = {}, 0
         for g, k in zip(self.groups_, self.sizes_):
-            out[g] = y[:, at:at + k]
+            out[g] = y[:, at : at + k]
             at += k
         return out
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        params = {"context": self.context, "stride": self.stride, "alphas": list(self.alphas),
-                  "n_folds": self.n_folds}
-        return {"params": np.array(json.dumps(params)), "groups": np.array(self.groups_, dtype=str),
-                "sizes": np.array(self.sizes_, dtype=np.int64), "alpha": np.array(self.alpha_),
-                "x_mean": self.x_mean_, "x_scale": self.x_scale_, "coef": self.coef_,
-                "intercept": self.intercept_, "cv_errors": self.cv_errors_}
+        params = {
+            "context": self.context,
+            "stride": self.stride,
+            "alphas": list(self.alphas),
+            "n_folds": self.n_folds,
+        }
+        return {
+            "params": np.array(json.dumps(params)),
+            "groups": np.array(self.groups_, dtype=str),
+            "sizes": np.array(self.sizes_, dtype=np.int64),
+            "alpha": np.array(self.alpha_),
+            "x_mean": self.x_mean_,
+            "x_scale": self.x_scale_,
+            "coef": self.coef_,
+            "intercept": self.intercept_,
+            "cv_errors": self.cv_errors_,
+        }
 
     @classmethod
     def from_arrays(cls, d: dict) -> RidgeBaseline:

@@ -38,7 +38,7 @@ from .vocab import EMOTIONS
 #: Sampling rate of every feature (Hz); other rates are resampled first.
 RATE = 16000
 #: Bump when the ``best`` descriptors change: saved models then refuse to load.
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2
 FORMAT = "animepipe.emotion_svm"
 
 # ``best`` descriptor settings (STFT 64 ms / 10 ms hop at 16 kHz).
@@ -181,7 +181,13 @@ def pitch_track(x: np.ndarray, *, rate: int = RATE) -> tuple[np.ndarray, np.ndar
     ac = ac / np.maximum(ac[:, :1], 1e-12) / np.maximum(wac / wac[0], 1e-3)
     lo, hi = int(rate / _F0_MAX), int(rate / _F0_MIN)
     seg = ac[:, lo:hi + 1]
-    k = np.clip(seg.argmax(axis=1), 1, seg.shape[1] - 2)
+    # A periodic frame peaks at every multiple of its period: take the shortest-lag local
+    # maximum within 10% of the highest one (avoids octave-down errors).
+    peak = np.zeros_like(seg, dtype=bool)
+    peak[:, 1:-1] = (seg[:, 1:-1] >= seg[:, :-2]) & (seg[:, 1:-1] >= seg[:, 2:])
+    good = peak & (seg >= 0.9 * seg.max(axis=1, keepdims=True))
+    k = np.where(good.any(axis=1), good.argmax(axis=1), seg.argmax(axis=1))
+    k = np.clip(k, 1, seg.shape[1] - 2)
     rows = np.arange(seg.shape[0])
     a, b, c = seg[rows, k - 1], seg[rows, k], seg[rows, k + 1]
     den = a - 2 * b + c
@@ -291,7 +297,8 @@ def describe(audios: Sequence[Audio], *, features: str = "paper", n_cepstrum: in
     if len(audios) == 0:
         raise InputError(None, "no audio clips given")
     if features == "paper":
-        stats = np.stack([paper_features(_prepare(a, i), n_cepstrum=n_cepstrum) for i, a in enumerate(audios)])
+        stats = np.stack([paper_features(_prepare(a, i), n_cepstrum=n_cepstrum)
+                          for i, a in enumerate(audios)])
         return Descriptors("paper", stats)
     out = [best_descriptors(_prepare(a, i)) for i, a in enumerate(audios)]
     return Descriptors("best", np.stack([s for s, _ in out]), [f for _, f in out])
@@ -527,7 +534,8 @@ class EmotionClassifier:
                     out[rows] = (x[rows] - m) / s
         return out
 
-    def _vectors(self, desc: Descriptors, speakers: np.ndarray | None, *, fitting: bool = False) -> np.ndarray:
+    def _vectors(self, desc: Descriptors, speakers: np.ndarray | None, *,
+                 fitting: bool = False) -> np.ndarray:
         """Feature vectors before MinMax scaling, shape (n_clips, n_features)."""
         if self.features == "paper":
             x = desc.stats[:, : 3 + self.n_cepstrum].astype(np.float64)
@@ -762,7 +770,8 @@ class EmotionClassifier:
             for name in _ARRAYS:
                 if name.rstrip("_") in f:
                     setattr(model, name, f[name.rstrip("_")][()])
-            model.cv_results_ = ({k: v[()] for k, v in f["cv_results"].items()} if "cv_results" in f else None)
+            cvr = f.get("cv_results")
+            model.cv_results_ = None if cvr is None else {k: v[()] for k, v in cvr.items()}
         return model
 
 

@@ -100,6 +100,35 @@ def params_to_head(params: np.ndarray) -> np.ndarray:
     return out
 
 
+def _finite_params(head: np.ndarray) -> np.ndarray:
+    """Pose parameters with frames whose transform has NaN filled in by interpolation."""
+    bad = ~np.isfinite(head).all(axis=(1, 2))
+    if bad.any():
+        head = head.copy()
+        head[bad] = np.eye(4)
+    params = head_to_params(head)
+    if bad.any():
+        params[bad] = np.nan
+        params = fill_gaps(params)
+    return params
+
+
+def _head_params_many(tracks: list[Track]) -> list[np.ndarray]:
+    """Pose parameters of several tracks with one batched rotation conversion."""
+    heads, missing = [], []
+    for t in tracks:
+        if t.head is None:
+            missing.append(t.meta.get("utterance", "?"))
+            heads.append(np.broadcast_to(np.eye(4), (t.n_frames, 4, 4)))
+        else:
+            heads.append(t.head)
+    if missing:
+        log.warning("%d tracks have no head transforms (e.g. %s); head pose taken as identity",
+                    len(missing), missing[0])
+    params = _finite_params(np.concatenate(heads))
+    return np.split(params, np.cumsum([t.n_frames for t in tracks])[:-1])
+
+
 # --------------------------------------------------------------------------- one group
 @dataclass
 class GroupModel:
@@ -160,22 +189,49 @@ class GroupModel:
         return self.components_.T @ self.mixing_
 
 
-def _covariance(blocks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]:
-    """Mean (D,) and covariance (D, D) over the rows of several blocks, two passes, no big copy."""
-    n = sum(len(b) for b in blocks)
-    mean = sum(b.sum(axis=0) for b in blocks) / n
-    cov = np.zeros((len(mean), len(mean)))
-    for b in blocks:
-        c = b - mean
-        cov += c.T @ c
-    return mean, cov / max(n - 1, 1), n
+def _moments(blocks, *, sample: list[np.ndarray] | None = None):
+    """One pass over data blocks: mean (D,), covariance (D, D), row count, and a row sample.
+
+    ``blocks`` yields (T_b, D) arrays of finite rows (any iterable: tracks are flattened one
+    at a time, never all at once). Sums are taken about the first block's mean (shifted data)
+    for accuracy. ``sample``: per block, the row indices to keep for FastICA.
+    """
+    shift = s1 = s2 = None
+    n = 0
+    kept = []
+    for b, x in enumerate(blocks):
+        if shift is None:
+            shift = x.mean(axis=0) if len(x) else np.zeros(x.shape[1])
+            s1, s2 = np.zeros(x.shape[1]), np.zeros((x.shape[1], x.shape[1]))
+        y = x - shift
+        s1 += y.sum(axis=0)
+        s2 += y.T @ y
+        n += len(x)
+        if sample is not None:
+            kept.append(x[sample[b]])
+    if not n:
+        raise InputError(None, "no finite training frames")
+    mean = shift + s1 / n
+    cov = (s2 - np.outer(s1, s1) / n) / max(n - 1, 1)
+    return mean, (cov + cov.T) / 2, n, kept
 
 
-def _fit_group(blocks: list[np.ndarray], names: list[str], *, variance: float, seed: int,
+def _sample_rows(lengths: list[int], max_frames: int) -> list[np.ndarray]:
+    """Per block, the rows of an even stride of at most ``max_frames`` over all rows."""
+    total = int(sum(lengths))
+    if total <= max_frames:
+        return [np.arange(n) for n in lengths]
+    pick = np.unique(np.linspace(0, total - 1, max_frames).round().astype(np.int64))
+    cuts = np.concatenate([[0], np.cumsum(lengths)])
+    return [pick[(pick >= a) & (pick < b)] - a for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def _fit_group(blocks, lengths: list[int], names: list[str], *, variance: float, seed: int,
                max_iter: int, tol: float, max_frames: int, label: str) -> GroupModel:
+    """PCA + FastICA of one group; ``blocks`` yields the finite rows of each track (lengths given)."""
     from sklearn.decomposition import FastICA
 
-    mean, cov, n = _covariance(blocks)
+    mean, cov, n, kept = _moments(blocks, sample=_sample_rows(lengths, max_frames))
     evals, evecs = np.linalg.eigh(cov)
     order = np.argsort(evals)[::-1]
     evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
@@ -190,11 +246,8 @@ def _fit_group(blocks: list[np.ndarray], names: list[str], *, variance: float, s
     big = np.argmax(np.abs(comps), axis=1)
     comps *= np.sign(comps[np.arange(k), big])[:, None]
 
-    p = np.concatenate([(b - mean) @ comps.T for b in blocks], axis=0)
-    if len(p) > max_frames:  # an even stride keeps the sample deterministic and spread in time
-        p_fit = p[np.linspace(0, len(p) - 1, max_frames).round().astype(np.int64)]
-    else:
-        p_fit = p
+    # FastICA on the PCA coefficients of an even-stride sample (deterministic, spread in time).
+    p_fit = (np.concatenate(kept, axis=0) - mean) @ comps.T
     ica = FastICA(n_components=k, whiten="unit-variance", random_state=seed, max_iter=max_iter,
                   tol=tol, whiten_solver="svd")  # "eigh" degenerates on decorrelated (PCA) input
     with warnings.catch_warnings(record=True) as caught:
@@ -289,24 +342,30 @@ class MotionModel:
                                  f"frame rate {t.rate} differs from {rate}")
         self.groups_: dict[str, GroupModel] = {}
         for g in MARKER_GROUPS:
-            blocks = []
+            finite = []
             for t in tracks:
-                x = t.flat(g)
-                ok = np.isfinite(x).all(axis=1)
+                ok = np.isfinite(t.markers[:, t.index(group_names[g])]).all(axis=(1, 2))
                 if not ok.all():
                     log.warning("%s: %d frames with gaps left out of the %s fit",
                                 t.meta.get("utterance", "?"), int((~ok).sum()), g)
-                blocks.append(x[ok])
-            self.groups_[g] = _fit_group(blocks, group_names[g], variance=self.variance, seed=self.seed,
-                                         max_iter=self.max_ica_iter, tol=self.ica_tol,
+                finite.append(None if ok.all() else ok)
+
+            def blocks(g=g, finite=finite):
+                for t, ok in zip(tracks, finite):
+                    x = t.flat(group_names[g])
+                    yield x if ok is None else x[ok]
+
+            lengths = [t.n_frames if ok is None else int(ok.sum()) for t, ok in zip(tracks, finite)]
+            self.groups_[g] = _fit_group(blocks(), lengths, group_names[g], variance=self.variance,
+                                         seed=self.seed, max_iter=self.max_ica_iter, tol=self.ica_tol,
                                          max_frames=self.max_ica_frames, label=g)
-        poses = [self._head_params(t) for t in tracks]
+        poses = _head_params_many(tracks)
         if self.head_ica:
-            self.groups_[HEAD] = _fit_group(poses, [], variance=self.variance, seed=self.seed,
-                                            max_iter=self.max_ica_iter, tol=self.ica_tol,
+            self.groups_[HEAD] = _fit_group(iter(poses), [len(p) for p in poses], [], variance=self.variance,
+                                            seed=self.seed, max_iter=self.max_ica_iter, tol=self.ica_tol,
                                             max_frames=self.max_ica_frames, label=HEAD)
         else:
-            mean, _, _ = _covariance(poses)
+            mean, _, _, _ = _moments(iter(poses))
             eye = np.eye(6)
             self.groups_[HEAD] = GroupModel(names_=[], mean_=np.zeros(6), components_=eye,
                                             explained_variance_ratio_=np.full(6, np.nan), n_components_=6,
@@ -317,11 +376,14 @@ class MotionModel:
         acc = np.zeros((len(self.names_), 3))
         cnt = np.zeros((len(self.names_), 1))
         for t in tracks:
-            idx = t.index(self.names_) if t.names != self.names_ else np.arange(len(self.names_))
-            m = t.markers[:, idx]
-            ok = np.isfinite(m).all(axis=2)
-            acc += np.where(ok[..., None], m, 0.0).sum(axis=0)
-            cnt += ok.sum(axis=0)[:, None]
+            m = t.markers if t.names == self.names_ else t.markers[:, t.index(self.names_)]
+            if np.isfinite(m).all():
+                acc += m.sum(axis=0)
+                cnt += len(m)
+            else:
+                ok = np.isfinite(m).all(axis=2)
+                acc += np.where(ok[..., None], m, 0.0).sum(axis=0)
+                cnt += ok.sum(axis=0)[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
             self.rest_mean_ = np.where(cnt > 0, acc / np.maximum(cnt, 1), np.nan)
         self.rate_ = rate
@@ -341,7 +403,7 @@ class MotionModel:
             log.warning("%s: track has no head transforms; head pose taken as identity",
                         track.meta.get("utterance", "?"))
             return np.zeros((track.n_frames, 6))
-        return fill_gaps(head_to_params(np.nan_to_num(track.head, nan=0.0)))
+        return _finite_params(track.head)
 
     def _check(self) -> None:
         if not hasattr(self, "groups_"):
@@ -371,7 +433,7 @@ class MotionModel:
             return s.copy()
         return self.groups_[group].inverse(s)
 
-    def transform(self, track: Track) -> dict[str, np.ndarray]:
+    def transform(self, track: Track, *, head_params: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """ICA coefficients of every frame, per group.
 
         Returns
@@ -379,6 +441,8 @@ class MotionModel:
         dict
             ``lips`` (T, k_lips), ``upper`` (T, k_upper), ``head`` (T, 6) pose parameters
             (or (T, k_head) ICA coefficients with ``head_ica``). Frames with gaps give NaN rows.
+        head_params : ndarray (T, 6), optional
+            The track's pose parameters when already computed (:func:`head_to_params`).
         """
         self._check()
         out = {}
@@ -388,7 +452,8 @@ class MotionModel:
             except KeyError as exc:
                 raise InputError(track.meta.get("source"), f"track lacks a {g} marker: {exc}") from None
             out[g] = self.groups_[g].transform(x)
-        out[HEAD] = self.transform_group(HEAD, self._head_params(track))
+        pose = self._head_params(track) if head_params is None else head_params
+        out[HEAD] = self.transform_group(HEAD, pose)
         return out
 
     def reconstruct_group(self, group: str, coeffs: np.ndarray) -> np.ndarray:

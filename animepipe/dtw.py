@@ -18,6 +18,9 @@ API (stable)
     ``index`` picks a subset of those curves (the result then has ``len(index)`` entries).
 ``dtw_pairs(xs, ys) -> ndarray (K,)``
     Cost of each pair ``(xs[k], ys[k])``.
+``dtw_costs_flat(xflat, xstarts, xends, yflat, ystarts, yends) -> ndarray (K,)``
+    Many pairs as row spans of two stacked arrays, in parallel (numba threads): what the graph
+    search uses to score every (input phone, candidate node) pair in one call.
 ``warp_map(path, n) -> ndarray (n,)``
     For each index i of x, the mean matched index of y (float): the time-warp function that
     post-processing applies to motion curves.
@@ -31,15 +34,17 @@ from __future__ import annotations
 import numpy as np
 
 try:  # numba comes with librosa; the pure-Python fallback is correct but slow.
-    from numba import njit
+    from numba import njit, prange
 except ImportError:  # pragma: no cover
     def njit(*args, **kwargs):
         if args and callable(args[0]):
             return args[0]
         return lambda f: f
 
+    prange = range
 
-__all__ = ["dtw", "dtw_cost", "dtw_costs", "dtw_pairs", "warp_map"]
+
+__all__ = ["dtw", "dtw_cost", "dtw_costs", "dtw_costs_flat", "dtw_pairs", "warp_map"]
 
 
 @njit(cache=True, nogil=True)
@@ -96,33 +101,37 @@ def _backtrack(acc):
     return path[: k + 1][::-1].copy()
 
 
-@njit(cache=True, nogil=True)
-def _cost_rows(x, y, y0, y1, row):
-    """DTW cost of x against y[y0:y1] with one rolling row of length (y1 - y0)."""
+@njit(cache=True, nogil=True, fastmath=True)
+def _cost_rows(x, y, y0, y1, row, dist):
+    """DTW cost of x against y[y0:y1] with one rolling row (and a distance buffer) of length y1 - y0.
+
+    Distances of a whole row first (vectorisable), then the recurrence along it.
+    """
     n, m, d = x.shape[0], y1 - y0, x.shape[1]
     for i in range(n):
-        diag = 0.0
         for j in range(m):
             s = 0.0
             for k in range(d):
                 t = x[i, k] - y[y0 + j, k]
                 s += t * t
-            c = np.sqrt(s)
-            up = row[j]
-            if i == 0 and j == 0:
-                b = 0.0
-            elif i == 0:
-                b = row[j - 1]
-            elif j == 0:
-                b = up
-            else:
-                b = diag
-                if up < b:
-                    b = up
+            dist[j] = s
+        for j in range(m):
+            dist[j] = np.sqrt(dist[j])
+        if i == 0:
+            acc = 0.0
+            for j in range(m):
+                acc += dist[j]
+                row[j] = acc
+        else:
+            diag = row[0]
+            row[0] = row[0] + dist[0]
+            for j in range(1, m):
+                up = row[j]
+                b = diag if diag < up else up
                 if row[j - 1] < b:
                     b = row[j - 1]
-            diag = up
-            row[j] = c + b
+                diag = up
+                row[j] = dist[j] + b
     return row[m - 1]
 
 
@@ -134,24 +143,56 @@ def _costs_indexed(x, flat, starts, ends):
     for q in range(k):
         if ends[q] - starts[q] > longest:
             longest = ends[q] - starts[q]
-    row = np.empty(longest)
+    row, dist = np.empty(longest), np.empty(longest)
     for q in range(k):
-        out[q] = _cost_rows(x, flat, starts[q], ends[q], row)
+        out[q] = _cost_rows(x, flat, starts[q], ends[q], row, dist)
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _costs_pairs(xflat, xstarts, xends, yflat, ystarts, yends):
+    """Cost of each pair (xflat[xs:xe], yflat[ys:ye]); pairs spread over the numba threads."""
     k = xstarts.shape[0]
     out = np.empty(k)
-    longest = 1
-    for q in range(k):
-        if yends[q] - ystarts[q] > longest:
-            longest = yends[q] - ystarts[q]
-    row = np.empty(longest)
-    for q in range(k):
-        out[q] = _cost_rows(xflat[xstarts[q]:xends[q]], yflat, ystarts[q], yends[q], row)
+    n_chunks = min(k, 64)
+    for c in prange(n_chunks):
+        lo, hi = c * k // n_chunks, (c + 1) * k // n_chunks
+        longest = 1
+        for q in range(lo, hi):
+            if yends[q] - ystarts[q] > longest:
+                longest = yends[q] - ystarts[q]
+        row, dist = np.empty(longest), np.empty(longest)
+        for q in range(lo, hi):
+            out[q] = _cost_rows(xflat[xstarts[q]:xends[q]], yflat, ystarts[q], yends[q], row, dist)
     return out
+
+
+def dtw_costs_flat(xflat, xstarts, xends, yflat, ystarts, yends) -> np.ndarray:
+    """Cost-only DTW of many (query, curve) pairs given as row spans of two stacked arrays.
+
+    Parameters
+    ----------
+    xflat : ndarray (total_x, d), yflat : ndarray (total_y, d)
+        Stacked curves (float64, C order).
+    xstarts, xends, ystarts, yends : int arrays (K,)
+        Pair q compares ``xflat[xstarts[q]:xends[q]]`` with ``yflat[ystarts[q]:yends[q]]``;
+        every span non-empty.
+
+    Returns
+    -------
+    ndarray (K,)
+        Computed in parallel over numba's threads (``NUMBA_NUM_THREADS``).
+    """
+    xflat = np.ascontiguousarray(xflat, dtype=np.float64)
+    yflat = np.ascontiguousarray(yflat, dtype=np.float64)
+    spans = [np.ascontiguousarray(a, dtype=np.int64) for a in (xstarts, xends, ystarts, yends)]
+    if len(spans[0]) == 0:
+        return np.zeros(0)
+    if np.any(spans[1] <= spans[0]) or np.any(spans[3] <= spans[2]):
+        raise ValueError("every curve needs at least one frame")
+    if xflat.shape[1] != yflat.shape[1]:
+        raise ValueError(f"curves have {xflat.shape[1]} and {yflat.shape[1]} dims")
+    return _costs_pairs(xflat, *spans[:2], yflat, *spans[2:])
 
 
 def _curve(a, name: str) -> np.ndarray:
@@ -195,7 +236,7 @@ def dtw_cost(x, y) -> float:
     x, y = _curve(x, "x"), _curve(y, "y")
     if x.shape[1] != y.shape[1]:
         raise ValueError(f"x has {x.shape[1]} dims, y has {y.shape[1]}")
-    return float(_cost_rows(x, y, 0, y.shape[0], np.empty(y.shape[0])))
+    return float(_cost_rows(x, y, 0, y.shape[0], np.empty(y.shape[0]), np.empty(y.shape[0])))
 
 
 def _stack(curves) -> tuple[np.ndarray, np.ndarray]:

@@ -350,7 +350,7 @@ class RBFMap:
             raise ValueError(f"need matching (T, dim) samples with T >= 2, got {x.shape} and {y.shape}")
         uniq = np.unique(x, axis=0)
         k = min(self.n_centres, len(uniq))
-        km = KMeans(n_clusters=k, n_init=3, random_state=self.seed).fit(x)
+        km = KMeans(n_clusters=k, n_init=1, random_state=self.seed).fit(x)
         labels = km.labels_
         counts = np.bincount(labels, minlength=k)
         used = counts > 0

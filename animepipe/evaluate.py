@@ -42,7 +42,9 @@ def _common(recorded: Track, predicted: Track, names: Sequence[str]) -> tuple[np
     n = min(recorded.n_frames, predicted.n_frames)
     if abs(recorded.n_frames - predicted.n_frames) > max(3, 0.02 * recorded.n_frames):
         log.warning("lengths differ: recorded %d frames, predicted %d", recorded.n_frames, predicted.n_frames)
-    return recorded.markers[:n, recorded.index(list(names))], predicted.markers[:n, predicted.index(list(names))]
+    return recorded.markers[:n, recorded.index(list(names))], predicted.markers[
+        :n, predicted.index(list(names))
+    ]
 
 
 def mouth_pair(tracks: Sequence[Track], *, names: Sequence[str]) -> tuple[str, str]:
@@ -72,11 +74,12 @@ def mouth_opening(track: Track, pair: tuple[str, str]) -> np.ndarray:
 
 def _rms_speed(m: np.ndarray, rate: float) -> float:
     v = np.linalg.norm(np.diff(m, axis=0), axis=-1) * rate
-    return float(np.sqrt(np.nanmean(v ** 2))) if v.size else float("nan")
+    return float(np.sqrt(np.nanmean(v**2))) if v.size else float("nan")
 
 
-def utterance_metrics(recorded: Track, predicted: Track, *, lips: Sequence[str], upper: Sequence[str],
-                      mouth: tuple[str, str]) -> dict[str, float]:
+def utterance_metrics(
+    recorded: Track, predicted: Track, *, lips: Sequence[str], upper: Sequence[str], mouth: tuple[str, str]
+) -> dict[str, float]:
     """The four metrics of one utterance plus the sums the overall row needs.
 
     Returns
@@ -86,7 +89,7 @@ def utterance_metrics(recorded: Track, predicted: Track, *, lips: Sequence[str],
         (their count), ``lve_sum``, ``n_lve``.
     """
     rec, pred = _common(recorded, predicted, lips)
-    d = np.linalg.norm(rec - pred, axis=-1)                 # (T, n_lips), mm
+    d = np.linalg.norm(rec - pred, axis=-1)  # (T, n_lips), mm
     ok = np.isfinite(d)
     sq_sum, n_sq = float(np.sum(d[ok] ** 2)), int(ok.sum())
     frame_ok = ok.any(axis=1)
@@ -102,13 +105,27 @@ def utterance_metrics(recorded: Track, predicted: Track, *, lips: Sequence[str],
     ur, up = _common(recorded, predicted, upper)
     v_rec, v_pred = _rms_speed(ur, recorded.rate), _rms_speed(up, predicted.rate)
     dyn = abs(v_pred - v_rec) / v_rec if v_rec > 0 else float("nan")
-    return {"lip_rmse_mm": float(np.sqrt(sq_sum / max(n_sq, 1))), "lve_mm": float(worst.mean()) if worst.size
-            else float("nan"), "mouth_open_corr": corr, "upper_dyn_dev": float(dyn), "n_frames": n,
-            "sq_sum": sq_sum, "n_sq": n_sq, "lve_sum": float(worst.sum()), "n_lve": int(worst.size)}
+    return {
+        "lip_rmse_mm": float(np.sqrt(sq_sum / max(n_sq, 1))),
+        "lve_mm": float(worst.mean()) if worst.size else float("nan"),
+        "mouth_open_corr": corr,
+        "upper_dyn_dev": float(dyn),
+        "n_frames": n,
+        "sq_sum": sq_sum,
+        "n_sq": n_sq,
+        "lve_sum": float(worst.sum()),
+        "n_lve": int(worst.size),
+    }
 
 
-def heldout_table(recorded: Mapping[str, Track], predictions: Mapping[str, Mapping[str, Track]], *,
-                  lips: Sequence[str], upper: Sequence[str], mouth: tuple[str, str] | None = None) -> pd.DataFrame:
+def heldout_table(
+    recorded: Mapping[str, Track],
+    predictions: Mapping[str, Mapping[str, Track]],
+    *,
+    lips: Sequence[str],
+    upper: Sequence[str],
+    mouth: tuple[str, str] | None = None,
+) -> pd.DataFrame:
     """Per-utterance and overall metrics of several methods.
 
     Parameters
@@ -136,23 +153,35 @@ def heldout_table(recorded: Mapping[str, Track], predictions: Mapping[str, Mappi
         if missing:
             raise KeyError(f"method {method!r} lacks utterances {missing[:5]}")
         for u in utts:
-            rows.append({"utterance": u, "method": method,
-                         **utterance_metrics(recorded[u], preds[u], lips=lips, upper=upper, mouth=mouth)})
+            rows.append(
+                {
+                    "utterance": u,
+                    "method": method,
+                    **utterance_metrics(recorded[u], preds[u], lips=lips, upper=upper, mouth=mouth),
+                }
+            )
     df = pd.DataFrame(rows)
     overall = []
     for method, g in df.groupby("method", sort=False):
-        overall.append({"utterance": OVERALL, "method": method, "n_frames": int(g["n_frames"].sum()),
-                        "lip_rmse_mm": float(np.sqrt(g["sq_sum"].sum() / max(g["n_sq"].sum(), 1))),
-                        "lve_mm": float(g["lve_sum"].sum() / max(g["n_lve"].sum(), 1)),
-                        "mouth_open_corr": float(g["mouth_open_corr"].mean()),
-                        "upper_dyn_dev": float(g["upper_dyn_dev"].mean())})
+        overall.append(
+            {
+                "utterance": OVERALL,
+                "method": method,
+                "n_frames": int(g["n_frames"].sum()),
+                "lip_rmse_mm": float(np.sqrt(g["sq_sum"].sum() / max(g["n_sq"].sum(), 1))),
+                "lve_mm": float(g["lve_sum"].sum() / max(g["n_lve"].sum(), 1)),
+                "mouth_open_corr": float(g["mouth_open_corr"].mean()),
+                "upper_dyn_dev": float(g["upper_dyn_dev"].mean()),
+            }
+        )
     out = pd.concat([df, pd.DataFrame(overall)], ignore_index=True)
     out.attrs["mouth"] = list(mouth)
     return out[["utterance", "method", "n_frames", *METRICS]]
 
 
-def summary_metrics(table: pd.DataFrame, *, method: str = "anime",
-                    baselines: Mapping[str, str] | None = None) -> dict[str, float]:
+def summary_metrics(
+    table: pd.DataFrame, *, method: str = "anime", baselines: Mapping[str, str] | None = None
+) -> dict[str, float]:
     """Overall figures as ``{metric: value}`` (for the regression stage's metric tables).
 
     ``baselines`` maps a method to a prefix: ``{"mean_pose": "baseline_mean_pose_"}`` adds
@@ -166,9 +195,14 @@ def summary_metrics(table: pd.DataFrame, *, method: str = "anime",
     return out
 
 
-def plot_heldout(table: pd.DataFrame, path: str | os.PathLike, *,
-                 traces: Mapping[str, np.ndarray] | None = None, rate: float = 120.0,
-                 title: str = "held-out regression") -> None:
+def plot_heldout(
+    table: pd.DataFrame,
+    path: str | os.PathLike,
+    *,
+    traces: Mapping[str, np.ndarray] | None = None,
+    rate: float = 120.0,
+    title: str = "held-out regression",
+) -> None:
     """Bar chart of lip RMSE and LVE per utterance and method, and (optionally) mouth-opening traces.
 
     Parameters
@@ -217,15 +251,24 @@ def _utt_files(db: os.PathLike | str, utt: str) -> dict[str, os.PathLike]:
     from pathlib import Path
 
     r = Path(db)
-    return {"track": r / "tracks" / f"{utt}.h5", "phones": r / "phones" / f"{utt}.parquet",
-            "prosody": r / "prosody" / f"{utt}.h5", "clip": r / "clips" / f"heldout-{utt}" / "motion.h5"}
+    return {
+        "track": r / "tracks" / f"{utt}.h5",
+        "phones": r / "phones" / f"{utt}.parquet",
+        "prosody": r / "prosody" / f"{utt}.h5",
+        "clip": r / "clips" / f"heldout-{utt}" / "motion.h5",
+    }
 
 
 def baseline_settings(config: dict | None) -> dict:
     """``synthesis.baselines`` of a config with defaults (ridge context / stride / alphas)."""
     s = ((config or {}).get("synthesis") or {}).get("baselines") or {}
-    ridge = {"context": 24, "stride": 4, "alphas": [1.0, 10.0, 100.0, 1000.0], "n_folds": 5,
-             **(s.get("ridge") or {})}
+    ridge = {
+        "context": 24,
+        "stride": 4,
+        "alphas": [1.0, 10.0, 100.0, 1000.0],
+        "n_folds": 5,
+        **(s.get("ridge") or {}),
+    }
     return {"ridge": ridge}
 
 
@@ -262,13 +305,24 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
         feats.append(resample_curve(x, rate_from=rate, rate_to=t.rate, n_frames=t.n_frames))
         coeffs.append({g: fill_gaps(v) for g, v in model.transform(t).items()})
     opts = baseline_settings(config)["ridge"]
-    ridge = RidgeBaseline(context=int(opts["context"]), stride=int(opts["stride"]),
-                          alphas=[float(a) for a in opts["alphas"]], n_folds=int(opts["n_folds"]))
+    ridge = RidgeBaseline(
+        context=int(opts["context"]),
+        stride=int(opts["stride"]),
+        alphas=[float(a) for a in opts["alphas"]],
+        n_folds=int(opts["n_folds"]),
+    )
     return MeanPoseBaseline().fit(tracks, phones), ridge.fit(feats, coeffs, groups=("lips", "upper"))
 
 
-def heldout_predictions(db: os.PathLike | str, heldout: Sequence[str], *, mean_pose, ridge, model=None,
-                        synthesized: Mapping[str, Track] | None = None):
+def heldout_predictions(
+    db: os.PathLike | str,
+    heldout: Sequence[str],
+    *,
+    mean_pose,
+    ridge,
+    model=None,
+    synthesized: Mapping[str, Track] | None = None,
+):
     """Recorded tracks and the three methods' predictions for the held-out utterances.
 
     Returns
@@ -292,7 +346,9 @@ def heldout_predictions(db: os.PathLike | str, heldout: Sequence[str], *, mean_p
         rec = Track.load(f["track"])
         recorded[u] = rec
         preds["anime"][u] = synthesized[u] if synthesized and u in synthesized else Track.load(f["clip"])
-        preds["mean_pose"][u] = mean_pose.predict(load_phones(f["phones"]), n_frames=rec.n_frames, rate=rec.rate)
+        preds["mean_pose"][u] = mean_pose.predict(
+            load_phones(f["phones"]), n_frames=rec.n_frames, rate=rec.rate
+        )
         x, rate = load_prosody(f["prosody"])
         x = resample_curve(x, rate_from=rate, rate_to=rec.rate, n_frames=rec.n_frames)
         tmpl = Track(rec.markers[:1], rec.rate, rec.names, rec.groups, rec.units, meta={"method": "ridge"})
@@ -304,5 +360,5 @@ def traces_for(recorded: Track, preds: Mapping[str, Track], mouth: tuple[str, st
     """Mouth-opening curves of one utterance: recorded and each method (for the plot)."""
     out = {"recorded": mouth_opening(recorded, mouth)}
     for m, t in preds.items():
-        out[m] = mouth_opening(t, mouth)[:recorded.n_frames]
+        out[m] = mouth_opening(t, mouth)[: recorded.n_frames]
     return out

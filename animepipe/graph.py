@@ -48,7 +48,7 @@ import numpy as np
 import pandas as pd
 
 from .atomic import atomic_dir
-from .decompose import MotionModel, fill_gaps
+from .decompose import MotionModel, _head_params_many, fill_gaps
 from .errors import InputError
 from .track import Track
 from .vocab import SILENCE, normalize_phone, viseme_of
@@ -198,12 +198,16 @@ class AnimeGraph:
         self.emotion_ = nodes["emotion"].to_numpy(dtype=object)
         self.start_frame_ = nodes["start_frame"].to_numpy(dtype=np.int64)
         self.end_frame_ = nodes["end_frame"].to_numpy(dtype=np.int64)
-        upos = {u: i for i, u in enumerate(self.utterances)}
-        self.utt_row_ = np.array([upos[u] for u in nodes["utterance"]], dtype=np.int64)
+        # Vectorised lookups (Arrow-backed string columns are slow to iterate).
+        self.utt_row_ = pd.Index(self.utterances).get_indexer(nodes["utterance"]).astype(np.int64)
+        if np.any(self.utt_row_ < 0):
+            raise ValueError("node table names an utterance without context curves")
         self._cand_cache: dict = {}
         self._ends: dict = {}
-        self._by_phone = {p: np.flatnonzero(self.phone_ == p).astype(np.int64)
-                          for p in sorted(set(self.phone_))}
+        codes, labels = pd.factorize(nodes["phone"], sort=True)
+        order = np.argsort(codes, kind="stable").astype(np.int64)
+        cuts = np.searchsorted(codes[order], np.arange(1, len(labels)))
+        self._by_phone = {str(p): ids for p, ids in zip(labels, np.split(order, cuts))}
 
     # ------------------------------------------------------------- basic facts
     def __len__(self) -> int:
@@ -476,10 +480,12 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
     if len(rates) != 1:
         raise InputError(None, f"tracks have different frame rates {sorted(rates)}")
     rate = rates.pop()
-    rows, node_parts, ctx_parts, ctx_lengths = [], {k: [] for k in (*GROUPS, PROSODY)}, \
-        {k: [] for k in (*GROUPS, PROSODY)}, []
-    lengths = []
+    node_parts = {k: [] for k in (*GROUPS, PROSODY)}
+    ctx_parts = {k: [] for k in (*GROUPS, PROSODY)}
+    cols = {c: [] for c in COLUMNS}
+    ctx_lengths, lengths = [], []
     n = 0
+    poses = dict(zip(order, _head_params_many([tracks[u] for u in order])))
     for utt in order:
         track = tracks[utt]
         if utt not in phones:
@@ -490,7 +496,7 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
         ph = phones[utt].sort_values("start", kind="stable").reset_index(drop=True)
         if ph.empty:
             raise InputError(None, f"utterance {utt!r} has an empty phone table")
-        coeffs = model.transform(track)
+        coeffs = model.transform(track, head_params=poses[utt])
         for g in GROUPS:
             if not np.isfinite(coeffs[g]).all():
                 log.warning("%s: %s motion has gaps; filled by interpolation", utt, g)
@@ -504,15 +510,14 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
         s, e = phone_frames(ph["start"].to_numpy(), ph["end"].to_numpy(), rate=rate, n_frames=track.n_frames)
         p = len(ph)
         ids = np.arange(n, n + p)
-        rows.append(pd.DataFrame({
-            "node_id": ids, "utterance": utt, "sentence": meta["sentence"], "take": meta["take"],
-            "emotion": meta["emotion"],
-            "index": (ph["index"].to_numpy() if "index" in ph else np.arange(p)),
-            "phone": [normalize_phone(str(x)) for x in ph["phone"]],
-            "word": (ph["word"].fillna("").astype(str).to_numpy() if "word" in ph else ""),
-            "start_frame": s, "end_frame": e, "n_frames": e - s,
-            "prev": np.concatenate([[-1], ids[:-1]]), "next": np.concatenate([ids[1:], [-1]]),
-        }))
+        for c, v in (("node_id", ids), ("utterance", [utt] * p), ("sentence", [meta["sentence"]] * p),
+                     ("take", np.full(p, meta["take"])), ("emotion", [meta["emotion"]] * p),
+                     ("index", ph["index"].to_numpy() if "index" in ph else np.arange(p)),
+                     ("phone", [normalize_phone(str(x)) for x in ph["phone"]]),
+                     ("word", ph["word"].fillna("").astype(str).tolist() if "word" in ph else [""] * p),
+                     ("start_frame", s), ("end_frame", e), ("n_frames", e - s),
+                     ("prev", np.concatenate([[-1], ids[:-1]])), ("next", np.concatenate([ids[1:], [-1]]))):
+            cols[c].append(v)
         rowsel = np.concatenate([np.arange(a, b) for a, b in zip(s, e)])
         for k in node_parts:
             node_parts[k].append(coeffs[k][rowsel])
@@ -520,9 +525,8 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
         lengths.append(e - s)
         ctx_lengths.append(track.n_frames)
         n += p
-    nodes = pd.concat(rows, ignore_index=True)
-    for c in _INT_COLUMNS:
-        nodes[c] = nodes[c].astype(np.int32)
+    nodes = pd.DataFrame({c: (np.concatenate(v).astype(np.int32) if c in _INT_COLUMNS
+                              else [x for part in v for x in part]) for c, v in cols.items()})
     offsets = np.concatenate([[0], np.cumsum(np.concatenate(lengths))]).astype(np.int64)
     context_offsets = np.concatenate([[0], np.cumsum(ctx_lengths)]).astype(np.int64)
     curves = {k: np.ascontiguousarray(np.concatenate(v, axis=0)) for k, v in node_parts.items()}

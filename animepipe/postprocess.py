@@ -68,6 +68,12 @@ def warp_path(target: np.ndarray, source: np.ndarray) -> np.ndarray:
     return np.asarray(path, dtype=np.int64)
 
 
+def linear_path(m: int, n: int) -> np.ndarray:
+    """A uniform time scaling of n source frames onto m target frames, as a path (m, 2)."""
+    j = np.rint(np.arange(m) * (n - 1) / max(m - 1, 1)).astype(np.int64)
+    return np.stack([np.arange(m, dtype=np.int64), j], axis=1)
+
+
 def apply_warp(motion: np.ndarray, path: np.ndarray, n_target: int) -> np.ndarray:
     """Resample a node's motion onto the input's frames along a DTW path.
 
@@ -142,7 +148,7 @@ def extend_by_velocity(motion: np.ndarray, n: int, *, after: bool, n_velocity: i
         return np.zeros((0, motion.shape[1]))
     if not after:
         return extend_by_velocity(motion[::-1], n, after=True, n_velocity=n_velocity)[::-1]
-    tail = motion[-(n_velocity + 1):]
+    tail = motion[-(n_velocity + 1) :]
     v = np.diff(tail, axis=0).mean(axis=0) if tail.shape[0] > 1 else np.zeros(motion.shape[1])
     return motion[-1] + v[None, :] * np.arange(1, n + 1)[:, None]
 
@@ -177,8 +183,8 @@ def overlap_blend(left: np.ndarray, after: np.ndarray, before: np.ndarray, right
 class Join:
     """How one pair of consecutive segments was joined."""
 
-    index: int          # the left segment's position in the path
-    kind: str           # "edge" (graph edge), "example" (transition example), "extend" (fallback)
+    index: int  # the left segment's position in the path
+    kind: str  # "edge" (graph edge), "example" (transition example), "extend" (fallback)
     example: tuple[int, int] | None = None
 
 
@@ -186,16 +192,17 @@ class Join:
 class Stitched:
     """Continuous curves of all groups for a searched path."""
 
-    curves: dict[str, np.ndarray]          # group -> (T, k)
-    bounds: np.ndarray                      # (n_segments + 1,) frame boundaries of the segments
+    curves: dict[str, np.ndarray]  # group -> (T, k)
+    bounds: np.ndarray  # (n_segments + 1,) frame boundaries of the segments
     joins: list[Join] = field(default_factory=list)
 
 
 def _context(graph: Any, node: int, seg: np.ndarray, group: str, n: int, *, after: bool) -> np.ndarray:
     """n frames that follow (precede) a node in its recorded utterance, velocity-extended where
     the utterance runs out (the paper's fallback when a node has no child or parent)."""
-    ctx = np.asarray(graph.frames_after(node, n, group) if after else graph.frames_before(node, n, group),
-                     dtype=np.float64)
+    ctx = np.asarray(
+        graph.frames_after(node, n, group) if after else graph.frames_before(node, n, group), dtype=np.float64
+    )
     if ctx.shape[0] == 0:
         return extend_by_velocity(seg, n, after=after)
     missing = n - ctx.shape[0]
@@ -209,8 +216,17 @@ def _context(graph: Any, node: int, seg: np.ndarray, group: str, n: int, *, afte
     return np.concatenate([extend_by_velocity(run, missing, after=False), ctx])
 
 
-def stitch(graph: Any, path: Sequence[int], targets: Sequence[np.ndarray], *, groups: Iterable[str],
-           examples: bool = True, select_group: str = "lips", blend: bool = True) -> Stitched:
+def stitch(
+    graph: Any,
+    path: Sequence[int],
+    targets: Sequence[np.ndarray],
+    *,
+    groups: Iterable[str],
+    examples: bool = True,
+    select_group: str = "lips",
+    blend: bool = True,
+    warp: str = "dtw",
+) -> Stitched:
     """Time-warp and blend the motion of a searched node sequence into continuous curves.
 
     Parameters
@@ -232,6 +248,9 @@ def stitch(graph: Any, path: Sequence[int], targets: Sequence[np.ndarray], *, gr
         Group whose end frames choose among several transition examples (the closest pair).
     blend : bool
         False concatenates the warped segments without joining (for comparisons).
+    warp : {"dtw", "linear"}
+        ``dtw``: the paper's time-warping along the prosody curves; ``linear``: uniform
+        scaling of each node to its phoneme's frames (an ablation).
 
     Returns
     -------
@@ -247,10 +266,21 @@ def stitch(graph: Any, path: Sequence[int], targets: Sequence[np.ndarray], *, gr
         raise ValueError("every phoneme needs at least one frame")
     bounds = np.concatenate([[0], np.cumsum(lengths)])
 
+    if warp not in ("dtw", "linear"):
+        raise ValueError(f"warp must be 'dtw' or 'linear', got {warp!r}")
+
+    def warp_of(target: np.ndarray, node: int) -> np.ndarray:
+        src = np.asarray(graph.prosody(node))
+        if warp == "linear":
+            return linear_path(target.shape[0], src.shape[0])
+        return warp_path(target, src)
+
     # Time warps, one per node, shared by all groups.
-    warps = [warp_path(t, np.asarray(graph.prosody(a))) for a, t in zip(path, targets)]
-    segs = {g: [apply_warp(graph.motion(a, g), w, int(m)) for a, w, m in zip(path, warps, lengths)]
-            for g in groups}
+    warps = [warp_of(t, a) for a, t in zip(path, targets)]
+    segs = {
+        g: [apply_warp(graph.motion(a, g), w, int(m)) for a, w, m in zip(path, warps, lengths)]
+        for g in groups
+    }
     curves = {g: np.concatenate(segs[g]) for g in groups}
     joins: list[Join] = []
     if not blend or len(path) < 2:
@@ -264,23 +294,31 @@ def stitch(graph: Any, path: Sequence[int], targets: Sequence[np.ndarray], *, gr
             joins.append(Join(i, "edge"))
             continue
         s, j, e = bounds[i], bounds[i + 1], bounds[i + 2]
-        pairs = (np.asarray(graph.connected_pairs(phones[a], phones[b]), dtype=np.int64).reshape(-1, 2)
-                 if examples else np.zeros((0, 2), dtype=np.int64))
+        pairs = (
+            np.asarray(graph.connected_pairs(phones[a], phones[b]), dtype=np.int64).reshape(-1, 2)
+            if examples
+            else np.zeros((0, 2), dtype=np.int64)
+        )
         if pairs.shape[0]:
             if pairs.shape[0] > 1:
                 if first is None:
                     first = np.asarray(graph.first_frames(select_group))
                     last = np.asarray(graph.last_frames(select_group))
-                d = (np.linalg.norm(last[pairs[:, 0]] - last[a], axis=1)
-                     + np.linalg.norm(first[pairs[:, 1]] - first[b], axis=1))
+                d = np.linalg.norm(last[pairs[:, 0]] - last[a], axis=1) + np.linalg.norm(
+                    first[pairs[:, 1]] - first[b], axis=1
+                )
                 m_node, n_node = (int(x) for x in pairs[int(np.argmin(d))])
             else:
                 m_node, n_node = (int(x) for x in pairs[0])
-            wm = warp_path(targets[i], np.asarray(graph.prosody(m_node)))
-            wn = warp_path(targets[i + 1], np.asarray(graph.prosody(n_node)))
+            wm = warp_of(targets[i], m_node)
+            wn = warp_of(targets[i + 1], n_node)
             for g in groups:
-                example = np.concatenate([apply_warp(graph.motion(m_node, g), wm, j - s),
-                                          apply_warp(graph.motion(n_node, g), wn, e - j)])
+                example = np.concatenate(
+                    [
+                        apply_warp(graph.motion(m_node, g), wm, j - s),
+                        apply_warp(graph.motion(n_node, g), wn, e - j),
+                    ]
+                )
                 curves[g][s:e] = example_blend(curves[g][s:e], example, joint=j - s)
             joins.append(Join(i, "example", (m_node, n_node)))
         else:
@@ -295,8 +333,9 @@ def stitch(graph: Any, path: Sequence[int], targets: Sequence[np.ndarray], *, gr
 
 
 # --------------------------------------------------------------------------- smoothing
-def energy_cutoff(curves: Iterable[np.ndarray], *, rate: float, energy: float = 0.99,
-                  n_fft: int | None = None) -> np.ndarray:
+def energy_cutoff(
+    curves: Iterable[np.ndarray], *, rate: float, energy: float = 0.99, n_fft: int | None = None
+) -> np.ndarray:
     """Per component, the frequency below which ``energy`` of its (mean-removed) energy lies.
 
     Parameters
@@ -363,8 +402,9 @@ class LowPassSmoother:
         Frame rate the cut-offs were learned at, Hz.
     """
 
-    def __init__(self, *, energy: float = 0.99, order: int = 4, min_cutoff_hz: float = 1.0,
-                 passband_gain: float = 0.95):
+    def __init__(
+        self, *, energy: float = 0.99, order: int = 4, min_cutoff_hz: float = 1.0, passband_gain: float = 0.95
+    ):
         if not 0 < energy <= 1:
             raise ValueError(f"energy must be in (0, 1], got {energy}")
         if not 0 < passband_gain < 1:
@@ -385,8 +425,10 @@ class LowPassSmoother:
     def fit(self, curves: Mapping[str, Iterable[np.ndarray]], *, rate: float) -> LowPassSmoother:
         """Learn cut-offs from per-utterance curves: group -> iterable of (T_u, k) arrays."""
         self.rate_ = float(rate)
-        self.cutoffs_ = {g: np.maximum(energy_cutoff(cs, rate=rate, energy=self.energy), self.min_cutoff_hz)
-                         for g, cs in curves.items()}
+        self.cutoffs_ = {
+            g: np.maximum(energy_cutoff(cs, rate=rate, energy=self.energy), self.min_cutoff_hz)
+            for g, cs in curves.items()
+        }
         return self
 
     def _check(self) -> None:
@@ -417,15 +459,23 @@ class LowPassSmoother:
     def transform(self, curves: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Smooth every group present in both ``curves`` and the learned cut-offs."""
         self._check()
-        return {g: (self.filter(c, group=g) if g in self.cutoffs_ else np.asarray(c, dtype=np.float64))
-                for g, c in curves.items()}
+        return {
+            g: (self.filter(c, group=g) if g in self.cutoffs_ else np.asarray(c, dtype=np.float64))
+            for g, c in curves.items()
+        }
 
     # --------------------------------------------------------------------------- I/O
     def to_dict(self) -> dict:
         self._check()
-        return {"format": SMOOTHER_FORMAT, "energy": self.energy, "order": self.order,
-                "min_cutoff_hz": self.min_cutoff_hz, "passband_gain": self.passband_gain, "rate": self.rate_,
-                "cutoffs_hz": {g: [float(v) for v in c] for g, c in sorted(self.cutoffs_.items())}}
+        return {
+            "format": SMOOTHER_FORMAT,
+            "energy": self.energy,
+            "order": self.order,
+            "min_cutoff_hz": self.min_cutoff_hz,
+            "passband_gain": self.passband_gain,
+            "rate": self.rate_,
+            "cutoffs_hz": {g: [float(v) for v in c] for g, c in sorted(self.cutoffs_.items())},
+        }
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the learned cut-offs as JSON, atomically."""
@@ -442,8 +492,12 @@ class LowPassSmoother:
         if not isinstance(d, dict) or d.get("format") != SMOOTHER_FORMAT:
             raise InputError(path, "not an animepipe smoother file")
         try:
-            obj = cls(energy=d["energy"], order=d["order"], min_cutoff_hz=d["min_cutoff_hz"],
-                      passband_gain=d["passband_gain"])
+            obj = cls(
+                energy=d["energy"],
+                order=d["order"],
+                min_cutoff_hz=d["min_cutoff_hz"],
+                passband_gain=d["passband_gain"],
+            )
             obj.rate_ = float(d["rate"])
             obj.cutoffs_ = {g: np.asarray(v, dtype=np.float64) for g, v in d["cutoffs_hz"].items()}
         except (KeyError, TypeError, ValueError) as exc:

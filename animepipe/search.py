@@ -58,13 +58,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .dtw import dtw_costs
+from .dtw import dtw_costs_flat
 from .graph import PROSODY, AnimeGraph, phone_curves
 from .vocab import normalize_phone
 
 log = logging.getLogger(__name__)
 
 METHODS = ("exact", "windowed")
+_FULL_MATRIX = 1_000_000  # windowed search: precompute a step's transitions up to this many pairs
 DEFAULT_WEIGHTS = (100.0, 1.0, 0.01)
 
 
@@ -111,26 +112,36 @@ class SearchProblem:
     def n(self) -> int:
         return len(self.phones)
 
-    def transition(self, i: int) -> np.ndarray:
-        """(K_i, K_{i+1}) cost of stepping from each candidate of phone i to each of phone i+1.
+    def transition(self, i: int, rows: np.ndarray | None = None) -> np.ndarray:
+        """Cost of stepping from candidates of phone i to each candidate of phone i+1.
 
-        ``w1 + w2 * RMS(last frame, first frame)`` for a jump, 0 for a graph edge.
+        ``w1 + w2 * RMS(last frame, first frame)`` for a jump, 0 for a graph edge. Shape
+        (K_i, K_{i+1}), or (len(rows), K_{i+1}) for the candidate indices ``rows`` (not cached).
         """
+        if rows is not None:
+            return _transition(self.graph, self.candidates[i][rows], self.candidates[i + 1],
+                               self.weights, self.group)
         if i not in self._trans:
             self._trans[i] = _transition(self.graph, self.candidates[i], self.candidates[i + 1],
                                          self.weights, self.group)
         return self._trans[i]
 
 
-def _transition(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, weights, group: str) -> np.ndarray:
-    w1, w2, _ = weights
+def _rms(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, group: str) -> np.ndarray:
+    """(len(a), len(b)) RMS distance between the last frame of each a and the first of each b."""
     last = graph.last_frames(group)[a]
     first = graph.first_frames(group)[b]
     k = last.shape[1]
     sq = (np.einsum("ij,ij->i", last, last)[:, None] + np.einsum("ij,ij->i", first, first)[None, :]
           - 2.0 * (last @ first.T))
     np.maximum(sq, 0.0, out=sq)
-    cost = np.sqrt(sq / k)
+    sq /= k
+    return np.sqrt(sq, out=sq)
+
+
+def _transition(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, weights, group: str) -> np.ndarray:
+    w1, w2, _ = weights
+    cost = _rms(graph, a, b, group)
     cost *= w2
     cost += w1
     # Perfect matches: b holds a's graph successor.
@@ -155,18 +166,28 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
     phones = [normalize_phone(p) for p in phones]
     present = set(graph.phones_present)
     flat, offsets = graph.curve(PROSODY), graph.offsets
-    cands, audio = [], []
+    cands, curves = [], []
     for i, (p, c) in enumerate(zip(phones, prosody)):
         c = np.asarray(c, dtype=np.float64)
         if c.ndim != 2 or c.shape[1] != flat.shape[1] or len(c) == 0:
             raise ValueError(f"prosody of phone {i} ({p}) must be (n >= 1, {flat.shape[1]}), got {c.shape}")
-        ids = graph.candidates(p, emotion)
-        cost = dtw_costs(c, flat, offsets, index=ids)
-        if max_candidates is not None and len(ids) > max_candidates:
-            keep = np.sort(np.argsort(cost, kind="stable")[:max_candidates])
-            ids, cost = ids[keep], cost[keep]
-        cands.append(ids)
-        audio.append(cost)
+        cands.append(graph.candidates(p, emotion))
+        curves.append(c)
+    audio = []
+    if phones:
+        # Every (input phone, candidate) DTW in one parallel call.
+        xo = np.concatenate([[0], np.cumsum([len(c) for c in curves])])
+        sizes = np.array([len(c) for c in cands])
+        step = np.repeat(np.arange(len(cands)), sizes)
+        ids = np.concatenate(cands)
+        costs = dtw_costs_flat(np.concatenate(curves), xo[step], xo[step + 1], flat, offsets[ids],
+                               offsets[ids + 1])
+        audio = np.split(costs, np.cumsum(sizes)[:-1])
+    if max_candidates is not None:
+        for i, (ids, cost) in enumerate(zip(cands, audio)):
+            if len(ids) > max_candidates:
+                keep = np.sort(np.argsort(cost, kind="stable")[:max_candidates])
+                cands[i], audio[i] = ids[keep], cost[keep]
     return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
                          fallback=np.array([p not in present for p in phones], dtype=bool),
                          weights=weights, group=group)
@@ -207,15 +228,33 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
 
 # --------------------------------------------------------------------------- methods
 def _exact(problem: SearchProblem) -> np.ndarray:
-    """Viterbi over the candidate chain; returns the candidate index per step."""
-    w3 = problem.weights[2]
+    """Viterbi over the candidate chain; returns the candidate index per step.
+
+    Exact pruning keeps the candidate x candidate work small: a state a can win a jump into
+    some b only if best[a] <= min(best) + w2 * max_b RMS(a*, b) (a* the cheapest state), since
+    a* reaches every b by a jump for at most that; graph edges (cost 0) are added for all states.
+    """
+    g, (_, w2, w3) = problem.graph, problem.weights
     n = problem.n
     best = w3 * problem.audio[0]
     back = []
     for i in range(n - 1):
-        total = problem.transition(i) + best[:, None]
+        a, b = problem.candidates[i], problem.candidates[i + 1]
+        star = int(np.argmin(best))
+        bound = best[star] + w2 * float(_rms(g, a[star:star + 1], b, problem.group).max())
+        active = np.flatnonzero(best <= bound)
+        total = problem.transition(i, active) + best[active, None]
         arg = np.argmin(total, axis=0)
-        best = total[arg, np.arange(total.shape[1])] + w3 * problem.audio[i + 1]
+        val = total[arg, np.arange(len(b))]
+        arg = active[arg]
+        # Graph edges from every state (the active ones are already in `total`).
+        pred = g.prev_[b]
+        pos = np.minimum(np.searchsorted(a, pred), len(a) - 1)
+        hit = np.flatnonzero((pred >= 0) & (a[pos] == pred))
+        better = hit[best[pos[hit]] < val[hit]]
+        val[better] = best[pos[better]]
+        arg[better] = pos[better]
+        best = val + w3 * problem.audio[i + 1]
         back.append(arg)
     idx = np.empty(n, dtype=np.int64)
     idx[-1] = int(np.argmin(best))
@@ -229,6 +268,15 @@ def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) ->
     w3 = problem.weights[2]
     audio = [w3 * problem.audio[q] for q in range(s, e)]
     m = e - s
+    # Transition rows: from a matrix per step when it is small, else computed per expansion.
+    mats = {}
+    for j in range(m - 1):
+        if len(problem.candidates[s + j]) * len(problem.candidates[s + j + 1]) <= _FULL_MATRIX:
+            mats[j] = problem.transition(s + j, np.arange(len(problem.candidates[s + j])))
+
+    def trow(j: int, c: int) -> np.ndarray:
+        return mats[j][c] if j in mats else problem.transition(s + j, np.array([c]))[0]
+
     # Admissible bound: the cheapest audio cost of every remaining phone (transitions >= 0).
     mins = np.array([a.min() for a in audio])
     h = np.concatenate([np.cumsum(mins[::-1])[::-1][1:], [0.0]])
@@ -236,7 +284,16 @@ def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) ->
     parent = [np.full(len(a), -1, dtype=np.int64) for a in audio]
     closed = [np.zeros(len(a), dtype=bool) for a in audio]
     best[0] = audio[0] + (0.0 if start is None else start)
-    heap = [(float(best[0][c] + h[0]), 0, int(c)) for c in range(len(audio[0]))]
+    # Incumbent from a greedy descent: branches that cannot beat it are never pushed.
+    c = int(np.argmin(best[0]))
+    bound = float(best[0][c])
+    for j in range(m - 1):
+        row = trow(j, c) + audio[j + 1]
+        c = int(np.argmin(row))
+        bound += float(row[c])
+    bound *= 1.0 + 1e-12  # keep the greedy path itself reachable despite rounding
+    heap = [(float(best[0][c] + h[0]), 0, int(c)) for c in range(len(audio[0]))
+            if best[0][c] + h[0] <= bound]
     heapq.heapify(heap)
     goal = -1
     while heap:
@@ -247,8 +304,8 @@ def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) ->
         if j == m - 1:
             goal = c
             break
-        g_next = best[j][c] + problem.transition(s + j)[c] + audio[j + 1]
-        better = np.flatnonzero((g_next < best[j + 1]) & ~closed[j + 1])
+        g_next = best[j][c] + trow(j, c) + audio[j + 1]
+        better = np.flatnonzero((g_next < best[j + 1]) & ~closed[j + 1] & (g_next + h[j + 1] <= bound))
         if len(better):
             best[j + 1][better] = g_next[better]
             parent[j + 1][better] = c
@@ -267,7 +324,7 @@ def _windowed(problem: SearchProblem, lookahead: int) -> np.ndarray:
     idx = np.empty(n, dtype=np.int64)
     for s in range(0, n, lookahead):
         e = min(s + lookahead, n)
-        start = None if s == 0 else problem.transition(s - 1)[idx[s - 1]]
+        start = None if s == 0 else problem.transition(s - 1, idx[s - 1:s])[0]
         idx[s:e] = _window(problem, s, e, start)
     return idx
 

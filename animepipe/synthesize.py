@@ -47,9 +47,15 @@ NEUTRAL = "neutral"
 def settings(config: dict | None) -> dict:
     """The ``synthesis`` section of a config (or that section itself) with defaults filled."""
     s = dict(config.get("synthesis", config) if config else {})
-    out = {"blend": True, "examples": True, "smooth": True,
-           "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
-           "search": {}, "min_gap_s": 0.02}
+    out = {
+        "blend": True,
+        "examples": True,
+        "smooth": True,
+        "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
+        "search": {},
+        "min_gap_s": 0.02,
+        "warp": "dtw",
+    }
     for k, v in s.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = {**out[k], **v}
@@ -91,8 +97,14 @@ class Database:
     info: dict = field(default_factory=dict)
 
     @classmethod
-    def load(cls, db_dir: str | os.PathLike, *, config: dict | None = None,
-             emotion_maps: bool = True, classifier: bool = True) -> Database:
+    def load(
+        cls,
+        db_dir: str | os.PathLike,
+        *,
+        config: dict | None = None,
+        emotion_maps: bool = True,
+        classifier: bool = True,
+    ) -> Database:
         """Load ``db_dir/graph``, ``db_dir/models/pca_ica.npz`` and the optional models.
 
         Parameters
@@ -139,10 +151,22 @@ class Database:
             else:
                 clf = EmotionClassifier.load(clf_path)
         template = _template(model, config)
-        info = {"load_seconds": time.perf_counter() - t0, "nodes": len(graph),
-                "emotion_maps": maps is not None, "classifier": clf is not None}
-        return cls(graph=graph, model=model, smoother=smoother, template=template, emotion_maps=maps,
-                   classifier=clf, path=db, info=info)
+        info = {
+            "load_seconds": time.perf_counter() - t0,
+            "nodes": len(graph),
+            "emotion_maps": maps is not None,
+            "classifier": clf is not None,
+        }
+        return cls(
+            graph=graph,
+            model=model,
+            smoother=smoother,
+            template=template,
+            emotion_maps=maps,
+            classifier=clf,
+            path=db,
+            info=info,
+        )
 
 
 def _template(model: Any, config: dict | None) -> Track:
@@ -160,8 +184,13 @@ def _template(model: Any, config: dict | None) -> Track:
         used = set(lips) | set(upper)
         groups = {"head": [n for n in names if n not in used], "upper": upper, "lips": lips}
         groups = {g: v for g, v in groups.items() if v}
-    return Track(np.asarray(model.rest_mean_, dtype=np.float64)[None].copy(), float(model.rate_), names,
-                 groups, meta={})
+    return Track(
+        np.asarray(model.rest_mean_, dtype=np.float64)[None].copy(),
+        float(model.rate_),
+        names,
+        groups,
+        meta={},
+    )
 
 
 def graph_curves(graph: Any, group: str) -> list[np.ndarray]:
@@ -172,8 +201,12 @@ def graph_curves(graph: Any, group: str) -> list[np.ndarray]:
 def fit_smoother(graph: Any, *, config: dict | None = None) -> LowPassSmoother:
     """Learn the per-component cut-offs from every training utterance in the graph."""
     opts = settings(config)["smoothing"]
-    sm = LowPassSmoother(energy=float(opts["energy"]), order=int(opts["order"]),
-                         min_cutoff_hz=float(opts["min_cutoff_hz"]), passband_gain=float(opts["passband_gain"]))
+    sm = LowPassSmoother(
+        energy=float(opts["energy"]),
+        order=int(opts["order"]),
+        min_cutoff_hz=float(opts["min_cutoff_hz"]),
+        passband_gain=float(opts["passband_gain"]),
+    )
     return sm.fit({g: graph_curves(graph, g) for g in graph.groups}, rate=graph.rate)
 
 
@@ -205,8 +238,14 @@ def segment(phones: pd.DataFrame, *, n_frames: int, rate: float, min_gap_s: floa
             continue
         if s - t > min_gap_s:
             rows.append({"phone": SILENCE, "start": t, "end": s, "word": ""})
-        rows.append({"phone": normalize_phone(str(r["phone"])), "start": max(s, t), "end": e,
-                     "word": "" if pd.isna(r.get("word", "")) else str(r.get("word", ""))})
+        rows.append(
+            {
+                "phone": normalize_phone(str(r["phone"])),
+                "start": max(s, t),
+                "end": e,
+                "word": "" if pd.isna(r.get("word", "")) else str(r.get("word", "")),
+            }
+        )
         t = e
     if dur - t > min_gap_s or not rows:
         rows.append({"phone": SILENCE, "start": t, "end": dur, "word": ""})
@@ -217,16 +256,24 @@ def segment(phones: pd.DataFrame, *, n_frames: int, rate: float, min_gap_s: floa
     keep = ~((out["phone"] == SILENCE) & (out["phone"].shift() == SILENCE))
     if not keep.all():
         grp = keep.cumsum()
-        out = out.groupby(grp, sort=False).agg(phone=("phone", "first"), start=("start", "first"),
-                                               end=("end", "last"), word=("word", "first")).reset_index(drop=True)
+        out = (
+            out.groupby(grp, sort=False)
+            .agg(
+                phone=("phone", "first"),
+                start=("start", "first"),
+                end=("end", "last"),
+                word=("word", "first"),
+            )
+            .reset_index(drop=True)
+        )
     b = np.rint(out["start"].to_numpy(float) * rate).astype(np.int64)
     b[0] = 0
     b = np.append(b, n_frames)
     n = len(out)
-    for i in range(1, n + 1):               # at least one frame each, forwards ...
+    for i in range(1, n + 1):  # at least one frame each, forwards ...
         b[i] = max(b[i], b[i - 1] + 1)
     b[n] = n_frames
-    for i in range(n - 1, 0, -1):           # ... and backwards from the end
+    for i in range(n - 1, 0, -1):  # ... and backwards from the end
         b[i] = min(b[i], b[i + 1] - 1)
     out["start_frame"], out["end_frame"] = b[:-1], b[1:]
     return out
@@ -279,9 +326,19 @@ def _check_spans(spans: Sequence[Sequence[Any]] | None) -> list[Span] | None:
     return out
 
 
-def synthesize(audio: Audio, *, db: Database, transcript: str | None = None, phones: pd.DataFrame | None = None,
-               emotion: str | None = None, intensity: float = 1.0, spans: Sequence[Sequence[Any]] | None = None,
-               config: dict | None = None, progress: bool = False, name: str = "clip") -> Synthesis:
+def synthesize(
+    audio: Audio,
+    *,
+    db: Database,
+    transcript: str | None = None,
+    phones: pd.DataFrame | None = None,
+    emotion: str | None = None,
+    intensity: float = 1.0,
+    spans: Sequence[Sequence[Any]] | None = None,
+    config: dict | None = None,
+    progress: bool = False,
+    name: str = "clip",
+) -> Synthesis:
     """Synthesize facial motion for speech.
 
     Parameters
@@ -372,22 +429,36 @@ def synthesize(audio: Audio, *, db: Database, transcript: str | None = None, pho
     search_emotion = NEUTRAL if mapping else emotion
     t = tick("emotion", t)
     # 4. search
-    kwargs = {k: sopts[k] for k in ("method", "lookahead", "weights", "max_candidates", "group")
-              if sopts.get(k) is not None}
+    kwargs = {
+        k: sopts[k]
+        for k in ("method", "lookahead", "weights", "max_candidates", "group")
+        if sopts.get(k) is not None
+    }
     if "weights" in kwargs:
         kwargs["weights"] = tuple(float(w) for w in kwargs["weights"])
-    result = graph_search(graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion, **kwargs)
+    result = graph_search(
+        graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion, **kwargs
+    )
     path = [int(i) for i in result.path]
     t = tick("search", t)
     # 5. post-processing
-    st: Stitched = stitch(graph, path, targets, groups=graph.groups, examples=bool(opts["examples"]),
-                          blend=bool(opts["blend"]))
+    st: Stitched = stitch(
+        graph,
+        path,
+        targets,
+        groups=graph.groups,
+        examples=bool(opts["examples"]),
+        blend=bool(opts["blend"]),
+        warp=str(opts["warp"]),
+    )
     curves = db.smoother.transform(st.curves) if opts["smooth"] else st.curves
     t = tick("post-processing", t)
     # 6. markers (+ emotion mapping)
     template = db.template
     meta_track = {"utterance": name, "method": "anime", "source": "animepipe.synthesize"}
-    tmpl = Track(template.markers, template.rate, template.names, template.groups, template.units, meta=meta_track)
+    tmpl = Track(
+        template.markers, template.rate, template.names, template.groups, template.units, meta=meta_track
+    )
     track = db.model.inverse_transform({g: curves[g] for g in graph.groups}, template=tmpl)
     lengths = (table["end_frame"] - table["start_frame"]).to_numpy()
     path_emotion = _majority([str(graph.emotion_[i]) for i in path], lengths)
@@ -408,22 +479,47 @@ def synthesize(audio: Audio, *, db: Database, transcript: str | None = None, pho
     nodes = graph.nodes
     meta = {
         "utterance": name,
-        "n_frames": n_frames, "rate": rate, "duration_s": mono.duration,
-        "phones": [{"phone": str(r.phone), "start": float(r.start), "end": float(r.end), "word": str(r.word),
-                    "start_frame": int(r.start_frame), "end_frame": int(r.end_frame)}
-                   for r in table.itertuples(index=False)],
+        "n_frames": n_frames,
+        "rate": rate,
+        "duration_s": mono.duration,
+        "phones": [
+            {
+                "phone": str(r.phone),
+                "start": float(r.start),
+                "end": float(r.end),
+                "word": str(r.word),
+                "start_frame": int(r.start_frame),
+                "end_frame": int(r.end_frame),
+            }
+            for r in table.itertuples(index=False)
+        ],
         "path": path,
-        "path_nodes": [{"node_id": int(i), "utterance": str(nodes["utterance"].iat[i]),
-                        "phone": str(nodes["phone"].iat[i]), "emotion": str(nodes["emotion"].iat[i])}
-                       for i in path],
+        "path_nodes": [
+            {
+                "node_id": int(i),
+                "utterance": str(nodes["utterance"].iat[i]),
+                "phone": str(nodes["phone"].iat[i]),
+                "emotion": str(nodes["emotion"].iat[i]),
+            }
+            for i in path
+        ],
         "cost": {k: _num(getattr(result, k, None)) for k in ("cost", "n_jumps", "jump_cost", "audio_cost")},
-        "search": {"emotion": search_emotion, **{k: (list(v) if isinstance(v, tuple) else v)
-                                                 for k, v in kwargs.items()}},
-        "emotion": track.meta["emotion"], "emotion_source": source_of_emotion, "emotion_probabilities": probs,
-        "path_emotion": path_emotion, "intensity": float(intensity), "emotion_map": applied,
+        "search": {
+            "emotion": search_emotion,
+            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
+        },
+        "emotion": track.meta["emotion"],
+        "emotion_source": source_of_emotion,
+        "emotion_probabilities": probs,
+        "path_emotion": path_emotion,
+        "intensity": float(intensity),
+        "emotion_map": applied,
         "joins": {k: sum(j.kind == k for j in st.joins) for k in ("edge", "example", "extend")},
-        "smoothing": ({g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
-                      if opts["smooth"] else None),
+        "smoothing": (
+            {g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
+            if opts["smooth"]
+            else None
+        ),
         "timings_s": timings,
     }
     return Synthesis(track=track, search=result, meta=meta, curves=curves)
@@ -433,7 +529,7 @@ def _num(v: Any) -> Any:
     if v is None:
         return None
     v = float(v)
-    return int(v) if v.is_integer() and abs(v) < 2 ** 53 else v
+    return int(v) if v.is_integer() and abs(v) < 2**53 else v
 
 
 def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) -> None:
@@ -450,7 +546,9 @@ def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) 
     out.mkdir(parents=True, exist_ok=True)
     syn.track.save(out / "motion.h5")
     write_c3d(out / "motion.c3d", syn.track, audio=audio.mono())
-    write_text(out / "meta.json", json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n")
+    write_text(
+        out / "meta.json", json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n"
+    )
 
 
 def _json_default(o: Any) -> Any:
@@ -462,11 +560,17 @@ def _json_default(o: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- workflow helpers
-def database_files(db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False) -> dict[str, str]:
+def database_files(
+    db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False
+) -> dict[str, str]:
     """The files of a database that :meth:`Database.load` reads (the synthesis rules' inputs)."""
     r = Path(db)
-    out = {"nodes": r / "graph" / "nodes.parquet", "curves": r / "graph" / "curves.h5",
-           "model": r / "models" / "pca_ica.npz", "smoother": r / "models" / "smoother.json"}
+    out = {
+        "nodes": r / "graph" / "nodes.parquet",
+        "curves": r / "graph" / "curves.h5",
+        "model": r / "models" / "pca_ica.npz",
+        "smoother": r / "models" / "smoother.json",
+    }
     if emotion_maps:
         out["emotion_maps"] = r / "models" / "emotion_maps.h5"
     if classifier:
@@ -474,8 +578,9 @@ def database_files(db: str | os.PathLike, *, emotion_maps: bool = False, classif
     return {k: os.fspath(v) for k, v in out.items()}
 
 
-def batch_table(*, sheet: str | os.PathLike | None, default_sheet: str | os.PathLike,
-                demo_clips: Sequence[str] = ()) -> pd.DataFrame:
+def batch_table(
+    *, sheet: str | os.PathLike | None, default_sheet: str | os.PathLike, demo_clips: Sequence[str] = ()
+) -> pd.DataFrame:
     """Clips of a batch sheet with their audio paths, known before any job runs.
 
     Parameters

@@ -127,7 +127,8 @@ class Evaluation:
         return confusion_matrix(self.y_true, self.y_pred, self.classes)
 
 
-def half_split(labels: Sequence, *, strata: Sequence | None = None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def half_split(labels: Sequence, *, strata: Sequence | None = None,
+               seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Stratified half/half split: indices of the training and the test half.
 
     Stratified by ``strata`` (default: the labels); each stratum's odd clip goes to training.
@@ -245,11 +246,13 @@ def table1(desc: Descriptors, labels: Sequence[str], *, n_cepstra: Sequence[int]
             half[(kernel, n)] = r
             rows.append({"setting": "half_half", "kernel": kernel, "n_cepstrum": n, "accuracy": r.accuracy,
                          "n_train": len(train), "n_test": len(test)})
-    rows.sort(key=lambda r: (r["setting"] != "training_set", list(kernels).index(r["kernel"]), r["n_cepstrum"]))
+    kernels = list(kernels)
+    rows.sort(key=lambda r: (r["setting"] != "training_set", kernels.index(r["kernel"]), r["n_cepstrum"]))
     return pd.DataFrame(rows), half
 
 
-def run_table1(audios: Sequence[Audio], labels: Sequence[str], *, cfg: dict) -> tuple[pd.DataFrame, Evaluation]:
+def run_table1(audios: Sequence[Audio], labels: Sequence[str], *,
+               cfg: dict) -> tuple[pd.DataFrame, Evaluation]:
     """Table I and the confusion run, configured by the config's ``classify`` section."""
     sec = cfg["classify"]
     t1 = sec["table1"]
@@ -273,8 +276,8 @@ def write_table(df: pd.DataFrame, path: str | os.PathLike, *, index: bool = Fals
         df.to_csv(tmp, sep="\t", index=index, float_format="%.6f", lineterminator="\n")
 
 
-def plot_table1(table: pd.DataFrame, path: str | os.PathLike, *, title: str = "Table I. Emotion Classification "
-                "results.") -> None:
+def plot_table1(table: pd.DataFrame, path: str | os.PathLike, *,
+                title: str = "Table I. Emotion Classification results.") -> None:
     """A PNG laid out like the paper's Table I: two blocks of kernel rows x cepstrum columns."""
     import matplotlib
 
@@ -286,8 +289,8 @@ def plot_table1(table: pd.DataFrame, path: str | os.PathLike, *, title: str = "T
     fig, axes = plt.subplots(2, 1, figsize=(1.6 + 1.15 * len(ns), 1.2 + 0.95 * len(kernels)), dpi=150)
     for ax, (setting, caption) in zip(axes, SETTINGS.items()):
         sub = table[table["setting"] == setting]
-        cells = [[f"{100 * sub[(sub.kernel == k) & (sub.n_cepstrum == n)].accuracy.iloc[0]:.2f}%"
-                  if len(sub[(sub.kernel == k) & (sub.n_cepstrum == n)]) else "" for n in ns] for k in kernels]
+        acc = {(k, n): a for k, n, a in zip(sub.kernel, sub.n_cepstrum, sub.accuracy)}
+        cells = [[f"{100 * acc[k, n]:.2f}%" if (k, n) in acc else "" for n in ns] for k in kernels]
         ax.axis("off")
         ax.set_title(caption, loc="left", fontsize=9)
         tab = ax.table(cellText=cells, rowLabels=[KERNEL_NAMES[k] for k in kernels],

@@ -15,8 +15,28 @@ markers:
     head: ["HEAD_*"]
     upper: ["BROW_*", "FORE_*", "LID_*", "CHEEK_*", "NOSE_*"]
     lips: ["LIP_*", "JAW_*", "MOUTH_*", "CHIN_*"]
+  max_gap_share: 0.5         # a marker missing in more of the frames rejects the capture
 
-clean: {}
+clean:
+  # Ingest checks (issue 3): a capture that fails one is rejected with one line naming the file.
+  frame_rate: 120            # the session's marker rate, Hz (null: any)
+  max_av_mismatch_s: 0.1     # audio may be this much longer or shorter than the motion
+  silence_dbfs: -55          # audio quieter than this RMS level is "silent"
+  max_clipped_share: 0.001   # share of samples at full scale above which audio is "clipped"
+  min_audio_corr: 0.5        # WAV vs C3D audio channel: lowest cross-correlation that "agrees"
+  max_audio_offset_s: 0.5    # search range of that cross-correlation
+  sync_audio: true           # shift the WAV onto the C3D clock by the measured offset
+  audio_rate: 16000          # output audio rate, Hz (paper: 16 kHz)
+  # Cleaning (paper section 3.2, automated)
+  spline_max_gap_s: 0.05     # gaps up to this long: cubic spline; longer: low-rank reconstruction
+  max_gap_s: 1.0             # longer gaps are still filled, but counted in the QC row
+  lowrank_noise_factor: 4.0  # rank = components above this x the noise edge (Marchenko-Pastur)
+  lowrank_max_rank: 30
+  ramp_frames: 0             # frames each side that tie a reconstruction to the data (0: none)
+  lowpass_hz: 12.0           # zero-phase Butterworth cut-off for the markers, Hz
+  head_lowpass_hz: 4.0       # and for the rigid head motion, Hz
+  spike_min_mm: 3.0          # a spike departs at least this far from its running median
+  swap_min_flip_mm: 1.5      # a swapped pair's vector points backwards by at least this
 align:
   # Phoneme segmentation (paper 4.1). pocketsphinx: forced alignment of each transcript
   # (CMU dictionary + espeak-ng for missing words); textgrid: import
@@ -94,10 +114,10 @@ render:
   height: 480
   formats: [png, exr]      # frames: 8-bit sRGB PNG and linear half-float EXR
   threads: 2               # frame writer threads
-  rbf: {kernel: linear, blend_rings: 4}
+  rbf: {kernel: linear, blend_mm: 10, falloff_mm: [30, 80]}  # region blend half-width; motion fades far from markers
   shading: gouraud         # or phong (per pixel, slower on a CPU)
   camera: {fov_deg: 22, azimuth_deg: 15, elevation_deg: 5, forward: [0, 0, 1], up: [0, 1, 0]}
-  video: {crf: 20, preset: medium}
+  video: {crf: 20, preset: veryfast}
   contact: {columns: 6, rows: 4, width: 200}
 export: {}
 batch: {}

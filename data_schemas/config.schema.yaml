@@ -36,7 +36,40 @@ properties:
           head: {type: array, items: {type: string}, minItems: 1}
           upper: {type: array, items: {type: string}, minItems: 1}
           lips: {type: array, items: {type: string}, minItems: 1}
-  clean: {type: object, default: {}}
+      max_gap_share: {type: number, minimum: 0, maximum: 1, default: 0.5, description: a marker missing in more of the frames rejects the capture}
+  clean:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: ingest checks and cleaning of raw captures (animepipe.ingest, animepipe.clean)
+    properties:
+      frame_rate: {type: [number, "null"], exclusiveMinimum: 0, default: 120, description: "the session's marker rate, Hz; null accepts any"}
+      max_av_mismatch_s: {type: number, minimum: 0, default: 0.1, description: audio vs motion duration tolerance, s}
+      silence_dbfs: {type: number, maximum: 0, default: -55, description: RMS level below which audio is silent, dBFS}
+      clip_level: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999, description: magnitude counted as full scale}
+      max_clipped_share: {type: number, minimum: 0, maximum: 1, default: 0.001, description: share of full-scale samples above which audio is clipped}
+      min_audio_corr: {type: number, minimum: -1, maximum: 1, default: 0.5, description: lowest WAV vs C3D-audio cross-correlation accepted}
+      max_audio_offset_s: {type: number, exclusiveMinimum: 0, default: 0.5, description: lag range searched by the cross-correlation, s}
+      sync_audio: {type: boolean, default: true, description: shift the WAV onto the C3D clock by the measured offset}
+      audio_rate: {type: integer, minimum: 8000, default: 16000, description: output audio rate, Hz}
+      spline_max_gap_s: {type: number, minimum: 0, default: 0.05, description: gaps up to this long are spline-interpolated, s}
+      max_gap_s: {type: number, exclusiveMinimum: 0, default: 1.0, description: longer gaps are counted in the QC row, s}
+      lowrank_energy: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999, description: most variance share the low-rank model keeps}
+      lowrank_noise_factor: {type: [number, "null"], exclusiveMinimum: 0, default: 4.0, description: "keep components above this x the noise edge; null: energy only"}
+      lowrank_max_rank: {type: integer, minimum: 1, default: 30}
+      lowrank_iterations: {type: integer, minimum: 1, default: 4, description: rounds of fit and refill}
+      ramp_frames: {type: integer, minimum: 0, default: 0, description: "frames each side that tie a reconstruction to the data (offset ramp); 0: none"}
+      spline_context: {type: integer, minimum: 2, default: 6, description: visible frames each side a spline passes through}
+      lowpass_hz: {type: number, minimum: 0, default: 12.0, description: "zero-phase low-pass cut-off for markers, Hz (0: none)"}
+      head_lowpass_hz: {type: number, minimum: 0, default: 4.0, description: "and for the head motion, Hz (0: none)"}
+      filter_order: {type: integer, minimum: 1, maximum: 8, default: 4}
+      spike_min_mm: {type: number, minimum: 0, default: 3.0, description: smallest departure from the running median that is a spike, mm}
+      spike_sigma: {type: number, exclusiveMinimum: 0, default: 8.0, description: and in robust standard deviations of that marker}
+      swap_neighbours: {type: integer, minimum: 1, default: 4, description: nearest markers each marker may swap with}
+      swap_min_flip_mm: {type: number, minimum: 0, default: 1.5, description: a swapped pair's vector points backwards by at least this, mm}
+      swap_min_frames: {type: integer, minimum: 1, default: 1}
+      swap_min_jump_ratio: {type: number, minimum: 0, maximum: 1, default: 0.6, description: how sudden a swap's ends must be (1 = a clean reversal)}
+      head_scale_mm: {type: number, exclusiveMinimum: 0, default: 1.0, description: Cauchy scale of the robust head fit, mm}
   align:
     type: object
     default: {}
@@ -49,10 +82,13 @@ properties:
       wbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-100}
       pbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-120}
       retry_beam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-200}
+      silprob: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.1}
       time_offset_ms: {type: number, minimum: -50, maximum: 50, default: 10.0}
       edge_silence_ms: {type: number, minimum: 0, default: 20.0}
       g2p: {type: string, enum: [espeak], default: espeak}
       max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
+      refine_pauses: {type: boolean, default: true}
+      refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 50.0}
   prosody:
     type: object
     default: {}
@@ -239,7 +275,14 @@ properties:
           degree: {type: [integer, "null"], enum: [0, 1, null], default: null, description: "null: 1 where a region's markers span 3D, else 0"}
           smoothing: {type: number, minimum: 0, default: 0.0}
           epsilon: {type: [number, "null"], exclusiveMinimum: 0, default: null}
-          blend_rings: {type: integer, minimum: 0, maximum: 100, default: 4, description: region blend band, mesh edges}
+          blend_mm: {type: number, minimum: 0, default: 10.0, description: "half-width of the region blend band, mm along the surface"}
+          falloff_mm:
+            type: [array, "null"]
+            items: {type: number, minimum: 0}
+            minItems: 2
+            maxItems: 2
+            default: [30.0, 80.0]
+            description: "(near, far): vertices farther than near from their region's markers move less, beyond far not at all (null: off)"
       head_motion: {type: boolean, default: true, description: apply the rigid head motion}
       shading: {type: string, enum: [gouraud, phong], default: gouraud}
       cull: {type: boolean, default: true, description: skip back faces (oriented meshes)}
@@ -254,7 +297,7 @@ properties:
           elevation_deg: {type: number, minimum: -89, maximum: 89, default: 5}
           distance_mm: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "null: fit the framed points"}
           frame: {type: string, enum: [markers, mesh], default: markers, description: what the view must hold}
-          margin: {type: number, exclusiveMinimum: 0, default: 1.4}
+          margin: {type: number, exclusiveMinimum: 0, default: 1.2}
           forward: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0, 0, 1], description: "face's forward axis, head coordinates"}
           up: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0, 1, 0]}
       lights:
@@ -300,7 +343,7 @@ properties:
         additionalProperties: false
         properties:
           crf: {type: integer, minimum: 0, maximum: 51, default: 20}
-          preset: {type: string, enum: [ultrafast, superfast, veryfast, faster, fast, medium, slow, slower, veryslow], default: medium}
+          preset: {type: string, enum: [ultrafast, superfast, veryfast, faster, fast, medium, slow, slower, veryslow], default: veryfast}
           threads: {type: integer, minimum: 1, maximum: 16, default: 1}
       contact:
         type: object

@@ -31,7 +31,9 @@ def _utt(phones, durs):
     n = int(round(t * RATE))
     m = np.zeros((n, len(NAMES), 3))
     for r in rows:
-        m[int(round(r["start"] * RATE)):int(round(r["end"] * RATE))] = POSES[r["phone"]] * np.arange(1, 4)[:, None]
+        m[int(round(r["start"] * RATE)) : int(round(r["end"] * RATE))] = (
+            POSES[r["phone"]] * np.arange(1, 4)[:, None]
+        )
     return Track(m, RATE, NAMES, GROUPS), pd.DataFrame(rows)
 
 
@@ -48,18 +50,18 @@ def test_mean_pose_learns_each_phone_and_interpolates_between_centres():
     t = mp.predict(phones, n_frames=40, rate=RATE)
     assert t.markers.shape == (40, 3, 3) and t.groups == GROUPS and t.names == NAMES
     x = t.markers[:, 0, 0]
-    assert x[5] == pytest.approx(1.0) and x[0] == pytest.approx(1.0)   # held before the first centre
+    assert x[5] == pytest.approx(1.0) and x[0] == pytest.approx(1.0)  # held before the first centre
     assert x[30] == pytest.approx(-1.0) and x[39] == pytest.approx(-1.0)
-    assert x[20] == pytest.approx(0.0, abs=1e-9)                          # half-way between the centres
+    assert x[20] == pytest.approx(0.0, abs=1e-9)  # half-way between the centres
     assert np.all(np.diff(x[10:30]) < 0)
 
 
 def test_mean_pose_falls_back_to_viseme_then_everything():
     a = _utt(["sil", "AA", "M", "sil"], [0.1, 0.2, 0.1, 0.1])
     mp = MeanPoseBaseline().fit([a[0]], [a[1]])
-    np.testing.assert_allclose(mp.pose("AE"), mp.pose("AA"))   # same viseme class ("open")
-    np.testing.assert_allclose(mp.pose("B"), mp.pose("M"))     # bilabial
-    np.testing.assert_allclose(mp.pose("IY"), mp.global_)      # "spread" never seen
+    np.testing.assert_allclose(mp.pose("AE"), mp.pose("AA"))  # same viseme class ("open")
+    np.testing.assert_allclose(mp.pose("B"), mp.pose("M"))  # bilabial
+    np.testing.assert_allclose(mp.pose("IY"), mp.global_)  # "spread" never seen
     with pytest.raises(RuntimeError):
         MeanPoseBaseline().predict(a[1], n_frames=5, rate=RATE)
     with pytest.raises(ValueError):
@@ -101,8 +103,9 @@ def test_ridge_recovers_a_delayed_linear_map_and_round_trips(tmp_path):
     mp2, rr2 = load_baselines(tmp_path / "b.npz")
     for g in ("lips", "upper"):
         np.testing.assert_array_equal(rr2.predict(x)[g], pred[g])
-    np.testing.assert_array_equal(mp2.predict(a[1], n_frames=50, rate=RATE).markers,
-                                  mp.predict(a[1], n_frames=50, rate=RATE).markers)
+    np.testing.assert_array_equal(
+        mp2.predict(a[1], n_frames=50, rate=RATE).markers, mp.predict(a[1], n_frames=50, rate=RATE).markers
+    )
     assert mp2.groups_ == GROUPS and rr2.alpha_ == rr.alpha_
     assert not list(tmp_path.glob(".*tmp*"))
 

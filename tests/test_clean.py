@@ -26,7 +26,7 @@ def face_rest(rng: np.random.Generator, n: int = 48) -> np.ndarray:
     """Face marker rest positions (mm): a jittered grid on a curved sheet, plus close lip pairs."""
     gx, gy = np.meshgrid(np.linspace(-50, 50, 8), np.linspace(-90, 30, n // 8))
     xy = np.stack([gx.ravel(), gy.ravel()], 1)[:n] + rng.uniform(-3, 3, size=(n, 2))
-    xy[:6] = [[0, -38], [0, -41], [8, -38], [8, -41.5], [-8, -38], [-8, -41.5]]  # lip pairs 3-3.5 mm apart
+    xy[:6] = [[0, -52], [0, -55], [8, -52], [8, -55.5], [-8, -52], [-8, -55.5]]  # lip pairs 3-3.5 mm apart
     z = 95 - 0.008 * xy[:, 0] ** 2 - 0.002 * (xy[:, 1] + 20) ** 2
     return np.column_stack([xy, z])
 
@@ -233,7 +233,7 @@ def test_lowpass_is_zero_phase():
 def test_head_motion_removed(cleaned_takes):
     """Head coordinates equal the truth's up to one fixed rigid transform; head motion is recovered."""
     for _, truth, cleaned, rep in cleaned_takes:
-        assert rep.values["rigid_rms_mm"] < 0.6
+        assert rep.values["rigid_rms_mm"] < 0.9  # 0.2-0.5 mm noise per axis
         err = _head_frame_error(cleaned, truth)
         assert err < 0.35, err
 

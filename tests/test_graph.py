@@ -204,7 +204,7 @@ def _paper_size_graph(n_nodes: int = 10_000, frames_per_node: int = 36, seed: in
         nodes[c] = nodes[c].astype(np.int32)
     total = int(lengths.sum())
     offsets = np.concatenate([[0], np.cumsum(lengths)])
-    dims = {"lips": 16, "upper": 8, "head": 6, "prosody": 9}
+    dims = {"lips": 10, "upper": 6, "head": 6, "prosody": 9}
     curves = {g: rng.normal(size=(total, k)) for g, k in dims.items()}
     ctx_off = offsets[::per_utt]
     return AnimeGraph(nodes=nodes, curves=curves, offsets=offsets, context=curves, context_offsets=ctx_off,

@@ -45,19 +45,38 @@ def _graph(seed=0):
     curves = {k: [] for k in ("lips", "upper", "head", "prosody")}
     context = {k: [] for k in curves}
     offsets, ctx_off = [0], [0]
-    for u, phones in enumerate((["sil", "HH", "AH", "L", "OW", "sil"], ["sil", "B", "AH", "L", "sil"],
-                                ["M", "OW", "AH"])):
+    for u, phones in enumerate(
+        (["sil", "HH", "AH", "L", "OW", "sil"], ["sil", "B", "AH", "L", "sil"], ["M", "OW", "AH"])
+    ):
         lengths = rng.integers(8, 20, size=len(phones))
         cuts = np.concatenate([[0], np.cumsum(lengths)])
         n = int(cuts[-1])
-        full = {"lips": _smooth(rng, n, 4), "upper": _smooth(rng, n, 2), "head": _smooth(rng, n, 6) * 0.01,
-                "prosody": _smooth(rng, n, 9)}
+        full = {
+            "lips": _smooth(rng, n, 4),
+            "upper": _smooth(rng, n, 2),
+            "head": _smooth(rng, n, 6) * 0.01,
+            "prosody": _smooth(rng, n, 9),
+        }
         first = len(rows)
         for p, (s, e) in enumerate(zip(cuts[:-1], cuts[1:])):
             i = len(rows)
-            rows.append(dict(node_id=i, utterance=f"u{u}", sentence=f"s{u}", take=1, emotion="neutral", index=p,
-                             phone=phones[p], word="", start_frame=int(s), end_frame=int(e), n_frames=int(e - s),
-                             prev=i - 1 if p else -1, next=i + 1 if p < len(phones) - 1 else -1))
+            rows.append(
+                dict(
+                    node_id=i,
+                    utterance=f"u{u}",
+                    sentence=f"s{u}",
+                    take=1,
+                    emotion="neutral",
+                    index=p,
+                    phone=phones[p],
+                    word="",
+                    start_frame=int(s),
+                    end_frame=int(e),
+                    n_frames=int(e - s),
+                    prev=i - 1 if p else -1,
+                    next=i + 1 if p < len(phones) - 1 else -1,
+                )
+            )
             for k in curves:
                 curves[k].append(full[k][s:e])
             offsets.append(offsets[-1] + int(e - s))
@@ -66,9 +85,15 @@ def _graph(seed=0):
         ctx_off.append(ctx_off[-1] + n)
         assert len(rows) - first == len(phones)
         utts.append((phones, cuts, full, full["prosody"]))
-    g = AnimeGraph(nodes=pd.DataFrame(rows)[COLUMNS], curves={k: np.concatenate(v) for k, v in curves.items()},
-                   offsets=np.array(offsets), context={k: np.concatenate(v) for k, v in context.items()},
-                   context_offsets=np.array(ctx_off), utterances=["u0", "u1", "u2"], rate=RATE)
+    g = AnimeGraph(
+        nodes=pd.DataFrame(rows)[COLUMNS],
+        curves={k: np.concatenate(v) for k, v in curves.items()},
+        offsets=np.array(offsets),
+        context={k: np.concatenate(v) for k, v in context.items()},
+        context_offsets=np.array(ctx_off),
+        utterances=["u0", "u1", "u2"],
+        rate=RATE,
+    )
     return g, utts
 
 
@@ -86,9 +111,9 @@ def test_warp_undoes_a_time_stretch():
     t = np.linspace(0, 1, n)
     slow = np.linspace(0, 1, 2 * n)
     base = np.stack([np.sin(2 * np.pi * t * f) for f in (1.0, 1.5, 2.0)], axis=1)
-    target = base                                         # the input: n frames
+    target = base  # the input: n frames
     source = np.stack([np.interp(slow, t, base[:, j]) for j in range(3)], axis=1)  # node: 2n frames
-    motion = source * 5 + 1                               # motion that follows the node's prosody
+    motion = source * 5 + 1  # motion that follows the node's prosody
     warped = time_warp(motion, source_prosody=source, target_prosody=target)
     assert warped.shape == (n, 3)
     assert np.abs(warped - (target * 5 + 1)).max() < 0.3  # half-frame averaging error
@@ -121,7 +146,9 @@ def test_hat_weights_peak_at_the_joint():
 
 def test_velocity_extension_continues_a_ramp():
     ramp = np.arange(10.0)[:, None] * np.array([[1.0, -2.0]])
-    np.testing.assert_allclose(extend_by_velocity(ramp, 3, after=True), np.arange(10.0, 13.0)[:, None] * [1, -2])
+    np.testing.assert_allclose(
+        extend_by_velocity(ramp, 3, after=True), np.arange(10.0, 13.0)[:, None] * [1, -2]
+    )
     np.testing.assert_allclose(extend_by_velocity(ramp, 2, after=False), np.array([[-2.0], [-1.0]]) * [1, -2])
 
 
@@ -178,8 +205,9 @@ def test_stitch_jump_without_example_extends_and_cross_blends():
     j = int(out.bounds[1])
     assert _jump_size(out.curves["lips"], j) < 0.3 * _jump_size(raw.curves["lips"], j)
     # the first frame follows a_i, the last a_i+1
-    np.testing.assert_allclose(out.curves["lips"][0], raw.curves["lips"][0],
-                               atol=0.2 * _jump_size(raw.curves["lips"], j))
+    np.testing.assert_allclose(
+        out.curves["lips"][0], raw.curves["lips"][0], atol=0.2 * _jump_size(raw.curves["lips"], j)
+    )
 
 
 def test_stitch_checks_its_inputs():
@@ -212,8 +240,10 @@ def test_energy_cutoff_finds_the_band_of_99_percent():
 
 def test_smoother_removes_jitter_keeps_speech_band(tmp_path):
     rng = np.random.default_rng(3)
-    train = {"lips": [_tones(500, [(5.0, 3.0)], k=2) + rng.normal(size=(500, 2)) * 0.01 for _ in range(4)],
-             "head": [_tones(500, [(1.0, 0.5)], k=1) for _ in range(4)]}
+    train = {
+        "lips": [_tones(500, [(5.0, 3.0)], k=2) + rng.normal(size=(500, 2)) * 0.01 for _ in range(4)],
+        "head": [_tones(500, [(1.0, 0.5)], k=1) for _ in range(4)],
+    }
     sm = LowPassSmoother().fit(train, rate=RATE)
     assert sm.cutoffs_["lips"].shape == (2,) and np.all(sm.cutoffs_["lips"] < 8.0)
     assert sm.cutoffs_["head"][0] == pytest.approx(1.0)  # floor of the cut-off
@@ -249,7 +279,9 @@ def test_stitch_jump_at_utterance_ends_extends_by_velocity():
     g, _ = _graph()
     # "AH" ends u2 (no frames after it), "sil" starts u0 (no frames before): velocity extension.
     ah, sil = 13, 0
-    assert g.successor(ah) == -1 and g.predecessor(sil) == -1 and g.connected_pairs("AH", "sil").shape == (0, 2)
+    assert (
+        g.successor(ah) == -1 and g.predecessor(sil) == -1 and g.connected_pairs("AH", "sil").shape == (0, 2)
+    )
     targets = [g.prosody(ah), g.prosody(sil)]
     raw = stitch(g, [ah, sil], targets, groups=["lips"], blend=False)
     out = stitch(g, [ah, sil], targets, groups=["lips"])

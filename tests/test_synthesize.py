@@ -21,22 +21,40 @@ from animepipe.track import Track
 from animepipe.vocab import viseme_of
 
 RATE = 120.0
-TRAIN = ["Bob ate a plum by the moon.", "Move the map up to the boat.", "Pass me the fish and the soup.",
-         "We buy five pies at noon.", "My father found five maps.", "Please move the blue boat before noon.",
-         "The big brown bear ate my pumpkin pie.", "She opened the window and saw the sea.",
-         "The old man keeps sheep on the hill.", "Bring me a bowl of warm bread."]
+TRAIN = [
+    "Bob ate a plum by the moon.",
+    "Move the map up to the boat.",
+    "Pass me the fish and the soup.",
+    "We buy five pies at noon.",
+    "My father found five maps.",
+    "Please move the blue boat before noon.",
+    "The big brown bear ate my pumpkin pie.",
+    "She opened the window and saw the sea.",
+    "The old man keeps sheep on the hill.",
+    "Bring me a bowl of warm bread.",
+]
 HELDOUT = ["The farmer found a blue bowl.", "Move the sheep to the windy hill."]
 
 # viseme -> (lip opening mm, mouth width change mm, protrusion mm)
-VISEME_POSE = {"bilabial": (0.0, 0.0, 1.0), "labiodental": (3.0, 1.0, -1.0), "dental": (5.0, 1.0, 0.0),
-               "alveolar": (6.0, 1.0, 0.0), "postalveolar": (5.0, -2.0, 4.0), "velar": (8.0, 0.0, 0.0),
-               "approximant_r": (5.0, -3.0, 3.0), "rounded": (7.0, -8.0, 6.0), "spread": (5.0, 6.0, -1.0),
-               "open": (14.0, 2.0, 0.0), "silence": (1.0, 0.0, 0.0)}
+VISEME_POSE = {
+    "bilabial": (0.0, 0.0, 1.0),
+    "labiodental": (3.0, 1.0, -1.0),
+    "dental": (5.0, 1.0, 0.0),
+    "alveolar": (6.0, 1.0, 0.0),
+    "postalveolar": (5.0, -2.0, 4.0),
+    "velar": (8.0, 0.0, 0.0),
+    "approximant_r": (5.0, -3.0, 3.0),
+    "rounded": (7.0, -8.0, 6.0),
+    "spread": (5.0, 6.0, -1.0),
+    "open": (14.0, 2.0, 0.0),
+    "silence": (1.0, 0.0, 0.0),
+}
 LIPS = ["LIP_UC", "LIP_LC", "LIP_L", "LIP_R", "LIP_UL", "LIP_LL", "JAW_C"]
 UPPER = ["BROW_L", "BROW_R", "FORE_C"]
 HEAD = ["HEAD_L", "HEAD_R", "HEAD_T"]
-CONFIG = {"markers": {"groups": {"head": ["HEAD_*"], "upper": ["BROW_*", "FORE_*"],
-                                 "lips": ["LIP_*", "JAW_*"]}}}
+CONFIG = {
+    "markers": {"groups": {"head": ["HEAD_*"], "upper": ["BROW_*", "FORE_*"], "lips": ["LIP_*", "JAW_*"]}}
+}
 
 
 def speak(text: str, take: int):
@@ -52,11 +70,19 @@ def speak(text: str, take: int):
             continue
         step = (end - ev.time) / len(phones)
         for j, p in enumerate(phones):
-            rows.append({"phone": p, "start": ev.time + j * step, "end": ev.time + (j + 1) * step,
-                         "word": ev.word if p != "sil" else ""})
+            rows.append(
+                {
+                    "phone": p,
+                    "start": ev.time + j * step,
+                    "end": ev.time + (j + 1) * step,
+                    "word": ev.word if p != "sil" else "",
+                }
+            )
     df = pd.DataFrame(rows)
     if df["start"].iloc[0] > 0:
-        df = pd.concat([pd.DataFrame([{"phone": "sil", "start": 0.0, "end": df["start"].iloc[0], "word": ""}]), df])
+        df = pd.concat(
+            [pd.DataFrame([{"phone": "sil", "start": 0.0, "end": df["start"].iloc[0], "word": ""}]), df]
+        )
     df["end"] = np.append(df["start"].to_numpy()[1:], audio.duration)
     df = df[df["end"] > df["start"]].reset_index(drop=True)
     return audio, df
@@ -84,7 +110,7 @@ def articulate(phones: pd.DataFrame, audio: Audio, *, take: int, seed: int) -> T
     m[:, 6] = np.stack([0 * op, -45 - 0.9 * op, 70 + 0 * op], 1)
     env = np.abs(audio.samples)
     hop = len(env) / n
-    loud = np.array([env[int(i * hop):int((i + 1) * hop) + 1].mean() for i in range(n)])
+    loud = np.array([env[int(i * hop) : int((i + 1) * hop) + 1].mean() for i in range(n)])
     loud = gaussian_filter1d(loud / (loud.max() + 1e-9), sigma=10.0)
     for j, (x, y, z) in enumerate([(30, 45, 75), (-30, 45, 75), (0, 65, 80)]):
         m[:, len(LIPS) + j] = np.stack([np.full(n, x), y + 2.0 * loud, np.full(n, z)], 1)
@@ -94,7 +120,12 @@ def articulate(phones: pd.DataFrame, audio: Audio, *, take: int, seed: int) -> T
     t = np.arange(n) / RATE
     ang = 0.03 * np.sin(2 * np.pi * 0.4 * t + take)
     head = np.tile(np.eye(4), (n, 1, 1))
-    head[:, 0, 0], head[:, 0, 2], head[:, 2, 0], head[:, 2, 2] = np.cos(ang), np.sin(ang), -np.sin(ang), np.cos(ang)
+    head[:, 0, 0], head[:, 0, 2], head[:, 2, 0], head[:, 2, 2] = (
+        np.cos(ang),
+        np.sin(ang),
+        -np.sin(ang),
+        np.cos(ang),
+    )
     head[:, :3, 3] = np.stack([2 * np.sin(t), 1000 + 0 * t, 5 * np.cos(0.5 * t)], 1)
     groups = {"head": HEAD, "upper": UPPER, "lips": LIPS}
     return Track(m, RATE, LIPS + UPPER + HEAD, groups, head=head, meta={"take": take})
@@ -117,7 +148,9 @@ def db(tmp_path_factory):
 
     r = tmp_path_factory.mktemp("R")
     rows, tracks, phones, pros, truth = [], {}, {}, {}, {}
-    items = [(f"s{i:02d}_t{take}", f"s{i:02d}", s, take, "train") for i, s in enumerate(TRAIN) for take in (1, 2)]
+    items = [
+        (f"s{i:02d}_t{take}", f"s{i:02d}", s, take, "train") for i, s in enumerate(TRAIN) for take in (1, 2)
+    ]
     items += [(f"h{i:02d}_t1", f"h{i:02d}", s, 1, "heldout") for i, s in enumerate(HELDOUT)]
     for k, (utt, sentence, text, take, split) in enumerate(items):
         audio, ph = speak(text, take)
@@ -129,8 +162,16 @@ def db(tmp_path_factory):
         save_phones(r / "phones" / f"{utt}.parquet", table)
         feats = prosody_features(audio, frame_rate=RATE, n_frames=track.n_frames)
         save_prosody(r / "prosody" / f"{utt}.h5", feats, RATE)
-        rows.append({"utterance": utt, "sentence": sentence, "transcript": text, "emotion": "neutral",
-                     "take": take, "split": split})
+        rows.append(
+            {
+                "utterance": utt,
+                "sentence": sentence,
+                "transcript": text,
+                "emotion": "neutral",
+                "take": take,
+                "split": split,
+            }
+        )
         truth[utt] = (audio, table, track, feats)
         if split == "train":
             tracks[utt], phones[utt], pros[utt] = track, table, feats
@@ -138,7 +179,9 @@ def db(tmp_path_factory):
     sheet.to_csv(r / "sessions.tsv", sep="\t", index=False)
     model = MotionModel(seed=0).fit(list(tracks.values()))
     model.save(r / "models" / "pca_ica.npz")
-    graph = build_graph(tracks=tracks, phones=phones, prosody=pros, sheet=sheet, model=model, min_candidates=1)
+    graph = build_graph(
+        tracks=tracks, phones=phones, prosody=pros, sheet=sheet, model=model, min_candidates=1
+    )
     graph.save(r / "graph")
     (r / "config.yaml").write_text(json.dumps(CONFIG))
     return {"path": r, "truth": truth, "sheet": sheet}
@@ -147,7 +190,7 @@ def db(tmp_path_factory):
 def _lip_rmse(a: Track, b: Track) -> float:
     n = min(a.n_frames, b.n_frames)
     d = a.markers[:n, a.index("lips")] - b.markers[:n, b.index("lips")]
-    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=-1))))
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=-1))))
 
 
 def test_database_load_learns_smoothing_when_missing(db):
@@ -190,12 +233,16 @@ def test_synthesize_new_sentence(db):
     t = syn.track
     assert t.n_frames == int(round(audio.duration * RATE)) and t.names == d.template.names
     assert t.head is not None and t.head.shape == (t.n_frames, 4, 4)
-    assert np.isfinite(t.markers[:, t.index("lips")]).all() and np.isfinite(t.markers[:, t.index("upper")]).all()
+    assert (
+        np.isfinite(t.markers[:, t.index("lips")]).all() and np.isfinite(t.markers[:, t.index("upper")]).all()
+    )
     m = syn.meta
     assert len(m["path"]) == len(m["phones"]) and m["phones"][0]["start_frame"] == 0
     assert m["phones"][-1]["end_frame"] == t.n_frames
-    assert m["cost"]["n_jumps"] >= 1 and m["joins"]["edge"] + m["joins"]["example"] + m["joins"]["extend"] == \
-        len(m["path"]) - 1
+    assert (
+        m["cost"]["n_jumps"] >= 1
+        and m["joins"]["edge"] + m["joins"]["example"] + m["joins"]["extend"] == len(m["path"]) - 1
+    )
     assert set(m["timings_s"]) == {"phonemes", "prosody", "emotion", "search", "post-processing", "markers"}
     json.dumps(m)  # meta is JSON-serialisable
     # better than the mean-pose baseline fitted on the same training set
@@ -234,9 +281,28 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     audio_path = db["path"] / "audio" / "h01_t1.wav"
     phones = db["path"] / "phones" / "h01_t1.parquet"
     out = tmp_path / "clip"
-    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--phones", str(phones),
-                        "--emotion", "neutral", "--db", str(db["path"]), "--config", str(db["path"] / "config.yaml"),
-                        "-o", str(out)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "animepipe",
+            "synthesize",
+            str(audio_path),
+            "--phones",
+            str(phones),
+            "--emotion",
+            "neutral",
+            "--db",
+            str(db["path"]),
+            "--config",
+            str(db["path"] / "config.yaml"),
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert "it/s" not in r.stderr and "step/s" not in r.stderr  # no progress bar off a terminal
     t = Track.load(out / "motion.h5")
@@ -248,9 +314,26 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     assert cap.analog is not None and abs(cap.analog.duration - t.duration) < 0.01
     # bad input: one line on stderr, exit 2, nothing written
     bad = tmp_path / "bad"
-    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--phones", str(phones),
-                        "--emotion", "bored", "--db", str(db["path"]), "-o", str(bad)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "animepipe",
+            "synthesize",
+            str(audio_path),
+            "--phones",
+            str(phones),
+            "--emotion",
+            "bored",
+            "--db",
+            str(db["path"]),
+            "-o",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error:")
     assert not bad.exists() or not any(bad.iterdir())
 
@@ -258,9 +341,24 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
 def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):
     audio_path = db["path"] / "audio" / "h00_t1.wav"
     out = tmp_path / "clip"
-    r = subprocess.run([sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--transcript",
-                        HELDOUT[0], "--db", str(db["path"]), "-o", str(out)],
-                       capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "animepipe",
+            "synthesize",
+            str(audio_path),
+            "--transcript",
+            HELDOUT[0],
+            "--db",
+            str(db["path"]),
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, r.stderr
     meta = json.loads((out / "meta.json").read_text())
     words = {p["word"].lower() for p in meta["phones"]}
@@ -273,24 +371,75 @@ def test_cli_heldout_regression_with_baselines(db, tmp_path):
     r_dir = db["path"]
     cfg = str(r_dir / "config.yaml")
     run = [sys.executable, "-m", "animepipe"]
-    assert subprocess.run(run + ["smoother-fit", "--db", str(r_dir), "-o", str(r_dir / "models" / "smoother.json")],
-                          capture_output=True, timeout=120).returncode == 0
-    r = subprocess.run(run + ["baselines-fit", "--db", str(r_dir), "--sheet", str(r_dir / "sessions.tsv"),
-                              "-o", str(r_dir / "models" / "baselines.npz")],
-                       capture_output=True, text=True, timeout=120)
+    assert (
+        subprocess.run(
+            run + ["smoother-fit", "--db", str(r_dir), "-o", str(r_dir / "models" / "smoother.json")],
+            capture_output=True,
+            timeout=120,
+        ).returncode
+        == 0
+    )
+    r = subprocess.run(
+        run
+        + [
+            "baselines-fit",
+            "--db",
+            str(r_dir),
+            "--sheet",
+            str(r_dir / "sessions.tsv"),
+            "-o",
+            str(r_dir / "models" / "baselines.npz"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     for i in range(len(HELDOUT)):
         utt = f"h{i:02d}_t1"
-        r = subprocess.run(run + ["synthesize", str(r_dir / "audio" / f"{utt}.wav"), "--phones",
-                                  str(r_dir / "phones" / f"{utt}.parquet"), "--emotion", "neutral", "--db",
-                                  str(r_dir), "--config", cfg, "-o", str(r_dir / "clips" / f"heldout-{utt}")],
-                           capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            run
+            + [
+                "synthesize",
+                str(r_dir / "audio" / f"{utt}.wav"),
+                "--phones",
+                str(r_dir / "phones" / f"{utt}.parquet"),
+                "--emotion",
+                "neutral",
+                "--db",
+                str(r_dir),
+                "--config",
+                cfg,
+                "-o",
+                str(r_dir / "clips" / f"heldout-{utt}"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
     out = tmp_path / "heldout.tsv"
-    r = subprocess.run(run + ["evaluate", "--config", cfg, "--db", str(r_dir), "--sheet", str(r_dir / "sessions.tsv"),
-                              "-o", str(out), "--plot", str(tmp_path / "heldout.png"),
-                              "--metrics", str(tmp_path / "metrics.tsv")],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        run
+        + [
+            "evaluate",
+            "--config",
+            cfg,
+            "--db",
+            str(r_dir),
+            "--sheet",
+            str(r_dir / "sessions.tsv"),
+            "-o",
+            str(out),
+            "--plot",
+            str(tmp_path / "heldout.png"),
+            "--metrics",
+            str(tmp_path / "metrics.tsv"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     table = pd.read_csv(out, sep="\t")
     assert set(table["method"]) == {"anime", "mean_pose", "ridge"}

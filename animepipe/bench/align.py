@@ -116,13 +116,14 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict) -> dict:
     for row in sheet.itertuples(index=False):
         utt = row.utterance
         audio = read_audio(cap / f"{utt}.wav").mono().resample(16000)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             hyp = align(audio, row.transcript, utterance=utt, config=cfg)
         except Exception as exc:  # report, and go on with the rest
             failed.append(f"{utt}: {exc}")
             continue
         timing["wall"] += time.perf_counter() - t0
+        timing["cpu"] += time.process_time() - c0
         timing["audio"] += audio.duration
         ref = _read_truth(cap / "truth" / f"{utt}.phones.tsv", utt, audio.duration)
         e, n = boundary_errors(ref, hyp)
@@ -145,9 +146,10 @@ def _real(cfg: dict, timing: dict) -> dict:
     errs, n_ref = [], 0
     for name, tg, text in REAL:
         audio = read_audio(folder / f"{name}.wav").mono().resample(16000)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         hyp = align(audio, text, utterance=name, config=cfg)
         timing["wall"] += time.perf_counter() - t0
+        timing["cpu"] += time.process_time() - c0
         timing["audio"] += audio.duration
         ref = table_from_textgrid(folder / tg, utterance=name, duration=audio.duration)
         e, n = boundary_errors(ref, hyp)
@@ -164,7 +166,7 @@ def run(args: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     decoder(cfg)
     startup = time.perf_counter() - t0
-    timing = {"wall": 0.0, "audio": 0.0}
+    timing = {"wall": 0.0, "cpu": 0.0, "audio": 0.0}
     out: dict = {}
     with workdir(args.workdir) as wd:
         try:
@@ -174,7 +176,10 @@ def run(args: argparse.Namespace) -> dict:
             out.update({"median_boundary_error_ms": None, "within_20ms": None,
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
         out.update(_real(cfg, timing))
+    # wall-clock figure (what a user waits for), and per CPU second (independent of other
+    # processes competing for the cores)
     out["realtime_factor"] = round(timing["audio"] / timing["wall"], 2) if timing["wall"] else None
+    out["realtime_factor_cpu"] = round(timing["audio"] / timing["cpu"], 2) if timing["cpu"] else None
     out["audio_seconds"] = round(timing["audio"], 2)
     out["decoder_startup_s"] = round(startup, 3)
     return out

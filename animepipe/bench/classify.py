@@ -29,10 +29,14 @@ log = logging.getLogger(__name__)
 
 def _descriptors(cache: Path, name: str, audios_fn, features: str, n_cepstrum: int):
     from ..classify import Descriptors, describe
+    from ..errors import InputError
 
     path = cache / f"{name}_{features}{'_' + str(n_cepstrum) if features == 'paper' else ''}.npz"
     if path.exists():
-        return Descriptors.load(path)
+        try:
+            return Descriptors.load(path)
+        except InputError:  # another feature version: recompute
+            pass
     desc = describe(audios_fn(), features=features, n_cepstrum=n_cepstrum)
     desc.save(path)
     return desc
@@ -56,8 +60,14 @@ def run(args) -> dict:
     from ..classify import EmotionClassifier
     from ..config import load_config
     from ..sheet import read_sheet
-    from ..table1 import RAVDESS_PAPER4, evaluate_split, half_split, leave_one_speaker_out, ravdess_table, \
-        speaker_dependent
+    from ..table1 import (
+        RAVDESS_PAPER4,
+        evaluate_split,
+        half_split,
+        leave_one_speaker_out,
+        ravdess_table,
+        speaker_dependent,
+    )
 
     cfg = load_config(args.config)
     sec, seed = cfg["classify"], cfg["seed"]

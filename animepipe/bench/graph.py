@@ -57,7 +57,8 @@ def _prosody(sim: Path, out: Path) -> None:
         if p.exists():
             continue
         track = Track.load(sim / "truth" / f"{utt}.head.h5")
-        feats = prosody_features(read_audio(sim / f"{utt}.wav"), frame_rate=track.rate, n_frames=track.n_frames)
+        feats = prosody_features(read_audio(sim / f"{utt}.wav"), frame_rate=track.rate,
+                                 n_frames=track.n_frames)
         save_prosody(p, feats, track.rate)
 
 
@@ -80,7 +81,8 @@ def measure(sim: Path, pros: Path, out: Path, *, seed: int, config: str | None) 
     sheet = read_sheet(sim / "sessions.tsv")
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
     tracks = {u: Track.load(sim / "truth" / f"{u}.head.h5") for u in train}
-    phones = {u: pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False) for u in train}
+    phones = {u: pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
+              for u in train}
     prosody, rates = {}, {}
     for u in train:
         prosody[u], rates[u] = load_prosody(pros / f"{u}.h5")

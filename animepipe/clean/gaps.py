@@ -80,12 +80,14 @@ class LowRankModel:
 
     @classmethod
     def fit(cls, x: np.ndarray, *, energy: float, max_rank: int, noise_var: float | None = None,
-            noise_factor: float = 1.0) -> LowRankModel:
+            noise_factor: float = 1.0, extra: np.ndarray | None = None) -> LowRankModel:
         """Fit to a gap-free matrix ``x`` (n_frames, n_coords).
 
         The rank is the number of components above the noise: eigenvalues over ``noise_factor``
         times the Marchenko-Pastur edge of white noise of variance ``noise_var`` (when given),
-        at most enough for ``energy`` of the variance and at most ``max_rank``.
+        at most enough for ``energy`` of the variance and at most ``max_rank``. ``extra``
+        directions (n_coords, k) are added to the basis (made orthogonal to it), each with the
+        variance the data show along it: known modes too weak to pass the noise test.
         """
         mu = x.mean(axis=0)
         xc = x - mu
@@ -110,8 +112,15 @@ class LowRankModel:
             rank = min(rank, int((evals > edge).sum()))
         rank = max(rank, 1)
         rest = evals[rank:]
-        noise = float(rest.sum() / max(d - rank, 1)) if len(rest) else 1e-6
-        return cls(mu, evecs[:, :rank].copy(), evals[:rank].copy(), max(noise, 1e-6))
+        noise = max(float(rest.sum() / max(d - rank, 1)) if len(rest) else 1e-6, 1e-6)
+        basis, var = evecs[:, :rank], evals[:rank]
+        if extra is not None and extra.shape[1]:
+            e = extra - basis @ (basis.T @ extra)
+            q, r = np.linalg.qr(e)
+            q = q[:, np.abs(np.diag(r)) > 1e-6 * max(np.abs(np.diag(r)).max(), 1e-12)]
+            v_extra = np.maximum(((xc @ q) ** 2).mean(axis=0) - noise, 0.01 * noise)
+            basis, var = np.hstack([basis, q]), np.concatenate([var, v_extra])
+        return cls(mu, basis.copy(), var.copy(), noise)
 
     def complete(self, x: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Posterior mean of the unobserved entries of each row given its observed ones.
@@ -162,8 +171,29 @@ def noise_variance(x: np.ndarray, obs: np.ndarray) -> float:
     return float(np.median(v)) / 0.455 if v else 0.0  # median of chi2(1) is 0.455 of its mean
 
 
+def rigid_directions(mean: np.ndarray) -> np.ndarray:
+    """The six infinitesimal rigid motions of a marker set, as (3 * n_markers, 6) directions.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (n_markers, 3)
+        Positions the motions act on (translations x, y, z, then rotations about x, y, z
+        through the centroid).
+    """
+    m = mean.shape[0]
+    c = mean - mean.mean(axis=0)
+    out = np.zeros((m, 3, 6))
+    for k in range(3):
+        out[:, k, k] = 1.0
+        axis = np.zeros(3)
+        axis[k] = 1.0
+        out[:, :, 3 + k] = np.cross(axis, c)
+    return out.reshape(3 * m, 6)
+
+
 def lowrank_fill(x: np.ndarray, obs: np.ndarray, *, energy: float, max_rank: int,
-                 n_iter: int, noise_factor: float | None = None) -> tuple[np.ndarray, LowRankModel]:
+                 n_iter: int, noise_factor: float | None = None,
+                 rigid_modes: bool = False) -> tuple[np.ndarray, LowRankModel]:
     """Complete a matrix by alternating PPCA fits and posterior-mean refills.
 
     Parameters
@@ -185,8 +215,9 @@ def lowrank_fill(x: np.ndarray, obs: np.ndarray, *, energy: float, max_rank: int
     noise = noise_variance(filled, obs) if noise_factor else None
     model = None
     for _ in range(max(n_iter, 1)):
+        extra = rigid_directions(filled.mean(axis=0).reshape(-1, 3)) if rigid_modes else None
         model = LowRankModel.fit(filled, energy=energy, max_rank=max_rank, noise_var=noise,
-                                 noise_factor=noise_factor or 1.0)
+                                 noise_factor=noise_factor or 1.0, extra=extra)
         filled = model.complete(filled, obs)
     return filled, model
 
@@ -234,7 +265,7 @@ def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int) -
     inside = np.arange(gap.start, gap.end + 1)
     if len(before) == 0 or len(after) == 0 or len(knots) < 4:
         return np.array([np.interp(inside, knots, y[knots, d]) for d in range(3)]).T
-    return CubicSpline(knots, y[knots], axis=0, bc_type="natural")(inside)
+    return CubicSpline(knots, y[knots], axis=0)(inside)
 
 
 @dataclass
@@ -252,7 +283,8 @@ class FillReport:
 
 def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max_gap_frames: int,
               energy: float, max_rank: int, n_iter: int, ramp_frames: int,
-              spline_context: int, noise_factor: float | None = 4.0) -> tuple[np.ndarray, FillReport]:
+              spline_context: int, noise_factor: float | None = 4.0,
+              rigid_modes: bool = True) -> tuple[np.ndarray, FillReport]:
     """Fill every gap of a take.
 
     Parameters
@@ -288,7 +320,7 @@ def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max
     x = h.reshape(f, 3 * m)
     obs = np.repeat(visible, 3, axis=1)
     filled, model = lowrank_fill(x, obs, energy=energy, max_rank=max_rank, n_iter=n_iter,
-                                 noise_factor=noise_factor)
+                                 noise_factor=noise_factor, rigid_modes=rigid_modes)
     rep.rank = int(model.basis_.shape[1])
     recon = filled.reshape(f, m, 3)
     for g in gaps:

@@ -32,17 +32,19 @@ class CleanParams:
     lowrank_energy: float = 0.999
     lowrank_max_rank: int = 30
     lowrank_iterations: int = 4
-    lowrank_noise_factor: float = 4.0
-    ramp_frames: int = 4
+    lowrank_noise_factor: float | None = 4.0
+    lowrank_rigid_modes: bool = True
+    ramp_frames: int = 0
     spline_context: int = 6
     lowpass_hz: float = 12.0
-    head_lowpass_hz: float = 6.0
+    head_lowpass_hz: float = 4.0
     filter_order: int = 4
     spike_min_mm: float = 3.0
     spike_sigma: float = 8.0
     swap_neighbours: int = 4
-    swap_min_flip_mm: float = 2.0
+    swap_min_flip_mm: float = 1.5
     swap_min_frames: int = 1
+    swap_min_jump_ratio: float = 0.6
     head_scale_mm: float = 1.0
 
     @classmethod
@@ -96,47 +98,50 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
 
     # 2. label swaps (world coordinates)
     x, found = swaps.detect_swaps(x, visible, k=params.swap_neighbours, min_flip_mm=params.swap_min_flip_mm,
-                                  min_frames=params.swap_min_frames)
+                                  min_frames=params.swap_min_frames, min_jump_ratio=params.swap_min_jump_ratio)
     visible = ~np.isnan(x).any(axis=2)
     rep.spikes = swaps.apply_swaps(spikes, found)
     rep.swaps = found
     v["swaps_repaired"] = len(found)
     v["swap_frames"] = int(sum(s.end - s.start + 1 for s in found))
 
-    # 3. rigid head motion from the head markers
+    # 3. rigid head motion from the head markers, per frame (noisy but consistent with the markers)
     hi = track.index("head")
     ref = rigid.reference_shape(x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
     rot, trans, res, ok = rigid.robust_fit(ref, x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
     if not ok.all():
         rot, trans = _interpolate_pose(rot, trans, ok)
-    q = rigid.to_quaternion(rot)
-    q = flt.lowpass(q, rate=track.rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
-    trans = flt.lowpass(trans, rate=track.rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
-    rot = rigid.from_quaternion(q)
-    fit_res = np.linalg.norm(x[:, hi] - rigid.apply(rot, trans, ref), axis=-1)
-    fit_res_ok = fit_res[visible[:, hi]]
-    v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(fit_res_ok ** 2))), 4) if fit_res_ok.size else float("nan")
-    v["rigid_max_mm"] = round(float(fit_res_ok.max()), 4) if fit_res_ok.size else float("nan")
-    v["head_outliers"] = int((res[visible[:, hi]] > 5 * params.head_scale_mm).sum())
+    r_ok = res[visible[:, hi]]
+    v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(r_ok ** 2))), 4) if r_ok.size else float("nan")
+    v["rigid_max_mm"] = round(float(r_ok.max()), 4) if r_ok.size else float("nan")
+    v["head_outliers"] = int((r_ok > 5 * params.head_scale_mm).sum())
     v["head_unfitted_frames"] = int((~ok).sum())
-    h = rigid.apply_inverse(rot, trans, x)
 
-    # 4. gaps, in head coordinates
+    # 4. gaps, in the per-frame head coordinates: the remaining motion is the face's low-rank
+    # deformation plus the fit's small rigid error, which the model carries as six extra modes
     rate = track.rate
-    h, fill = gaps.fill_gaps(h, visible, spline_max_frames=int(round(params.spline_max_gap_s * rate)),
+    h, fill = gaps.fill_gaps(rigid.apply_inverse(rot, trans, x), visible,
+                             spline_max_frames=int(round(params.spline_max_gap_s * rate)),
                              max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
                              max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
                              ramp_frames=params.ramp_frames, spline_context=params.spline_context,
-                             noise_factor=params.lowrank_noise_factor)
+                             noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes)
     if fill.over_max:
         log.warning("%d gap(s) longer than %.2f s were reconstructed", fill.over_max, params.max_gap_s)
     rep.filled = ~visible
     v.update(gaps=fill.gaps, gaps_spline=fill.spline, gaps_lowrank=fill.lowrank, gaps_over_max=fill.over_max,
              frames_filled=fill.frames_filled, longest_gap_s=round(fill.longest_frames / rate, 4),
              lowrank_rank=fill.rank)
+    world = rigid.apply(rot, trans, h)
 
-    # 5. zero-phase low-pass
-    h = flt.lowpass(h, rate=rate, cutoff_hz=params.lowpass_hz, order=params.filter_order)
+    # 5. zero-phase low-pass of the head motion, then of the markers in the smooth head frame
+    q = flt.lowpass(rigid.to_quaternion(rot), rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
+    trans = flt.lowpass(trans, rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
+    rot = rigid.from_quaternion(q)
+    fit_res = np.linalg.norm(x[:, hi] - rigid.apply(rot, trans, ref), axis=-1)[visible[:, hi]]
+    v["rigid_smooth_rms_mm"] = round(float(np.sqrt(np.mean(fit_res ** 2))), 4) if fit_res.size else float("nan")
+    h = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,
+                    order=params.filter_order)
     head = rigid.to_homogeneous(rot, trans)
     v["clean_seconds"] = round(time.perf_counter() - t0, 4)
     return track.with_markers(h, head=head), rep

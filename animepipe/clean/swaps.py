@@ -82,22 +82,33 @@ def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
 
 
-def _pair_scores(markers: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Signed projection of each pair's current vector on its median vector, mm, (n_frames, n_pairs).
+def _pair_vectors(markers: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each pair's vector per frame and its signed projection on the pair's median direction.
 
-    Positive: the pair is the usual way round; strongly negative: swapped. NaN where either is unseen.
+    Returns
+    -------
+    rel : ndarray, shape (n_frames, n_pairs, 3)
+        ``x_b - x_a``, mm (NaN where either is unseen).
+    proj : ndarray, shape (n_frames, n_pairs)
+        Projection on the median direction, mm: positive the usual way round, negative swapped.
+    norm : ndarray, shape (n_pairs,)
+        Length of the median vector, mm.
     """
     rel = markers[:, pairs[:, 1]] - markers[:, pairs[:, 0]]  # (F, P, 3)
     ref = nanmedian(rel, axis=0)  # (P, 3)
     norm = np.linalg.norm(ref, axis=1)
     unit = ref / np.maximum(norm, 1e-9)[:, None]
-    proj = np.einsum("fpd,pd->fp", rel, unit)
-    return proj, norm
+    return rel, np.einsum("fpd,pd->fp", rel, unit), norm
 
 
 def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_flip_mm: float = 2.0,
-                 min_frames: int = 1, max_iter: int = 4) -> tuple[np.ndarray, list[Swap]]:
+                 min_frames: int = 1, min_jump_ratio: float = 0.6, max_iter: int = 4) -> tuple[np.ndarray, list[Swap]]:
     """Find and undo label swaps between neighbouring markers.
+
+    A swap is a run of frames where the pair's vector points backwards (seeded by frames more
+    than ``min_flip_mm`` backwards, grown while it stays backwards), whose ends, where both
+    markers are seen, are sudden: the vector reverses within one frame. A genuine crossing of
+    two markers would change the vector gradually and is left alone.
 
     Parameters
     ----------
@@ -107,9 +118,13 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
     k : int
         Neighbours per marker that it may swap with.
     min_flip_mm : float
-        A frame counts as swapped when the pair's vector points backwards by more than this.
+        A frame seeds a swap when the pair's vector points backwards by more than this (or by a
+        quarter of the pair's spacing, if that is more).
     min_frames : int
-        Shortest run of flagged frames that counts as a swap.
+        Fewest seeding frames a swap needs.
+    min_jump_ratio : float
+        At a swap's end, ``|v(t) - v(t-1)| / (|v(t)| + |v(t-1)|)`` (1 for a clean reversal,
+        near 0 for gradual motion) must reach this.
     max_iter : int
         Rounds of detect-and-repair.
 
@@ -126,21 +141,24 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
     if len(pairs) == 0:
         return x, found
     for _ in range(max_iter):
-        proj, norm = _pair_scores(x, pairs)
-        # a flip must be clearly backwards, relative both to noise and to the pair's own spacing
+        rel, proj, norm = _pair_vectors(x, pairs)
         thresh = -np.maximum(min_flip_mm, 0.25 * norm)
         with np.errstate(invalid="ignore"):
-            flag = proj < thresh[None, :]
+            strong = proj < thresh[None, :]
+            weak = proj < 0.0
         known = ~np.isnan(proj)
-        cand_pairs = np.flatnonzero(flag.any(axis=0))
         candidates = []
-        for p in cand_pairs:
+        for p in np.flatnonzero(strong.sum(axis=0) >= min_frames):
             a, b = (int(v) for v in pairs[p])
-            for s, e in _runs(_bridge(flag[:, p], known[:, p])):
-                if e - s + 1 < min_frames or not flag[s:e + 1, p].sum() >= min_frames:
+            for s, e in _runs(_bridge(weak[:, p], known[:, p])):
+                n_strong = int(strong[s:e + 1, p].sum())
+                if n_strong < min_frames:
+                    continue
+                if not (_sudden(rel[:, p], known[:, p], s - 1, s, min_jump_ratio)
+                        and _sudden(rel[:, p], known[:, p], e, e + 1, min_jump_ratio)):
                     continue
                 s, e = _refine(x, vis, a, b, s, e, known[:, p])
-                strength = float(-np.nansum(np.where(flag[s:e + 1, p], proj[s:e + 1, p], 0.0)))
+                strength = float(-np.sum(proj[s:e + 1, p][strong[s:e + 1, p]]))
                 candidates.append((strength, Swap(a, b, s, e)))
         if not candidates:
             break
@@ -150,12 +168,18 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
             clash = any({sw.a, sw.b} & {t.a, t.b} and sw.start <= t.end and t.start <= sw.end for t in taken)
             if not clash:
                 taken.append(sw)
-        for sw in taken:
-            sl = slice(sw.start, sw.end + 1)
-            x[sl, [sw.a, sw.b]] = x[sl, [sw.b, sw.a]]
-            vis[sl, [sw.a, sw.b]] = vis[sl, [sw.b, sw.a]]
+        x = apply_swaps(x, taken)
+        vis = apply_swaps(vis, taken)
         found.extend(taken)
     return x, _merge(found)
+
+
+def _sudden(rel: np.ndarray, known: np.ndarray, i: int, j: int, min_ratio: float) -> bool:
+    """Whether the pair vector reverses suddenly between frames i and j (True when unknown there)."""
+    if i < 0 or j >= len(rel) or not (known[i] and known[j]):
+        return True
+    jump = np.linalg.norm(rel[j] - rel[i])
+    return bool(jump >= min_ratio * (np.linalg.norm(rel[i]) + np.linalg.norm(rel[j])))
 
 
 def _bridge(flag: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -174,9 +198,8 @@ def _bridge(flag: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 def _refine(x: np.ndarray, vis: np.ndarray, a: int, b: int, s: int, e: int,
             known: np.ndarray) -> tuple[int, int]:
-    """Move run ends into the stretch of frames without pair evidence, to the visible marker's jump."""
+    """Extend run ends into neighbouring frames without pair evidence, up to the visible marker's jump."""
     f = x.shape[0]
-    # frames before s back to the previous known frame have no evidence; so do frames after e
     lo = s
     while lo > 0 and not known[lo - 1]:
         lo -= 1
@@ -184,26 +207,26 @@ def _refine(x: np.ndarray, vis: np.ndarray, a: int, b: int, s: int, e: int,
     while hi < f - 1 and not known[hi + 1]:
         hi += 1
     if lo < s:
-        s = _jump(x, vis, a, b, lo, s, start=True)
+        s = _jump(x, vis, (a, b), lo, s)
     if hi > e:
-        e = _jump(x, vis, a, b, e, hi, start=False)
+        e = _jump(x, vis, (a, b), e + 1, hi + 1) - 1
     return s, e
 
 
-def _jump(x, vis, a, b, lo, hi, *, start: bool) -> int:
-    """The frame in [lo, hi] where a visible member of the pair jumps most (the swap's edge)."""
-    best, where = -1.0, (hi if start else lo)
-    for m in (a, b):
-        seg = x[max(lo - 1, 0):hi + 2, m]
-        v = vis[max(lo - 1, 0):hi + 2, m]
-        for i in range(1, len(seg)):
-            if v[i] and v[i - 1]:
-                j = float(np.linalg.norm(seg[i] - seg[i - 1]))
-                frame = max(lo - 1, 0) + i
-                if j > best and lo <= frame <= hi + 1:
-                    best = j
-                    where = frame if start else frame - 1
-    return int(min(max(where, lo), hi))
+def _jump(x: np.ndarray, vis: np.ndarray, pair: tuple[int, int], lo: int, hi: int) -> int:
+    """The frame t in [lo, hi] where a visible member of the pair moves most from t-1 to t.
+
+    With no member seen on both sides of any frame there, ``hi`` (the swap's extent stays as
+    the evidence shows it).
+    """
+    best, where = -1.0, hi
+    for t in range(max(lo, 1), min(hi, x.shape[0] - 1) + 1):
+        for m in pair:
+            if vis[t, m] and vis[t - 1, m]:
+                j = float(np.linalg.norm(x[t, m] - x[t - 1, m]))
+                if j > best:
+                    best, where = j, t
+    return where
 
 
 def _merge(swaps: list[Swap]) -> list[Swap]:

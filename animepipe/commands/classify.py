@@ -24,7 +24,8 @@ def run_classify_fit(args: argparse.Namespace) -> int:
     model = EmotionClassifier.from_config(cfg["classify"], seed=cfg["seed"])
     desc = model.describe(audios)
     model.fit_descriptors(desc, labels)
-    acc = float(np.mean(np.asarray(model.predict_descriptors(desc), dtype=object) == np.asarray(labels, dtype=object)))
+    pred = np.asarray(model.predict_descriptors(desc), dtype=object)
+    acc = float(np.mean(pred == np.asarray(labels, dtype=object)))
     model.save(args.output)
     print(f"{args.output}: {len(utts)} training clips, classes {', '.join(model.classes_)}, "
           f"training accuracy {acc:.4f}")
@@ -77,8 +78,14 @@ def add_arguments_table1(p: argparse.ArgumentParser) -> None:
 
 def run_table1(args: argparse.Namespace) -> int:
     from ..config import load_config
-    from ..table1 import confusion_png_path, load_sheet_audio, plot_confusion, plot_table1, run_table1, \
-        write_table
+    from ..table1 import (
+        confusion_png_path,
+        load_sheet_audio,
+        plot_confusion,
+        plot_table1,
+        run_table1,
+        write_table,
+    )
 
     cfg = load_config(args.config)
     _, audios, labels = load_sheet_audio(args.sheet, args.audio_dir)
@@ -90,7 +97,8 @@ def run_table1(args: argparse.Namespace) -> int:
     write_table(cm, args.confusion, index=True)
     what = f"{sec['kernel']} kernel, " + (f"{sec['n_cepstrum']} coefficients" if sec["features"] == "paper"
                                            else f"{sec['features']} features")
-    plot_confusion(cm, confusion_png_path(args.confusion), title=f"{what}: {100 * ev.accuracy:.2f}% (half/half)")
+    plot_confusion(cm, confusion_png_path(args.confusion),
+                   title=f"{what}: {100 * ev.accuracy:.2f}% (half/half)")
     for rec in table.to_dict("records"):
         print(f"{rec['setting']}\t{rec['kernel']}\t{rec['n_cepstrum']}\t{rec['accuracy']:.4f}")
     return 0

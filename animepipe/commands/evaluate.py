@@ -24,7 +24,9 @@ def _split(sheet: str | None, utts: list[str] | None, split: str) -> list[str]:
 
 
 def add_arguments_baselines_fit(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--db", required=True, help="the built database (results folder: tracks/, phones/, prosody/, models/)")
+    p.add_argument(
+        "--db", required=True, help="the built database (results folder: tracks/, phones/, prosody/, models/)"
+    )
     p.add_argument("--config", help="workflow config (synthesis.baselines settings)")
     p.add_argument("--sheet", help="session sheet (its train split), unless --train is given")
     p.add_argument("--train", nargs="+", help="training utterances")
@@ -40,8 +42,13 @@ def run_baselines_fit(args: argparse.Namespace) -> int:
     train = _split(args.sheet, args.train, "train")
     mp, rr = fit_baselines(args.db, train, config=cfg)
     save_baselines(args.output, mean_pose=mp, ridge=rr)
-    log.info("baselines: %d phonemes, ridge alpha %g, from %d utterances -> %s", len(mp.phones_), rr.alpha_,
-             len(train), args.output)
+    log.info(
+        "baselines: %d phonemes, ridge alpha %g, from %d utterances -> %s",
+        len(mp.phones_),
+        rr.alpha_,
+        len(train),
+        args.output,
+    )
     return 0
 
 
@@ -63,7 +70,14 @@ def run(args: argparse.Namespace) -> int:
     from ..atomic import write_text
     from ..baselines import load_baselines
     from ..config import load_config
-    from ..evaluate import OVERALL, heldout_predictions, heldout_table, plot_heldout, summary_metrics, traces_for
+    from ..evaluate import (
+        OVERALL,
+        heldout_predictions,
+        heldout_table,
+        plot_heldout,
+        summary_metrics,
+        traces_for,
+    )
 
     cfg = load_config(args.config) if args.config else None
     heldout = _split(args.sheet, args.heldout, "heldout")
@@ -75,23 +89,43 @@ def run(args: argparse.Namespace) -> int:
     recorded, preds = heldout_predictions(args.db, heldout, mean_pose=mp, ridge=rr)
     first = recorded[heldout[0]]
     mouth = ((cfg or {}).get("synthesis") or {}).get("evaluate", {}).get("mouth") if cfg else None
-    table = heldout_table(recorded, preds, lips=first.groups["lips"], upper=first.groups["upper"],
-                          mouth=tuple(mouth) if mouth else None)
+    table = heldout_table(
+        recorded,
+        preds,
+        lips=first.groups["lips"],
+        upper=first.groups["upper"],
+        mouth=tuple(mouth) if mouth else None,
+    )
     pair = tuple(table.attrs.get("mouth", ())) or None
     text = table.to_csv(sep="\t", index=False, float_format="%.4f")
     write_text(args.output, text)
     if args.metrics:
         m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
-        write_text(args.metrics, pd.DataFrame({"metric": list(m), "value": list(m.values())})
-                   .to_csv(sep="\t", index=False, float_format="%.6g"))
+        write_text(
+            args.metrics,
+            pd.DataFrame({"metric": list(m), "value": list(m.values())}).to_csv(
+                sep="\t", index=False, float_format="%.6g"
+            ),
+        )
     if args.plot:
         u = heldout[0]
         traces = traces_for(recorded[u], {k: v[u] for k, v in preds.items()}, pair) if pair else None
-        plot_heldout(table, args.plot, traces=traces, rate=first.rate,
-                     title=f"held-out regression ({len(heldout)} utterances; mouth trace: {u})")
+        plot_heldout(
+            table,
+            args.plot,
+            traces=traces,
+            rate=first.rate,
+            title=f"held-out regression ({len(heldout)} utterances; mouth trace: {u})",
+        )
     ov = table[table["utterance"] == OVERALL]
     for r in ov.itertuples(index=False):
-        log.info("%-10s lip RMSE %.3f mm, LVE %.3f mm, mouth corr %.3f, upper dyn dev %.3f", r.method,
-                 r.lip_rmse_mm, r.lve_mm, r.mouth_open_corr, r.upper_dyn_dev)
+        log.info(
+            "%-10s lip RMSE %.3f mm, LVE %.3f mm, mouth corr %.3f, upper dyn dev %.3f",
+            r.method,
+            r.lip_rmse_mm,
+            r.lve_mm,
+            r.mouth_open_corr,
+            r.upper_dyn_dev,
+        )
     del np
     return 0

@@ -18,13 +18,19 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phones", help="a phoneme table (Parquet from `animepipe align`) instead of aligning")
     p.add_argument("--emotion", help="neutral, happy, sad, angry or frustrated (default: the classifier's)")
     p.add_argument("--intensity", type=float, default=None, help="emotion intensity in [0, 1] (default: 1)")
-    p.add_argument("--spans", help="emotion per time span: JSON text or a .json file holding a list of "
-                                   "[start_s, end_s, emotion, intensity] (or objects with those keys)")
+    p.add_argument(
+        "--spans",
+        help="emotion per time span: JSON text or a .json file holding a list of "
+        "[start_s, end_s, emotion, intensity] (or objects with those keys)",
+    )
     p.add_argument("--db", required=True, help="the built database (the workflow's results folder)")
     p.add_argument("--config", help="workflow config (synthesis, align and prosody settings)")
     p.add_argument("--name", help="clip id used in meta (default: --clip, else the audio file's stem)")
-    p.add_argument("--sheet", help="a batch sheet (TSV: clip, audio, transcript, emotion, intensity) whose "
-                                   "row --clip supplies the options not given here")
+    p.add_argument(
+        "--sheet",
+        help="a batch sheet (TSV: clip, audio, transcript, emotion, intensity) whose "
+        "row --clip supplies the options not given here",
+    )
     p.add_argument("--clip", help="the batch sheet row to use")
     p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json")
 
@@ -111,14 +117,31 @@ def run_synthesize(args: argparse.Namespace) -> int:
         phones = load_phones(args.phones)
     db = Database.load(args.db, config=cfg)
     name = args.name or Path(args.audio).stem
-    syn = synthesize(audio, db=db, transcript=args.transcript, phones=phones, emotion=args.emotion,
-                     intensity=args.intensity, spans=_spans(args.spans), config=cfg,
-                     progress=sys.stderr.isatty(), name=name)
+    syn = synthesize(
+        audio,
+        db=db,
+        transcript=args.transcript,
+        phones=phones,
+        emotion=args.emotion,
+        intensity=args.intensity,
+        spans=_spans(args.spans),
+        config=cfg,
+        progress=sys.stderr.isatty(),
+        name=name,
+    )
     syn.meta["audio"] = str(args.audio)
     write_synthesis(args.outdir, syn, audio=audio)
     c = syn.meta["cost"]
-    log.info("%s: %d frames, %d phones, %s jumps, cost %s, emotion %s -> %s", name, syn.track.n_frames,
-             len(syn.meta["phones"]), c.get("n_jumps"), c.get("cost"), syn.meta["emotion"], args.outdir)
+    log.info(
+        "%s: %d frames, %d phones, %s jumps, cost %s, emotion %s -> %s",
+        name,
+        syn.track.n_frames,
+        len(syn.meta["phones"]),
+        c.get("n_jumps"),
+        c.get("cost"),
+        syn.meta["emotion"],
+        args.outdir,
+    )
     return 0
 
 

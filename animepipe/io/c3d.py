@@ -9,10 +9,15 @@ the frame data is cut short, is read as far as it goes with a warning naming the
 
 from __future__ import annotations
 
+import io
+import json
 import logging
 import os
 import re
+import select
+import signal
 import struct
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -120,6 +125,115 @@ def _param(params: dict, group: str, name: str, default: Any = None) -> Any:
 
 
 # ----------------------------------------------------------------------------- reading
+#: seconds a C3D parse may take before the file is declared broken
+READ_TIMEOUT = 120.0
+
+
+class _ChildFailed(Exception):
+    """The isolated parser crashed, hung or raised."""
+
+
+def _extract(path: str) -> tuple[dict[str, np.ndarray], dict]:
+    """Parse with ezc3d: raw markers (NaN where the residual is invalid), the audio channel and
+    the parameters read_c3d needs. Runs in a forked child (see :func:`_isolated`)."""
+    import ezc3d
+
+    try:
+        c = ezc3d.c3d(path, extract_forceplat_data=False)
+    except Exception as exc:  # ezc3d raises RuntimeError / ValueError with its own text
+        raise ValueError(str(exc)) from None
+    params = c["parameters"]
+    pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, n_markers, n_frames)
+    if pts.ndim != 3 or pts.shape[0] < 3:
+        raise ValueError(f"point data of shape {pts.shape}")
+    markers = pts[:3].transpose(2, 1, 0).copy()
+    resid = c["data"].get("meta_points", {}).get("residuals")
+    if resid is not None:
+        r = np.asarray(resid)[0].T  # (n_frames, n_markers)
+        if r.shape == markers.shape[:2]:
+            markers[r < 0] = np.nan
+    units = _param(params, "POINT", "UNITS", ["mm"])
+    unit = (str(units[0]) if len(units) else "mm").strip().lower() or "mm"
+    rate = float(np.asarray(_param(params, "POINT", "RATE", [0.0])).ravel()[0])
+    if not rate > 0:
+        rate = float(c["header"]["points"]["frame_rate"])
+    labels = [str(x) for x in _param(params, "POINT", "LABELS", [])]
+    for extra in ("LABELS2", "LABELS3", "LABELS4"):
+        labels += [str(x) for x in _param(params, "POINT", extra, [])]
+    a_labels = [str(x).strip() for x in _param(params, "ANALOG", "LABELS", [])]
+    a_rate = float(np.asarray(_param(params, "ANALOG", "RATE", [0.0])).ravel()[0] or 0.0)
+    analogs = np.asarray(c["data"]["analogs"])
+    hit = next((i for i, lab in enumerate(a_labels) if AUDIO_LABEL.search(lab)), None)
+    arrays = {"markers": markers}
+    if hit is not None and analogs.ndim == 3 and hit < analogs.shape[1] and a_rate > 0:
+        samples = analogs[0, hit].astype(np.float32)
+        n_keep = _param(params, *_AUDIO_SAMPLES)
+        if n_keep is not None and len(n_keep):
+            samples = samples[: int(round(float(np.asarray(n_keep).ravel()[0])))]
+        arrays["audio"] = samples
+    else:
+        hit = None
+    info = {"unit": unit, "rate": rate, "labels": labels, "analog_labels": a_labels, "analog_rate": a_rate,
+            "audio_index": hit}
+    return arrays, info
+
+
+def _isolated(fn, arg: str, *, timeout: float) -> tuple[dict[str, np.ndarray], dict]:
+    """Run ``fn(arg) -> (arrays, info)`` in a forked child and return its result.
+
+    ezc3d is C++ and crashes (segmentation fault) on some corrupt parameter sections; in a
+    child that costs only the child, and a parse that hangs is killed after ``timeout``.
+    Arrays come back as an in-memory ``.npz``, ``info`` as JSON.
+    """
+    if not hasattr(os, "fork"):
+        return fn(arg)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: no Python clean-up, no logging, just the answer
+        try:
+            os.close(r)
+            try:
+                arrays, info = fn(arg)
+                buf = io.BytesIO()
+                np.savez(buf, **arrays)
+                payload = buf.getvalue()
+                head = json.dumps({"ok": True, "info": info}).encode()
+            except Exception as exc:  # noqa: BLE001 - reported to the parent
+                payload, head = b"", json.dumps({"ok": False, "error": str(exc)}).encode()
+            with os.fdopen(w, "wb") as f:
+                f.write(struct.pack("<QQ", len(head), len(payload)) + head + payload)
+        finally:
+            os._exit(0)
+    os.close(w)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + timeout
+    with os.fdopen(r, "rb", buffering=0) as f:
+        while True:
+            left = deadline - time.monotonic()
+            ready = select.select([f], [], [], max(0.0, left))[0] if left > 0 else []
+            if not ready:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                raise _ChildFailed(f"the parser did not finish within {timeout:.0f} s")
+            block = f.read(1 << 20)
+            if not block:
+                break
+            chunks.append(block)
+    _, status = os.waitpid(pid, 0)
+    data = b"".join(chunks)
+    if os.WIFSIGNALED(status):
+        raise _ChildFailed(f"ezc3d crashed parsing it (signal {os.WTERMSIG(status)})")
+    if status != 0 or len(data) < 16:
+        raise _ChildFailed("the parser stopped without an answer")
+    n_head, n_payload = struct.unpack("<QQ", data[:16])
+    head = json.loads(data[16:16 + n_head])
+    if not head["ok"]:
+        raise ValueError(head["error"])
+    with np.load(io.BytesIO(data[16 + n_head:16 + n_head + n_payload])) as z:
+        arrays = {k: z[k] for k in z.files}
+    return arrays, head["info"]
+
+
 def read_c3d(path: str | os.PathLike) -> C3DCapture:
     """Read a C3D file.
 
@@ -145,57 +259,34 @@ def read_c3d(path: str | os.PathLike) -> C3DCapture:
     if facts["header_frames"] > 0 and facts["readable_frames"] == 0:
         raise InputError(path, f"truncated C3D file: the header announces {facts['header_frames']} "
                                "frames but the file holds none")
-    import ezc3d
-
     try:
-        c = ezc3d.c3d(os.fspath(path), extract_forceplat_data=False)
-    except Exception as exc:  # ezc3d raises RuntimeError / ValueError with its own text
+        arrays, info = _isolated(_extract, os.fspath(path), timeout=READ_TIMEOUT)
+    except _ChildFailed as exc:
+        raise InputError(path, f"corrupt C3D file: {exc}") from None
+    except ValueError as exc:
         raise InputError(path, f"cannot read C3D file: {exc}") from None
-    params = c["parameters"]
-    pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, n_markers, n_frames)
-    if pts.ndim != 3 or pts.shape[0] < 3:
-        raise InputError(path, f"corrupt C3D file: point data of shape {pts.shape}")
-    n_frames = pts.shape[2]
-    markers = pts[:3].transpose(2, 1, 0).copy()
-    resid = c["data"].get("meta_points", {}).get("residuals")
-    if resid is not None:
-        r = np.asarray(resid)[0].T  # (n_frames, n_markers)
-        if r.shape == markers.shape[:2]:
-            markers[r < 0] = np.nan
-    units = _param(params, "POINT", "UNITS", ["mm"])
-    unit = (units[0] if len(units) else "mm").strip().lower() or "mm"
+    markers = arrays["markers"]
+    n_frames = markers.shape[0]
+    unit = info["unit"]
     if unit not in _TO_MM:
         raise InputError(path, f"unknown POINT:UNITS {unit!r}")
     markers *= _TO_MM[unit]
-    rate = float(np.asarray(_param(params, "POINT", "RATE", [0.0])).ravel()[0])
-    if not rate > 0:
-        rate = float(c["header"]["points"]["frame_rate"])
+    rate = info["rate"]
     if not rate > 0:
         raise InputError(path, "C3D file has no point rate")
-    labels = list(_param(params, "POINT", "LABELS", []))
-    for extra in ("LABELS2", "LABELS3", "LABELS4"):
-        labels += list(_param(params, "POINT", extra, []))
-    labels = _unique(labels[:markers.shape[1]] + [""] * max(0, markers.shape[1] - len(labels)))
+    labels = _unique(info["labels"][:markers.shape[1]] + [""] * max(0, markers.shape[1] - len(info["labels"])))
     truncated = n_frames < facts["header_frames"]
     if truncated:
         log.warning("%s: truncated C3D file: read %d of the %d frames the header announces",
                     path, n_frames, facts["header_frames"])
     if n_frames == 0:
         raise InputError(path, "C3D file holds no frames")
-
+    a_labels, a_rate, hit = info["analog_labels"], info["analog_rate"], info["audio_index"]
     analog = None
-    a_labels = [str(s).strip() for s in _param(params, "ANALOG", "LABELS", [])]
-    a_rate = float(np.asarray(_param(params, "ANALOG", "RATE", [0.0])).ravel()[0] or 0.0)
-    analogs = np.asarray(c["data"]["analogs"])
-    hit = next((i for i, lab in enumerate(a_labels) if AUDIO_LABEL.search(lab)), None)
-    if hit is not None and analogs.ndim == 3 and hit < analogs.shape[1] and a_rate > 0:
-        samples = analogs[0, hit].astype(np.float32)
-        n_keep = _param(params, *_AUDIO_SAMPLES)
-        if n_keep is not None and len(n_keep):
-            samples = samples[: int(round(float(np.asarray(n_keep).ravel()[0])))]
+    if hit is not None:
         if a_rate != round(a_rate):
             raise InputError(path, f"analog rate {a_rate} Hz is not a whole number")
-        analog = Audio(samples, int(round(a_rate)))
+        analog = Audio(arrays["audio"], int(round(a_rate)))
     meta = {"source": os.fspath(path), "point_rate": rate, "n_frames": int(n_frames),
             "header_frames": int(facts["header_frames"]), "n_markers": int(markers.shape[1]),
             "units": unit, "analog_rate": a_rate, "analog_labels": a_labels,

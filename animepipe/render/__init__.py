@@ -25,7 +25,7 @@ from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Face", "load_face", "prepare_motion", "render_clip", "make_renderer"]
+__all__ = ["Face", "load_face", "prepare_motion", "render_clip", "make_rbf", "make_renderer"]
 
 
 @dataclass
@@ -45,9 +45,15 @@ class Face:
     rest: np.ndarray
 
 
-def load_face(*, mesh_path: str | os.PathLike, binding_path: str | os.PathLike, names: list[str],
-              rest_path: str | os.PathLike | None = None, regions_path: str | os.PathLike | None = None,
-              cfg: dict) -> Face:
+def load_face(
+    *,
+    mesh_path: str | os.PathLike,
+    binding_path: str | os.PathLike,
+    names: list[str],
+    rest_path: str | os.PathLike | None = None,
+    regions_path: str | os.PathLike | None = None,
+    cfg: dict,
+) -> Face:
     """Read a face mesh, bind the motion's markers to it and find their rest positions.
 
     Parameters
@@ -80,8 +86,15 @@ def load_face(*, mesh_path: str | os.PathLike, binding_path: str | os.PathLike, 
             raise InputError(rest_path, "no marker of the motion has a rest position here")
         r = rest_track.markers[:, [pos[n] for n in names]]
         rest_all = np.nanmean(r, axis=0) if len(r) > 1 else r[0]
-    binding = read_binding(binding_path, mesh=mesh, names=names, rest=rest_all, regions_path=regions_path,
-                           blend_rings=int(cfg["rbf"]["blend_rings"]), units=cfg.get("units"))
+    binding = read_binding(
+        binding_path,
+        mesh=mesh,
+        names=names,
+        rest=rest_all,
+        regions_path=regions_path,
+        blend_mm=float(cfg["rbf"]["blend_mm"]),
+        units=cfg.get("units"),
+    )
     if rest_all is None:
         rest = binding.points(mesh.vertices) * binding.mm_per_unit
     else:
@@ -92,8 +105,9 @@ def load_face(*, mesh_path: str | os.PathLike, binding_path: str | os.PathLike, 
     return Face(mesh=mesh, binding=binding, rest=np.asarray(rest, dtype=np.float64))
 
 
-def prepare_motion(motion, face: Face, *, fps: float, head_motion: bool = True
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def prepare_motion(
+    motion, face: Face, *, fps: float, head_motion: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Marker displacements and head transforms at the video rate.
 
     Parameters
@@ -155,11 +169,36 @@ def _camera(face: Face, model: np.ndarray, cfg: dict):
     centre = (lo + hi) / 2
     radius = float(np.linalg.norm(pts - centre, axis=1).max())
     dist = cam.get("distance_mm")
-    return frame_camera(center=rot @ centre + trans, radius=radius, forward=rot @ np.asarray(cam["forward"], float),
-                        up=rot @ np.asarray(cam["up"], float), fov_deg=float(cam["fov_deg"]),
-                        aspect=cfg["width"] / cfg["height"], azimuth_deg=float(cam["azimuth_deg"]),
-                        elevation_deg=float(cam["elevation_deg"]), margin=float(cam["margin"]),
-                        distance=None if dist is None else dist / face.binding.mm_per_unit)
+    return frame_camera(
+        center=rot @ centre + trans,
+        radius=radius,
+        forward=rot @ np.asarray(cam["forward"], float),
+        up=rot @ np.asarray(cam["up"], float),
+        fov_deg=float(cam["fov_deg"]),
+        aspect=cfg["width"] / cfg["height"],
+        azimuth_deg=float(cam["azimuth_deg"]),
+        elevation_deg=float(cam["elevation_deg"]),
+        margin=float(cam["margin"]),
+        distance=None if dist is None else dist / face.binding.mm_per_unit,
+    )
+
+
+def make_rbf(face: Face, cfg: dict):
+    """The fitted :class:`~animepipe.render.deform.RegionRBF` of a face, from the ``render.rbf`` config."""
+    from .deform import RegionRBF
+
+    r = cfg["rbf"]
+    fo = r.get("falloff_mm")
+    scale = 1.0 / face.binding.mm_per_unit
+    eps = r.get("epsilon")
+    rbf = RegionRBF(
+        kernel=r["kernel"],
+        degree=r["degree"],
+        smoothing=r["smoothing"],
+        epsilon=None if eps is None else eps * scale,
+        falloff=None if fo is None else (fo[0] * scale, fo[1] * scale),
+    )
+    return rbf.fit(face.mesh.vertices, face.binding)
 
 
 def make_renderer(face: Face, model: np.ndarray, cfg: dict, *, linear: bool, ctx=None):
@@ -176,14 +215,34 @@ def make_renderer(face: Face, model: np.ndarray, cfg: dict, *, linear: bool, ctx
         texture = np.clip(np.round(img[..., :3] * 255), 0, 255).astype(np.uint8)
         if not face.mesh.has_uvs:
             raise InputError(cfg["texture"], "the mesh has no texture coordinates for this texture")
-    return Renderer(mesh=face.mesh, width=cfg["width"], height=cfg["height"], camera=_camera(face, model, cfg),
-                    lights=cfg["lights"], ambient=cfg["ambient"], material=cfg["material"],
-                    background=cfg["background"], texture=texture, samples=cfg["samples"], linear=linear,
-                    shading=cfg["shading"], cull=cfg["cull"], ctx=ctx)
+    return Renderer(
+        mesh=face.mesh,
+        width=cfg["width"],
+        height=cfg["height"],
+        camera=_camera(face, model, cfg),
+        lights=cfg["lights"],
+        ambient=cfg["ambient"],
+        material=cfg["material"],
+        background=cfg["background"],
+        texture=texture,
+        samples=cfg["samples"],
+        linear=linear,
+        shading=cfg["shading"],
+        cull=cfg["cull"],
+        ctx=ctx,
+    )
 
 
-def render_clip(*, motion, face: Face, cfg: dict, audio=None, frames_dir: str | os.PathLike | None = None,
-                video: str | os.PathLike | None = None, contact: str | os.PathLike | None = None) -> dict:
+def render_clip(
+    *,
+    motion,
+    face: Face,
+    cfg: dict,
+    audio=None,
+    frames_dir: str | os.PathLike | None = None,
+    video: str | os.PathLike | None = None,
+    contact: str | os.PathLike | None = None,
+) -> dict:
     """Map a motion onto a face and write frames, video and contact sheet.
 
     Parameters
@@ -207,21 +266,39 @@ def render_clip(*, motion, face: Face, cfg: dict, audio=None, frames_dir: str | 
         ``frames``, ``fps``, ``duration_s``, ``seconds``, ``render_fps`` (frames per second of
         the whole loop), ``mapping_ms_per_frame``, ``gl_renderer``, ``markers``.
     """
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread: the per-frame products are small, and idle-spinning BLAS threads steal
+    # the cores that llvmpipe and the frame writers need.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _render_clip(
+            motion=motion,
+            face=face,
+            cfg=cfg,
+            audio=audio,
+            frames_dir=frames_dir,
+            video=video,
+            contact=contact,
+        )
+
+
+def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, contact) -> dict:
     from ..atomic import atomic_dir
-    from .deform import RegionRBF
     from .video import VideoWriter, contact_indices, contact_sheet, thumbnail
 
     t0 = time.perf_counter()
     fps = float(cfg["fps"])
     disp, model, times = prepare_motion(motion, face, fps=fps, head_motion=cfg["head_motion"])
-    rbf = RegionRBF(kernel=cfg["rbf"]["kernel"], degree=cfg["rbf"]["degree"],
-                    smoothing=cfg["rbf"]["smoothing"], epsilon=cfg["rbf"]["epsilon"])
-    rbf.fit(face.mesh.vertices, face.binding)
+    rbf = make_rbf(face, cfg)
     png = frames_dir is not None and "png" in cfg["formats"]
     exr = frames_dir is not None and "exr" in cfg["formats"]
     renderer = make_renderer(face, model, cfg, linear=exr)
     n = len(disp)
-    cells = contact_indices(n, cfg["contact"]["columns"] * cfg["contact"]["rows"]) if contact else np.array([], int)
+    cells = (
+        set(contact_indices(n, cfg["contact"]["columns"] * cfg["contact"]["rows"]).tolist())
+        if contact
+        else set()
+    )
     thumbs, labels = [], []
     h, w = cfg["height"], cfg["width"]
     n_slots = int(cfg["threads"]) + 3
@@ -236,8 +313,16 @@ def render_clip(*, motion, face: Face, cfg: dict, audio=None, frames_dir: str | 
         with _maybe_dir(frames_dir, atomic_dir) as folder:
             writer = _writer(folder, cfg, png=png, exr=exr)
             if video is not None:
-                vw = VideoWriter(video, fps=fps, width=w, height=h, audio=audio, crf=cfg["video"]["crf"],
-                                 preset=cfg["video"]["preset"], threads=cfg["video"]["threads"])
+                vw = VideoWriter(
+                    video,
+                    fps=fps,
+                    width=w,
+                    height=h,
+                    audio=audio,
+                    crf=cfg["video"]["crf"],
+                    preset=cfg["video"]["preset"],
+                    threads=cfg["video"]["threads"],
+                )
             try:
                 t_loop = time.perf_counter()
                 for j in range(n):
@@ -280,10 +365,16 @@ def render_clip(*, motion, face: Face, cfg: dict, audio=None, frames_dir: str | 
         renderer.release()
     if contact is not None:
         contact_sheet(contact, thumbs, columns=cfg["contact"]["columns"], labels=labels)
-    return {"frames": n, "fps": fps, "duration_s": round(n / fps, 4), "seconds": round(time.perf_counter() - t0, 3),
-            "render_fps": round(n / loop_s, 2) if loop_s > 0 else None,
-            "mapping_ms_per_frame": round(1000 * map_s / max(n, 1), 3), "gl_renderer": gl_name,
-            "markers": face.binding.n_markers}
+    return {
+        "frames": n,
+        "fps": fps,
+        "duration_s": round(n / fps, 4),
+        "seconds": round(time.perf_counter() - t0, 3),
+        "render_fps": round(n / loop_s, 2) if loop_s > 0 else None,
+        "mapping_ms_per_frame": round(1000 * map_s / max(n, 1), 3),
+        "gl_renderer": gl_name,
+        "markers": face.binding.n_markers,
+    }
 
 
 def _wait(p) -> None:
@@ -298,8 +389,15 @@ def _writer(folder: Path | None, cfg: dict, *, png: bool, exr: bool):
 
     if folder is None or not (png or exr):
         return None
-    return FrameWriter(folder, png=png, exr=exr, threads=cfg["threads"], png_compression=cfg["png_compression"],
-                       exr_dtype=cfg["exr_dtype"], exr_compression=cfg["exr_compression"])
+    return FrameWriter(
+        folder,
+        png=png,
+        exr=exr,
+        threads=cfg["threads"],
+        png_compression=cfg["png_compression"],
+        exr_dtype=cfg["exr_dtype"],
+        exr_compression=cfg["exr_compression"],
+    )
 
 
 class _maybe_dir:

@@ -91,8 +91,9 @@ class Binding:
 
 
 # ----------------------------------------------------------------------------- geometry
-def closest_points_on_mesh(points: np.ndarray, mesh: Mesh, *, candidates: int = 24
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def closest_points_on_mesh(
+    points: np.ndarray, mesh: Mesh, *, candidates: int = 24
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest surface point of each query point.
 
     Parameters
@@ -131,8 +132,9 @@ def closest_points_on_mesh(points: np.ndarray, mesh: Mesh, *, candidates: int = 
     return best_t, best_b, best_d
 
 
-def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:
+def _closest_on_triangles(
+    p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Closest point to p on each triangle (a, b, c), vectorised (Ericson, Real-Time Collision
     Detection, 5.1.5). Returns points (n, 3) and barycentric coordinates (n, 3)."""
     ab, ac, ap = b - a, c - a, p - a
@@ -173,59 +175,81 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return q, bary
 
 
-def vertex_adjacency(mesh: Mesh):
-    """Row-normalised one-ring adjacency (scipy CSR, n_vertices x n_vertices)."""
+def edge_graph(mesh: Mesh):
+    """Mesh edges weighted by their length (scipy CSR, n_vertices x n_vertices, symmetric)."""
     import scipy.sparse as sp
 
     t = mesh.triangles
-    i = np.concatenate([t[:, 0], t[:, 1], t[:, 2], t[:, 1], t[:, 2], t[:, 0]])
-    j = np.concatenate([t[:, 1], t[:, 2], t[:, 0], t[:, 0], t[:, 1], t[:, 2]])
-    a = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(mesh.n_vertices,) * 2)
-    a.data[:] = 1.0  # duplicate edges count once
-    deg = np.asarray(a.sum(axis=1)).ravel()
-    deg[deg == 0] = 1.0
-    return sp.diags(1.0 / deg) @ a
+    i = np.concatenate([t[:, 0], t[:, 1], t[:, 2]])
+    j = np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    key = np.unique(i * mesh.n_vertices + j)
+    i, j = key // mesh.n_vertices, key % mesh.n_vertices
+    length = np.linalg.norm(mesh.vertices[i] - mesh.vertices[j], axis=1)
+    length = np.maximum(length, 1e-12)  # a zero-length edge would vanish from the sparse graph
+    n = mesh.n_vertices
+    return sp.csr_matrix(
+        (np.concatenate([length, length]), (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n)
+    )
 
 
-def region_weights(mesh: Mesh, labels: np.ndarray, *, rings: int) -> np.ndarray:
+def region_weights(mesh: Mesh, labels: np.ndarray, *, band: float) -> np.ndarray:
     """Smooth per-vertex region weights from hard region memberships.
 
-    The memberships are diffused along mesh edges for ``rings`` steps (each step mixes a
-    vertex half-and-half with the mean of its one-ring), so weights change over a band about
-    ``rings`` edges wide at every border. Diffusing over the surface, not through space, is
-    what keeps the upper and lower lips (and the two eyelids) apart: they touch only at the
-    mouth and eye corners.
+    Each region's weight falls from 1 at its border to 0 at distance ``band`` outside it,
+    with the distance measured along mesh edges (Dijkstra), then the weights are normalised.
+    So two regions share a vertex half and half on their border and blend over a band
+    ``2 * band`` wide. Measuring over the surface, not through space, is what keeps the upper
+    and lower lips (and the two eyelids) apart: they touch only at the mouth and eye corners.
 
     Parameters
     ----------
     mesh : Mesh
     labels : ndarray, shape (n_vertices, n_regions + 1)
         Membership (0 or 1) of each vertex in each region, last column the static part.
-        A vertex in several regions is split evenly.
-    rings : int
-        Width of the blend band in edges (0: hard borders).
+        A vertex in several regions is split evenly; a vertex in none is static.
+    band : float
+        Half-width of the blend band, mesh units (0: hard borders).
 
     Returns
     -------
     ndarray, shape (n_vertices, n_regions + 1), rows summing to 1.
     """
-    w = np.asarray(labels, dtype=np.float64)
-    s = w.sum(axis=1, keepdims=True)
-    w = np.where(s > 0, w / np.where(s > 0, s, 1), 0.0)
-    w[s[:, 0] == 0, -1] = 1.0
-    if rings > 0:
-        adj = vertex_adjacency(mesh)
-        for _ in range(int(rings)):
-            w = 0.5 * w + 0.5 * (adj @ w)
+    from scipy.sparse.csgraph import dijkstra
+
+    w = np.asarray(labels, dtype=np.float64).copy()
+    s = w.sum(axis=1)
+    w[s == 0, -1] = 1.0
+    if band > 0:
+        graph = edge_graph(mesh)
+        used = np.zeros(mesh.n_vertices, dtype=bool)
+        used[mesh.triangles.ravel()] = True
+        hard = w > 0
+        for r in range(w.shape[1]):
+            src = np.where(hard[:, r] & used)[0]
+            if not len(src) or hard[:, r][used].all():
+                continue
+            d = dijkstra(graph, directed=False, indices=src, min_only=True, limit=band * 1.0001)
+            x = np.clip(d / band, 0.0, 1.0)
+            ramp = 1.0 - x * x * (3.0 - 2.0 * x)  # 1 - smoothstep: 1 on the region, 0 at `band`
+            w[:, r] = np.where(hard[:, r], w[:, r], np.where(np.isfinite(d), ramp, 0.0))
     w /= w.sum(axis=1, keepdims=True)
     return w
 
 
 # -------------------------------------------------------------------------- building
-def make_binding(*, mesh: Mesh, names: list[str], rest: np.ndarray | None = None,
-                 vertex_markers: dict | None = None, vertex_regions: dict | None = None,
-                 marker_regions: dict | None = None, units: str = "mm", blend_rings: int = 4,
-                 source: str | os.PathLike | None = None) -> Binding:
+def make_binding(
+    *,
+    mesh: Mesh,
+    names: list[str],
+    rest: np.ndarray | None = None,
+    vertex_markers: dict | None = None,
+    vertex_regions: dict | None = None,
+    marker_regions: dict | None = None,
+    units: str = "mm",
+    blend_mm: float = 10.0,
+    source: str | os.PathLike | None = None,
+) -> Binding:
     """Bind markers to a mesh and compute region weights.
 
     Parameters
@@ -245,8 +269,8 @@ def make_binding(*, mesh: Mesh, names: list[str], rest: np.ndarray | None = None
         Region -> marker labels; overrides the regions derived from the bound vertices.
     units : str
         Mesh length unit.
-    blend_rings : int
-        Width of the region blend band, in mesh edges.
+    blend_mm : float
+        Half-width of the region blend band, mm along the surface.
     source : path, optional
         File named in errors.
     """
@@ -276,15 +300,19 @@ def make_binding(*, mesh: Mesh, names: list[str], rest: np.ndarray | None = None
             try:
                 vids[i] = int(spec)
             except (TypeError, ValueError):
-                raise InputError(source, f"marker {name!r}: vertex index must be an integer, got {spec!r}") \
-                    from None
+                raise InputError(
+                    source, f"marker {name!r}: vertex index must be an integer, got {spec!r}"
+                ) from None
     if (vids < 0).any() or (vids >= n).any():
         bad = names[int(np.where(((vids < 0) | (vids >= n)).any(axis=1))[0][0])]
         raise InputError(source, f"marker {bad!r} names a vertex outside the mesh ({n} vertices)")
     if unplaced:
         if rest is None:
-            raise InputError(source, f"markers {[names[i] for i in unplaced][:5]} have no vertex in the binding "
-                                     "and no rest positions were given to find the nearest surface point")
+            raise InputError(
+                source,
+                f"markers {[names[i] for i in unplaced][:5]} have no vertex in the binding "
+                "and no rest positions were given to find the nearest surface point",
+            )
         pts = np.asarray(rest, dtype=np.float64)[unplaced] / UNITS_MM[units]
         if not np.isfinite(pts).all():
             bad = [names[unplaced[j]] for j in np.where(~np.isfinite(pts).all(axis=1))[0]]
@@ -292,8 +320,13 @@ def make_binding(*, mesh: Mesh, names: list[str], rest: np.ndarray | None = None
         t, b, d = closest_points_on_mesh(pts, mesh)
         vids[unplaced] = mesh.triangles[t]
         bary[unplaced] = b
-        log.info("bound %d markers to their nearest surface points (median distance %.3g %s, max %.3g)",
-                 len(unplaced), float(np.median(d)), units, float(d.max()))
+        log.info(
+            "bound %d markers to their nearest surface points (median distance %.3g %s, max %.3g)",
+            len(unplaced),
+            float(np.median(d)),
+            units,
+            float(d.max()),
+        )
 
     regions = REGIONS
     labels = np.zeros((n, len(regions) + 1))
@@ -322,47 +355,67 @@ def make_binding(*, mesh: Mesh, names: list[str], rest: np.ndarray | None = None
         main = vids[np.arange(k), np.argmax(bary, axis=1)]
         drives = labels[main, :-1] > 0
     else:
-        raise InputError(source, "the binding names neither vertex_regions nor marker_regions: "
-                                 "cannot tell which markers drive which region")
+        raise InputError(
+            source,
+            "the binding names neither vertex_regions nor marker_regions: "
+            "cannot tell which markers drive which region",
+        )
 
     if not vertex_regions:
         labels = _regions_from_markers(mesh, Binding(names, vids, bary, drives, labels), units=units)
-    weights = region_weights(mesh, labels, rings=blend_rings)
+    weights = region_weights(mesh, labels, band=blend_mm / UNITS_MM[units])
     for r, region in enumerate(regions):
         if labels[:, r].any() and not drives[:, r].any():
             log.warning("region %s has vertices but no marker drives it: it stays at rest", region)
-    return Binding(names=list(names), vertex_ids=vids, bary=bary, drives=drives, weights=weights,
-                   regions=regions, units=units)
+    return Binding(
+        names=list(names),
+        vertex_ids=vids,
+        bary=bary,
+        drives=drives,
+        weights=weights,
+        regions=regions,
+        units=units,
+    )
 
 
 def _regions_from_markers(mesh: Mesh, binding: Binding, *, units: str) -> np.ndarray:
-    """Hard regions when no region file exists: each vertex joins the region of its nearest
-    region-driving marker, within a reach of twice the largest marker spacing; farther
-    vertices are static."""
+    """Hard regions when no region file exists: each vertex joins the region of the nearest
+    region-driving marker along the surface (so a lip's vertices pick the lip's markers, not
+    the other lip's), within twice the largest marker spacing; farther vertices, and parts of
+    the mesh no marker sits on, are static."""
+    from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
 
-    pts = binding.points(mesh.vertices)
-    driving = binding.drives.any(axis=1)
+    driving = np.where(binding.drives.any(axis=1))[0]
     labels = np.zeros((mesh.n_vertices, len(binding.regions) + 1))
-    if not driving.any():
+    if not len(driving):
         labels[:, -1] = 1.0
         return labels
-    p = pts[driving]
-    tree = cKDTree(p)
-    spacing = tree.query(p, k=2)[0][:, 1].max() if len(p) > 1 else np.ptp(mesh.vertices, axis=0).max()
-    d, j = tree.query(mesh.vertices)
-    drv = binding.drives[driving][j]  # (n_vertices, n_regions)
-    near = d <= 2.0 * spacing
-    labels[near, :-1] = drv[near]
+    p = binding.points(mesh.vertices)[driving]
+    spacing = cKDTree(p).query(p, k=2)[0][:, 1].max() if len(p) > 1 else np.ptp(mesh.vertices, axis=0).max()
+    seed = binding.vertex_ids[driving, np.argmax(binding.bary[driving], axis=1)]
+    d, _, src = dijkstra(edge_graph(mesh), directed=False, indices=seed, min_only=True,
+                         return_predecessors=True, limit=2.0 * spacing)
+    near = np.isfinite(d) & (src >= 0)
+    owner = {int(v): k for k, v in zip(driving, seed)}  # a vertex seeding two markers: the last
+    marker = np.array([owner.get(int(v), -1) for v in src[near]])
+    labels[np.where(near)[0], :-1] = binding.drives[marker]
     labels[~near, -1] = 1.0
     log.info("no vertex regions given: assigned %d of %d vertices to regions by their nearest marker",
              int(near.sum()), mesh.n_vertices)
     return labels
 
 
-def read_binding(path: str | os.PathLike, *, mesh: Mesh, names: list[str], rest: np.ndarray | None = None,
-                 regions_path: str | os.PathLike | None = None, blend_rings: int = 4,
-                 units: str | None = None) -> Binding:
+def read_binding(
+    path: str | os.PathLike,
+    *,
+    mesh: Mesh,
+    names: list[str],
+    rest: np.ndarray | None = None,
+    regions_path: str | os.PathLike | None = None,
+    blend_mm: float = 10.0,
+    units: str | None = None,
+) -> Binding:
     """Read a binding JSON (format in the module docstring) and bind ``names`` to ``mesh``.
 
     Parameters
@@ -378,7 +431,8 @@ def read_binding(path: str | os.PathLike, *, mesh: Mesh, names: list[str], rest:
     regions_path : path-like, optional
         A separate region file ``{"vertex_regions": {...}}`` or ``{region: [...]}``; it
         replaces the binding's own ``vertex_regions``.
-    blend_rings : int
+    blend_mm : float
+        Half-width of the region blend band, mm.
     units : str, optional
         Overrides the file's ``units``.
     """
@@ -401,9 +455,17 @@ def read_binding(path: str | os.PathLike, *, mesh: Mesh, names: list[str], rest:
         names = keep
     if not names:
         raise InputError(path, "no marker of the motion is named in the binding")
-    return make_binding(mesh=mesh, names=names, rest=rest, vertex_markers=markers, vertex_regions=vregions,
-                        marker_regions=data.get("marker_regions"), units=units or data.get("units", "mm"),
-                        blend_rings=blend_rings, source=path)
+    return make_binding(
+        mesh=mesh,
+        names=names,
+        rest=rest,
+        vertex_markers=markers,
+        vertex_regions=vregions,
+        marker_regions=data.get("marker_regions"),
+        units=units or data.get("units", "mm"),
+        blend_mm=blend_mm,
+        source=path,
+    )
 
 
 def _read_json(path: str | os.PathLike):

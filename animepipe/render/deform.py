@@ -24,8 +24,16 @@ from .bind import Binding
 log = logging.getLogger(__name__)
 
 #: Lowest polynomial degree each scipy RBF kernel needs (scipy.interpolate.RBFInterpolator).
-_MIN_DEGREE = {"linear": 0, "thin_plate_spline": 1, "cubic": 1, "quintic": 2, "multiquadric": 0,
-               "inverse_multiquadric": -1, "inverse_quadratic": -1, "gaussian": -1}
+_MIN_DEGREE = {
+    "linear": 0,
+    "thin_plate_spline": 1,
+    "cubic": 1,
+    "quintic": 2,
+    "multiquadric": 0,
+    "inverse_multiquadric": -1,
+    "inverse_quadratic": -1,
+    "gaussian": -1,
+}
 
 
 class RegionRBF:
@@ -42,6 +50,11 @@ class RegionRBF:
         scipy smoothing (0 interpolates exactly).
     epsilon : float, optional
         Shape parameter, for the kernels that need one (in mesh units).
+    falloff : (float, float), optional
+        ``(near, far)`` in mesh units: a vertex farther than ``near`` from every marker of
+        its region moves less, and one beyond ``far`` only follows the head. Interpolants
+        extrapolate badly far from their markers (the back of a head, the neck); real faces
+        do not move there.
 
     Attributes
     ----------
@@ -57,8 +70,18 @@ class RegionRBF:
         Mesh units per millimetre (displacements are given in mm).
     """
 
-    def __init__(self, *, kernel: str = "linear", degree: int | None = None, smoothing: float = 0.0,
-                 epsilon: float | None = None):
+    def __init__(
+        self,
+        *,
+        kernel: str = "linear",
+        degree: int | None = None,
+        smoothing: float = 0.0,
+        epsilon: float | None = None,
+        falloff: tuple[float, float] | None = None,
+    ):
+        if falloff is not None and not 0 <= falloff[0] < falloff[1]:
+            raise ValueError(f"falloff must be (near, far) with 0 <= near < far, got {falloff}")
+        self.falloff = falloff
         if kernel not in _MIN_DEGREE:
             raise ValueError(f"unknown RBF kernel {kernel!r}; known: {sorted(_MIN_DEGREE)}")
         self.kernel = kernel
@@ -81,7 +104,6 @@ class RegionRBF:
         centres = binding.points(vertices)
         n, k = len(vertices), binding.n_markers
         w = binding.weights
-        moving = w[:, :-1].sum(axis=1) > 1e-6
         g = np.zeros((n, k))
         for r, region in enumerate(binding.regions):
             idx = np.where(binding.drives[:, r])[0]
@@ -92,12 +114,26 @@ class RegionRBF:
             _check_distinct(pts, [binding.names[i] for i in idx], region)
             kernel, degree = self._choose(pts)
             kw = {"epsilon": self.epsilon} if self.epsilon is not None else {}
-            interp = RBFInterpolator(pts, np.eye(len(idx)), kernel=kernel, degree=degree,
-                                     smoothing=self.smoothing, **kw)
-            g[np.ix_(rows, idx)] += w[rows, r, None] * interp(vertices[rows])
-            log.debug("region %s: %d markers, %d vertices, kernel %s degree %d", region, len(idx),
-                      len(rows), kernel, degree)
-        self.active_ = np.where(moving)[0]
+            interp = RBFInterpolator(
+                pts, np.eye(len(idx)), kernel=kernel, degree=degree, smoothing=self.smoothing, **kw
+            )
+            wr = w[rows, r]
+            if self.falloff is not None:
+                from scipy.spatial import cKDTree
+
+                d = cKDTree(pts).query(vertices[rows])[0]
+                x = np.clip((d - self.falloff[0]) / (self.falloff[1] - self.falloff[0]), 0.0, 1.0)
+                wr = wr * (1.0 - x * x * (3.0 - 2.0 * x))
+            g[np.ix_(rows, idx)] += wr[:, None] * interp(vertices[rows])
+            log.debug(
+                "region %s: %d markers, %d vertices, kernel %s degree %d",
+                region,
+                len(idx),
+                len(rows),
+                kernel,
+                degree,
+            )
+        self.active_ = np.where(np.abs(g).sum(axis=1) > 0)[0]
         self.G_ = np.ascontiguousarray(g[self.active_], dtype=np.float32)
         self.rest_ = np.ascontiguousarray(vertices, dtype=np.float32)
         self.names_ = list(binding.names)
@@ -159,8 +195,15 @@ class RegionRBF:
         from ..atomic import atomic_path
 
         with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
-            np.savez(f, G=self.G_, active=self.active_, rest=self.rest_, names=np.array(self.names_),
-                     scale=self.scale_, kernel=self.kernel)
+            np.savez(
+                f,
+                G=self.G_,
+                active=self.active_,
+                rest=self.rest_,
+                names=np.array(self.names_),
+                scale=self.scale_,
+                kernel=self.kernel,
+            )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> RegionRBF:
@@ -178,8 +221,11 @@ def _check_distinct(pts: np.ndarray, names: list[str], region: str) -> None:
     pairs = cKDTree(pts).query_pairs(1e-9 * max(np.ptp(pts), 1.0))
     if pairs:
         i, j = sorted(pairs)[0]
-        raise InputError(None, f"markers {names[i]!r} and {names[j]!r} are bound to the same mesh point "
-                               f"and both drive region {region!r}")
+        raise InputError(
+            None,
+            f"markers {names[i]!r} and {names[j]!r} are bound to the same mesh point "
+            f"and both drive region {region!r}",
+        )
 
 
 # ----------------------------------------------------------------------- timing
@@ -198,8 +244,9 @@ def fill_gaps(markers: np.ndarray) -> np.ndarray:
     return flat.reshape(m.shape)
 
 
-def resample(markers: np.ndarray, head: np.ndarray | None, *, rate: float, fps: float
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resample(
+    markers: np.ndarray, head: np.ndarray | None, *, rate: float, fps: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Resample a motion to the video frame rate.
 
     Markers are interpolated linearly; the head rotation by slerp and its translation

@@ -16,6 +16,10 @@ import numpy as np
 #: File name pattern of frame j: ``FRAME_NAME.format(j, ext)``.
 FRAME_NAME = "frame_{:06d}.{}"
 
+#: libpng's "up" row filter: about half the time of the default adaptive choice of filters,
+#: for files a few per cent larger (rendered faces on a flat background).
+PNG_FILTER_UP = 32
+
 #: EXR compressions OpenImageIO writes.
 EXR_COMPRESSIONS = ("none", "rle", "zip", "zips", "piz", "pxr24", "b44", "dwaa", "dwab")
 
@@ -41,13 +45,16 @@ def write_png(path: str | os.PathLike, image: np.ndarray, *, compression: int = 
     h, w, c = image.shape
     spec = oiio.ImageSpec(w, h, c, "uint8")
     spec.attribute("png:compressionLevel", int(compression))
+    spec.attribute("png:filter", PNG_FILTER_UP)
     spec.attribute("oiio:ColorSpace", "sRGB")
     if c == 4:
         spec.attribute("oiio:UnassociatedAlpha", 1)
     _write(path, spec, image)
 
 
-def write_exr(path: str | os.PathLike, image: np.ndarray, *, dtype: str = "half", compression: str = "zip") -> None:
+def write_exr(
+    path: str | os.PathLike, image: np.ndarray, *, dtype: str = "half", compression: str = "zip"
+) -> None:
     """Write a linear-light OpenEXR image.
 
     Parameters
@@ -118,14 +125,22 @@ class FrameWriter:
     exr_compression : str
     """
 
-    def __init__(self, folder: str | os.PathLike, *, png: bool = True, exr: bool = True, threads: int = 2,
-                 png_compression: int = 1, exr_dtype: str = "half", exr_compression: str = "zip"):
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        *,
+        png: bool = True,
+        exr: bool = True,
+        threads: int = 2,
+        png_compression: int = 1,
+        exr_dtype: str = "half",
+        exr_compression: str = "zip",
+    ):
         self.folder = Path(folder)
         self.png, self.exr = png, exr
         self.png_compression = png_compression
         self.exr_dtype, self.exr_compression = exr_dtype, exr_compression
         self._pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="frames")
-        self.written = 0
 
     def submit(self, index: int, srgb: np.ndarray | None, linear: np.ndarray | None) -> Future:
         """Queue frame ``index``; the buffers must stay untouched until the future is done."""
@@ -135,9 +150,12 @@ class FrameWriter:
         if self.png and srgb is not None:
             write_png(self.folder / frame_name(index, "png"), srgb, compression=self.png_compression)
         if self.exr and linear is not None:
-            write_exr(self.folder / frame_name(index, "exr"), linear, dtype=self.exr_dtype,
-                      compression=self.exr_compression)
-        self.written += 1
+            write_exr(
+                self.folder / frame_name(index, "exr"),
+                linear,
+                dtype=self.exr_dtype,
+                compression=self.exr_compression,
+            )
 
     def close(self) -> None:
         """Wait for every queued frame (re-raising the first write error)."""

@@ -18,8 +18,10 @@ from .mesh import Mesh, NormalCalculator
 
 log = logging.getLogger(__name__)
 
-INSTALL_HINT = ("install the Debian packages libegl1 libegl-mesa0 libgl1-mesa-dri "
-                "(apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri), or a GPU driver with EGL")
+INSTALL_HINT = (
+    "install the Debian packages libegl1 libegl-mesa0 libgl1-mesa-dri "
+    "(apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri), or a GPU driver with EGL"
+)
 
 MAX_LIGHTS = 8
 
@@ -100,9 +102,19 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / n
 
 
-def frame_camera(*, center: np.ndarray, radius: float, forward: np.ndarray, up: np.ndarray, fov_deg: float,
-                 aspect: float, azimuth_deg: float = 0.0, elevation_deg: float = 0.0, distance: float | None = None,
-                 margin: float = 1.1) -> Camera:
+def frame_camera(
+    *,
+    center: np.ndarray,
+    radius: float,
+    forward: np.ndarray,
+    up: np.ndarray,
+    fov_deg: float,
+    aspect: float,
+    azimuth_deg: float = 0.0,
+    elevation_deg: float = 0.0,
+    distance: float | None = None,
+    margin: float = 1.1,
+) -> Camera:
     """A camera looking at a sphere from the face's front.
 
     Parameters
@@ -132,8 +144,14 @@ def frame_camera(*, center: np.ndarray, radius: float, forward: np.ndarray, up: 
     side = np.cross(up, fwd)
     d = np.cos(el) * (np.cos(az) * fwd + np.sin(az) * side) + np.sin(el) * up
     eye = np.asarray(center, dtype=np.float64) + distance * d
-    return Camera(eye=eye, target=np.asarray(center, dtype=np.float64), up=up, fov_deg=fov_deg,
-                  near=max(distance - 4 * radius, distance * 0.05), far=distance + 4 * radius)
+    return Camera(
+        eye=eye,
+        target=np.asarray(center, dtype=np.float64),
+        up=up,
+        fov_deg=fov_deg,
+        near=max(distance - 4 * radius, distance * 0.05),
+        far=distance + 4 * radius,
+    )
 
 
 # ----------------------------------------------------------------------------- colour
@@ -176,7 +194,8 @@ void light(vec3 n, vec3 p, out vec3 diffuse, out vec3 spec) {
         float ndl = max(dot(n, l), 0.0);
         vec3 h = normalize(l + v);
         diffuse += u_light_color[i] * ndl;
-        spec += ndl > 0.0 ? u_light_color[i] * (u_specular * pow(max(dot(n, h), 0.0), u_shininess)) : vec3(0.0);
+        float s = ndl > 0.0 ? u_specular * pow(max(dot(n, h), 0.0), u_shininess) : 0.0;
+        spec += u_light_color[i] * s;
     }
 }
 """
@@ -279,9 +298,24 @@ class Renderer:
         Reuse a context (one is created otherwise).
     """
 
-    def __init__(self, *, mesh: Mesh, width: int, height: int, camera: Camera, lights: list[dict],
-                 ambient, material: dict, background=(0.1, 0.1, 0.12), texture: np.ndarray | None = None,
-                 samples: int = 0, linear: bool = False, shading: str = "gouraud", cull: bool = True, ctx=None):
+    def __init__(
+        self,
+        *,
+        mesh: Mesh,
+        width: int,
+        height: int,
+        camera: Camera,
+        lights: list[dict],
+        ambient,
+        material: dict,
+        background=(0.1, 0.1, 0.12),
+        texture: np.ndarray | None = None,
+        samples: int = 0,
+        linear: bool = False,
+        shading: str = "gouraud",
+        cull: bool = True,
+        ctx=None,
+    ):
         if shading not in ("gouraud", "phong"):
             raise ValueError(f"shading must be gouraud or phong, got {shading!r}")
         self.shading = shading
@@ -341,17 +375,25 @@ class Renderer:
         self._ibo = ctx.buffer(np.ascontiguousarray(rtris[shown], dtype=np.int32).tobytes())
         self.n_triangles = int(shown.sum())
 
-    def _build_program(self, camera: Camera, lights: list[dict], ambient, material: dict, textured: bool) -> None:
+    def _build_program(
+        self, camera: Camera, lights: list[dict], ambient, material: dict, textured: bool
+    ) -> None:
         if len(lights) > MAX_LIGHTS:
             raise ValueError(f"at most {MAX_LIGHTS} lights")
         head = _COMMON % {"phong": int(self.shading == "phong"), "textured": int(textured), "n": MAX_LIGHTS}
         prog = self.ctx.program(vertex_shader=head + _VERTEX, fragment_shader=head + _FRAGMENT)
         self._prog = prog
-        self._vao = self.ctx.vertex_array(prog, [(self._vbo_pos, "3f", "in_pos"),
-                                                 (self._vbo_nrm, "3f", "in_normal"),
-                                                 (self._vbo_static, "3f 2f", "in_color", "in_uv")],
-                                          index_buffer=self._ibo, index_element_size=4,
-                                          skip_errors=True)  # attributes a variant does not use
+        self._vao = self.ctx.vertex_array(
+            prog,
+            [
+                (self._vbo_pos, "3f", "in_pos"),
+                (self._vbo_nrm, "3f", "in_normal"),
+                (self._vbo_static, "3f 2f", "in_color", "in_uv"),
+            ],
+            index_buffer=self._ibo,
+            index_element_size=4,
+            skip_errors=True,
+        )  # attributes a variant does not use
         self.camera = camera
         vp = camera.projection(self.width / self.height) @ camera.view()
         prog["u_view_proj"].write(vp.T.astype("f4").tobytes())  # GLSL is column-major

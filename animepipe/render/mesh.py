@@ -106,10 +106,20 @@ class Mesh:
         new[old] = np.arange(len(old))
         normals = None if self.normals is None else self.normals[old]
         tri_uvs = None if self.tri_uvs is None else self.tri_uvs[keep]
-        return (replace(self, vertices=self.vertices[old], triangles=new[tris], normals=normals,
-                        tri_uvs=tri_uvs, uvs=self.uvs if tri_uvs is not None else None,
-                        tri_material=self.tri_material[keep], tri_polygon=self.tri_polygon[keep],
-                        materials=list(self.materials)), old)
+        return (
+            replace(
+                self,
+                vertices=self.vertices[old],
+                triangles=new[tris],
+                normals=normals,
+                tri_uvs=tri_uvs,
+                uvs=self.uvs if tri_uvs is not None else None,
+                tri_material=self.tri_material[keep],
+                tri_polygon=self.tri_polygon[keep],
+                materials=list(self.materials),
+            ),
+            old,
+        )
 
     def with_vertices(self, vertices: np.ndarray) -> Mesh:
         """A copy with new positions (same topology); file normals are dropped."""
@@ -135,8 +145,7 @@ class NormalCalculator:
         m = len(self.triangles)
         rows = self.triangles.T.ravel()
         cols = np.tile(np.arange(m), 3)
-        self._gather = sp.csr_matrix((np.ones(3 * m, dtype=np.float32), (rows, cols)),
-                                     shape=(n_vertices, m))
+        self._gather = sp.csr_matrix((np.ones(3 * m, dtype=np.float32), (rows, cols)), shape=(n_vertices, m))
 
     def __call__(self, vertices: np.ndarray) -> np.ndarray:
         """Unit normals, shape (n_vertices, 3), float32 (zero for unused vertices).
@@ -254,12 +263,21 @@ def read_obj(path: str | os.PathLike) -> Mesh:
     if vn is not None and (tn >= 0).all() and tn.max() < len(vn):
         normals = np.zeros_like(v)
         normals[tv.ravel()] = vn[tn.ravel()]
-    return Mesh(vertices=v, triangles=tv, uvs=vt if tri_uvs is not None else None, tri_uvs=tri_uvs,
-                normals=normals, materials=materials or [""], tri_material=np.array(tri_m, dtype=np.int64),
-                tri_polygon=np.array(tri_p, dtype=np.int64))
+    return Mesh(
+        vertices=v,
+        triangles=tv,
+        uvs=vt if tri_uvs is not None else None,
+        tri_uvs=tri_uvs,
+        normals=normals,
+        materials=materials or [""],
+        tri_material=np.array(tri_m, dtype=np.int64),
+        tri_polygon=np.array(tri_p, dtype=np.int64),
+    )
 
 
-def write_obj(path: str | os.PathLike, mesh: Mesh, *, normals: bool = True, comment: str | None = None) -> None:
+def write_obj(
+    path: str | os.PathLike, mesh: Mesh, *, normals: bool = True, comment: str | None = None
+) -> None:
     """Write a mesh as OBJ atomically: ``v``, ``vt`` (when present), ``vn`` (recomputed), ``f``.
 
     Triangles are written as they are (quads read earlier stay fanned); materials are kept

@@ -40,8 +40,18 @@ class VideoWriter:
         x264 threads (fixed, so the same input gives the same bytes).
     """
 
-    def __init__(self, path: str | os.PathLike, *, fps: float, width: int, height: int,
-                 audio: Audio | None = None, crf: int = 20, preset: str = "medium", threads: int = 1):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        fps: float,
+        width: int,
+        height: int,
+        audio: Audio | None = None,
+        crf: int = 20,
+        preset: str = "medium",
+        threads: int = 1,
+    ):
         import av
 
         if width % 2 or height % 2:
@@ -53,8 +63,9 @@ class VideoWriter:
         self._tmp = Path(tmp)
         self._audio = audio
         try:
-            self._out = av.open(os.fspath(self._tmp), mode="w", format="mp4",
-                                container_options={"fflags": "+bitexact"})
+            self._out = av.open(
+                os.fspath(self._tmp), mode="w", format="mp4", container_options={"fflags": "+bitexact"}
+            )
             rate = Fraction(fps).limit_denominator(1001)
             vs = self._out.add_stream("libx264", rate=rate)
             vs.width, vs.height, vs.pix_fmt = int(width), int(height), "yuv420p"
@@ -145,10 +156,15 @@ def probe_video(path: str | os.PathLike) -> dict:
 
     with av.open(os.fspath(path)) as c:
         vs = c.streams.video[0]
-        info = {"codec": vs.codec_context.name, "width": vs.codec_context.width,
-                "height": vs.codec_context.height, "fps": float(vs.average_rate or vs.base_rate or 0),
-                "audio_codec": None, "audio_rate": None,
-                "duration": float(c.duration / 1e6) if c.duration else None}
+        info = {
+            "codec": vs.codec_context.name,
+            "width": vs.codec_context.width,
+            "height": vs.codec_context.height,
+            "fps": float(vs.average_rate or vs.base_rate or 0),
+            "audio_codec": None,
+            "audio_rate": None,
+            "duration": float(c.duration / 1e6) if c.duration else None,
+        }
         if c.streams.audio:
             a = c.streams.audio[0]
             info["audio_codec"], info["audio_rate"] = a.codec_context.name, a.codec_context.sample_rate
@@ -164,18 +180,27 @@ def contact_indices(n_frames: int, n_cells: int) -> np.ndarray:
 
 
 def thumbnail(image: np.ndarray, *, width: int) -> np.ndarray:
-    """A (h', width, 3) uint8 downscale of an RGB uint8 image (OpenImageIO resize filter)."""
-    import OpenImageIO as oiio
-
+    """A (h', width, 3) uint8 downscale of an RGB uint8 image: box filter by the whole factor,
+    then nearest-pixel to the exact size (a few ms; OpenImageIO's resize takes ~0.5 s here)."""
     h, w = image.shape[:2]
+    k = max(1, w // width)
+    hh, ww = (h // k) * k, (w // k) * k
+    small = image[:hh, :ww, :3].reshape(hh // k, k, ww // k, k, 3).mean(axis=(1, 3))
     height = max(1, round(h * width / w))
-    src = oiio.ImageBuf(np.ascontiguousarray(image))
-    dst = oiio.ImageBufAlgo.resize(src, roi=oiio.ROI(0, width, 0, height, 0, 1, 0, image.shape[2]))
-    return dst.get_pixels(oiio.UINT8)
+    ys = np.minimum((np.arange(height) + 0.5) * small.shape[0] / height, small.shape[0] - 1).astype(int)
+    xs = np.minimum((np.arange(width) + 0.5) * small.shape[1] / width, small.shape[1] - 1).astype(int)
+    return np.round(small[ys][:, xs]).astype(np.uint8)
 
 
-def contact_sheet(path: str | os.PathLike, thumbs: list[np.ndarray], *, columns: int,
-                  labels: list[str] | None = None, gap: int = 4, background=(16, 16, 16)) -> np.ndarray:
+def contact_sheet(
+    path: str | os.PathLike,
+    thumbs: list[np.ndarray],
+    *,
+    columns: int,
+    labels: list[str] | None = None,
+    gap: int = 4,
+    background=(16, 16, 16),
+) -> np.ndarray:
     """Lay thumbnails out in a grid, label each, and write a PNG (atomically).
 
     Parameters
@@ -206,14 +231,15 @@ def contact_sheet(path: str | os.PathLike, thumbs: list[np.ndarray], *, columns:
     for i, t in enumerate(thumbs):
         r, c = divmod(i, columns)
         y, x = gap + r * (h + gap), gap + c * (w + gap)
-        sheet[y:y + h, x:x + w] = t[..., :3]
+        sheet[y : y + h, x : x + w] = t[..., :3]
     if labels:
         buf = oiio.ImageBuf(sheet)
         size = max(10, h // 12)
         for i, text in enumerate(labels):
             r, c = divmod(i, columns)
-            oiio.ImageBufAlgo.render_text(buf, gap + c * (w + gap) + 4, gap + r * (h + gap) + size + 2, text,
-                                          size, "", (0.9, 0.9, 0.9))
+            oiio.ImageBufAlgo.render_text(
+                buf, gap + c * (w + gap) + 4, gap + r * (h + gap) + size + 2, text, size, "", (0.9, 0.9, 0.9)
+            )
         sheet = buf.get_pixels(oiio.UINT8)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:

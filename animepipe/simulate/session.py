@@ -79,14 +79,14 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     rng = np.random.default_rng(stable_seed(seed, "utterance", utt))
     prosody = tts.take_prosody(emotion, rng)
     audio, events = tts.speak(row["transcript"], prosody, rate=AUDIO_RATE)
-    lead = float(rng.uniform(0.25, 0.45))
-    tail = float(rng.uniform(0.3, 0.5))
+    lead = float(rng.uniform(0.2, 0.35))
+    tail = float(rng.uniform(0.25, 0.4))
     per_frame = int(AUDIO_RATE // RATE)
     n_frames = int(np.ceil((lead + audio.duration + tail) * RATE))
     n_samples = n_frames * per_frame
     x = np.zeros(n_samples, dtype=np.float64)
     k0 = int(round(lead * AUDIO_RATE))
-    x[k0:k0 + audio.samples.shape[0]] = audio.samples
+    x[k0:k0 + audio.samples.shape[0]] = tts.voice_quality(audio.samples, AUDIO_RATE, emotion, rng)
     x += rng.normal(size=n_samples) * 10 ** (NOISE_FLOOR_DB / 20)
     pcm = _pcm16(x)
     duration = n_samples / AUDIO_RATE
@@ -177,7 +177,7 @@ def write_demo_clips(outdir: str | os.PathLike, *, preset: str, seed: int) -> No
         rng = np.random.default_rng(stable_seed(seed, "clip", clip))
         audio, _ = tts.speak(text, tts.take_prosody(emotion, rng), rate=CLIP_RATE)
         pad = np.zeros(int(0.3 * CLIP_RATE))
-        x = np.concatenate([pad, audio.samples, pad]) + rng.normal(size=audio.samples.shape[0] + 2 * pad.size) \
+        x = np.concatenate([pad, tts.voice_quality(audio.samples, CLIP_RATE, emotion, rng), pad]) + rng.normal(size=audio.samples.shape[0] + 2 * pad.size) \
             * 10 ** (NOISE_FLOOR_DB / 20)
         write_pcm16(out / f"{clip}.wav", _pcm16(x), CLIP_RATE)
         lines.append(f"{clip}\t{clip}.wav\t{text}\t{emotion}\t1.0")

@@ -30,11 +30,20 @@ class Prosody:
 
 
 PROSODY = {
-    "neutral": Prosody(160, 42, 35, 95, 0, 0),
-    "happy": Prosody(182, 70, 92, 125, 0, 0),
-    "sad": Prosody(118, 28, 8, 55, 4, 250),
-    "angry": Prosody(192, 54, 72, 190, 0, 0),
-    "frustrated": Prosody(142, 38, 62, 110, 2, 350),
+    "neutral": Prosody(162, 40, 30, 90, 0, 0),
+    "happy": Prosody(178, 76, 95, 115, 0, 0),
+    "sad": Prosody(142, 22, 5, 50, 1, 150),
+    "angry": Prosody(198, 55, 62, 200, 0, 0),
+    "frustrated": Prosody(158, 34, 72, 100, 1, 180),
+}
+
+#: voice quality per emotion: (spectral tilt: + brighter / - darker, breath noise, drive)
+VOICE_QUALITY = {
+    "neutral": (0.0, 0.0, 0.0),
+    "happy": (0.5, 0.0, 0.0),
+    "sad": (-0.75, 0.10, 0.0),
+    "angry": (0.8, 0.0, 2.5),
+    "frustrated": (-0.3, 0.05, 0.0),
 }
 
 VOICE = "en-us"
@@ -48,6 +57,34 @@ def take_prosody(emotion: str, rng: np.random.Generator) -> Prosody:
                    pitch_range=int(np.clip(p.pitch_range + rng.integers(-6, 7), 0, 100)),
                    volume=int(round(p.volume * rng.uniform(0.93, 1.07))),
                    word_gap=p.word_gap, pause_ms=int(p.pause_ms * rng.uniform(0.8, 1.2)) if p.pause_ms else 0)
+
+
+def voice_quality(samples: np.ndarray, rate: int, emotion: str, rng: np.random.Generator) -> np.ndarray:
+    """Emotion-specific phonation on top of espeak's prosody.
+
+    Tense (angry) voices have more high-frequency energy and saturate; lax, breathy (sad)
+    voices are darker with aspiration noise; smiling (happy) voices are a little brighter.
+    Modelled as a first-order spectral tilt, envelope-following breath noise and a soft
+    clipper.
+    """
+    from scipy.signal import butter, lfilter, sosfilt
+
+    tilt, breath, drive = VOICE_QUALITY[emotion]
+    x = samples.astype(np.float64)
+    if tilt > 0:  # pre-emphasis blend: brighter
+        hi = lfilter([1.0, -0.9], [1.0], x)
+        x = (1 - tilt) * x + tilt * 1.6 * hi
+    elif tilt < 0:  # low-pass blend: darker
+        lo = sosfilt(butter(1, 1200.0 / (rate / 2), output="sos"), x)
+        x = (1 + tilt) * x + (-tilt) * 1.3 * lo
+    if breath > 0:
+        env = sosfilt(butter(1, 30.0 / (rate / 2), output="sos"), np.abs(x))
+        noise = sosfilt(butter(2, [1500.0 / (rate / 2), min(0.95, 6000.0 / (rate / 2))], btype="band",
+                               output="sos"), rng.normal(size=x.shape[0]))
+        x = x + breath * 4.0 * env * noise
+    if drive > 0:
+        x = np.tanh(drive * x) / np.tanh(drive)
+    return x
 
 
 def _ssml(text: str, pause_ms: int) -> tuple[str, bool]:

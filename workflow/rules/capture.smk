@@ -2,6 +2,9 @@
 
 
 if config["capture"]["source"] == "simulate":
+    from animepipe.simulate.corpus import demo_clips as _demo_clips
+
+    DEMO_CLIPS = [c for c, _, _ in _demo_clips(config["capture"]["preset"])]
 
     rule simulate:
         output:
@@ -9,9 +12,13 @@ if config["capture"]["source"] == "simulate":
             c3d=expand(f"{R}/capture/{{utt}}.c3d", utt=UTTS),
             wav=expand(f"{R}/capture/{{utt}}.wav", utt=UTTS),
             truth=expand(f"{R}/capture/truth/{{utt}}.h5", utt=UTTS),
+            truth_head=expand(f"{R}/capture/truth/{{utt}}.head.h5", utt=UTTS),
+            phones=expand(f"{R}/capture/truth/{{utt}}.phones.tsv", utt=UTTS),
             face=f"{R}/capture/face/face.obj",
             binding=f"{R}/capture/face/face_markers.json",
+            rest=f"{R}/capture/face/rest.h5",
             demo=f"{R}/capture/demo/clips.tsv",
+            demo_wav=expand(f"{R}/capture/demo/{{clip}}.wav", clip=DEMO_CLIPS),
         params:
             preset=config["capture"]["preset"],
             seed=config["seed"],

@@ -1,0 +1,177 @@
+"""``animepipe bench clean``: cleaning accuracy against the simulator's truth, and paper-size speed.
+
+Accuracy on the demo corpus (``--quick``: the tiny one), simulated into ``--workdir``:
+
+- ``gap_fill_rmse_mm_short`` / ``_long``: RMS distance (mm, world coordinates) between the
+  cleaned and the true marker over the frames of every injected gap up to 0.25 s / of 0.25-1 s;
+- ``swap_recall`` / ``swap_precision``: injected label swaps found (same pair, frame overlap
+  IoU >= 0.5) / repairs that match an injected swap;
+- ``head_residual_mm``: RMS distance between the true world markers taken into head coordinates
+  by the estimated head transform and by the true one, after one rigid alignment of the two
+  head frames per utterance (the head frame is defined up to a fixed transform);
+- ``rigid_fit_rms_mm``: the QC residual of the rigid fit (includes the 0.2-0.5 mm noise).
+
+Speed: ``paper_corpus_seconds``, wall time to clean every utterance of the ``paper`` preset
+(1326 utterances, about 53 minutes) with 2 worker processes: read and check C3D + WAV, clean,
+write track + 16 kHz WAV + QC row (the QC PNG is timed separately on a sample and reported as
+``qc_plot_seconds_each``). The paper session is simulated once into ``--workdir``/paper.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._util import timer, workdir
+
+log = logging.getLogger(__name__)
+
+SHORT_S = 0.25
+LONG_S = 1.0
+
+
+def _session(root: Path, preset: str, seed: int) -> Path:
+    """The simulated session of a preset under ``root`` (made once)."""
+    from ..simulate import simulate_session
+
+    out = root / preset
+    if not (out / "sessions.tsv").exists():
+        log.info("simulating the %s preset into %s", preset, out)
+        simulate_session(out, preset=preset, seed=seed, threads=2)
+    return out
+
+
+def _accuracy(session: Path, cfg: dict) -> dict:
+    from ..clean import CleanParams, clean_track
+    from ..clean import rigid
+    from ..ingest import ingest
+    from ..sheet import read_sheet
+    from ..track import Track
+
+    sheet = session / "sessions.tsv"
+    utts = list(read_sheet(sheet)["utterance"])
+    params = CleanParams.from_config(cfg)
+    sq = {"short": [], "long": []}
+    n_true = n_found = n_true_hit = n_found_hit = 0
+    head_sq, fit_rms = [], []
+    for utt in utts:
+        cap = ingest(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=sheet, utterance=utt)
+        cleaned, rep = clean_track(cap.track, params=params)
+        truth = Track.load(session / "truth" / f"{utt}.h5")
+        truth_head = Track.load(session / "truth" / f"{utt}.head.h5")
+        idx = {n: i for i, n in enumerate(cleaned.names)}
+        tidx = {n: i for i, n in enumerate(truth.names)}
+        w = cleaned.world()
+        for name, s, e in truth.meta["gaps"]:
+            dur = (e - s) / truth.rate
+            if name not in idx or dur > LONG_S + 1e-9:
+                continue
+            d = w[s:e, idx[name]] - truth.markers[s:e, tidx[name]]
+            sq["short" if dur <= SHORT_S + 1e-9 else "long"].append(np.sum(d ** 2, axis=1))
+        true_sw = [(frozenset((a, b)), s, e) for a, b, s, e in truth.meta["swaps"]]
+        got_sw = [(frozenset((cleaned.names[sw.a], cleaned.names[sw.b])), sw.start, sw.end + 1) for sw in rep.swaps]
+        n_true += len(true_sw)
+        n_found += len(got_sw)
+        n_true_hit += sum(any(_match(t, g) for g in got_sw) for t in true_sw)
+        n_found_hit += sum(any(_match(t, g) for t in true_sw) for g in got_sw)
+        # head motion: truth world markers into our head frame vs into the true head frame
+        order = [tidx[n] for n in cleaned.names]
+        world_true = truth.markers[:, order]
+        est = rigid.apply_inverse(cleaned.head[:, :3, :3], cleaned.head[:, :3, 3], world_true)
+        ref = truth_head.markers[:, order]
+        fe, ft = est.reshape(-1, 3), ref.reshape(-1, 3)
+        rot, tr = rigid.kabsch(fe, ft[None], np.ones((1, len(fe))))
+        head_sq.append(np.sum((fe @ rot[0].T + tr[0] - ft) ** 2, axis=1))
+        fit_rms.append(rep.values["rigid_rms_mm"])
+
+    def rms(parts):
+        return round(float(np.sqrt(np.mean(np.concatenate(parts)))), 4) if parts else None
+
+    return {"utterances": len(utts), "gaps_short": len(sq["short"]), "gaps_long": len(sq["long"]),
+            "gap_fill_rmse_mm_short": rms(sq["short"]), "gap_fill_rmse_mm_long": rms(sq["long"]),
+            "swaps_injected": n_true, "swaps_repaired": n_found,
+            "swap_recall": round(n_true_hit / n_true, 4) if n_true else None,
+            "swap_precision": round(n_found_hit / n_found, 4) if n_found else None,
+            "head_residual_mm": rms(head_sq), "rigid_fit_rms_mm": round(float(np.mean(fit_rms)), 4)}
+
+
+def _match(true, got) -> bool:
+    """Same pair and frame ranges [s, e) overlapping by IoU >= 0.5."""
+    if true[0] != got[0]:
+        return False
+    inter = min(true[2], got[2]) - max(true[1], got[1])
+    union = max(true[2], got[2]) - min(true[1], got[1])
+    return inter > 0 and inter / union >= 0.5
+
+
+def _clean_one(job: tuple) -> float:
+    """Worker: one full clean job without the PNG; returns its seconds."""
+    from threadpoolctl import threadpool_limits
+
+    from ..clean.job import clean_utterance
+
+    session, out, cfg, utt = job
+    t0 = time.perf_counter()
+    with threadpool_limits(1):
+        clean_utterance(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=session / "sessions.tsv",
+                        utterance=utt, track_out=out / "tracks" / f"{utt}.h5", audio_out=out / "audio" / f"{utt}.wav",
+                        qc_out=out / "qc" / f"{utt}.tsv", plot_out=None)
+    return time.perf_counter() - t0
+
+
+def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
+    import multiprocessing as mp
+
+    from ..sheet import read_sheet
+
+    utts = list(read_sheet(session / "sessions.tsv")["utterance"])
+    jobs = [(session, out, cfg, u) for u in utts]
+    ctx = mp.get_context("fork")
+    with timer() as t, ctx.Pool(workers) as pool:
+        each = pool.map(_clean_one, jobs, chunksize=8)
+    return {"paper_utterances": len(utts), "paper_corpus_seconds": round(t["seconds"], 2),
+            "paper_seconds_per_utterance_cpu": round(float(np.mean(each)), 4)}
+
+
+def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
+    from ..clean.job import clean_utterance
+    from ..sheet import read_sheet
+
+    utts = list(read_sheet(session / "sessions.tsv")["utterance"])[:n]
+    per = []
+    for u in utts:
+        args = dict(cfg=cfg, sheet=session / "sessions.tsv", utterance=u, track_out=out / "t.h5",
+                    audio_out=out / "a.wav", qc_out=out / "q.tsv")
+        t0 = time.perf_counter()
+        clean_utterance(session / f"{u}.c3d", session / f"{u}.wav", plot_out=None, **args)
+        t1 = time.perf_counter()
+        clean_utterance(session / f"{u}.c3d", session / f"{u}.wav", plot_out=out / "p.png", **args)
+        per.append(time.perf_counter() - t1 - (t1 - t0))
+    return round(float(np.median(per)), 4)
+
+
+def run(args) -> dict:
+    from ..config import load_config
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cfg = load_config(args.config)
+    seed = int(cfg["seed"])
+    with workdir(args.workdir) as wd:
+        demo = _session(wd, "tiny" if args.quick else "demo", seed)
+        with timer() as t:
+            out = _accuracy(demo, cfg)
+        out = {"corpus": "tiny" if args.quick else "demo", **out, "accuracy_seconds": round(t["seconds"], 2)}
+        scratch = wd / "scratch"
+        out["qc_plot_seconds_each"] = _plot_seconds(demo, scratch, cfg)
+        if args.quick:
+            out["paper_corpus_seconds"] = None  # not measured in a quick run
+        else:
+            paper = _session(wd, "paper", seed)
+            out.update(_speed(paper, scratch / "paper", cfg))
+        out["goals"] = {"gap_fill_rmse_mm_short": "<= 0.5", "gap_fill_rmse_mm_long": "<= 1.5",
+                        "swap_recall": ">= 0.95", "swap_precision": ">= 0.95", "paper_corpus_seconds": "<= 180"}
+    return out

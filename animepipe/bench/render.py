@@ -1,0 +1,192 @@
+"""``animepipe bench render``: mapping and rendering speed at 640x480 with a ~20k-triangle face.
+
+The mesh is the ICT-FaceKit head (face, head and neck: 22,288 triangles) from
+``../shared/data/meshes``, its 68 landmark vertices acting as markers; without the shared
+data, the demo corpus's procedural face (17,706 triangles). The motion is 10 s of the ICT
+rig's own expressions (jawOpen at a syllable rate, blinks, smiles) with head motion, sampled
+at 120 Hz and rendered at 30 fps.
+
+Figures: ``render_fps`` (deform, draw, read back; median of three runs, ``render_fps_best``
+the fastest), ``frames_to_disk_fps`` (the same plus PNG and EXR writes on the writer pool),
+``clip_fps`` (frames, H.264 video and contact sheet), ``mapping_ms_per_frame`` (the RBF
+product per frame), ``mapping_fit_s`` (precomputing it), and the GL renderer string.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+
+import numpy as np
+
+from ._util import shared_data, workdir
+
+#: Landmark groups of the 68-point (Multi-PIE) layout driving each region.
+_REGIONS = {
+    "lower_jaw": list(range(3, 14)) + list(range(55, 60)) + list(range(65, 68)) + [48, 54],
+    "upper_jaw": list(range(27, 36)) + list(range(48, 55)) + list(range(60, 65)),
+    "right_eyelid": list(range(36, 42)),
+    "left_eyelid": list(range(42, 48)),
+    "upper_face": list(range(17, 27)) + [0, 1, 2, 14, 15, 16],
+}
+
+
+def _ict_face(root, cfg):
+    from ..render import Face
+    from ..render.bind import make_binding
+    from ..render.mesh import read_obj
+
+    ict = root / "meshes" / "ict_facekit"
+    m = read_obj(ict / "generic_neutral_mesh.obj")
+    mesh, old = m.submesh(m.tri_polygon < 11144)  # face + head and neck (README polygon ranges)
+    block = (
+        (ict / "README.md").read_text().split("Multi-PIE 68 point facial landmarks indices:")[1].split("!")[0]
+    )
+    lm = np.array([int(x) for x in block.replace(",", " ").split()])
+    new = np.full(m.n_vertices, -1)
+    new[old] = np.arange(len(old))
+    names = [f"LM{i:02d}" for i in range(68)]
+    binding = make_binding(
+        mesh=mesh,
+        names=names,
+        vertex_markers={n: int(new[lm[i]]) for i, n in enumerate(names)},
+        marker_regions={r: [names[i] for i in ids] for r, ids in _REGIONS.items()},
+        units="cm",
+        blend_mm=float(cfg["rbf"]["blend_mm"]),
+    )
+    rest = 10.0 * mesh.vertices[new[lm]]
+    deltas = np.load(ict / "expression_deltas.npz")
+    shapes = {
+        k: 10.0 * deltas[k][old][new[lm]].astype(np.float64)
+        for k in (
+            "jawOpen",
+            "eyeBlink_L",
+            "eyeBlink_R",
+            "mouthSmile_L",
+            "mouthSmile_R",
+            "browInnerUp_L",
+            "browInnerUp_R",
+        )
+    }
+    return Face(mesh=mesh, binding=binding, rest=rest), shapes, "ICT-FaceKit face+head+neck"
+
+
+def _demo_face(tmp, cfg):
+    from ..render import load_face
+    from ..simulate.face import build_face
+    from ..simulate.session import write_face
+
+    model = build_face()
+    write_face(tmp, model)
+    face = load_face(
+        mesh_path=tmp / "face" / "face.obj",
+        binding_path=tmp / "face" / "face_markers.json",
+        rest_path=tmp / "face" / "rest.h5",
+        names=model.marker_names,
+        cfg=cfg,
+    )
+    pos = {n: i for i, n in enumerate(model.marker_names)}
+    idx = [pos[n] for n in face.binding.names]
+    shapes = {}
+    for ctrl, scale in (("jaw", 12.0), ("blink", 1.0), ("smile", 1.0), ("brow_raise", 1.0)):
+        one = model.deform({ctrl: np.array([scale])})[0]
+        shapes[ctrl] = one[idx] - face.rest
+    return face, shapes, "animepipe demo face"
+
+
+def _motion(face, shapes, *, seconds: float):
+    """Expression weights over time (speech-like jaw, blinks, slow smile) and head motion."""
+    from scipy.spatial.transform import Rotation
+
+    from ..track import Track
+
+    rate = 120.0
+    t = np.arange(int(seconds * rate)) / rate
+    w = {}
+    for k in shapes:
+        if k.lower().startswith("jaw"):
+            w[k] = 0.5 * (1 - np.cos(2 * np.pi * 4.0 * t)) * (0.4 + 0.3 * np.sin(2 * np.pi * 0.3 * t))
+        elif "link" in k:
+            w[k] = np.exp(-((((t % 3.1) - 1.5) / 0.06) ** 2))
+        elif "mile" in k:
+            w[k] = 0.5 + 0.5 * np.sin(2 * np.pi * 0.2 * t)
+        else:
+            w[k] = 0.3 + 0.3 * np.sin(2 * np.pi * 0.45 * t)
+    markers = face.rest[None] + sum(w[k][:, None, None] * shapes[k][None] for k in shapes)
+    head = np.tile(np.eye(4), (len(t), 1, 1))
+    ang = np.stack(
+        [4 * np.sin(2 * np.pi * 0.4 * t), 7 * np.sin(2 * np.pi * 0.25 * t), 2 * np.sin(2 * np.pi * 0.6 * t)],
+        axis=1,
+    )
+    head[:, :3, :3] = Rotation.from_euler("xyz", ang, degrees=True).as_matrix()
+    head[:, :3, 3] = np.stack(
+        [3 * np.sin(2 * np.pi * 0.2 * t), 1600 + 2 * np.sin(2 * np.pi * 0.3 * t), np.zeros_like(t)], axis=1
+    )
+    return Track(markers, rate, face.binding.names, head=head)
+
+
+def run(args) -> dict:
+    from ..audio import Audio
+    from ..config import load_config
+    from ..render import make_rbf, render_clip
+
+    cfg = json.loads(json.dumps(load_config(args.config)["render"]))
+    cfg.update(width=640, height=480)
+    seconds = 2.0 if args.quick else 10.0
+    root = shared_data()
+    with workdir(args.workdir) as tmp:
+        if root is not None and (root / "meshes" / "ict_facekit" / "generic_neutral_mesh.obj").is_file():
+            face, shapes, mesh_name = _ict_face(root, cfg)
+        else:
+            face, shapes, mesh_name = _demo_face(tmp, cfg)
+        motion = _motion(face, shapes, seconds=seconds)
+        t0 = time.perf_counter()
+        make_rbf(face, cfg)
+        fit_s = time.perf_counter() - t0
+        runs, cpu = [], []
+        for _ in range(3):
+            c0 = time.process_time()
+            runs.append(render_clip(motion=motion, face=face, cfg=cfg))
+            cpu.append(time.process_time() - c0)
+        fps = [r["render_fps"] for r in runs]
+        c0 = time.process_time()
+        disk = render_clip(motion=motion, face=face, cfg=cfg, frames_dir=tmp / "frames")
+        disk_cpu = time.process_time() - c0
+        n_files = len(list((tmp / "frames").iterdir()))
+        audio = Audio(0.05 * np.sin(2 * np.pi * 220 * np.arange(int(seconds * 16000)) / 16000), 16000)
+        clip = render_clip(
+            motion=motion,
+            face=face,
+            cfg=cfg,
+            audio=audio,
+            frames_dir=tmp / "frames",
+            video=tmp / "clip.mp4",
+            contact=tmp / "contact.png",
+        )
+    n = runs[0]["frames"]
+    return {
+        "mesh": mesh_name,
+        "triangles": int(face.mesh.n_triangles),
+        "vertices": int(face.mesh.n_vertices),
+        "markers": int(face.binding.n_markers),
+        "width": 640,
+        "height": 480,
+        "frames": n,
+        "shading": cfg["shading"],
+        "formats": cfg["formats"],
+        "render_fps": statistics.median(fps),
+        "render_fps_best": max(fps),
+        "frames_to_disk_fps": disk["render_fps"],
+        # CPU time of this process (all its threads) per frame: less sensitive than the
+        # rates to other jobs on a shared machine
+        "render_cpu_ms_per_frame": round(1000 * statistics.median(cpu) / n, 2),
+        "frames_to_disk_cpu_ms_per_frame": round(1000 * disk_cpu / n, 2),
+        "files_written": n_files,
+        "clip_fps": clip["render_fps"],
+        "mapping_ms_per_frame": statistics.median(r["mapping_ms_per_frame"] for r in runs),
+        "mapping_fit_s": round(fit_s, 3),
+        "gl_renderer": runs[0]["gl_renderer"],
+        "goal_render_fps": 100,
+        "goal_frames_to_disk_fps": 30,
+    }

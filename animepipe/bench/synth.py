@@ -1,0 +1,351 @@
+"""``animepipe bench synth``: lip-sync quality on held-out speech and search speed (issue 6).
+
+Quality (the ``demo`` preset; ``--quick``: ``tiny``): the demo session is simulated and every
+utterance goes through the real stages (``clean_utterance``, ``align_file`` with the session
+transcript, ``MotionModel``, ``build_graph``); the smoother and both baselines are fitted on
+the training utterances; each held-out utterance is synthesized from its audio, phonemes and
+sheet emotion exactly as the workflow's ``synthesize_heldout`` rule does, and compared with
+its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper_dyn_dev``
+and the two baselines' lip RMSE. Everything is cached in ``--workdir``.
+
+Speed (the ``paper`` preset's graph, built from the simulator's truth as ``bench graph``
+does, and shared with it in the same ``--workdir``): a 10 s utterance made of held-out paper
+utterances (audio concatenated, truth phone times shifted) is synthesized with the exact and
+the windowed search; ``search_seconds_10s`` is search + post-processing (time-warping,
+blending, smoothing, back to markers), scaled to 10 s of speech, best of three;
+``exact_over_windowed_cost`` is the mean ratio of total cost over several held-out
+utterances; ``peak_rss_mb`` is the peak memory of the process that loads the graph and
+synthesizes. Goals: lip RMSE <= 0.6 x baseline (i) and <= 0.8 x baseline (ii); <= 1 s per
+10 s of speech; <= 2048 MB.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+GOALS = {
+    "lip_rmse_over_mean_pose": 0.6,
+    "lip_rmse_over_ridge": 0.8,
+    "search_seconds_10s": 1.0,
+    "peak_rss_mb": 2048.0,
+}
+
+
+# ------------------------------------------------------------------ the demo database
+def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tuple[Path, dict]:
+    """Simulate a session and run it through clean, align, decompose, graph (cached in ``root``)."""
+    import pandas as pd
+
+    from ..align import align_file
+    from ..decompose import MotionModel
+    from ..graph import build_graph
+    from ..prosody import load_prosody
+    from ..sheet import read_sheet
+    from ..simulate import simulate_session
+    from ..track import Track
+
+    seed = int(cfg["seed"])
+    capture = root / f"{preset}-{seed}" / "capture"
+    r = root / f"{preset}-{seed}" / "R"
+    t0 = time.perf_counter()
+    if not (capture / "sessions.tsv").exists():
+        simulate_session(capture, preset=preset, seed=seed, threads=2)
+    sheet = read_sheet(capture / "sessions.tsv")
+    try:
+        from ..clean.job import clean_utterance
+    except ImportError:  # pragma: no cover - the clean stage is part of the package
+        clean_utterance = None
+    source = {
+        "capture": f"animepipe.simulate preset {preset}, seed {seed}",
+        "tracks": "clean stage (clean_utterance)"
+        if clean_utterance
+        else "simulator truth (head coordinates)",
+        "phones": "align stage (align_file, pocketsphinx forced alignment of the transcript)",
+        "prosody": "align stage (RASTA-PLP)",
+    }
+    for row in sheet.itertuples(index=False):
+        u = row.utterance
+        track_p, audio_p = r / "tracks" / f"{u}.h5", r / "audio" / f"{u}.wav"
+        if not track_p.exists():
+            if clean_utterance is not None:
+                clean_utterance(
+                    capture / f"{u}.c3d",
+                    capture / f"{u}.wav",
+                    cfg=cfg,
+                    sheet=capture / "sessions.tsv",
+                    utterance=u,
+                    track_out=track_p,
+                    audio_out=audio_p,
+                    qc_out=r / "qc" / f"{u}.tsv",
+                )
+            else:  # pragma: no cover
+                from ..audio import read_audio, write_wav
+
+                Track.load(capture / "truth" / f"{u}.head.h5").save(track_p)
+                write_wav(audio_p, read_audio(capture / f"{u}.wav").mono().resample(16000))
+        if not (r / "prosody" / f"{u}.h5").exists():
+            tr = Track.load(track_p)
+            align_file(
+                audio_p,
+                transcript=row.transcript,
+                utterance=u,
+                config=cfg,
+                phones=r / "phones" / f"{u}.parquet",
+                textgrid=r / "phones" / f"{u}.TextGrid",
+                prosody=r / "prosody" / f"{u}.h5",
+                rate=tr.rate,
+                n_frames=tr.n_frames,
+            )
+    train = list(sheet.loc[sheet["split"] == "train", "utterance"])
+    if not (r / "graph" / "curves.h5").exists():
+        from ..align import load_phones
+
+        d = cfg["decompose"]
+        tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
+        model = MotionModel(
+            variance=d["variance"],
+            seed=seed,
+            max_ica_iter=d["max_ica_iter"],
+            ica_tol=d["ica_tol"],
+            max_ica_frames=d["max_ica_frames"],
+            head_ica=d["head_ica"],
+        ).fit(list(tracks.values()))
+        model.save(r / "models" / "pca_ica.npz")
+        phones = {u: load_phones(r / "phones" / f"{u}.parquet") for u in train}
+        pros, rates = {}, {}
+        for u in train:
+            pros[u], rates[u] = load_prosody(r / "prosody" / f"{u}.h5")
+        build_graph(
+            tracks=tracks,
+            phones=phones,
+            prosody=pros,
+            sheet=sheet,
+            model=model,
+            prosody_rate=rates,
+            min_candidates=cfg["graph"]["min_candidates"],
+        ).save(r / "graph")
+    source["build_seconds"] = round(time.perf_counter() - t0, 1)
+    del pd
+    return r, source
+
+
+def heldout_figures(r: Path, *, cfg: dict) -> dict:
+    """Smoother, baselines, held-out synthesis and the regression table (the workflow's rules)."""
+    from ..align import load_phones
+    from ..audio import read_audio
+    from ..baselines import save_baselines
+    from ..evaluate import fit_baselines, heldout_predictions, heldout_table, summary_metrics
+    from ..graph import AnimeGraph
+    from ..sheet import read_sheet
+    from ..synthesize import Database, fit_smoother, synthesize, write_synthesis
+
+    sheet = read_sheet(r.parent / "capture" / "sessions.tsv")
+    train = list(sheet.loc[sheet["split"] == "train", "utterance"])
+    heldout = list(sheet.loc[sheet["split"] == "heldout", "utterance"])
+    fit_smoother(AnimeGraph.load(r / "graph"), config=cfg).save(r / "models" / "smoother.json")
+    mp, rr = fit_baselines(r, train, config=cfg)
+    save_baselines(r / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+    db = Database.load(r, config=cfg)
+    emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
+    seconds, n_jumps, n_phones = 0.0, 0, 0
+    for u in heldout:
+        audio = read_audio(r / "audio" / f"{u}.wav")
+        t0 = time.perf_counter()
+        syn = synthesize(
+            audio,
+            db=db,
+            phones=load_phones(r / "phones" / f"{u}.parquet"),
+            emotion=emotion[u],
+            config=cfg,
+            name=u,
+        )
+        seconds += time.perf_counter() - t0
+        n_jumps += int(syn.meta["cost"]["n_jumps"])
+        n_phones += len(syn.meta["path"])
+        write_synthesis(r / "clips" / f"heldout-{u}", syn, audio=audio)
+    recorded, preds = heldout_predictions(r, heldout, mean_pose=mp, ridge=rr, model=db.model)
+    first = recorded[heldout[0]]
+    mouth = cfg["synthesis"].get("evaluate", {}).get("mouth")
+    table = heldout_table(
+        recorded,
+        preds,
+        lips=first.groups["lips"],
+        upper=first.groups["upper"],
+        mouth=tuple(mouth) if mouth else None,
+    )
+    (r / "regression").mkdir(exist_ok=True)
+    table.to_csv(r / "regression" / "heldout.tsv", sep="\t", index=False, float_format="%.4f")
+    m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
+    out = {k: round(v, 4) for k, v in m.items()}
+    out.update(
+        {
+            "heldout_utterances": len(heldout),
+            "train_utterances": len(train),
+            "graph_nodes": len(db.graph),
+            "heldout_jumps_per_phone": round(n_jumps / max(n_phones, 1), 3),
+            "heldout_synthesis_seconds": round(seconds, 2),
+            "ridge_alpha": rr.alpha_,
+            "mouth_pair": list(table.attrs.get("mouth", [])),
+        }
+    )
+    return out
+
+
+# ------------------------------------------------------------------ the paper graph
+def paper_graph(root: Path, *, cfg: dict, config_path: str, quick: bool) -> tuple[Path, Path]:
+    """The paper preset's graph (simulator truth), as ``bench graph`` builds it, cached in ``root``."""
+    from .graph import _corpus, measure
+
+    sim = _corpus(root, seed=int(cfg["seed"]), quick=quick)
+    out = root / ("out_quick" if quick else "out")
+    if not (out / "graph" / "curves.h5").exists():
+        out.mkdir(parents=True, exist_ok=True)
+        pros = root / ("prosody_quick" if quick else "prosody")
+        measure(sim, pros, out, seed=int(cfg["seed"]), config=config_path)
+    return sim, out
+
+
+def _long_input(sim: Path, heldout: list[str], *, seconds: float):
+    """Held-out utterances back to back until ``seconds`` of speech: (Audio, phones DataFrame)."""
+    import numpy as np
+    import pandas as pd
+
+    from ..audio import Audio, read_audio
+
+    chunks, tables, t = [], [], 0.0
+    for u in heldout:
+        a = read_audio(sim / f"{u}.wav").mono().resample(16000)
+        ph = pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
+        ph = ph.assign(start=ph["start"] + t, end=ph["end"] + t)
+        chunks.append(a.samples)
+        tables.append(ph)
+        t += a.duration
+        if t >= seconds:
+            break
+    return Audio(np.concatenate(chunks), 16000), pd.concat(tables, ignore_index=True)
+
+
+def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) -> dict:
+    """Speed and cost figures in this process (run it in a fresh one for its peak memory)."""
+    import numpy as np
+
+    from ..config import load_config
+    from ..decompose import MotionModel
+    from ..graph import AnimeGraph
+    from ..sheet import read_sheet
+    from ..synthesize import Database, _template, fit_smoother, synthesize
+    from ._util import peak_rss_mb
+
+    cfg = load_config(config_path)
+    t0 = time.perf_counter()
+    graph = AnimeGraph.load(out / "graph")
+    model = MotionModel.load(out / "pca_ica.npz")
+    load_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    smoother = fit_smoother(graph, config=cfg)
+    smoother_s = time.perf_counter() - t0
+    db = Database(graph=graph, model=model, smoother=smoother, template=_template(model, cfg))
+    sheet = read_sheet(sim / "sessions.tsv")
+    held = sheet.loc[sheet["split"] == "heldout"]
+    if held.empty:  # a --quick subset may hold no held-out utterance: use the last ones
+        held = sheet.iloc[::-1]
+    audio, phones = _long_input(sim, list(held["utterance"]), seconds=10.0)
+    emotion = str(held["emotion"].iloc[0])
+
+    def run(method: str) -> tuple[float, float, dict]:
+        c = {
+            **cfg,
+            "synthesis": {**cfg["synthesis"], "search": {**cfg["synthesis"]["search"], "method": method}},
+        }
+        best, syn = None, None
+        for _ in range(3):
+            syn = synthesize(audio, db=db, phones=phones, emotion=emotion, config=c)
+            t = syn.meta["timings_s"]
+            s = t["search"] + t["post-processing"] + t["markers"]
+            best = s if best is None else min(best, s)
+        return best, syn.meta["timings_s"]["prosody"], syn.meta
+
+    scale = 10.0 / audio.duration
+    exact_s, prosody_s, exact_meta = run("exact")
+    win_s, _, win_meta = run("windowed")
+    ratios = []
+    from ..graph import phone_curves
+    from ..prosody import prosody_features
+    from ..search import search
+
+    sopts = cfg["synthesis"]["search"]
+    for u, emo in list(zip(held["utterance"], held["emotion"]))[:n_cost]:
+        a, ph = _long_input(sim, [u], seconds=0.0)
+        feats = prosody_features(a, frame_rate=graph.rate)
+        curves = phone_curves(ph, feats, rate=graph.rate)
+        kw = {"weights": tuple(sopts["weights"]), "lookahead": int(sopts["lookahead"])}
+        ex = search(graph, phones=list(ph["phone"]), prosody=curves, emotion=emo, method="exact", **kw)
+        wi = search(graph, phones=list(ph["phone"]), prosody=curves, emotion=emo, method="windowed", **kw)
+        ratios.append(ex.cost / wi.cost if wi.cost > 0 else 1.0)
+    return {
+        "search_seconds_10s": round(exact_s * scale, 4),
+        "search_seconds_10s_windowed": round(win_s * scale, 4),
+        "exact_over_windowed_cost": round(float(np.mean(ratios)), 4),
+        "exact_over_windowed_cost_max": round(float(np.max(ratios)), 4),
+        "cost_utterances": len(ratios),
+        "speed_input_seconds": round(audio.duration, 2),
+        "speed_input_phones": len(exact_meta["path"]),
+        "speed_jumps_exact": exact_meta["cost"]["n_jumps"],
+        "speed_jumps_windowed": win_meta["cost"]["n_jumps"],
+        "prosody_seconds_10s": round(prosody_s * scale, 4),
+        "paper_graph_nodes": len(graph),
+        "paper_graph_load_seconds": round(load_s, 3),
+        "smoother_fit_seconds": round(smoother_s, 3),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+    }
+
+
+def run(args) -> dict:
+    from ..config import load_config
+    from ._util import workdir
+
+    logging.getLogger("animepipe").setLevel(logging.WARNING)
+    cfg = load_config(args.config)
+    figures: dict = {}
+    with workdir(args.workdir) as root:
+        preset = "tiny" if args.quick else "demo"
+        r, source = build_demo_db(root / "synth", cfg=cfg, config_path=args.config, preset=preset)
+        figures.update(heldout_figures(r, cfg=cfg))
+        figures["quality_preset"] = preset
+        figures["source"] = source
+        sim, out = paper_graph(root, cfg=cfg, config_path=args.config, quick=bool(args.quick))
+        env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"))
+        code = (
+            "import json, sys; from pathlib import Path; from animepipe.bench.synth import measure_speed; "
+            "print(json.dumps(measure_speed(Path(sys.argv[1]), Path(sys.argv[2]), config_path=sys.argv[3])))"
+        )
+        proc = subprocess.run(
+            [sys.executable, "-c", code, str(sim), str(out), str(args.config)],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=False,
+        )
+        if proc.returncode != 0:
+            raise RuntimeError(f"synth speed benchmark failed:\n{proc.stderr[-4000:]}")
+        figures.update(json.loads(proc.stdout.strip().splitlines()[-1]))
+    figures["speed_preset"] = "paper" + (" (first 120 utterances, --quick)" if args.quick else "")
+    figures["speed_source"] = (
+        "paper graph from simulator truth (truth/{utt}.head.h5, truth phone times), "
+        "as `bench graph`; 10 s input = held-out paper utterances back to back"
+    )
+    figures["lip_rmse_over_mean_pose"] = round(
+        figures["lip_rmse_mm"] / figures["baseline_mean_pose_lip_rmse_mm"], 4
+    )
+    figures["lip_rmse_over_ridge"] = round(figures["lip_rmse_mm"] / figures["baseline_ridge_lip_rmse_mm"], 4)
+    figures["goals"] = GOALS
+    figures["meets_goals"] = all(figures[k] <= v for k, v in GOALS.items())
+    return figures

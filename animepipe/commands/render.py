@@ -1,0 +1,77 @@
+"""``animepipe render``: map a motion onto a face mesh; write frames, an MP4 and a contact sheet."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
+    p.add_argument("--config", default="config/config.yaml", help="workflow config (its render section)")
+    p.add_argument("--audio", help="the clip's audio, muxed into the video")
+    p.add_argument("--mesh", help="face mesh OBJ (default: config render.mesh)")
+    p.add_argument("--binding", help="marker binding JSON of the mesh (default: config render.binding)")
+    p.add_argument(
+        "--regions",
+        help="separate vertex-region JSON (default: config render.regions, else the "
+        "binding's vertex_regions)",
+    )
+    p.add_argument(
+        "--rest",
+        help="one-frame track of marker rest positions (default: config render.rest, "
+        "else the mesh at the bound points)",
+    )
+    p.add_argument("--frames-dir", help="folder of numbered PNG/EXR frames (replaced atomically)")
+    p.add_argument("--video", help="H.264 MP4 to write")
+    p.add_argument("--contact", help="contact-sheet PNG to write")
+    p.add_argument("--stats", help="also write the run's figures as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..atomic import write_text
+    from ..audio import read_audio
+    from ..config import load_config
+    from ..errors import InputError
+    from ..render import load_face, render_clip
+    from ..render.gl import GLUnavailable
+    from ..track import Track
+
+    cfg = load_config(args.config)["render"]
+    mesh = args.mesh or cfg["mesh"]
+    binding = args.binding or cfg["binding"]
+    if not mesh or not binding:
+        raise InputError(
+            args.config, "no face mesh: give --mesh and --binding (or render.mesh / render.binding)"
+        )
+    if not (args.frames_dir or args.video or args.contact):
+        raise InputError(None, "nothing to write: give --frames-dir, --video and/or --contact")
+    motion = Track.load(args.motion)
+    face = load_face(
+        mesh_path=mesh,
+        binding_path=binding,
+        names=motion.names,
+        rest_path=args.rest or cfg["rest"],
+        regions_path=args.regions or cfg["regions"],
+        cfg=cfg,
+    )
+    audio = read_audio(args.audio) if args.audio else None
+    try:
+        stats = render_clip(
+            motion=motion,
+            face=face,
+            cfg=cfg,
+            audio=audio,
+            frames_dir=args.frames_dir,
+            video=args.video,
+            contact=args.contact,
+        )
+    except GLUnavailable as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    text = json.dumps(stats)
+    if args.stats:
+        write_text(args.stats, text + "\n")
+    print(text)
+    return 0

@@ -1,0 +1,54 @@
+# Rendering (paper section 7): one job per clip maps the clip's motion onto the face mesh and
+# writes numbered PNG/EXR frames, an H.264 MP4 with the clip's audio and a contact sheet.
+# The face is the demo corpus's own ({CAPTURE}/face/) unless config render.mesh / render.binding
+# name a user mesh (render.rest optional: without it the mesh at the bound points is the rest pose).
+# The clip's audio is {R}/clips/{clip}/audio.wav, put there by the synthesis stage.
+# Which clips are rendered is up to the Snakefile: request {R}/clips/{clip}/clip.mp4.
+
+_RCFG = config["render"]
+if _RCFG.get("mesh"):
+    RENDER_FACE = {"mesh": _RCFG["mesh"], "binding": _RCFG["binding"]}
+    if _RCFG.get("rest"):
+        RENDER_FACE["rest"] = _RCFG["rest"]
+    if _RCFG.get("regions"):
+        RENDER_FACE["regions"] = _RCFG["regions"]
+else:
+    RENDER_FACE = {
+        "mesh": f"{CAPTURE}/face/face.obj",
+        "binding": f"{CAPTURE}/face/face_markers.json",
+        "rest": f"{CAPTURE}/face/rest.h5",
+    }
+
+
+def _render_face_args(wildcards, input):
+    import shlex
+
+    return " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in RENDER_FACE)
+
+
+rule render:
+    input:
+        unpack(lambda wc: RENDER_FACE),
+        motion=f"{R}/clips/{{clip}}/motion.h5",
+        audio=f"{R}/clips/{{clip}}/audio.wav",
+    output:
+        frames=directory(f"{R}/clips/{{clip}}/frames"),
+        video=f"{R}/clips/{{clip}}/clip.mp4",
+        contact=f"{R}/clips/{{clip}}/contact.png",
+        stats=f"{R}/clips/{{clip}}/render.json",
+    params:
+        config=CFG_PATH,
+        face=_render_face_args,
+    log:
+        f"{LOGS}/render/{{clip}}.log",
+    benchmark:
+        f"{BENCH}/render/{{clip}}.tsv"
+    threads: 2
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    shell:
+        # llvmpipe rasterises on LP_NUM_THREADS threads; BLAS stays on one
+        "LP_NUM_THREADS={threads} OMP_NUM_THREADS=1 animepipe render --config {params.config:q} "
+        "{input.motion:q} --audio {input.audio:q} {params.face} --frames-dir {output.frames:q} "
+        "--video {output.video:q} --contact {output.contact:q} --stats {output.stats:q} > {log:q} 2>&1"
