@@ -1,10 +1,15 @@
 # animepipe: expressive speech-driven facial animation (Cao et al. 2005) as a Snakemake workflow.
 # `snakemake --cores 2` runs the whole DAG on the demo corpus described by config/config.yaml.
 
+import json
 import sys
 from pathlib import Path
 
+import yaml
+
 from snakemake.utils import min_version, validate
+
+from animepipe.atomic import write_text
 
 min_version("9.0")
 
@@ -17,10 +22,19 @@ validate(config, "data_schemas/config.schema.yaml")
 # Jobs call the `animepipe` CLI of the environment Snakemake itself runs in.
 shell.prefix(f'export PATH="{Path(sys.executable).parent}":"$PATH"; ')
 
-CFG_PATH = "config/config.yaml"
 R = config["results"]
-LOGS = "logs"
-BENCH = "benchmarks"
+LOGS = config["logs"]
+BENCH = config["benchmarks"]
+
+# The effective config (config file + --config overrides, defaults filled), which the stages
+# read. Rewritten only when it changes, so its mtime triggers nothing; reruns after a change
+# come from each rule's own config section in its params.
+CFG_PATH = f"{R}/config.yaml"
+_cfg_text = "# effective config of the last run: written by the Snakefile\n" + yaml.safe_dump(
+    json.loads(json.dumps(config)), sort_keys=True
+)
+if not Path(CFG_PATH).exists() or Path(CFG_PATH).read_text() != _cfg_text:
+    write_text(CFG_PATH, _cfg_text)
 
 
 include: "workflow/rules/common.smk"

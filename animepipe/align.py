@@ -18,6 +18,11 @@ starts at ``t * 10 ms``, so a phone that starts at frame ``t`` starts acoustical
 ``t * 10 ms + 10 ms`` (half a window, less half a frame step): the ``time_offset_ms`` setting.
 Measured on both references of ``animepipe bench align`` (TTS phoneme times and the hand-made
 praatio TextGrids), the raw frame times were 10-11 ms early.
+
+Two refinements work below the 10 ms frame step: the phone pass is repeated on the audio
+delayed by half a frame and the times averaged (``sub_frame_shifts``), and speech/pause
+boundaries move to the steepest level change within 30 ms (``refine_pauses``): the decoder's
+window smears both edges of every pause by about 13 ms.
 """
 
 from __future__ import annotations
@@ -49,6 +54,9 @@ DEFAULTS = {
     "pbeam": 1e-120,
     "retry_beam": 1e-200,  # one retry with wider beams before giving up
     "silprob": 0.1,  # prior of an optional pause between words (pocketsphinx default 0.005)
+    # Phone passes on the audio delayed by k/n of a frame, times averaged (1: off; each more
+    # costs one phone pass, about half an alignment).
+    "sub_frame_shifts": 2,
     "time_offset_ms": 10.0,  # frame-time to acoustic-time correction (module docstring)
     "edge_silence_ms": 20.0,  # gaps at the ends shorter than this join the next phone
     "g2p": "espeak",  # pronunciations of words the CMU dictionary lacks
@@ -59,7 +67,7 @@ DEFAULTS = {
     # Speech/pause boundaries moved to the steepest level change within +-refine_window_ms
     # (decoder frames are 10 ms and its 25.6 ms window smears onsets and offsets).
     "refine_pauses": True,
-    "refine_window_ms": 50.0,
+    "refine_window_ms": 30.0,
 }
 
 _FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "[SPEECH]", "(NULL)"}
@@ -128,29 +136,40 @@ def _pcm16(audio: Audio) -> bytes:
     return (np.clip(a.samples, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()
 
 
-def pronunciations(words: list[str], *, config: dict | None = None,
-                   where: str | None = None) -> dict[str, str]:
-    """Make sure every word is in the decoder's dictionary; returns the words that were added.
+def pronunciations(words: list[str], *, config: dict | None = None, where: str | None = None,
+                   dec=None) -> dict[str, str]:
+    """Make sure every word is in a decoder's dictionary; returns the words that were added.
 
-    Words missing from the CMU dictionary get an ARPAbet pronunciation from libespeak-ng;
-    each is logged. A word without one raises :class:`InputError` naming ``where``.
+    Words missing from the CMU dictionary get an ARPAbet pronunciation from libespeak-ng
+    (computed once per process, logged the first time). A word without one raises
+    :class:`InputError` naming ``where``.
+
+    Parameters
+    ----------
+    dec : pocketsphinx.Decoder, optional
+        The decoder to extend (default: ``decoder(config)``).
     """
-    dec = decoder(config)
+    dec = dec if dec is not None else decoder(config)
     added: dict[str, str] = {}
     for w in dict.fromkeys(words):
-        if dec.lookup_word(w) is not None:
+        if w in _OOV:
+            pron = _OOV[w]
+        elif dec.lookup_word(w) is not None:
             continue
-        phones = _g2p(w)
-        if not phones:
-            raise InputError(where, f"no pronunciation for the word {w!r} (not in the CMU dictionary, "
-                                    "and the grapheme-to-phoneme step gave none)")
-        pron = " ".join(phones)
-        for d in {id(x): x for x in (dec, decoder(config, wide=True))}.values():
-            if d.lookup_word(w) is None:
-                d.add_word(w, pron, True)
+        else:
+            phones = _g2p(w)
+            if not phones:
+                raise InputError(where, f"no pronunciation for the word {w!r} (not in the CMU "
+                                        "dictionary, and the grapheme-to-phoneme step gave none)")
+            pron = _OOV[w] = " ".join(phones)
+            log.info("out-of-vocabulary word %r: pronunciation %s (espeak-ng)", w, pron)
+        if dec.lookup_word(w) is None:
+            dec.add_word(w, pron, True)
         added[w] = pron
-        log.info("out-of-vocabulary word %r: pronunciation %s (espeak-ng)", w, pron)
     return added
+
+
+_OOV: dict[str, str] = {}  # pronunciations made by the G2P step in this process
 
 
 def _g2p(word: str) -> list[str]:
@@ -160,31 +179,48 @@ def _g2p(word: str) -> list[str]:
     return [p for p in phones if p in _ARPABET]
 
 
-def _decode_align(dec, pcm: bytes, text: str):
+def _decode_align(dec, pcm: bytes, text: str, *, shifts: int = 1):
+    """Two-pass alignment; segments (name, start_frame, end_frame, word, word_id).
+
+    With ``shifts > 1`` the phone pass is repeated on the audio delayed by fractions of a
+    frame (the word pass is reused) and the frame times are averaged over the passes that
+    give the same phone sequence, which halves the 10 ms quantisation.
+    """
     dec.set_align_text(text)
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
     dec.end_utt()
-    dec.set_alignment()  # RuntimeError when the first pass found no path through the words
-    dec.start_utt()
-    dec.process_raw(pcm, full_utt=True)
-    dec.end_utt()
-    out = []
-    for wi, w in enumerate(dec.get_alignment()):
-        word = "" if w.name in _FILLERS else re.sub(r"\(\d+\)$", "", w.name)
-        for p in w:
-            out.append((p.name, p.start, p.start + p.duration, word, wi))
-    if not out:
-        raise RuntimeError("empty alignment")
-    return out
+    runs = []
+    for k in range(max(1, int(shifts))):
+        delay = int(round(k * 160 / shifts))  # samples at 16 kHz; a frame is 160
+        dec.set_alignment()  # RuntimeError when the first pass found no path through the words
+        dec.start_utt()
+        dec.process_raw(b"\0\0" * delay + pcm, full_utt=True)
+        dec.end_utt()
+        out = []
+        for wi, w in enumerate(dec.get_alignment()):
+            word = "" if w.name in _FILLERS else re.sub(r"\(\d+\)$", "", w.name)
+            for p in w:
+                out.append((p.name, p.start - delay / 160, p.start + p.duration - delay / 160, word, wi))
+        if not out:
+            raise RuntimeError("empty alignment")
+        runs.append(out)
+    base = runs[0]
+    same = [r for r in runs if [x[0] for x in r] == [x[0] for x in base]]
+    if len(same) == 1:
+        return base
+    f0 = np.mean([[x[1] for x in r] for r in same], axis=0)
+    f1 = np.mean([[x[2] for x in r] for r in same], axis=0)
+    return [(b[0], float(a), float(e), b[3], b[4]) for b, a, e in zip(base, f0, f1)]
 
 
 def _recognise_phones(dec, pcm: bytes):
-    if "allphone" not in _ALLPHONE:
+    """Phone-loop recognition (the model's phone trigram); segments as :func:`_decode_align`."""
+    if id(dec) not in _ALLPHONE:
         from pocketsphinx import get_model_path
 
         dec.add_allphone_file("allphone", os.path.join(get_model_path(), "en-us", "en-us-phone.lm.bin"))
-        _ALLPHONE.add("allphone")
+        _ALLPHONE.add(id(dec))
     dec.activate_search("allphone")
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
@@ -192,7 +228,7 @@ def _recognise_phones(dec, pcm: bytes):
     return [(s.word, s.start_frame, s.end_frame + 1, "", i) for i, s in enumerate(dec.seg())]
 
 
-_ALLPHONE: set[str] = set()
+_ALLPHONE: set[int] = set()  # decoders that have the phone-loop search
 
 
 def _table(segments, *, duration: float, utterance: str, offset: float, edge: float,
@@ -304,7 +340,7 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
     s = settings(config)
     where = os.fspath(path) if path is not None else (utterance or None)
     duration = audio.duration
-    if audio.samples.shape[0] < 1600:
+    if duration < 0.1:
         raise InputError(where, f"audio too short to align ({duration:.3f} s)")
     pcm = _pcm16(audio)
     offset = float(s["time_offset_ms"]) / 1000.0
@@ -314,6 +350,8 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
                     "(lower quality segmentation, no words)", where or "audio")
         segs = _recognise_phones(decoder(config), pcm)
         df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+        if s["refine_pauses"]:
+            df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
         df.attrs["oov"] = {}
         return df
     words = normalize_text(transcript)
@@ -323,8 +361,11 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
     text = " ".join(words)
     segs = None
     for wide in (False, True):
+        dec = decoder(config, wide=wide)
+        if wide:
+            pronunciations(words, where=where, dec=dec)
         try:
-            segs = _decode_align(decoder(config, wide=wide), pcm, text)
+            segs = _decode_align(dec, pcm, text, shifts=int(s["sub_frame_shifts"]))
             break
         except RuntimeError as exc:
             log.info("%s: alignment failed with %s beams (%s)", where, "wide" if wide else "default", exc)
@@ -489,7 +530,9 @@ def table_from_textgrid(path: str | os.PathLike, *, utterance: str = "", duratio
         t = b
     if not rows:
         raise InputError(path, "TextGrid has no phone intervals")
-    return _finish(rows, duration=end, utterance=utterance, edge=0.0)
+    df = _finish(rows, duration=end, utterance=utterance, edge=0.0)
+    validate_table(df, duration=end, where=path)  # e.g. overlapping intervals
+    return df
 
 
 def normalize_word(word: str) -> str:

@@ -474,7 +474,7 @@ class EmotionClassifier:
                  gamma: str | float = "scale", features: str = "paper", seed: int = 0,
                  speaker_norm: bool | None = None, C_grid: Sequence[float] | None = None,
                  gamma_grid: Sequence[float] | None = None, n_components: int = 16,
-                 calibration_folds: int = 5):
+                 fisher_weight: float = 1.0, calibration_folds: int = 5):
         if kernel not in ("linear", "rbf"):
             raise ValueError(f"kernel must be 'linear' or 'rbf', not {kernel!r}")
         if features not in ("paper", "best"):
@@ -491,6 +491,7 @@ class EmotionClassifier:
         self.C_grid = None if C_grid is None else [float(c) for c in C_grid]
         self.gamma_grid = None if gamma_grid is None else [float(g) for g in gamma_grid]
         self.n_components = int(n_components)
+        self.fisher_weight = float(fisher_weight)
         self.calibration_folds = int(calibration_folds)
 
     # ---- configuration
@@ -499,13 +500,13 @@ class EmotionClassifier:
         return {"kernel": self.kernel, "n_cepstrum": self.n_cepstrum, "C": self.C, "gamma": self.gamma,
                 "features": self.features, "seed": self.seed, "speaker_norm": self.speaker_norm,
                 "C_grid": self.C_grid, "gamma_grid": self.gamma_grid, "n_components": self.n_components,
-                "calibration_folds": self.calibration_folds}
+                "fisher_weight": self.fisher_weight, "calibration_folds": self.calibration_folds}
 
     @classmethod
     def from_config(cls, section: dict, *, seed: int, preset: str | None = None) -> EmotionClassifier:
         """From the config's ``classify`` section; ``preset="best"`` uses its ``best`` block."""
         keys = ("kernel", "n_cepstrum", "C", "gamma", "features", "speaker_norm", "C_grid", "gamma_grid",
-                "n_components", "calibration_folds")
+                "n_components", "fisher_weight", "calibration_folds")
         src = dict(section.get(preset, {})) if preset else section
         return cls(seed=seed, **{k: src[k] for k in keys if k in src})
 
@@ -582,6 +583,9 @@ class EmotionClassifier:
         out = x.copy()
         out *= self.scale_
         out += self.min_
+        if self.features == "best" and self.fisher_weight != 1.0:
+            # the Fisher vector's share of the kernel distance (its columns stay inside [-1, 1])
+            out[:, desc_stats_width(self):] *= self.fisher_weight
         return out
 
     # ---- fit
@@ -779,6 +783,11 @@ class EmotionClassifier:
 _MIN_SPEAKER_CLIPS = 8
 #: Frames drawn (at most) to fit the GMM.
 _GMM_FRAMES = 40000
+
+
+def desc_stats_width(model: EmotionClassifier) -> int:
+    """Columns of the utterance statistics in a ``best`` feature vector (the Fisher vector follows)."""
+    return model.scale_.shape[0] - 2 * model.gmm_means_.size
 
 
 def _stratified(k: int, seed: int):

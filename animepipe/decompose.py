@@ -100,6 +100,12 @@ def params_to_head(params: np.ndarray) -> np.ndarray:
     return out
 
 
+def _flat(track: Track, names: list[str]) -> np.ndarray:
+    """(T, 3 n) coordinates of the named markers, one C-ordered copy (``Track.flat`` makes two)."""
+    idx = track.index(names)
+    return np.take(track.markers, idx, axis=1).reshape(track.n_frames, 3 * len(idx))
+
+
 def _finite_params(head: np.ndarray) -> np.ndarray:
     """Pose parameters with frames whose transform has NaN filled in by interpolation."""
     bad = ~np.isfinite(head).all(axis=(1, 2))
@@ -352,7 +358,7 @@ class MotionModel:
 
             def blocks(g=g, finite=finite):
                 for t, ok in zip(tracks, finite):
-                    x = t.flat(group_names[g])
+                    x = _flat(t, group_names[g])
                     yield x if ok is None else x[ok]
 
             lengths = [t.n_frames if ok is None else int(ok.sum()) for t, ok in zip(tracks, finite)]
@@ -448,7 +454,7 @@ class MotionModel:
         out = {}
         for g in MARKER_GROUPS:
             try:
-                x = track.flat(self.groups_[g].names_)
+                x = _flat(track, self.groups_[g].names_)
             except KeyError as exc:
                 raise InputError(track.meta.get("source"), f"track lacks a {g} marker: {exc}") from None
             out[g] = self.groups_[g].transform(x)

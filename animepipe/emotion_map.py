@@ -134,7 +134,7 @@ class StyleContentSplit:
         True for emotion (style) components, False for speech (content) components.
     """
 
-    def __init__(self, *, variance: float = 0.99, max_components: int = 40, threshold: float = 0.5,
+    def __init__(self, *, variance: float = 0.995, max_components: int = 40, threshold: float = 0.5,
                  n_emotion: int | None = None, seed: int = 2005):
         self.variance = variance
         self.max_components = max_components
@@ -302,11 +302,16 @@ class RBFMap:
     distance between the two closest centres (times ``width_scale``); the coefficients
     make the map interpolate the centres and are solved by LU decomposition.
 
-    With ``affine`` (beyond the paper) an affine term ``x A + b``, fitted by least squares
-    to all samples, is added to the identity first and the RBFs interpolate what it leaves.
-    A width of the closest-pair distance makes the kernels very local, so between centres
-    the paper's map falls back to the identity; the affine term carries the systematic
-    change (level shift, gain) there instead.
+    Beyond the paper, two safeguards for motions unlike the training ones:
+
+    * ``linear``: a term fitted by least squares to all samples is added to the identity
+      before the RBFs, which then interpolate what it leaves. With the closest-pair width the
+      kernels are very local, so between centres the paper's map is nearly the identity; the
+      linear term carries the systematic change there. ``"offset"``: a constant shift b;
+      ``"diagonal"``: a gain and shift per dimension; ``"full"``: x A + b; ``"none"``: eq. 7.
+    * ``clip``: the change ``F(x) - x`` is evaluated at x clipped to the range of the
+      training samples, so a value never seen in training (a blink in a component that
+      barely moved) gets the change of the nearest seen value instead of an extrapolation.
 
     Parameters
     ----------
@@ -316,8 +321,10 @@ class RBFMap:
         Factor on d (1 = the paper's width).
     ridge : float
         Added to the kernel matrix's diagonal to keep LU stable when centres nearly coincide.
-    affine : bool
-        Add a least-squares affine term before the RBFs.
+    linear : {"none", "offset", "diagonal", "full"}
+        Linear term under the RBFs.
+    clip : bool
+        Evaluate the change at inputs clipped to the training range.
     seed : int
         K-means seed.
 
@@ -326,17 +333,24 @@ class RBFMap:
     centres_ : ndarray, shape (n_centres, dim)
     coef_ : ndarray, shape (n_centres, dim)
     linear_ : ndarray, shape (dim + 1, dim)
-        Affine term ``[x, 1] @ linear_`` (zeros without ``affine``).
+        Linear term ``[x, 1] @ linear_`` (zeros with ``linear="none"``).
+    low_, high_ : ndarray, shape (dim,)
+        Range of the training inputs.
     width_ : float
-        Kernel width d, in component units.
+        Kernel width d, in input units.
     """
 
+    LINEAR = ("none", "offset", "diagonal", "full")
+
     def __init__(self, *, n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
-                 affine: bool = True, seed: int = 2005):
+                 linear: str = "diagonal", clip: bool = True, seed: int = 2005):
+        if linear not in self.LINEAR:
+            raise ValueError(f"linear must be one of {self.LINEAR}, got {linear!r}")
         self.n_centres = n_centres
         self.width_scale = width_scale
         self.ridge = ridge
-        self.affine = affine
+        self.linear = linear
+        self.clip = clip
         self.seed = seed
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> RBFMap:
@@ -348,6 +362,7 @@ class RBFMap:
         x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
         if x.shape != y.shape or x.ndim != 2 or len(x) < 2:
             raise ValueError(f"need matching (T, dim) samples with T >= 2, got {x.shape} and {y.shape}")
+        self.low_, self.high_ = x.min(axis=0), x.max(axis=0)
         uniq = np.unique(x, axis=0)
         k = min(self.n_centres, len(uniq))
         km = KMeans(n_clusters=k, n_init=1, random_state=self.seed).fit(x)
@@ -362,47 +377,65 @@ class RBFMap:
         dist = pdist(centres)
         d = float(dist.min()) if dist.size else 1.0
         self.width_ = max(d, 1e-9) * self.width_scale
-        dim = x.shape[1]
-        self.linear_ = np.zeros((dim + 1, dim))
-        if self.affine:
-            a = np.hstack([x, np.ones((len(x), 1))])
-            reg = 1e-9 * np.trace(a.T @ a) / (dim + 1)  # keeps the normal equations regular
-            self.linear_ = np.linalg.solve(a.T @ a + reg * np.eye(dim + 1), a.T @ (y - x))
+        self.linear_ = _fit_linear(x, y - x, self.linear)
         phi = self._kernel(centres, centres)
         phi[np.diag_indices_from(phi)] += self.ridge
         self.centres_ = centres
-        self.coef_ = lu_solve(lu_factor(phi), targets - centres - self._affine(centres))
+        self.coef_ = lu_solve(lu_factor(phi), targets - centres - self._linear(centres))
         return self
 
-    def _affine(self, x: np.ndarray) -> np.ndarray:
+    def _linear(self, x: np.ndarray) -> np.ndarray:
         return x @ self.linear_[:-1] + self.linear_[-1]
 
     def _kernel(self, x: np.ndarray, c: np.ndarray) -> np.ndarray:
         d2 = np.sum(x ** 2, axis=1)[:, None] + np.sum(c ** 2, axis=1)[None, :] - 2.0 * x @ c.T
         return np.exp(-np.maximum(d2, 0.0) / self.width_ ** 2)
 
+    def change(self, x: np.ndarray) -> np.ndarray:
+        """``F(x) - x``, shape (n, dim) (at clipped x with ``clip``)."""
+        x = np.asarray(x, dtype=np.float64)
+        if self.clip:
+            x = np.clip(x, self.low_, self.high_)
+        return self._linear(x) + self._kernel(x, self.centres_) @ self.coef_
+
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Mapped samples, (n, dim) -> (n, dim)."""
         x = np.asarray(x, dtype=np.float64)
-        return x + self._affine(x) + self._kernel(x, self.centres_) @ self.coef_
+        return x + self.change(x)
 
     def _write(self, g: h5py.Group) -> None:
         g.attrs["params"] = json.dumps({"n_centres": self.n_centres, "width_scale": self.width_scale,
-                                        "ridge": self.ridge, "affine": self.affine, "seed": self.seed},
-                                       sort_keys=True)
+                                        "ridge": self.ridge, "linear": self.linear, "clip": self.clip,
+                                        "seed": self.seed}, sort_keys=True)
         g.attrs["width"] = self.width_
-        g.create_dataset("centres", data=self.centres_)
-        g.create_dataset("coef", data=self.coef_)
-        g.create_dataset("linear", data=self.linear_)
+        for name in ("centres_", "coef_", "linear_", "low_", "high_"):
+            g.create_dataset(name.rstrip("_"), data=getattr(self, name))
 
     @classmethod
     def _read(cls, g: h5py.Group) -> RBFMap:
         self = cls(**json.loads(g.attrs["params"]))
         self.width_ = float(g.attrs["width"])
-        self.centres_ = g["centres"][()]
-        self.coef_ = g["coef"][()]
-        self.linear_ = g["linear"][()]
+        for name in ("centres_", "coef_", "linear_", "low_", "high_"):
+            setattr(self, name, g[name.rstrip("_")][()])
         return self
+
+
+def _fit_linear(x: np.ndarray, r: np.ndarray, kind: str) -> np.ndarray:
+    """Least-squares linear term ``[x, 1] @ W ~ r``; W has shape (dim + 1, dim)."""
+    dim = x.shape[1]
+    w = np.zeros((dim + 1, dim))
+    if kind == "offset":
+        w[-1] = r.mean(axis=0)
+    elif kind == "diagonal":
+        xc, rc = x - x.mean(axis=0), r - r.mean(axis=0)
+        gain = np.sum(xc * rc, axis=0) / np.maximum(np.sum(xc * xc, axis=0), 1e-12)
+        w[np.arange(dim), np.arange(dim)] = gain
+        w[-1] = r.mean(axis=0) - gain * x.mean(axis=0)
+    elif kind == "full":
+        a = np.hstack([x, np.ones((len(x), 1))])
+        reg = 1e-9 * np.trace(a.T @ a) / (dim + 1)  # keeps the normal equations regular
+        w = np.linalg.solve(a.T @ a + reg * np.eye(dim + 1), a.T @ r)
+    return w
 
 
 # -------------------------------------------------------------------------- the mapper
@@ -415,7 +448,7 @@ class EmotionMapper:
         The emotion spaces (default: the paper's five).
     variance, max_components, threshold, n_emotion :
         Passed to :class:`StyleContentSplit`.
-    n_centres, width_scale, ridge, affine :
+    n_centres, width_scale, ridge, linear, clip :
         Passed to :class:`RBFMap`.
     blend_s : float
         Length in seconds of the blend at each change of wanted emotion (``apply`` spans).
@@ -439,10 +472,11 @@ class EmotionMapper:
         Aligned samples each map was learned from (before K-means).
     """
 
-    def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.99,
+    def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.995,
                  max_components: int = 40, threshold: float = 0.5, n_emotion: int | None = None,
-                 n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9, affine: bool = True,
-                 blend_s: float = 0.3, seed: int = 2005, dtw: Callable | None = None):
+                 n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
+                 linear: str = "diagonal", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,
+                 dtw: Callable | None = None):
         self.emotions = tuple(emotions)
         self.variance = variance
         self.max_components = max_components
@@ -451,7 +485,8 @@ class EmotionMapper:
         self.n_centres = n_centres
         self.width_scale = width_scale
         self.ridge = ridge
-        self.affine = affine
+        self.linear = linear
+        self.clip = clip
         self.blend_s = blend_s
         self.seed = seed
         self.dtw = dtw
@@ -460,7 +495,8 @@ class EmotionMapper:
         return {"emotions": list(self.emotions), "variance": self.variance,
                 "max_components": self.max_components, "threshold": self.threshold,
                 "n_emotion": self.n_emotion, "n_centres": self.n_centres, "width_scale": self.width_scale,
-                "ridge": self.ridge, "affine": self.affine, "blend_s": self.blend_s, "seed": self.seed}
+                "ridge": self.ridge, "linear": self.linear, "clip": self.clip, "blend_s": self.blend_s,
+                "seed": self.seed}
 
     # ------------------------------------------------------------------ fitting
     def fit(self, tracks_by_sentence: Mapping[str, Mapping[str, Sequence[Track]]]) -> EmotionMapper:
@@ -514,7 +550,8 @@ class EmotionMapper:
                 raise ValueError(f"no sentence is spoken in both {a} and {b}")
             xs, ys = np.concatenate(src), np.concatenate(dst)
             self.maps_[(a, b)] = RBFMap(n_centres=self.n_centres, width_scale=self.width_scale,
-                                        ridge=self.ridge, affine=self.affine, seed=self.seed).fit(xs, ys)
+                                        ridge=self.ridge, linear=self.linear, clip=self.clip,
+                                        seed=self.seed).fit(xs, ys)
             self.n_samples_[(a, b)] = len(xs)
         log.info("emotion maps: %d components (%d emotion), %d maps from %d sentences",
                  self.split_.n_components_, len(ei), len(self.maps_), len(self.sentences_))
@@ -737,7 +774,7 @@ def mapper_from_config(cfg: Mapping) -> EmotionMapper:
     """An unfitted :class:`EmotionMapper` with the config's ``emotion_map`` section and seed."""
     sec = dict(cfg.get("emotion_map", {}))
     keys = ("variance", "max_components", "threshold", "n_emotion", "n_centres", "width_scale", "ridge",
-            "affine", "blend_s")
+            "linear", "clip", "blend_s")
     return EmotionMapper(seed=int(cfg.get("seed", 2005)), **{k: sec[k] for k in keys if k in sec})
 
 

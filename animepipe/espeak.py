@@ -13,10 +13,13 @@ parallel synthesis needs processes, not threads.
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
 import os
 import struct
+import subprocess
+import sys
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -27,86 +30,74 @@ from .audio import Audio
 from .vocab import SILENCE
 
 # speak_lib.h constants
-_AUDIO_OUTPUT_SYNCHRONOUS = 2
-_INIT_PHONEME_EVENTS = 0x0001
-_POS_CHARACTER = 1
 _CHARS_UTF8 = 1
 _SSML = 0x10
-_EV_WORD, _EV_PHONEME, _EV_LIST_TERMINATED = 1, 7, 0
 _P_RATE, _P_VOLUME, _P_PITCH, _P_RANGE, _P_WORDGAP = 1, 2, 3, 4, 7
-
-
-class _EventId(ctypes.Union):
-    _fields_ = [("number", ctypes.c_int), ("name", ctypes.c_char_p), ("string", ctypes.c_char * 8)]
-
-
-class _Event(ctypes.Structure):
-    _fields_ = [("type", ctypes.c_int), ("unique_identifier", ctypes.c_uint),
-                ("text_position", ctypes.c_int), ("length", ctypes.c_int),
-                ("audio_position", ctypes.c_int), ("sample", ctypes.c_int),
-                ("user_data", ctypes.c_void_p), ("id", _EventId)]
-
-
-_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int,
-                             ctypes.POINTER(_Event))
 
 _LOCK = threading.RLock()
 _STATE: dict = {}
 
 
-def _lib():
-    """Load and initialise libespeak-ng once per process; returns (lib, sample_rate)."""
-    if "lib" in _STATE:
-        return _STATE["lib"], _STATE["rate"]
-    import espeakng_loader
+def _engine():
+    """libespeak-ng in this process (for phonemizing and non-deterministic synthesis)."""
+    if "engine" not in _STATE:
+        from ._espeak_zygote import Engine
 
-    lib = ctypes.CDLL(espeakng_loader.get_library_path())
-    lib.espeak_Initialize.restype = ctypes.c_int
-    lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p, ctypes.c_int]
-    lib.espeak_SetSynthCallback.argtypes = [_CALLBACK]
-    lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
-    lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
-    lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint, ctypes.c_int,
-                                 ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p]
-    lib.espeak_TextToPhonemes.restype = ctypes.c_char_p
-    lib.espeak_TextToPhonemes.argtypes = [ctypes.POINTER(ctypes.c_char_p), ctypes.c_int, ctypes.c_int]
-    rate = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0,
-                                 espeakng_loader.get_data_path().encode(), _INIT_PHONEME_EVENTS)
-    if rate <= 0:
-        raise RuntimeError("espeak_Initialize failed (libespeak-ng data not found)")
-    _STATE["chunks"], _STATE["events"] = [], []
-
-    def callback(wav, n, events):  # called by espeak_Synth in this thread (synchronous mode)
-        if wav and n > 0:
-            _STATE["chunks"].append(np.ctypeslib.as_array(wav, shape=(n,)).copy())
-        i = 0
-        while events[i].type != _EV_LIST_TERMINATED:
-            e = events[i]
-            if e.type == _EV_PHONEME:
-                _STATE["events"].append(("P", e.id.string.decode("utf-8", "replace"), e.sample,
-                                         e.text_position))
-            elif e.type == _EV_WORD:
-                _STATE["events"].append(("W", e.id.number, e.sample, e.text_position, e.length))
-            i += 1
-        return 0
-
-    _STATE["callback"] = _CALLBACK(callback)  # keep a reference: ctypes does not
-    lib.espeak_SetSynthCallback(_STATE["callback"])
-    _STATE["lib"], _STATE["rate"], _STATE["voice"] = lib, rate, None
-    return lib, rate
+        _STATE["engine"] = Engine()
+    return _STATE["engine"]
 
 
-def _set_voice(lib, voice: str) -> None:
-    if _STATE.get("voice") != voice:
-        if lib.espeak_SetVoiceByName(voice.encode()) != 0:
-            raise ValueError(f"espeak-ng has no voice {voice!r}")
-        _STATE["voice"] = voice
+class _Zygote:
+    """Client of the helper process that serves each synthesis from a fresh fork
+    (``animepipe._espeak_zygote``)."""
+
+    def __init__(self) -> None:
+        self.pid = os.getpid()
+        self.proc = subprocess.Popen([sys.executable, "-m", "animepipe._espeak_zygote"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0,
+                                     cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        self.rate = int(self._read()[0]["rate"])
+
+    def _read(self) -> tuple[dict, bytes]:
+        def exact(n: int) -> bytes:
+            buf = bytearray()
+            while len(buf) < n:
+                block = self.proc.stdout.read(n - len(buf))
+                if not block:
+                    raise RuntimeError("the espeak-ng helper process exited")
+                buf += block
+            return bytes(buf)
+
+        n_head, n_pcm = struct.unpack("<QQ", exact(16))
+        head = json.loads(exact(n_head))
+        return head, exact(n_pcm)
+
+    def synth(self, text: str, flags: int, params: tuple, voice: str) -> tuple[np.ndarray, list]:
+        req = json.dumps({"text": text, "flags": flags, "params": [list(p) for p in params], "voice": voice})
+        self.proc.stdin.write(req.encode() + b"\n")
+        head, pcm = self._read()
+        if not head["ok"]:
+            raise RuntimeError(f"espeak-ng synthesis failed: {head['error']}")
+        return np.frombuffer(pcm, dtype="<i2").astype(np.int16), [tuple(e) for e in head["events"]]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+
+
+def _zygote() -> _Zygote:
+    z = _STATE.get("zygote")
+    if z is None or z.pid != os.getpid() or z.proc.poll() is not None:
+        z = _STATE["zygote"] = _Zygote()
+        atexit.register(z.close)
+    return z
 
 
 def native_rate() -> int:
     """The sampling rate libespeak-ng synthesizes at (22050 Hz for its own voices)."""
     with _LOCK:
-        return _lib()[1]
+        return _engine().rate
 
 
 @dataclass(frozen=True)
@@ -139,7 +130,8 @@ class PhonemeEvent:
 
 def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: int = 50,
                pitch_range: int = 50, volume: int = 100, word_gap: int = 0, ssml: bool = False,
-               sample_rate: int | None = None, deterministic: bool = True) -> tuple[Audio, list[PhonemeEvent]]:
+               sample_rate: int | None = None,
+               deterministic: bool = True) -> tuple[Audio, list[PhonemeEvent]]:
     """Speak ``text`` with libespeak-ng; return the audio and its phoneme events.
 
     Parameters
@@ -161,8 +153,9 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
     deterministic : bool
         libespeak-ng carries synthesis state from one call to the next (the same text comes
         out a few samples different each time), so by default each synthesis runs in a
-        forked child of a process whose library has never synthesized: the same call then
-        gives the same samples in any process, in any order (about 10-30 ms extra).
+        fork of a small helper process whose library has never synthesized
+        (``animepipe._espeak_zygote``): the same call then gives the same samples in any
+        process and any order (a few ms extra).
 
     Returns
     -------
@@ -176,11 +169,15 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
     params = ((_P_RATE, rate_wpm), (_P_VOLUME, volume), (_P_PITCH, pitch), (_P_RANGE, pitch_range),
               (_P_WORDGAP, word_gap))
     with _LOCK:
-        _, rate = _lib()
         if deterministic and hasattr(os, "fork"):
-            pcm, raw = _in_child(_synth_raw, data, flags, params, voice)
+            z = _zygote()
+            rate = z.rate
+            pcm, raw = z.synth(text, flags, params, voice)
         else:
-            pcm, raw = _synth_raw(data, flags, params, voice)
+            eng = _engine()
+            rate = eng.rate
+            pcm_bytes, events = eng.synth(data, flags, [list(p) for p in params], voice)
+            pcm, raw = np.frombuffer(pcm_bytes, dtype="<i2").astype(np.int16), [tuple(e) for e in events]
     audio = Audio(pcm.astype(np.float32) / 32768.0, rate)
     # Word events give the character span of each word; phoneme events name the position of
     # the word they belong to.
@@ -188,7 +185,8 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
     for ev in raw:
         if ev[0] == "W":
             _, number, _, pos, length = ev
-            words[pos] = (number - 1, text.encode("utf-8")[pos - 1:pos - 1 + length].decode("utf-8", "replace"))
+            word = text.encode("utf-8")[pos - 1:pos - 1 + length].decode("utf-8", "replace")
+            words[pos] = (number - 1, word)
     scale = 1.0
     if sample_rate is not None and int(sample_rate) != rate:
         scale = int(sample_rate) / rate
@@ -209,55 +207,6 @@ def synthesize(text: str, *, voice: str = "en-us", rate_wpm: int = 175, pitch: i
     return audio, out
 
 
-def _synth_raw(data: bytes, flags: int, params: tuple, voice: str) -> tuple[np.ndarray, list]:
-    """Synthesize in this process; returns int16 samples and the raw event tuples."""
-    lib, _ = _lib()
-    _set_voice(lib, voice)
-    for param, value in params:
-        lib.espeak_SetParameter(param, int(value), 0)
-    _STATE["chunks"].clear()
-    _STATE["events"].clear()
-    err = lib.espeak_Synth(data, len(data) + 1, 0, _POS_CHARACTER, 0, flags, None, None)
-    lib.espeak_Synchronize()
-    if err != 0:
-        raise RuntimeError(f"espeak_Synth failed with code {err}")
-    chunks = _STATE["chunks"]
-    pcm = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
-    return pcm.astype(np.int16), [list(e) for e in _STATE["events"]]
-
-
-def _in_child(fn, *args) -> tuple[np.ndarray, list]:
-    """Run ``fn(*args) -> (int16 array, JSON-able list)`` in a forked child, so this
-    process's libespeak-ng state stays as initialised."""
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # child: compute, send, leave without running any Python clean-up
-        code = 0
-        try:
-            os.close(r)
-            try:
-                pcm, events = fn(*args)
-                head = json.dumps(events).encode()
-                msg = struct.pack("<QQ", len(head), pcm.nbytes) + head + pcm.tobytes()
-            except Exception as exc:  # noqa: BLE001 - reported to the parent
-                code = 1
-                msg = struct.pack("<QQ", 0, 0) + repr(exc).encode()
-            with os.fdopen(w, "wb") as f:
-                f.write(msg)
-        finally:
-            os._exit(code)
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        data = f.read()
-    _, status = os.waitpid(pid, 0)
-    if status != 0 or len(data) < 16:
-        raise RuntimeError(f"espeak-ng synthesis failed in child process: {data[16:].decode(errors='replace')}")
-    n_head, n_pcm = struct.unpack("<QQ", data[:16])
-    events = [tuple(e) for e in json.loads(data[16:16 + n_head])]
-    pcm = np.frombuffer(data[16 + n_head:16 + n_head + n_pcm], dtype=np.int16).copy()
-    return pcm, events
-
-
 def phonemize(text: str, *, voice: str = "en-us", separator: str = "_") -> str:
     """Text to espeak phoneme mnemonics: words separated by spaces, phonemes by ``separator``.
 
@@ -267,8 +216,9 @@ def phonemize(text: str, *, voice: str = "en-us", separator: str = "_") -> str:
     """
     out = []
     with _LOCK:
-        lib, _ = _lib()
-        _set_voice(lib, voice)
+        eng = _engine()
+        eng.set_voice(voice)
+        lib = eng.lib
         buf = ctypes.c_char_p(text.encode("utf-8"))
         ptr = ctypes.pointer(buf)
         mode = ord(separator) << 8 if separator else 0

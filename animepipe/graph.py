@@ -356,6 +356,11 @@ class AnimeGraph:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        path = Path(path)
+        if path.exists():
+            other = sorted(p.name for p in path.iterdir() if p.name not in ("nodes.parquet", "curves.h5"))
+            if other:
+                raise InputError(path, f"folder holds other files ({other[0]}, ...): not replacing it")
         table = pa.Table.from_pandas(self.nodes[COLUMNS], schema=arrow_schema(), preserve_index=False)
         self.load_context()
         with atomic_dir(path) as tmp:

@@ -196,6 +196,37 @@ def prosody_features(audio: Audio, *, frame_rate: float = 120.0, n_frames: int |
     return out
 
 
+def phone_curves(features: np.ndarray, rate: float, table) -> list[np.ndarray]:
+    """Each phoneme's prosody curve C: the frames whose times fall inside the phone.
+
+    Parameters
+    ----------
+    features : ndarray, shape (n_frames, n_coeffs)
+        Trajectories from :func:`prosody_features` (frame ``i`` at ``i / rate`` s).
+    rate : float
+        Their frame rate in Hz.
+    table : DataFrame
+        A phoneme table (``start``/``end`` in seconds).
+
+    Returns
+    -------
+    list of ndarray, each (n_i, n_coeffs)
+        Frames ``i`` with ``start <= i / rate < end``; a phone shorter than a frame step gets
+        the frame nearest its middle, so no curve is empty.
+    """
+    feats = np.asarray(features)
+    n = feats.shape[0]
+    out = []
+    for start, end in zip(table["start"].to_numpy(), table["end"].to_numpy()):
+        i0, i1 = int(np.ceil(start * rate - 1e-9)), int(np.ceil(end * rate - 1e-9))
+        i0, i1 = min(max(i0, 0), n), min(max(i1, 0), n)
+        if i1 <= i0:
+            mid = min(max(int(round(0.5 * (start + end) * rate)), 0), n - 1)
+            i0, i1 = mid, mid + 1
+        out.append(feats[i0:i1])
+    return out
+
+
 def save_prosody(path: str | os.PathLike, features: np.ndarray, rate: float, *,
                  attrs: dict | None = None) -> None:
     """Write prosody trajectories to HDF5 atomically.

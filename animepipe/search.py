@@ -18,8 +18,11 @@ input prosody curve of phone i and the node's (equation 5). Default weights are 
 Methods
 -------
 ``exact``
-    Dynamic programming (Viterbi) over the chain of candidate sets, one vectorised
-    candidate x candidate transition matrix per step: the global optimum.
+    Dynamic programming (Viterbi) over the chain of candidate sets: the global optimum. Per
+    step a compiled scan finds each target's cheapest jump, visiting states in order of cost
+    and stopping once no state can win even with a zero jump cost; graph edges are then
+    checked for every target. Every (input phone, candidate) DTW is computed in one parallel
+    numba call beforehand (:func:`animepipe.dtw.dtw_costs_flat`).
 ``windowed``
     The paper's search: a priority-queue branch and bound (best-first, with an admissible
     bound from the cheapest remaining audio costs) over ``lookahead`` phones at a time,
@@ -58,7 +61,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .dtw import dtw_costs_flat
+from .dtw import dtw_costs_flat, njit
 from .graph import PROSODY, AnimeGraph, phone_curves
 from .vocab import normalize_phone
 
@@ -227,31 +230,61 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
 
 
 # --------------------------------------------------------------------------- methods
+@njit(cache=True, nogil=True)
+def _jump_step(best_sorted, order, last, first, w1, w2):
+    """Best jump into each target: min over states a of best[a] + w1 + w2 * RMS(last[a], first[b]).
+
+    States come sorted by cost (``best_sorted``, ``order`` = their candidate indices, ``last`` in
+    that order), so the scan for a target stops at the first state that cannot win even with a
+    zero jump cost. Returns (value (K_b,), winning candidate index (K_b,)).
+    """
+    n_a, k = last.shape
+    n_b = first.shape[0]
+    val = np.empty(n_b)
+    arg = np.empty(n_b, dtype=np.int64)
+    inv_k = 1.0 / k
+    for b in range(n_b):
+        bv = np.inf
+        ba = -1
+        for q in range(n_a):
+            base = best_sorted[q] + w1
+            if base >= bv:
+                break
+            s = 0.0
+            for d in range(k):
+                t = last[q, d] - first[b, d]
+                s += t * t
+            v = base + w2 * np.sqrt(s * inv_k)
+            if v < bv:
+                bv = v
+                ba = order[q]
+        val[b] = bv
+        arg[b] = ba
+    return val, arg
+
+
 def _exact(problem: SearchProblem) -> np.ndarray:
     """Viterbi over the candidate chain; returns the candidate index per step.
 
-    Exact pruning keeps the candidate x candidate work small: a state a can win a jump into
-    some b only if best[a] <= min(best) + w2 * max_b RMS(a*, b) (a* the cheapest state), since
-    a* reaches every b by a jump for at most that; graph edges (cost 0) are added for all states.
+    Per step, jumps come from :func:`_jump_step` (a compiled scan that stops early, exact
+    because jump costs are non-negative) and graph edges (cost 0) are then checked for every
+    target, so no candidate x candidate matrix is built.
     """
-    g, (_, w2, w3) = problem.graph, problem.weights
+    g, (w1, w2, w3) = problem.graph, problem.weights
     n = problem.n
+    last_all, first_all = g.last_frames(problem.group), g.first_frames(problem.group)
     best = w3 * problem.audio[0]
     back = []
     for i in range(n - 1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
-        star = int(np.argmin(best))
-        bound = best[star] + w2 * float(_rms(g, a[star:star + 1], b, problem.group).max())
-        active = np.flatnonzero(best <= bound)
-        total = problem.transition(i, active) + best[active, None]
-        arg = np.argmin(total, axis=0)
-        val = total[arg, np.arange(len(b))]
-        arg = active[arg]
-        # Graph edges from every state (the active ones are already in `total`).
+        order = np.argsort(best, kind="stable")
+        val, arg = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
+                              np.ascontiguousarray(first_all[b]), w1, w2)
+        # Graph edges: b's predecessor among this step's candidates reaches b for free.
         pred = g.prev_[b]
         pos = np.minimum(np.searchsorted(a, pred), len(a) - 1)
         hit = np.flatnonzero((pred >= 0) & (a[pos] == pred))
-        better = hit[best[pos[hit]] < val[hit]]
+        better = hit[best[pos[hit]] <= val[hit]]
         val[better] = best[pos[better]]
         arg[better] = pos[better]
         best = val + w3 * problem.audio[i + 1]

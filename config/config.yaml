@@ -3,6 +3,8 @@
 
 seed: 2005                 # one seed for every random step (simulation, ICA, K-means, SVM)
 results: results           # output folder (relative to the project root)
+logs: logs                 # rule logs
+benchmarks: benchmarks     # per-rule timings (snakemake benchmark files)
 
 capture:
   source: simulate         # simulate: make the demo session; folder: use captures in `folder`
@@ -28,13 +30,14 @@ clean:
   sync_audio: true           # shift the WAV onto the C3D clock by the measured offset
   audio_rate: 16000          # output audio rate, Hz (paper: 16 kHz)
   # Cleaning (paper section 3.2, automated)
-  spline_max_gap_s: 0.05     # gaps up to this long: cubic spline; longer: low-rank reconstruction
+  spline_max_gap_s: 0.05     # gaps up to this long: cubic smoothing spline; longer: low-rank reconstruction
+  spline_context: 12         # visible frames each side that the spline fits
   max_gap_s: 1.0             # longer gaps are still filled, but counted in the QC row
   lowrank_noise_factor: 4.0  # rank = components above this x the noise edge (Marchenko-Pastur)
   lowrank_max_rank: 30
   ramp_frames: 0             # frames each side that tie a reconstruction to the data (0: none)
   lowpass_hz: 12.0           # zero-phase Butterworth cut-off for the markers, Hz
-  head_lowpass_hz: 4.0       # and for the rigid head motion, Hz
+  head_lowpass_hz: 0         # and for the rigid head motion, Hz (0: none)
   spike_min_mm: 3.0          # a spike departs at least this far from its running median
   swap_min_flip_mm: 1.5      # a swapped pair's vector points backwards by at least this
 align:
@@ -45,6 +48,8 @@ align:
   textgrid_dir: null
   time_offset_ms: 10.0         # decoder frame time -> acoustic time (half a window)
   max_speech_in_pause_ms: 1000 # voiced speech hidden in one pause => transcript mismatch (0: off)
+  sub_frame_shifts: 2          # phone passes half a frame apart, times averaged (1: one pass)
+  refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms
 prosody:
   # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
   n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)
@@ -77,7 +82,7 @@ synthesis:
   evaluate:
     mouth: null            # [marker, marker] of the mouth opening; null: the pair that varies most
 emotion_map:               # paper section 5: ICA style/content split + RBF maps between emotions
-  variance: 0.99           # PCA share of face-motion variance kept before FastICA
+  variance: 0.995          # PCA share of face-motion variance kept before FastICA
   max_components: 40       # upper bound on independent components
   threshold: 0.5           # split criterion from which a component is an emotion (style) component
   n_emotion: null          # or a fixed number of emotion components (largest criteria)
@@ -119,6 +124,13 @@ render:
   camera: {fov_deg: 22, azimuth_deg: 15, elevation_deg: 5, forward: [0, 0, 1], up: [0, 1, 0]}
   video: {crf: 20, preset: veryfast}
   contact: {columns: 6, rows: 4, width: 200}
-export: {}
+export:
+  # Blendshape weights for animation tools (not in the paper): ARKit-52 on the ICT-FaceKit rig
+  # (Live Link Face CSV + glTF with morph targets), or PCA-mode shapes of the demo face.
+  rig: auto                # ict when rig_dir exists, else pca
+  rig_dir: ../shared/data/meshes/ict_facekit
+  fps: 60                  # Live Link Face rate
+  smoothness: 1.0          # temporal smoothness of the bounded least-squares solve
+  pca_modes: 6             # pca rig: shapes per group = 2 x modes + 1
 batch: {}
 regression: {}

@@ -16,6 +16,14 @@ properties:
     type: string
     default: results
     description: output folder, relative to the project root
+  logs:
+    type: string
+    default: logs
+    description: folder of the rules' log files
+  benchmarks:
+    type: string
+    default: benchmarks
+    description: folder of the rules' benchmark (timing) files
   capture:
     type: object
     additionalProperties: false
@@ -83,12 +91,13 @@ properties:
       pbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-120}
       retry_beam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-200}
       silprob: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.1}
+      sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 2}
       time_offset_ms: {type: number, minimum: -50, maximum: 50, default: 10.0}
       edge_silence_ms: {type: number, minimum: 0, default: 20.0}
       g2p: {type: string, enum: [espeak], default: espeak}
       max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
       refine_pauses: {type: boolean, default: true}
-      refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 50.0}
+      refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 30.0}
   prosody:
     type: object
     default: {}
@@ -190,7 +199,7 @@ properties:
     default: {}
     description: emotion mapping (paper section 5)
     properties:
-      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.99}
+      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.995}
       max_components: {type: integer, minimum: 2, default: 40}
       threshold: {type: number, minimum: 0, default: 0.5}
       n_emotion: {type: [integer, "null"], minimum: 1, default: null}
@@ -353,6 +362,41 @@ properties:
           columns: {type: integer, minimum: 1, default: 6}
           rows: {type: integer, minimum: 1, default: 4}
           width: {type: integer, minimum: 16, default: 200, description: thumbnail width, pixels}
-  export: {type: object, default: {}}
+  export:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: blendshape weights (ARKit CSV, glTF) and marker CSV (animepipe.export)
+    properties:
+      rig: {type: string, enum: [auto, ict, pca], default: auto, description: "ict: the ICT-FaceKit head; pca: the demo face with PCA-mode shapes; auto: ict when rig_dir exists"}
+      rig_dir: {type: [string, "null"], default: ../shared/data/meshes/ict_facekit, description: "ICT-FaceKit folder (generic_neutral_mesh.obj, expression_deltas.npz)"}
+      fps: {type: [number, "null"], exclusiveMinimum: 0, maximum: 240, default: 60, description: "weights per second (null: the motion's rate)"}
+      smoothness: {type: number, minimum: 0, default: 1.0, description: "weight of the squared frame-to-frame weight change (mm^2)"}
+      ridge: {type: number, minimum: 0, default: 0.001}
+      max_iter: {type: integer, minimum: 1, default: 3000}
+      head_motion: {type: boolean, default: true, description: "head angles in the CSV, head rotation in the glTF"}
+      markers_world: {type: boolean, default: true, description: "marker CSV in world (else head) coordinates"}
+      pca_modes: {type: integer, minimum: 1, maximum: 50, default: 6, description: PCA axes per group (pca rig)}
+      pca_sigma: {type: number, exclusiveMinimum: 0, default: 2.5, description: standard deviations at full weight (pca rig)}
+      bind_materials:
+        type: array
+        items: {type: string}
+        default: ["M_Face"]
+        description: rig material patterns markers may bind to
+      hide:
+        type: array
+        items: {type: string}
+        default: ["*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*"]
+        description: rig material patterns left out of the export
+      landmarks:
+        type: object
+        additionalProperties: {type: integer, minimum: 0}
+        default: {NOSE_TIP: 4857, HEAD_NOSE: 978, NOSE_BASE: 1147, NOSE_AL_L: 3360, NOSE_AL_R: 1140, LIP_U0: 0,
+                  LIP_L0: 5518, LIP_CORNER_L: 6213, LIP_CORNER_R: 5708, LIP_U1_L: 4275, LIP_U1_R: 2081,
+                  LIP_L2_L: 6461, LIP_L2_R: 5957, CHIN_C: 966, BROW_L1: 3615, BROW_R1: 1401, BROW_L3: 4114,
+                  BROW_R3: 1914, BROW_L4: 2509, BROW_R4: 268, LID_UP_L: 3751, LID_UP_R: 1537, LID_LO_L: 3732,
+                  LID_LO_R: 1518}
+        description: "marker label -> rig vertex (ICT-FaceKit 68-landmark vertices), for the similarity onto the rig"
+      warp: {type: boolean, default: true, description: "thin-plate warp after the similarity: landmarks land exactly"}
   batch: {type: object, default: {}}
   regression: {type: object, default: {}}

@@ -135,7 +135,8 @@ def test_textgrid_roundtrip_and_repeated_words(tmp_path):
     df = A._finish(rows, duration=0.8, utterance="u", edge=0.02)
     assert A.word_intervals(df) == [(0.1, 0.3, "that"), (0.3, 0.5, "that")]
     p = tmp_path / "u.TextGrid"
-    write_textgrid(p, [(r.start, r.end, r.phone) for r in df.itertuples()], A.word_intervals(df), duration=0.8)
+    write_textgrid(p, [(r.start, r.end, r.phone) for r in df.itertuples()], A.word_intervals(df),
+                   duration=0.8)
     phones, words, xmax = read_textgrid(p)
     assert xmax == pytest.approx(0.8)
     assert [w[2] for w in words] == ["that", "that"]
@@ -209,3 +210,44 @@ def test_cli_writes_three_files_or_none(praatio, tmp_path):
              "--phones", str(bad["parquet"]), "--textgrid", str(bad["TextGrid"]), "--prosody", str(bad["h5"])]
     assert main(["align", *args3]) == 2
     assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
+
+
+def test_pause_boundaries_move_to_the_level_edges():
+    rate = 16000
+    t = np.arange(int(1.0 * rate)) / rate
+    x = (0.3 * np.sin(2 * np.pi * 150 * t) * ((t >= 0.4123) & (t < 0.7377))).astype(np.float32)
+    audio = Audio(x, rate)
+    rows = [["sil", 0.0, 0.39, "", -1], ["AA", 0.39, 0.76, "a", 0], ["sil", 0.76, 1.0, "", -1]]
+    table = A._finish(rows, duration=1.0, utterance="u", edge=0.02)
+    out = A.refine_pauses(table, audio, window=0.05)
+    assert out["start"].iloc[1] == pytest.approx(0.4123, abs=0.004)
+    assert out["start"].iloc[2] == pytest.approx(0.7377, abs=0.004)
+    A.validate_table(out, duration=1.0)
+    assert A.word_intervals(out)[0][0] == out["start"].iloc[1]  # the word moves with its phones
+    far = A._finish([["sil", 0.0, 0.2, "", -1], ["AA", 0.2, 0.9, "a", 0], ["sil", 0.9, 1.0, "", -1]],
+                    duration=1.0, utterance="u", edge=0.02)
+    moved = A.refine_pauses(far, audio, window=0.05)
+    assert abs(moved["start"].iloc[1] - 0.2) <= 0.05  # never further than the search window
+
+
+def test_sub_frame_shifts_refine_times(praatio):
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    one = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 1,
+                                                                     "refine_pauses": False}})
+    two = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 2,
+                                                                     "refine_pauses": False}})
+    _check_contract(two, audio.duration)
+    assert one["phone"].tolist() == two["phone"].tolist()
+    inner = one["start"].to_numpy()[1:]
+    assert np.allclose((inner * 1000) % 10, 0, atol=1e-6) or np.allclose((inner * 1000) % 10, 10, atol=1e-6)
+    d = np.abs(two["start"].to_numpy() - one["start"].to_numpy())
+    assert d.max() <= 0.011 and (d > 0).any()  # half-frame averages, never far from one pass
+
+
+def test_config_sections_validate(root):
+    from animepipe.config import load_config
+
+    cfg = load_config(root / "config" / "config.yaml")
+    assert cfg["align"]["source"] in ("pocketsphinx", "textgrid")
+    assert cfg["prosody"]["n_coeffs"] == 9
+    assert A.settings(cfg)["time_offset_ms"] == cfg["align"]["time_offset_ms"]

@@ -131,6 +131,12 @@ def test_broken_files_never_crash_or_hang(tmp_path):
         "garbage": np.random.default_rng(0).integers(0, 256, 4096).astype(np.uint8).tobytes(),
         "bad_key": data[:1] + b"\x00" + data[2:],
     }
+    rng = np.random.default_rng(2)
+    for k in range(40):  # random bytes in the parameter section: ezc3d segfaults or allocates GBs on some
+        blob = bytearray(data)
+        for i in rng.integers(512, 3 * 512, size=rng.integers(1, 6)):
+            blob[int(i)] = int(rng.integers(0, 256))
+        cases[f"fuzz{k:02d}"] = bytes(blob)
     for name, blob in cases.items():
         (tmp_path / f"{name}.c3d").write_bytes(blob)
     script = textwrap.dedent(f"""
@@ -143,7 +149,7 @@ def test_broken_files_never_crash_or_hang(tmp_path):
                 cap = read_c3d(Path({str(tmp_path)!r}) / (name + ".c3d"))
                 print(name, "read", cap.meta["n_frames"], cap.meta["header_frames"], flush=True)
             except InputError as exc:
-                print(name, "error", exc.message, flush=True)
+                print(name, "error", exc.message.replace(" ", "_"), flush=True)
     """)
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                          cwd=Path(__file__).resolve().parents[1])
@@ -152,7 +158,7 @@ def test_broken_files_never_crash_or_hang(tmp_path):
     assert set(out) == set(cases), res.stdout + res.stderr
     for name in ("empty", "header_only", "no_params", "half_params", "garbage", "bad_key"):
         assert " error " in out[name], out[name]
-    assert " error " in out["params_only"] and "holds none" in out["params_only"], out["params_only"]
+    assert " error " in out["params_only"] and "holds_none" in out["params_only"], out["params_only"]
     # cut inside the frame data: what is there is read, and flagged
     kind, n, total = out["mid_data"].split()[1:4]
     assert kind == "read" and 0 < int(n) < int(total) == 240

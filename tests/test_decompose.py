@@ -152,8 +152,8 @@ def test_full_variance_is_lossless(corpus):
 def test_save_load_identical(tmp_path, corpus, model):
     p = tmp_path / "pca_ica.npz"
     model.save(p)
-    z = np.load(p, allow_pickle=False)  # no pickled objects inside
-    assert "lips/unmixing" in z.files
+    with np.load(p, allow_pickle=False) as z:  # no pickled objects inside
+        assert "lips/unmixing" in z.files
     m2 = MotionModel.load(p)
     for g in model.groups_:
         a, b = model.groups_[g], m2.groups_[g]

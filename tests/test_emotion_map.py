@@ -123,7 +123,7 @@ def test_split_transform_roundtrip_and_fixed_n_emotion(corpus):
     u = split.transform(x[0])
     all_u = np.concatenate([split.transform(xi) for xi in x])
     np.testing.assert_allclose(np.std(all_u, axis=0), 1, rtol=0.05)
-    # 99% of the variance is kept: reconstruction error is at the noise level (0.1 mm).
+    # 99.5% of the variance is kept: reconstruction error is at the noise level (0.1 mm).
     assert np.sqrt(np.mean((split.inverse_transform(u) - x[0]) ** 2)) < 0.25
     with pytest.raises(ValueError, match="two or more emotions"):
         StyleContentSplit().fit(x[:1], sentences=sents[:1], emotions=emos[:1])
@@ -177,8 +177,7 @@ def test_maps_work_when_emotion_also_changes_articulation_gain():
     gain = dict(zip(EMOTIONS, [1.0, 1.2, 0.8, 1.3, 1.0]))
     corpus = synthetic_corpus(seed=5, gain=gain)
     train = {s: d for s, d in corpus.items() if s not in HELD}
-    # One offset direction is small next to the gained lip motion: keep 99.5% so it survives PCA.
-    m = EmotionMapper(n_centres=120, variance=0.995).fit(train)
+    m = EmotionMapper(n_centres=120).fit(train)
     assert 4 <= m.split_.is_emotion_.sum() < m.split_.n_components_
     mapped, unmapped = _errors(m, corpus, HELD)
     assert np.all(mapped < unmapped)
@@ -328,3 +327,30 @@ def test_helpers_group_and_configure(corpus):
     assert {t.meta["split"] for t in annotate(tracks, sheet, split="train")} == {"train"}
     m = mapper_from_config({"seed": 7, "emotion_map": {"n_centres": 10, "affine": False}})
     assert (m.seed, m.n_centres, m.affine, m.blend_s) == (7, 10, False, 0.3)
+
+
+# ------------------------------------------------------------------ simulated corpus
+@pytest.fixture(scope="session")
+def tiny_session(tmp_path_factory):
+    simulate = pytest.importorskip("animepipe.simulate")
+    out = tmp_path_factory.mktemp("emotion_map_tiny") / "capture"
+    simulate.simulate_session(out, preset="tiny", seed=2005)
+    return out
+
+
+@pytest.mark.slow
+def test_simulated_heldout_sentence_maps_towards_recorded_emotion(tiny_session):
+    from animepipe.bench.emotion_map import evaluate
+    from animepipe.sheet import read_sheet
+
+    sheet = read_sheet(tiny_session / "sessions.tsv")
+    tracks = annotate([Track.load(tiny_session / "truth" / f"{u}.head.h5") for u in sheet["utterance"]],
+                      sheet, split=None)
+    train = training_sets([t for t in tracks if t.meta["split"] == "train"])
+    test = training_sets([t for t in tracks if t.meta["split"] == "heldout"], require_all=False)
+    assert sorted(train) == ["t01", "t02", "t03"] and sorted(test["t04"]) == ["angry", "neutral"]
+    m = EmotionMapper(n_centres=120).fit(train)
+    assert 0 < m.split_.is_emotion_.sum() < m.split_.n_components_
+    res = evaluate(m, test)
+    assert res["max_pair_ratio"] < 0.9, res  # neutral <-> angry, a sentence the maps never saw
+    assert res["mapped_error_mm"] < res["unmapped_error_mm"]

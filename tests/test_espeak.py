@@ -8,6 +8,7 @@ import pytest
 from animepipe import espeak
 from animepipe.vocab import PHONES, SILENCE
 
+VOWELS = {"AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW"}
 TEXT = "Peter picked a cup of tea, and Kate kept the pot."
 
 
@@ -66,7 +67,7 @@ def test_phoneme_times_match_fricatives_and_vowels():
             continue
         if e.phoneme == "s":
             fric.append(hf_ratio(e.sample, nxt.sample))
-        elif espeak.espeak_arpabet_one(e.phoneme)[:1] and espeak.espeak_arpabet_one(e.phoneme)[0][0] in "AEIOU":
+        elif set(espeak.espeak_arpabet_one(e.phoneme)[:1]) & VOWELS:
             vow.append(hf_ratio(e.sample, nxt.sample))
     assert len(fric) >= 5 and len(vow) >= 5
     assert np.median(fric) > 20 * np.median(vow)

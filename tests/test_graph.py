@@ -172,6 +172,11 @@ def test_bad_inputs(tmp_path, corpus, model):
     bad["u000"] = bad["u000"][:, :5]
     with pytest.raises(InputError, match="prosody"):
         build_graph(tracks=tracks, phones=phones, prosody=bad, sheet=sheet, model=model)
+    (tmp_path / "keep.txt").write_text("not a graph")
+    with pytest.raises(InputError, match="other files"):
+        build_graph(tracks=tracks, phones=phones, prosody=prosody, sheet=sheet, model=model,
+                    prosody_rate=100.0).save(tmp_path)
+    assert (tmp_path / "keep.txt").exists()
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "nodes.parquet").write_text("junk")
     (tmp_path / "x" / "curves.h5").write_text("junk")
@@ -247,7 +252,8 @@ def tiny_inputs(tmp_path_factory):
         track.save(root / "tracks" / f"{utt}.h5")
         ph = pd.read_csv(sim / "truth" / f"{utt}.phones.tsv", sep="\t", keep_default_na=False)
         ph.to_parquet(root / "phones" / f"{utt}.parquet")
-        feats = prosody_features(read_audio(sim / f"{utt}.wav"), frame_rate=track.rate, n_frames=track.n_frames)
+        feats = prosody_features(read_audio(sim / f"{utt}.wav"), frame_rate=track.rate,
+                                 n_frames=track.n_frames)
         save_prosody(root / "prosody" / f"{utt}.h5", feats, track.rate)
         out[rec["split"]].append(utt)
     out["root"] = root
@@ -315,3 +321,21 @@ def test_cli_refuses_bad_input_without_output(tiny_inputs, tmp_path, capsys):
                "--prosody", *_args(d, d["train"][1:], "prosody", "h5"), "-o", str(gdir)])
     assert rc == 2 and not gdir.exists()
     assert "no prosody" in capsys.readouterr().err
+
+
+def test_gaps_are_skipped_in_fit_and_filled_in_graph(corpus, caplog):
+    tracks, phones, prosody, sheet = corpus
+    gappy = dict(tracks)
+    t = tracks["u001"]
+    m = t.markers.copy()
+    m[10:14, t.index("lips")[:2]] = np.nan  # a short gap in two lip markers
+    gappy["u001"] = t.with_markers(m)
+    with caplog.at_level(logging.WARNING):
+        model = MotionModel(seed=0).fit(list(gappy.values()))
+        g = build_graph(tracks=gappy, phones=phones, prosody=prosody, sheet=sheet, model=model,
+                        prosody_rate=100.0)
+    assert "left out of the lips fit" in caplog.text and "filled by interpolation" in caplog.text
+    assert np.isfinite(g.curve("lips")).all()
+    full = g.utterance_curve("u001")
+    ref = model.transform(t)["lips"]
+    assert np.allclose(full[:10], ref[:10]) and np.allclose(full[14:], ref[14:])

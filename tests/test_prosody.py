@@ -103,3 +103,18 @@ def test_save_load_roundtrip(tmp_path):
     with pytest.raises(ValueError):
         save_prosody(tmp_path / "x.h5", f[:, 0], 120.0)
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_phone_curves_partition_the_frames():
+    import pandas as pd
+
+    from animepipe.prosody import phone_curves
+
+    feats = np.arange(120 * 2, dtype=float)[:, None] * np.ones((1, 9))
+    table = pd.DataFrame({"start": [0.0, 0.5, 0.502, 0.505, 1.2], "end": [0.5, 0.502, 0.505, 1.2, 2.0]})
+    curves = phone_curves(feats, 120.0, table)
+    assert [c.shape[0] for c in curves] == [60, 1, 1, 83, 96]
+    assert curves[0][0, 0] == 0 and curves[0][-1, 0] == 59 and curves[3][0, 0] == 61
+    assert curves[1][0, 0] == 60
+    assert curves[2][0, 0] == 60  # no frame inside: the nearest one
+    assert sum(c.shape[0] for c in curves) == 241  # only that phone repeats a frame

@@ -339,27 +339,25 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
 
 
 def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):
+    from animepipe.cli import main
+
     audio_path = db["path"] / "audio" / "h00_t1.wav"
     out = tmp_path / "clip"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "animepipe",
-            "synthesize",
-            str(audio_path),
-            "--transcript",
-            HELDOUT[0],
-            "--db",
-            str(db["path"]),
-            "-o",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=180,
+    assert (
+        main(
+            [
+                "synthesize",
+                str(audio_path),
+                "--transcript",
+                HELDOUT[0],
+                "--db",
+                str(db["path"]),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
     )
-    assert r.returncode == 0, r.stderr
     meta = json.loads((out / "meta.json").read_text())
     words = {p["word"].lower() for p in meta["phones"]}
     assert {"farmer", "blue", "bowl"} <= words
@@ -367,80 +365,68 @@ def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):
 
 
 def test_cli_heldout_regression_with_baselines(db, tmp_path):
-    """smoother-fit, baselines-fit, synthesize per held-out utterance, then evaluate."""
+    """smoother-fit, baselines-fit, synthesize per held-out utterance, then evaluate (in-process CLI)."""
+    from animepipe.cli import main
+
     r_dir = db["path"]
     cfg = str(r_dir / "config.yaml")
-    run = [sys.executable, "-m", "animepipe"]
+    assert main(["smoother-fit", "--db", str(r_dir), "-o", str(r_dir / "models" / "smoother.json")]) == 0
     assert (
-        subprocess.run(
-            run + ["smoother-fit", "--db", str(r_dir), "-o", str(r_dir / "models" / "smoother.json")],
-            capture_output=True,
-            timeout=120,
-        ).returncode
-        == 0
-    )
-    r = subprocess.run(
-        run
-        + [
-            "baselines-fit",
-            "--db",
-            str(r_dir),
-            "--sheet",
-            str(r_dir / "sessions.tsv"),
-            "-o",
-            str(r_dir / "models" / "baselines.npz"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 0, r.stderr
-    for i in range(len(HELDOUT)):
-        utt = f"h{i:02d}_t1"
-        r = subprocess.run(
-            run
-            + [
-                "synthesize",
-                str(r_dir / "audio" / f"{utt}.wav"),
-                "--phones",
-                str(r_dir / "phones" / f"{utt}.parquet"),
-                "--emotion",
-                "neutral",
+        main(
+            [
+                "baselines-fit",
                 "--db",
                 str(r_dir),
+                "--sheet",
+                str(r_dir / "sessions.tsv"),
+                "-o",
+                str(r_dir / "models" / "baselines.npz"),
+            ]
+        )
+        == 0
+    )
+    for i in range(len(HELDOUT)):
+        utt = f"h{i:02d}_t1"
+        assert (
+            main(
+                [
+                    "synthesize",
+                    str(r_dir / "audio" / f"{utt}.wav"),
+                    "--phones",
+                    str(r_dir / "phones" / f"{utt}.parquet"),
+                    "--emotion",
+                    "neutral",
+                    "--db",
+                    str(r_dir),
+                    "--config",
+                    cfg,
+                    "-o",
+                    str(r_dir / "clips" / f"heldout-{utt}"),
+                ]
+            )
+            == 0
+        )
+    out = tmp_path / "heldout.tsv"
+    assert (
+        main(
+            [
+                "evaluate",
                 "--config",
                 cfg,
+                "--db",
+                str(r_dir),
+                "--sheet",
+                str(r_dir / "sessions.tsv"),
                 "-o",
-                str(r_dir / "clips" / f"heldout-{utt}"),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
+                str(out),
+                "--plot",
+                str(tmp_path / "heldout.png"),
+                "--metrics",
+                str(tmp_path / "metrics.tsv"),
+            ]
         )
-        assert r.returncode == 0, r.stderr
-    out = tmp_path / "heldout.tsv"
-    r = subprocess.run(
-        run
-        + [
-            "evaluate",
-            "--config",
-            cfg,
-            "--db",
-            str(r_dir),
-            "--sheet",
-            str(r_dir / "sessions.tsv"),
-            "-o",
-            str(out),
-            "--plot",
-            str(tmp_path / "heldout.png"),
-            "--metrics",
-            str(tmp_path / "metrics.tsv"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+        == 0
     )
-    assert r.returncode == 0, r.stderr
     table = pd.read_csv(out, sep="\t")
     assert set(table["method"]) == {"anime", "mean_pose", "ridge"}
     assert set(table["utterance"]) == {"h00_t1", "h01_t1", "overall"}
@@ -452,3 +438,82 @@ def test_cli_heldout_regression_with_baselines(db, tmp_path):
     metrics = pd.read_csv(tmp_path / "metrics.tsv", sep="\t").set_index("metric")["value"]
     assert metrics["lip_rmse_mm"] == pytest.approx(ov.loc["anime", "lip_rmse_mm"], rel=1e-3)
     assert "baseline_ridge_lip_rmse_mm" in metrics
+
+
+def test_emotion_maps_change_the_synthesized_emotion(db, tmp_path):
+    """With emotion maps in the database, another emotion, an intensity or spans go through them."""
+    import shutil
+
+    from animepipe.emotion_map import EmotionMapper
+    from animepipe.synthesize import Database, synthesize
+
+    r = tmp_path / "R"
+    shutil.copytree(db["path"] / "graph", r / "graph")
+    shutil.copytree(db["path"] / "models", r / "models")
+    # "happy" = the neutral recording with a wider mouth (corners 3 mm out) and raised brows
+    offset = np.zeros((1, len(LIPS) + len(UPPER) + len(HEAD), 3))
+    offset[0, LIPS.index("LIP_L"), 0], offset[0, LIPS.index("LIP_R"), 0] = 3.0, -3.0
+    offset[0, len(LIPS) : len(LIPS) + len(UPPER), 1] = 2.0
+    sets = {}
+    for utt, (_, _, track, _) in db["truth"].items():
+        if utt.startswith("s"):
+            sent = utt.split("_")[0]
+            happy = track.with_markers(track.markers + offset)
+            sets.setdefault(sent, {"neutral": [], "happy": []})
+            sets[sent]["neutral"].append(track)
+            sets[sent]["happy"].append(happy)
+    EmotionMapper(emotions=("neutral", "happy"), n_centres=40, seed=0).fit(sets).save(
+        r / "models" / "emotion_maps.h5"
+    )
+    d = Database.load(r, config=CONFIG)
+    assert d.emotion_maps is not None
+    audio, table, _, _ = db["truth"]["h00_t1"]
+    li, ri = d.template.index(["LIP_L", "LIP_R"])
+
+    def width(t):
+        return t.markers[:, li, 0] - t.markers[:, ri, 0]
+
+    base = synthesize(audio, db=d, phones=table, emotion="neutral")
+    assert base.meta["emotion_map"] is None
+    happy = synthesize(audio, db=d, phones=table, emotion="happy")
+    assert happy.meta["emotion_map"]["source"] == "neutral" and happy.meta["emotion"] == "happy"
+    gain = np.median(width(happy.track) - width(base.track))
+    assert 4.0 < gain < 8.0  # about 6 mm wider
+    half = synthesize(audio, db=d, phones=table, emotion="happy", intensity=0.5)
+    assert np.median(width(half.track) - width(base.track)) == pytest.approx(gain / 2, rel=0.3)
+    mid = audio.duration / 2
+    spans = synthesize(audio, db=d, phones=table, emotion="happy", spans=[(0.0, mid, "happy", 1.0)])
+    n = base.track.n_frames
+    dw = width(spans.track) - width(base.track)
+    assert np.median(dw[: n // 3]) > 0.7 * gain and abs(np.median(dw[-n // 4 :])) < 0.3 * gain
+
+
+def test_classifier_picks_the_emotion_when_none_is_given(db, tmp_path):
+    import shutil
+
+    from animepipe.classify import EmotionClassifier
+    from animepipe.espeak import synthesize as speak_espeak
+    from animepipe.synthesize import Database, synthesize
+
+    r = tmp_path / "R"
+    shutil.copytree(db["path"] / "graph", r / "graph")
+    shutil.copytree(db["path"] / "models", r / "models")
+    audios, labels = [], []
+    for k, text in enumerate(TRAIN[:6]):
+        for label, pitch, rate in (("neutral", 30, 150), ("happy", 85, 200)):
+            a, _ = speak_espeak(text, pitch=pitch, pitch_range=30 + k, rate_wpm=rate, sample_rate=16000)
+            audios.append(a)
+            labels.append(label)
+    EmotionClassifier(n_cepstrum=50, calibration_folds=2).fit(audios, labels).save(r / "models" / "svm.h5")
+    d = Database.load(r, config=CONFIG)
+    assert d.classifier is not None
+    audio, table, _, _ = db["truth"]["h00_t1"]  # spoken at the neutral settings' middle
+    syn = synthesize(audio, db=d, phones=table)
+    m = syn.meta
+    assert m["emotion_source"] == "classifier" and m["emotion"] in ("neutral", "happy")
+    probs = m["emotion_probabilities"]
+    assert set(probs) == {"neutral", "happy"} and sum(probs.values()) == pytest.approx(1.0)
+    assert m["emotion"] == max(probs, key=probs.get)
+    high, _ = speak_espeak(HELDOUT[0], pitch=85, pitch_range=35, rate_wpm=200, sample_rate=16000)
+    assert synthesize(high, db=d, phones=table.assign(start=table["start"] * 0.8, end=table["end"] * 0.8)
+                      ).meta["emotion"] == "happy"

@@ -11,6 +11,9 @@ A boundary is the start of a reference segment after the first (pauses merged). 
 aligned phone sequences are matched by edit distance on their labels; the error of a boundary is
 the start of the matched aligned segment minus the reference start. Boundaries whose segment
 has no match are counted in ``*_boundaries_matched`` and left out of the error figures.
+
+``baseline_*`` figures come from the same run without the sub-frame refinements (one phone
+pass, pause boundaries where the decoder put them).
 """
 
 from __future__ import annotations
@@ -99,7 +102,7 @@ def _read_truth(path: Path, utterance: str, duration: float) -> pd.DataFrame:
     return _finish(rows, duration=duration, utterance=utterance, edge=0.0)
 
 
-def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict) -> dict:
+def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix: str = "") -> dict:
     from ..align import align
     from ..audio import read_audio
     from ..sheet import read_sheet
@@ -129,13 +132,13 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict) -> dict:
         e, n = boundary_errors(ref, hyp)
         errs.append(e)
         n_ref += n
-    out = _figures(errs, n_ref, "")
-    out["utterances"] = len(sheet) - len(failed)
-    out["failed"] = failed
+    out = _figures(errs, n_ref, prefix)
+    out[f"{prefix}utterances"] = len(sheet) - len(failed)
+    out[f"{prefix}failed"] = failed
     return out
 
 
-def _real(cfg: dict, timing: dict) -> dict:
+def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
     from ..align import align, table_from_textgrid
     from ..audio import read_audio
 
@@ -155,7 +158,7 @@ def _real(cfg: dict, timing: dict) -> dict:
         e, n = boundary_errors(ref, hyp)
         errs.append(e)
         n_ref += n
-    return _figures(errs, n_ref, "real_")
+    return _figures(errs, n_ref, prefix)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -176,6 +179,18 @@ def run(args: argparse.Namespace) -> dict:
             out.update({"median_boundary_error_ms": None, "within_20ms": None,
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
         out.update(_real(cfg, timing))
+        # baseline in the same run: the decoder's own frame times, no sub-frame refinement
+        base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False}}
+        spare = {"wall": 0.0, "cpu": 0.0, "audio": 0.0}
+        try:
+            b = _demo(args, base, Path(wd), spare, prefix="baseline_")
+            out.update({k: v for k, v in b.items() if k.endswith(("_ms", "within_20ms"))})
+        except Exception as exc:  # as above
+            log.warning("demo corpus unavailable for the baseline: %s", exc)
+        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_").items()
+                    if k.endswith(("_ms", "within_20ms"))})
+        out["baseline_realtime_factor_cpu"] = (round(spare["audio"] / spare["cpu"], 2)
+                                               if spare["cpu"] else None)
     # wall-clock figure (what a user waits for), and per CPU second (independent of other
     # processes competing for the cores)
     out["realtime_factor"] = round(timing["audio"] / timing["wall"], 2) if timing["wall"] else None

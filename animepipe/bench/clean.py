@@ -58,6 +58,7 @@ def _accuracy(session: Path, cfg: dict) -> dict:
     sq = {"short": [], "long": []}
     n_true = n_found = n_true_hit = n_found_hit = 0
     head_sq, fit_rms = [], []
+    sp_true = sp_found = sp_hit = 0
     for utt in utts:
         cap = ingest(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=sheet, utterance=utt)
         cleaned, rep = clean_track(cap.track, params=params)
@@ -87,6 +88,10 @@ def _accuracy(session: Path, cfg: dict) -> dict:
         rot, tr = rigid.kabsch(fe, ft[None], np.ones((1, len(fe))))
         head_sq.append(np.sum((fe @ rot[0].T + tr[0] - ft) ** 2, axis=1))
         fit_rms.append(rep.values["rigid_rms_mm"])
+        true_sp = {(idx[n], f) for n, f in truth.meta["spikes"] if n in idx}
+        got_sp = set(map(tuple, np.argwhere(swaps_undone(rep)).tolist()))
+        got_sp = {(m, f) for f, m in got_sp}
+        sp_true, sp_found, sp_hit = sp_true + len(true_sp), sp_found + len(got_sp), sp_hit + len(true_sp & got_sp)
 
     def rms(parts):
         return round(float(np.sqrt(np.mean(np.concatenate(parts)))), 4) if parts else None
@@ -96,7 +101,17 @@ def _accuracy(session: Path, cfg: dict) -> dict:
             "swaps_injected": n_true, "swaps_repaired": n_found,
             "swap_recall": round(n_true_hit / n_true, 4) if n_true else None,
             "swap_precision": round(n_found_hit / n_found, 4) if n_found else None,
-            "head_residual_mm": rms(head_sq), "rigid_fit_rms_mm": round(float(np.mean(fit_rms)), 4)}
+            "head_residual_mm": rms(head_sq), "rigid_fit_rms_mm": round(float(np.mean(fit_rms)), 4),
+            "spikes_injected": sp_true, "spikes_removed": sp_found,
+            "spike_recall": round(sp_hit / sp_true, 4) if sp_true else None,
+            "spike_precision": round(sp_hit / sp_found, 4) if sp_found else None}
+
+
+def swaps_undone(rep) -> np.ndarray:
+    """The spike mask of a clean report in the file's labelling (spikes are found before swaps are undone)."""
+    from ..clean.swaps import apply_swaps
+
+    return apply_swaps(rep.spikes, rep.swaps[::-1])
 
 
 def _match(true, got) -> bool:

@@ -13,6 +13,10 @@ and align stages takes long, so this benchmark uses the simulator's truth instea
 The simulated corpus and the prosody are cached in ``--workdir`` (``paper/`` there); only
 the training utterances (``split == train``) go into the model and the graph. ``--quick``:
 the first 120 utterances of the paper plan.
+
+Also, for the search (issue 6): ``search_seconds_exact`` / ``search_seconds_windowed`` (the
+search alone, no post-processing, emotion neutral, lookahead 4) for at least 10 s of held-out
+speech (truth phones, prosody of the audio), and ``exact_over_windowed_cost``.
 """
 
 from __future__ import annotations
@@ -105,6 +109,7 @@ def measure(sim: Path, pros: Path, out: Path, *, seed: int, config: str | None) 
         g = AnimeGraph.load(out / "graph")
         loads.append(time.perf_counter() - a)
     per_phone = g.nodes["phone"].value_counts()
+    search_figures = _search_timing(g, sim, sheet)
     return {
         "nodes": len(g),
         "utterances": len(train),
@@ -122,8 +127,47 @@ def measure(sim: Path, pros: Path, out: Path, *, seed: int, config: str | None) 
         "graph_mb": round(sum(f.stat().st_size for f in (out / "graph").iterdir()) / 2**20, 1),
         "phones": int(len(per_phone)),
         "max_nodes_per_phone": int(per_phone.max()),
+        **search_figures,
         "peak_rss_mb": round(peak_rss_mb(), 1),
     }
+
+
+def _search_timing(graph, sim: Path, sheet) -> dict:
+    """Search alone (no post-processing) for >= 10 s of held-out speech, both methods."""
+    import logging
+
+    import pandas as pd
+
+    from ..audio import read_audio
+    from ..graph import phone_curves
+    from ..prosody import prosody_features
+    from ..search import search
+
+    held = list(sheet.loc[sheet["split"] == "heldout", "utterance"])
+    phones, curves, seconds = [], [], 0.0
+    for u in held:
+        ph = pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
+        feats = prosody_features(read_audio(sim / f"{u}.wav"), frame_rate=graph.rate)
+        phones += list(ph["phone"])
+        curves += phone_curves(ph, feats, rate=graph.rate)
+        seconds += float(ph["end"].max())
+        if seconds >= 10.0:
+            break
+    if not phones:
+        return {}
+    logging.getLogger("animepipe.graph").setLevel(logging.ERROR)  # viseme fallbacks are expected
+    search(graph, phones=phones[:3], prosody=curves[:3], emotion="neutral")  # compile / warm up
+    out = {"search_input_seconds": round(seconds, 2), "search_input_phones": len(phones)}
+    results = {}
+    for method in ("exact", "windowed"):
+        t0 = time.perf_counter()
+        results[method] = search(graph, phones=phones, prosody=curves, emotion="neutral", method=method,
+                                 lookahead=4)
+        out[f"search_seconds_{method}"] = round(time.perf_counter() - t0, 3)
+    out["search_cost_exact"] = round(results["exact"].cost, 3)
+    out["search_cost_windowed"] = round(results["windowed"].cost, 3)
+    out["exact_over_windowed_cost"] = round(results["exact"].cost / results["windowed"].cost, 4)
+    return out
 
 
 def run(args) -> dict:

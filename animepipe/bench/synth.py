@@ -6,7 +6,10 @@ transcript, ``MotionModel``, ``build_graph``); the smoother and both baselines a
 the training utterances; each held-out utterance is synthesized from its audio, phonemes and
 sheet emotion exactly as the workflow's ``synthesize_heldout`` rule does, and compared with
 its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper_dyn_dev``
-and the two baselines' lip RMSE. Everything is cached in ``--workdir``.
+and the two baselines' lip RMSE. Ablations on the same data: ``lip_rmse_mm_linear_warp``
+(uniform time scaling instead of DTW), ``lip_rmse_mm_no_blend``, ``lip_rmse_mm_no_smooth``; and
+``oracle_selection_lip_rmse_mm``: per phoneme the candidate closest to the recording itself,
+the floor of any node selection on this database. Everything is cached in ``--workdir``.
 
 Speed (the ``paper`` preset's graph, built from the simulator's truth as ``bench graph``
 does, and shared with it in the same ``--workdir``): a 10 s utterance made of held-out paper
@@ -185,6 +188,52 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     table.to_csv(r / "regression" / "heldout.tsv", sep="\t", index=False, float_format="%.4f")
     m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
     out = {k: round(v, 4) for k, v in m.items()}
+    # Ablations on the same data: what each post-processing step is worth.
+    variants = {
+        "linear_warp": {"warp": "linear"},
+        "no_blend": {"blend": False},
+        "no_smooth": {"smooth": False},
+    }
+    for label, change in variants.items():
+        c = {**cfg, "synthesis": {**cfg["synthesis"], **change}}
+        alt = {}
+        for u in heldout:
+            audio = read_audio(r / "audio" / f"{u}.wav")
+            ph = load_phones(r / "phones" / f"{u}.parquet")
+            alt[u] = synthesize(audio, db=db, phones=ph, emotion=emotion[u], config=c, name=u).track
+        t = heldout_table(
+            recorded,
+            {"anime": alt},
+            lips=first.groups["lips"],
+            upper=first.groups["upper"],
+            mouth=tuple(table.attrs["mouth"]),
+        )
+        out[f"lip_rmse_mm_{label}"] = round(
+            float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4
+        )
+    # The floor of node selection on this database: per phoneme, the candidate whose (uniformly
+    # time-scaled) lip motion is closest to the recording; no search can beat it by choice alone.
+    oracle = {
+        u: oracle_track(
+            db,
+            read_audio(r / "audio" / f"{u}.wav"),
+            load_phones(r / "phones" / f"{u}.parquet"),
+            recorded[u],
+            emotion=emotion[u],
+            config=cfg,
+        )
+        for u in heldout
+    }
+    t = heldout_table(
+        recorded,
+        {"anime": oracle},
+        lips=first.groups["lips"],
+        upper=first.groups["upper"],
+        mouth=tuple(table.attrs["mouth"]),
+    )
+    out["oracle_selection_lip_rmse_mm"] = round(
+        float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4
+    )
     out.update(
         {
             "heldout_utterances": len(heldout),
@@ -197,6 +246,50 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         }
     )
     return out
+
+
+def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
+    """Motion from the per-phoneme candidates closest to the recording (an upper bound, not a method).
+
+    Candidates are the search's (``graph.candidates``); each is scaled uniformly to its phoneme's
+    frames and compared with the recorded lip coefficients; the chosen nodes then go through the
+    same post-processing (uniform scaling, blending, smoothing).
+    """
+    import numpy as np
+
+    from ..decompose import fill_gaps
+    from ..postprocess import apply_warp, linear_path, stitch
+    from ..prosody import prosody_features
+    from ..synthesize import segment, settings
+
+    g = db.graph
+    n_frames = int(round(audio.duration * g.rate))
+    table = segment(phones, n_frames=n_frames, rate=g.rate)
+    feats = prosody_features(audio.mono(), frame_rate=g.rate, n_frames=n_frames, config=config)
+    truth = fill_gaps(db.model.transform(recorded)["lips"])
+    truth = np.concatenate([truth, np.repeat(truth[-1:], max(0, n_frames - len(truth)), axis=0)])[:n_frames]
+    path = []
+    for s, e, p in zip(table["start_frame"], table["end_frame"], table["phone"]):
+        errs = []
+        cands = g.candidates(p, emotion)
+        for c in cands:
+            m = g.motion(int(c), "lips")
+            w = apply_warp(m, linear_path(int(e - s), m.shape[0]), int(e - s))
+            errs.append(float(np.sum((w - truth[s:e]) ** 2)))
+        path.append(int(cands[int(np.argmin(errs))]))
+    targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
+    opts = settings(config)
+    st = stitch(
+        g,
+        path,
+        targets,
+        groups=g.groups,
+        examples=bool(opts["examples"]),
+        blend=bool(opts["blend"]),
+        warp="linear",
+    )
+    curves = db.smoother.transform(st.curves)
+    return db.model.inverse_transform({k: curves[k] for k in g.groups}, template=db.template)
 
 
 # ------------------------------------------------------------------ the paper graph
@@ -265,12 +358,14 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
             **cfg,
             "synthesis": {**cfg["synthesis"], "search": {**cfg["synthesis"]["search"], "method": method}},
         }
-        best, syn = None, None
+        best, syn, post = None, None, None
         for _ in range(3):
             syn = synthesize(audio, db=db, phones=phones, emotion=emotion, config=c)
             t = syn.meta["timings_s"]
             s = t["search"] + t["post-processing"] + t["markers"]
-            best = s if best is None else min(best, s)
+            if best is None or s < best:
+                best, post = s, t["post-processing"] + t["markers"]
+        syn.meta["post_seconds"] = post
         return best, syn.meta["timings_s"]["prosody"], syn.meta
 
     scale = 10.0 / audio.duration
@@ -293,6 +388,7 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
     return {
         "search_seconds_10s": round(exact_s * scale, 4),
         "search_seconds_10s_windowed": round(win_s * scale, 4),
+        "postprocess_seconds_10s": round(exact_meta["post_seconds"] * scale, 4),
         "exact_over_windowed_cost": round(float(np.mean(ratios)), 4),
         "exact_over_windowed_cost_max": round(float(np.max(ratios)), 4),
         "cost_utterances": len(ratios),

@@ -5,39 +5,41 @@ from __future__ import annotations
 import numpy as np
 
 
-def find_spikes(markers: np.ndarray, *, min_mm: float, n_sigma: float, half_window: int = 2) -> np.ndarray:
-    """Frames where a marker jumps away from its own trajectory and back.
+def find_spikes(markers: np.ndarray, *, min_mm: float, n_sigma: float, min_cos: float = 0.5) -> np.ndarray:
+    """Frames where a marker jumps away from its trajectory and straight back.
 
-    A sample is a spike when it lies far from the median of its temporal neighbourhood: more
-    than ``min_mm`` and more than ``n_sigma`` robust standard deviations of that marker's
-    distances to its running median. Gaps (NaN) are ignored.
+    A spike at frame t: the marker is far from where it is at t-1 and at t+1 (more than
+    ``min_mm`` and than ``n_sigma`` robust standard deviations of that marker's frame-to-frame
+    steps), and both neighbours lie on the same side (the two steps point back the same way,
+    cosine above ``min_cos``). Fast but smooth motion moves a little every frame and never
+    jumps back, so it is not taken for spikes. Frames next to a gap are not tested.
 
     Parameters
     ----------
     markers : ndarray, shape (n_frames, n_markers, 3)
         Positions, mm, NaN in gaps.
     min_mm : float
-        Smallest distance from the running median that can count as a spike, mm.
     n_sigma : float
-    half_window : int
-        The running median spans ``2 * half_window + 1`` frames.
+    min_cos : float
 
     Returns
     -------
     ndarray of bool, shape (n_frames, n_markers)
     """
     f = markers.shape[0]
-    w = 2 * half_window + 1
-    if f < w:
-        return np.zeros(markers.shape[:2], dtype=bool)
-    pad = np.pad(markers, ((half_window, half_window), (0, 0), (0, 0)), mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, w, axis=0)  # (F, M, 3, w)
-    med = _nanmedian_last(win)
-    dist = np.linalg.norm(markers - med, axis=-1)  # (F, M)
-    mad = np.nanmedian(dist, axis=0)
-    thresh = np.maximum(min_mm, n_sigma * 1.4826 * mad)
-    with np.errstate(invalid="ignore"):
-        return dist > thresh[None, :]
+    out = np.zeros(markers.shape[:2], dtype=bool)
+    if f < 3:
+        return out
+    back = markers[:-2] - markers[1:-1]  # x(t-1) - x(t), for t = 1 .. f-2
+    fwd = markers[2:] - markers[1:-1]  # x(t+1) - x(t)
+    nb, nf = np.linalg.norm(back, axis=-1), np.linalg.norm(fwd, axis=-1)
+    step = np.linalg.norm(np.diff(markers, axis=0), axis=-1)
+    sigma = 1.4826 * nanmedian(step, axis=0)  # robust scale of one step, per marker
+    thresh = np.maximum(min_mm, n_sigma * np.nan_to_num(sigma))[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.einsum("fmd,fmd->fm", back, fwd) / (nb * nf)
+        out[1:-1] = (nb > thresh) & (nf > thresh) & (cos > min_cos)
+    return out
 
 
 def nanmedian(a: np.ndarray, axis: int = -1) -> np.ndarray:

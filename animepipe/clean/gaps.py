@@ -243,28 +243,36 @@ def _boundary_offsets(h: np.ndarray, visible: np.ndarray, model: LowRankModel, f
     return out[0], out[1]
 
 
-def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int) -> np.ndarray:
+def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int, smooth: bool = True) -> np.ndarray:
     """Cubic-spline values for the frames of one gap from ``context`` visible frames each side.
 
     Parameters
     ----------
     y : ndarray, shape (n_frames, 3)
-        One marker's trajectory.
+        One marker's trajectory, mm.
     visible : ndarray of bool, shape (n_frames,)
+    gap : Gap
+    context : int
+    smooth : bool
+        A cubic smoothing spline (penalty chosen by generalised cross-validation) instead of
+        the interpolating one: the knots carry 0.2-0.5 mm of noise, which an interpolating
+        spline would amplify across the gap.
 
     Returns
     -------
     ndarray, shape (gap.length, 3)
     """
-    from scipy.interpolate import CubicSpline
+    from scipy.interpolate import CubicSpline, make_smoothing_spline
 
     t = np.arange(len(y))
     before = t[: gap.start][visible[: gap.start]][-context:]
     after = t[gap.end + 1:][visible[gap.end + 1:]][:context]
     knots = np.concatenate([before, after])
     inside = np.arange(gap.start, gap.end + 1)
-    if len(before) == 0 or len(after) == 0 or len(knots) < 4:
+    if len(before) == 0 or len(after) == 0 or len(knots) < 5:
         return np.array([np.interp(inside, knots, y[knots, d]) for d in range(3)]).T
+    if smooth:
+        return make_smoothing_spline(knots.astype(float), y[knots], axis=0)(inside)
     return CubicSpline(knots, y[knots], axis=0)(inside)
 
 

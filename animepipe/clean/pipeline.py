@@ -35,9 +35,10 @@ class CleanParams:
     lowrank_noise_factor: float | None = 4.0
     lowrank_rigid_modes: bool = True
     ramp_frames: int = 0
-    spline_context: int = 6
+    spline_context: int = 12
     lowpass_hz: float = 12.0
-    head_lowpass_hz: float = 4.0
+    head_lowpass_hz: float = 0.0
+    head_refine_iterations: int = 1
     filter_order: int = 4
     spike_min_mm: float = 3.0
     spike_sigma: float = 8.0
@@ -120,24 +121,36 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     # 4. gaps, in the per-frame head coordinates: the remaining motion is the face's low-rank
     # deformation plus the fit's small rigid error, which the model carries as six extra modes
     rate = track.rate
-    h, fill = gaps.fill_gaps(rigid.apply_inverse(rot, trans, x), visible,
-                             spline_max_frames=int(round(params.spline_max_gap_s * rate)),
-                             max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
-                             max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
-                             ramp_frames=params.ramp_frames, spline_context=params.spline_context,
-                             noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes)
-    if fill.over_max:
-        log.warning("%d gap(s) longer than %.2f s were reconstructed", fill.over_max, params.max_gap_s)
-    rep.filled = ~visible
-    v.update(gaps=fill.gaps, gaps_spline=fill.spline, gaps_lowrank=fill.lowrank, gaps_over_max=fill.over_max,
-             frames_filled=fill.frames_filled, longest_gap_s=round(fill.longest_frames / rate, 4),
-             lowrank_rank=fill.rank)
-    world = rigid.apply(rot, trans, h)
 
-    # 5. zero-phase low-pass of the head motion, then of the markers in the smooth head frame
-    q = flt.lowpass(rigid.to_quaternion(rot), rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
-    trans = flt.lowpass(trans, rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
-    rot = rigid.from_quaternion(q)
+    h, rep_fill = gaps.fill_gaps(rigid.apply_inverse(rot, trans, x), visible,
+                                 spline_max_frames=int(round(params.spline_max_gap_s * rate)),
+                                 max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
+                                 max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
+                                 ramp_frames=params.ramp_frames, spline_context=params.spline_context,
+                                 noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes)
+
+    # 5. the head motion's fast part from every marker: the face deforms smoothly, so whatever
+    # moves the low-passed head coordinates off the observations from frame to frame is rigid.
+    # This cuts the per-frame noise of a fit to a handful of head markers several-fold. (Filling
+    # the gaps again in the refined frame was tried: no better, as the fill carries the rigid error.)
+    world = rigid.apply(rot, trans, h)
+    for _ in range(params.head_refine_iterations):
+        smooth = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,
+                             order=params.filter_order)
+        rot, trans = rigid.refine_fit(smooth, x, visible, scale_mm=params.head_scale_mm)
+    if rep_fill.over_max:
+        log.warning("%d gap(s) longer than %.2f s were reconstructed", rep_fill.over_max, params.max_gap_s)
+    rep.filled = ~visible
+    v.update(gaps=rep_fill.gaps, gaps_spline=rep_fill.spline, gaps_lowrank=rep_fill.lowrank,
+             gaps_over_max=rep_fill.over_max, frames_filled=rep_fill.frames_filled,
+             longest_gap_s=round(rep_fill.longest_frames / rate, 4), lowrank_rank=rep_fill.rank)
+
+    # 6. optional zero-phase low-pass of the head motion, then of the markers in that head frame
+    if params.head_lowpass_hz > 0:
+        q = flt.lowpass(rigid.to_quaternion(rot), rate=rate, cutoff_hz=params.head_lowpass_hz,
+                        order=params.filter_order)
+        trans = flt.lowpass(trans, rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
+        rot = rigid.from_quaternion(q)
     fit_res = np.linalg.norm(x[:, hi] - rigid.apply(rot, trans, ref), axis=-1)[visible[:, hi]]
     v["rigid_smooth_rms_mm"] = round(float(np.sqrt(np.mean(fit_res ** 2))), 4) if fit_res.size else float("nan")
     h = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,

@@ -23,8 +23,8 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
 
     Parameters
     ----------
-    ref : ndarray, shape (n_points, 3)
-        Reference points (head coordinates), mm.
+    ref : ndarray, shape (n_points, 3) or (n_frames, n_points, 3)
+        Reference points (head coordinates), one set or one per frame, mm.
     obs : ndarray, shape (n_frames, n_points, 3)
         Observed points (world), mm; entries with zero weight may be NaN.
     weights : ndarray, shape (n_frames, n_points)
@@ -41,9 +41,10 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
     obs = np.where(w[..., None] > 0, obs, 0.0)
     wsum = np.maximum(w.sum(axis=1, keepdims=True), 1e-12)  # (F, 1)
     wn = w / wsum
-    mu_r = np.einsum("fk,kd->fd", wn, ref)  # (F, 3)
+    per_frame = ref.ndim == 3
+    mu_r = np.einsum("fk,fkd->fd" if per_frame else "fk,kd->fd", wn, ref)  # (F, 3)
     mu_o = np.einsum("fk,fkd->fd", wn, obs)
-    rc = ref[None] - mu_r[:, None]  # (F, K, 3)
+    rc = (ref if per_frame else ref[None]) - mu_r[:, None]  # (F, K, 3)
     oc = obs - mu_o[:, None]
     cov = np.einsum("fk,fki,fkj->fij", wn, oc, rc)  # sum_k w o r^T
     u, _, vt = np.linalg.svd(cov)
@@ -52,6 +53,34 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
     u[:, :, 2] *= d[:, None]
     rot = u @ vt
     trans = mu_o - np.einsum("fij,fj->fi", rot, mu_r)
+    return rot, trans
+
+
+def refine_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_mm: float,
+               n_irls: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid fit of per-frame reference positions to observations with Cauchy IRLS.
+
+    Parameters
+    ----------
+    ref : ndarray, shape (n_frames, n_points, 3)
+        Where each point sits in head coordinates at each frame (no NaN), mm.
+    obs : ndarray, shape (n_frames, n_points, 3)
+        World positions, NaN where unseen.
+    visible : ndarray of bool, shape (n_frames, n_points)
+    scale_mm : float
+        Cauchy scale; points that move off their reference (fast deformation) lose weight.
+
+    Returns
+    -------
+    rot : ndarray, shape (n_frames, 3, 3)
+    trans : ndarray, shape (n_frames, 3)
+    """
+    obs0 = np.where(visible[..., None], obs, 0.0)
+    w = visible.astype(np.float64)
+    rot, trans = kabsch(ref, obs0, w)
+    for _ in range(n_irls):
+        r = np.linalg.norm(obs0 - apply(rot, trans, ref), axis=-1)
+        rot, trans = kabsch(ref, obs0, w / (1.0 + (r / scale_mm) ** 2))
     return rot, trans
 
 

@@ -48,6 +48,6 @@ def run(args: argparse.Namespace) -> int:
                        textgrid_in=args.textgrid_in, phones=args.phones, textgrid=args.textgrid,
                        prosody=args.prosody, rate=rate, n_frames=n_frames)
     logging.getLogger("animepipe.align").info(
-        "%s: %d phones, %d words -> %s", args.audio, len(table), len(table.attrs.get("words", [])),
-        args.phones)
+        "%s: %d phones, %d words (%s) -> %s", args.audio, len(table), len(table.attrs.get("words", [])),
+        f"imported from {args.textgrid_in}" if args.textgrid_in else "aligned", args.phones)
     return 0

@@ -82,7 +82,8 @@ def _check_header(path: Path) -> dict:
         raise InputError(path, f"truncated C3D file: no parameter section at block {param_block}")
     n_param_blocks, processor = phead[2], phead[3]
     if processor not in (84, 85, 86):
-        raise InputError(path, f"corrupt C3D file: unknown processor type {processor} in the parameter section")
+        raise InputError(path, f"corrupt C3D file: unknown processor type {processor} "
+                               "in the parameter section")
     endian = ">" if processor == 86 else "<"
     if size < (param_block - 1 + n_param_blocks) * 512:
         raise InputError(path, f"truncated C3D file: {size} bytes, the parameter section needs "
@@ -125,8 +126,8 @@ def _param(params: dict, group: str, name: str, default: Any = None) -> Any:
 
 
 # ----------------------------------------------------------------------------- reading
-#: seconds a C3D parse may take before the file is declared broken
-READ_TIMEOUT = 120.0
+#: seconds a C3D parse may take (plus one per MiB of file) before the file is declared broken
+READ_TIMEOUT = 30.0
 
 
 class _ChildFailed(Exception):
@@ -178,12 +179,27 @@ def _extract(path: str) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, info
 
 
-def _isolated(fn, arg: str, *, timeout: float) -> tuple[dict[str, np.ndarray], dict]:
+def _limit_memory(extra: int) -> None:
+    """Cap this process's address space at its current size plus ``extra`` bytes."""
+    try:
+        import resource
+
+        with open("/proc/self/statm") as f:
+            vsz = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+        cap = vsz + extra if hard == resource.RLIM_INFINITY else min(hard, vsz + extra)
+        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    except (OSError, ValueError, ImportError):
+        pass
+
+
+def _isolated(fn, arg: str, *, timeout: float, memory: int) -> tuple[dict[str, np.ndarray], dict]:
     """Run ``fn(arg) -> (arrays, info)`` in a forked child and return its result.
 
-    ezc3d is C++ and crashes (segmentation fault) on some corrupt parameter sections; in a
-    child that costs only the child, and a parse that hangs is killed after ``timeout``.
-    Arrays come back as an in-memory ``.npz``, ``info`` as JSON.
+    ezc3d is C++: some corrupt parameter sections crash it (segmentation fault) or make it
+    allocate gigabytes. In a child that costs only the child: its address space is capped
+    at ``memory`` bytes more than it starts with, and a parse that hangs is killed after
+    ``timeout`` seconds. Arrays come back as an in-memory ``.npz``, ``info`` as JSON.
     """
     if not hasattr(os, "fork"):
         return fn(arg)
@@ -193,6 +209,7 @@ def _isolated(fn, arg: str, *, timeout: float) -> tuple[dict[str, np.ndarray], d
         try:
             os.close(r)
             try:
+                _limit_memory(memory)
                 arrays, info = fn(arg)
                 buf = io.BytesIO()
                 np.savez(buf, **arrays)
@@ -260,7 +277,8 @@ def read_c3d(path: str | os.PathLike) -> C3DCapture:
         raise InputError(path, f"truncated C3D file: the header announces {facts['header_frames']} "
                                "frames but the file holds none")
     try:
-        arrays, info = _isolated(_extract, os.fspath(path), timeout=READ_TIMEOUT)
+        arrays, info = _isolated(_extract, os.fspath(path), timeout=READ_TIMEOUT + facts["size"] / 2**20,
+                                 memory=(1 << 30) + 64 * facts["size"])
     except _ChildFailed as exc:
         raise InputError(path, f"corrupt C3D file: {exc}") from None
     except ValueError as exc:
@@ -274,7 +292,8 @@ def read_c3d(path: str | os.PathLike) -> C3DCapture:
     rate = info["rate"]
     if not rate > 0:
         raise InputError(path, "C3D file has no point rate")
-    labels = _unique(info["labels"][:markers.shape[1]] + [""] * max(0, markers.shape[1] - len(info["labels"])))
+    n_markers = markers.shape[1]
+    labels = _unique(info["labels"][:n_markers] + [""] * max(0, n_markers - len(info["labels"])))
     truncated = n_frames < facts["header_frames"]
     if truncated:
         log.warning("%s: truncated C3D file: read %d of the %d frames the header announces",
@@ -345,7 +364,8 @@ def write_c3d(path: str | os.PathLike, track: Track, *, audio: Audio | None = No
     data[:3] = np.where(gaps[..., None], np.nan, markers).transpose(2, 1, 0)
     c["data"]["points"] = data
     resid = np.where(gaps, -1.0, 0.0).T[None]
-    c["data"]["meta_points"] = {"residuals": resid, "camera_masks": np.zeros((7,) + resid.shape[1:], dtype=bool)}
+    masks = np.zeros((7,) + resid.shape[1:], dtype=bool)  # ezc3d wants 7 camera rows
+    c["data"]["meta_points"] = {"residuals": resid, "camera_masks": masks}
     if audio is not None:
         mono = audio.mono()
         a_rate = analog_rate_for(track.rate, mono.rate)

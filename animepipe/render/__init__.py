@@ -139,6 +139,8 @@ def prepare_motion(
         raise InputError(None, f"the motion lacks bound markers {missing[:5]}")
     if motion.n_frames == 0:
         raise InputError(None, "the motion has no frames")
+    if motion.units != "mm":
+        raise InputError(None, f"motion units must be mm, got {motion.units!r}")
     markers = fill_gaps(motion.markers[:, [pos[n] for n in names]])
     disp = markers - face.rest[None]
     m, head, times = resample(disp, motion.head, rate=motion.rate, fps=fps)

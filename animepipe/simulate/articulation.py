@@ -165,12 +165,12 @@ def articulate(segments: list[Segment], times: np.ndarray, *, style: Style, rng:
 
 
 def _smooth(x: np.ndarray, rate: float, cutoff: float) -> np.ndarray:
-    from scipy.signal import butter, sosfiltfilt
-
-    if len(x) < 16:
-        return x
-    sos = butter(2, cutoff / (rate / 2), output="sos")
-    return sosfiltfilt(sos, x)
+    """Zero-phase Gaussian low-pass (``cutoff`` Hz = the -3 dB point), edges padded."""
+    n = len(x)
+    pad = np.concatenate([np.full(n, x[0]), x, np.full(n, x[-1])])
+    f = np.fft.rfftfreq(3 * n, 1.0 / rate)
+    gain = np.exp(-np.log(2) / 2 * (f / cutoff) ** 2)
+    return np.fft.irfft(np.fft.rfft(pad) * gain, 3 * n)[n:2 * n]
 
 
 def expression(segments: list[Segment], times: np.ndarray, *, emotion: str, style: Style,

@@ -271,7 +271,8 @@ def build_face() -> FaceModel:
         taken.add(k)
         names.append(label)
         mv.append(k)
-    order = sorted(range(len(names)), key=lambda i: ({"head": 0, "upper": 1, "lips": 2}[_group_of(names[i])], i))
+    rank = {"head": 0, "upper": 1, "lips": 2}
+    order = sorted(range(len(names)), key=lambda i: (rank[_group_of(names[i])], i))
     names = [names[i] for i in order]
     mv = np.asarray([mv[i] for i in order], dtype=np.int64)
     groups = {g: [n for n in names if _group_of(n) == g] for g in ("head", "upper", "lips")}
@@ -287,13 +288,15 @@ def build_face() -> FaceModel:
     jaw_w[n_grid:n_grid + len(slit_cols)] = 1.0      # lower-lip copies follow the jaw...
     jaw_w[vid[j_mouth, slit_cols]] = 0.0              # ...their upper-lip twins do not
     jaw_w *= _smoothstep(0.0, 30.0, verts[:, 2])     # nothing behind the jaw joint moves
+    jaw_w *= 1.0 - _smoothstep(-12.0, 4.0, fy)         # nor above it
     jaw_w[is_cav] = 0.0
     mouth_x = 1.0 / (1.0 + np.exp((ax - MOUTH_HW - 1.0) / 2.5))
     below = (side < 0) | ((side == 0) & (dm < 0)) | (dm < -0.5)
     above = ~below
     wll = mouth_x * np.exp(-(np.clip(-dm, 0, None) / 9.0) ** 2) * below
     wul = mouth_x * np.exp(-(np.clip(dm, 0, None) / 8.0) ** 2) * above
-    lip_seal = mouth_x * np.exp(-(np.clip(-dm, 0, None) / 14.0) ** 2) * below * (1.0 - _smoothstep(MOUTH_HW - 6, MOUTH_HW + 2, ax) * 0.5)
+    lip_seal = mouth_x * np.exp(-(np.clip(-dm, 0, None) / 14.0) ** 2) * below
+    lip_seal *= 1.0 - 0.5 * _smoothstep(MOUTH_HW - 6, MOUTH_HW + 2, ax)
     wc = _g(ax, dm, MOUTH_HW, 0.0, 10.0, 9.0)
     band = np.exp(-(dm / 10.0) ** 2) * np.exp(-(fx / 34.0) ** 4)
     lipx = np.clip(fx / MOUTH_HW, -1.3, 1.3)
@@ -310,7 +313,8 @@ def build_face() -> FaceModel:
         return np.stack([z + dx, z + dy, z + dz], axis=1)
 
     fields = {
-        "round": vec(dx=-6.0 * lipx * band, dy=1.2 * wul - 1.2 * wll, dz=5.0 * (wul + wll) * mouth_x + 1.5 * band),
+        "round": vec(dx=-6.0 * lipx * band, dy=1.2 * wul - 1.2 * wll,
+                     dz=5.0 * (wul + wll) * mouth_x + 1.5 * band),
         "spread": vec(dx=5.0 * lipx * band, dz=-1.5 * wc),
         "press": vec(dy=-1.2 * wul + 1.2 * wll, dz=-2.0 * (wul + wll)),
         "labiodental": vec(dy=3.0 * wll * np.exp(-(dm / 5.0) ** 2), dz=-4.0 * wll),
@@ -330,6 +334,7 @@ def build_face() -> FaceModel:
     rigid[is_cav] = 0.0
     for k in fields:
         fields[k] *= rigid[:, None]
+    jaw_w *= rigid
 
     # ------------------------------------------------------------ regions
     region = np.full(verts.shape[0], "upper_jaw", dtype=object)

@@ -78,7 +78,10 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     utt, emotion = row["utterance"], row["emotion"]
     rng = np.random.default_rng(stable_seed(seed, "utterance", utt))
     prosody = tts.take_prosody(emotion, rng)
-    audio, events = tts.speak(row["transcript"], prosody, rate=AUDIO_RATE)
+    speech, events = tts.speak(row["transcript"], prosody, rate=None)
+    # voice quality at espeak's own rate (fewer samples), then up to the capture rate
+    voiced = tts.voice_quality(speech.samples, speech.rate, emotion, rng)
+    audio = Audio(voiced, speech.rate).resample(AUDIO_RATE)
     lead = float(rng.uniform(0.2, 0.35))
     tail = float(rng.uniform(0.25, 0.4))
     per_frame = int(AUDIO_RATE // RATE)
@@ -86,7 +89,7 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     n_samples = n_frames * per_frame
     x = np.zeros(n_samples, dtype=np.float64)
     k0 = int(round(lead * AUDIO_RATE))
-    x[k0:k0 + audio.samples.shape[0]] = tts.voice_quality(audio.samples, AUDIO_RATE, emotion, rng)
+    x[k0:k0 + audio.samples.shape[0]] = audio.samples
     x += rng.normal(size=n_samples) * 10 ** (NOISE_FLOOR_DB / 20)
     pcm = _pcm16(x)
     duration = n_samples / AUDIO_RATE
@@ -108,7 +111,7 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     controls["blink"] = np.clip(controls.get("blink", 0.0) + blink, 0.0, 1.0)
     head_markers = face.deform(controls)
     head = art.head_motion(segs, times, energy, emotion=emotion, style=style, rng=rng, rate=RATE)
-    world = np.einsum("fij,fmj->fmi", head[:, :3, :3], head_markers) + head[:, None, :3, 3]
+    world = np.matmul(head_markers, head[:, :3, :3].transpose(0, 2, 1)) + head[:, None, :3, 3]
     observed, record = defects.inject(world, names=face.marker_names, groups=face.groups,
                                       rest=face.marker_rest, rate=RATE, rng=rng)
     meta = {"utterance": utt, "sentence": row["sentence"], "transcript": row["transcript"],
@@ -177,8 +180,8 @@ def write_demo_clips(outdir: str | os.PathLike, *, preset: str, seed: int) -> No
         rng = np.random.default_rng(stable_seed(seed, "clip", clip))
         audio, _ = tts.speak(text, tts.take_prosody(emotion, rng), rate=CLIP_RATE)
         pad = np.zeros(int(0.3 * CLIP_RATE))
-        x = np.concatenate([pad, tts.voice_quality(audio.samples, CLIP_RATE, emotion, rng), pad]) + rng.normal(size=audio.samples.shape[0] + 2 * pad.size) \
-            * 10 ** (NOISE_FLOOR_DB / 20)
+        x = np.concatenate([pad, tts.voice_quality(audio.samples, CLIP_RATE, emotion, rng), pad])
+        x = x + rng.normal(size=x.shape[0]) * 10 ** (NOISE_FLOOR_DB / 20)
         write_pcm16(out / f"{clip}.wav", _pcm16(x), CLIP_RATE)
         lines.append(f"{clip}\t{clip}.wav\t{text}\t{emotion}\t1.0")
     write_text(out / "clips.tsv", "\n".join(lines) + "\n")
@@ -230,7 +233,7 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         write_face(tmp, face)
         write_demo_clips(tmp, preset=preset, seed=seed)
         write_text(Path(tmp) / "sessions.tsv", sheet_tsv(rows))
-    summary = {"utterances": len(rows), "minutes": round(seconds / 60.0, 3), "markers": len(face.marker_names),
-               "seconds": round(time.perf_counter() - t0, 3)}
+    summary = {"utterances": len(rows), "minutes": round(seconds / 60.0, 3),
+               "markers": len(face.marker_names), "seconds": round(time.perf_counter() - t0, 3)}
     log.info("simulated %s", summary)
     return summary

@@ -59,6 +59,19 @@ def take_prosody(emotion: str, rng: np.random.Generator) -> Prosody:
                    word_gap=p.word_gap, pause_ms=int(p.pause_ms * rng.uniform(0.8, 1.2)) if p.pause_ms else 0)
 
 
+def _filtered(x: np.ndarray, rate: int, response) -> np.ndarray:
+    """``x`` through the filter whose complex frequency response is ``response(freqs_hz)``
+    (FFT over the zero-padded signal, so nothing wraps around)."""
+    n = x.shape[0]
+    m = 1 << int(np.ceil(np.log2(2 * n + 1)))
+    spec = np.fft.rfft(x, m) * response(np.fft.rfftfreq(m, 1.0 / rate))
+    return np.fft.irfft(spec, m)[:n]
+
+
+def _lowpass1(fc: float):
+    return lambda f: 1.0 / (1.0 + 1j * f / fc)
+
+
 def voice_quality(samples: np.ndarray, rate: int, emotion: str, rng: np.random.Generator) -> np.ndarray:
     """Emotion-specific phonation on top of espeak's prosody.
 
@@ -67,20 +80,18 @@ def voice_quality(samples: np.ndarray, rate: int, emotion: str, rng: np.random.G
     Modelled as a first-order spectral tilt, envelope-following breath noise and a soft
     clipper.
     """
-    from scipy.signal import butter, lfilter, sosfilt
-
     tilt, breath, drive = VOICE_QUALITY[emotion]
     x = samples.astype(np.float64)
     if tilt > 0:  # pre-emphasis blend: brighter
-        hi = lfilter([1.0, -0.9], [1.0], x)
+        hi = x.copy()
+        hi[1:] -= 0.9 * x[:-1]
         x = (1 - tilt) * x + tilt * 1.6 * hi
-    elif tilt < 0:  # low-pass blend: darker
-        lo = sosfilt(butter(1, 1200.0 / (rate / 2), output="sos"), x)
-        x = (1 + tilt) * x + (-tilt) * 1.3 * lo
+    elif tilt < 0:  # first-order low-pass blend: darker
+        x = (1 + tilt) * x + (-tilt) * 1.3 * _filtered(x, rate, _lowpass1(1200.0))
     if breath > 0:
-        env = sosfilt(butter(1, 30.0 / (rate / 2), output="sos"), np.abs(x))
-        noise = sosfilt(butter(2, [1500.0 / (rate / 2), min(0.95, 6000.0 / (rate / 2))], btype="band",
-                               output="sos"), rng.normal(size=x.shape[0]))
+        env = _filtered(np.abs(x), rate, _lowpass1(30.0))
+        noise = _filtered(rng.normal(size=x.shape[0]), rate,
+                          lambda f: ((f > 1500.0) & (f < 6000.0)).astype(float))
         x = x + breath * 4.0 * env * noise
     if drive > 0:
         x = np.tanh(drive * x) / np.tanh(drive)
@@ -96,8 +107,8 @@ def _ssml(text: str, pause_ms: int) -> tuple[str, bool]:
     return f"<speak>{body}</speak>", True
 
 
-def speak(text: str, prosody: Prosody, *, rate: int) -> tuple[Audio, list[espeak.PhonemeEvent]]:
-    """Synthesize ``text`` at ``rate`` Hz with the given prosody."""
+def speak(text: str, prosody: Prosody, *, rate: int | None) -> tuple[Audio, list[espeak.PhonemeEvent]]:
+    """Synthesize ``text`` with the given prosody, at ``rate`` Hz (None: espeak's own rate)."""
     body, ssml = _ssml(text, prosody.pause_ms)
     return espeak.synthesize(body, voice=VOICE, rate_wpm=prosody.rate_wpm, pitch=prosody.pitch,
                              pitch_range=prosody.pitch_range, volume=prosody.volume,

@@ -3,7 +3,12 @@
 # or an imported TextGrid with align.source: textgrid) and RASTA-PLP trajectories with as
 # many frames as the cleaned track.
 
+import json
 import shlex
+
+
+if config["align"].get("source") == "textgrid" and not config["align"].get("textgrid_dir"):
+    raise ValueError("config align.source is 'textgrid' but align.textgrid_dir is not set")
 
 
 def _align_inputs(wildcards):
@@ -25,6 +30,8 @@ rule align:
         prosody=f"{R}/prosody/{{utt}}.h5",
     params:
         config=CFG_PATH,
+        # the stage's own settings, so that changing them reruns the alignments
+        settings=json.dumps({"align": config["align"], "prosody": config["prosody"]}, sort_keys=True),
         # an empty transcript means phone recognition (with a warning in the log)
         transcript=lambda wc: str(TRANSCRIPT.get(wc.utt) or "").strip(),
         textgrid_in=lambda wc, input: (

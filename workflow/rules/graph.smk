@@ -1,6 +1,8 @@
 # Motion decomposition (PCA 95% + FastICA per group) and the Anime Graph (paper section 4.1),
 # both over the training utterances: clean tracks (clean stage), phones and prosody (align stage).
 
+import json
+
 
 rule decompose:
     input:
@@ -10,6 +12,8 @@ rule decompose:
         model=f"{R}/models/pca_ica.npz",
     params:
         config=CFG_PATH,
+        # the stage's own settings, so that changing them refits the model
+        settings=json.dumps({"decompose": config["decompose"], "seed": config["seed"]}, sort_keys=True),
     log:
         f"{LOGS}/decompose.log",
     benchmark:
@@ -35,6 +39,7 @@ rule graph:
         curves=f"{R}/graph/curves.h5",
     params:
         config=CFG_PATH,
+        settings=json.dumps({"graph": config["graph"]}, sort_keys=True),
         outdir=f"{R}/graph",
     log:
         f"{LOGS}/graph.log",

@@ -1,0 +1,48 @@
+"""``animepipe export``: blendshape weights of a motion (Live Link Face CSV, glTF) and a marker CSV."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
+    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
+    p.add_argument("--rig", choices=["auto", "ict", "pca"], help="override config export.rig")
+    p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
+    p.add_argument("--mesh", help="demo face OBJ (pca rig)")
+    p.add_argument("--binding", help="demo face marker binding JSON (pca rig)")
+    p.add_argument("--pca", help="the database's PCA model, models/pca_ica.npz (pca rig)")
+    p.add_argument("--arkit-csv", help="weights as a Live Link Face CSV")
+    p.add_argument("--glb", help="binary glTF with the mesh, morph targets and the weight animation")
+    p.add_argument("--markers-csv", help="marker trajectories as CSV")
+    p.add_argument("--stats", help="also write the figures (fit residual, timing) as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..atomic import write_text
+    from ..config import load_config
+    from ..errors import InputError
+    from ..export import export_clip, load_rig
+    from ..track import Track
+
+    full = load_config(args.config)
+    cfg = full["export"]
+    if args.rig:
+        cfg["rig"] = args.rig
+    if args.rig_dir:
+        cfg["rig_dir"] = args.rig_dir
+    if not (args.arkit_csv or args.glb or args.markers_csv):
+        raise InputError(None, "nothing to write: give --arkit-csv, --glb and/or --markers-csv")
+    motion = Track.load(args.motion)
+    rig, binding, rest = load_rig(cfg, mesh_path=args.mesh, binding_path=args.binding, pca_path=args.pca,
+                                  rest_path=args.rest, names=motion.names, render_cfg=full["render"])
+    stats = export_clip(motion=motion, rig=rig, binding=binding, rest=rest, cfg=cfg, arkit_csv=args.arkit_csv,
+                        glb=args.glb, markers_csv=args.markers_csv)
+    text = json.dumps(stats)
+    if args.stats:
+        write_text(args.stats, text + "\n")
+    print(text)
+    return 0
