@@ -354,7 +354,9 @@ class BlendshapeSolver:
     max_iter : int
         FISTA iterations at most.
     tol : float
-        Stop when no weight changes by more than this in one iteration.
+        Stop when no shape moves any marker by more than this (mm) in one iteration: the
+        weight change scaled by the shape's largest marker displacement, so shapes the
+        markers hardly see (eyeball turns) do not hold the solve up.
 
     Attributes
     ----------
@@ -367,7 +369,7 @@ class BlendshapeSolver:
     """
 
     def __init__(
-        self, *, smoothness: float = 1.0, ridge: float = 1e-3, max_iter: int = 3000, tol: float = 1e-5
+        self, *, smoothness: float = 1.0, ridge: float = 1e-3, max_iter: int = 3000, tol: float = 1e-4
     ):
         self.smoothness, self.ridge, self.max_iter, self.tol = smoothness, ridge, max_iter, tol
 
@@ -380,6 +382,7 @@ class BlendshapeSolver:
         self.gram_ = self.basis_.T @ self.basis_ + self.ridge * np.eye(k)
         # Lipschitz constant of the gradient: data term + ridge + the temporal chain (at most 4 smooth)
         self.lipschitz_ = float(np.linalg.eigvalsh(self.gram_)[-1] + 4.0 * self.smoothness)
+        self.reach_ = np.abs(self.basis_).max(axis=0)  # mm per unit weight, per shape
         self._plain = np.linalg.solve(self.gram_ + 1e-9 * np.eye(k), self.basis_.T)
         return self
 
@@ -404,7 +407,7 @@ class BlendshapeSolver:
                 lap[:-1] += y[:-1] - y[1:]
                 grad += lam * lap
             w = np.clip(y - step * grad, 0.0, 1.0)
-            change = np.abs(w - w_old).max()
+            change = (np.abs(w - w_old).max(axis=0) * self.reach_).max()
             t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
             y = w + ((t - 1) / t_new) * (w - w_old)
             # adaptive restart (O'Donoghue & Candes): drop the momentum when it points uphill

@@ -24,6 +24,7 @@ import logging
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -486,7 +487,7 @@ class LowPassSmoother:
     def load(cls, path: str | os.PathLike) -> LowPassSmoother:
         """Read a smoother written by :meth:`save`."""
         try:
-            d = json.loads(open(path, encoding="utf-8").read())
+            d = json.loads(Path(path).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise InputError(path, f"cannot read smoother: {exc}") from None
         if not isinstance(d, dict) or d.get("format") != SMOOTHER_FORMAT:

@@ -72,7 +72,7 @@ properties:
       head_lowpass_hz: {type: number, minimum: 0, default: 4.0, description: "and for the head motion, Hz (0: none)"}
       filter_order: {type: integer, minimum: 1, maximum: 8, default: 4}
       spike_min_mm: {type: number, minimum: 0, default: 3.0, description: smallest departure from the running median that is a spike, mm}
-      spike_sigma: {type: number, exclusiveMinimum: 0, default: 8.0, description: and in robust standard deviations of that marker}
+      spike_sigma: {type: number, exclusiveMinimum: 0, default: 3.0, description: and in robust standard deviations of that marker's frame-to-frame steps}
       swap_neighbours: {type: integer, minimum: 1, default: 4, description: nearest markers each marker may swap with}
       swap_min_flip_mm: {type: number, minimum: 0, default: 1.5, description: a swapped pair's vector points backwards by at least this, mm}
       swap_min_frames: {type: integer, minimum: 1, default: 1}
@@ -395,7 +395,8 @@ properties:
                   LIP_L0: 5518, LIP_CORNER_L: 6213, LIP_CORNER_R: 5708, LIP_U1_L: 4275, LIP_U1_R: 2081,
                   LIP_L2_L: 6461, LIP_L2_R: 5957, CHIN_C: 966, BROW_L1: 3615, BROW_R1: 1401, BROW_L3: 4114,
                   BROW_R3: 1914, BROW_L4: 2509, BROW_R4: 268, LID_UP_L: 3751, LID_UP_R: 1537, LID_LO_L: 3732,
-                  LID_LO_R: 1518}
+                  LID_LO_R: 1518, CHIN_L: 3661, CHIN_R: 1447, JAW_L4: 4390, JAW_R4: 2199, JAW_L1: 3927,
+                  JAW_R1: 1722, JAW_L2: 3924, JAW_R2: 1719, JAW_L5: 2608, JAW_R5: 367}
         description: "marker label -> rig vertex (ICT-FaceKit 68-landmark vertices), for the similarity onto the rig"
       warp: {type: boolean, default: true, description: "thin-plate warp after the similarity: landmarks land exactly"}
   batch: {type: object, default: {}}

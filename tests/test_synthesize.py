@@ -515,5 +515,96 @@ def test_classifier_picks_the_emotion_when_none_is_given(db, tmp_path):
     assert set(probs) == {"neutral", "happy"} and sum(probs.values()) == pytest.approx(1.0)
     assert m["emotion"] == max(probs, key=probs.get)
     high, _ = speak_espeak(HELDOUT[0], pitch=85, pitch_range=35, rate_wpm=200, sample_rate=16000)
-    assert synthesize(high, db=d, phones=table.assign(start=table["start"] * 0.8, end=table["end"] * 0.8)
-                      ).meta["emotion"] == "happy"
+    assert (
+        synthesize(high, db=d, phones=table.assign(start=table["start"] * 0.8, end=table["end"] * 0.8)).meta[
+            "emotion"
+        ]
+        == "happy"
+    )
+
+
+def test_batch_sheet_row_supplies_the_options(db, tmp_path):
+    import shutil
+
+    from animepipe.cli import main
+    from animepipe.errors import InputError
+    from animepipe.synthesize import batch_table, database_files
+
+    shutil.copy(db["path"] / "audio" / "h01_t1.wav", tmp_path / "c1.wav")
+    sheet = tmp_path / "clips.tsv"
+    pd.DataFrame(
+        {
+            "clip": ["c1"],
+            "audio": ["c1.wav"],
+            "transcript": [HELDOUT[1]],
+            "emotion": ["neutral"],
+            "intensity": ["1.0"],
+        }
+    ).to_csv(sheet, sep="\t", index=False)
+    bt = batch_table(sheet=sheet, default_sheet="unused/clips.tsv")
+    assert list(bt["clip"]) == ["c1"] and bt["audio"].iloc[0] == str(tmp_path / "c1.wav")
+    demo = batch_table(sheet=None, default_sheet="R/capture/demo/clips.tsv", demo_clips=["a", "b"])
+    assert list(demo["audio"]) == ["R/capture/demo/a.wav", "R/capture/demo/b.wav"]
+    files = database_files("R", emotion_maps=True)
+    assert files["smoother"] == "R/models/smoother.json" and "svm" not in files
+    out = tmp_path / "out"
+    assert (
+        main(
+            [
+                "synthesize",
+                str(tmp_path / "c1.wav"),
+                "--sheet",
+                str(sheet),
+                "--clip",
+                "c1",
+                "--db",
+                str(db["path"]),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["utterance"] == "c1" and meta["emotion"] == "neutral" and meta["emotion_source"] == "given"
+    assert {"sheep", "windy", "hill"} <= {p["word"].lower() for p in meta["phones"]}
+    assert (
+        main(
+            [
+                "synthesize",
+                str(tmp_path / "c1.wav"),
+                "--sheet",
+                str(sheet),
+                "--clip",
+                "nope",
+                "--db",
+                str(db["path"]),
+                "-o",
+                str(tmp_path / "bad"),
+            ]
+        )
+        == 2
+    )
+    pd.DataFrame({"clip": ["c1", "c1"], "audio": ["a.wav", "b.wav"]}).to_csv(sheet, sep="\t", index=False)
+    with pytest.raises(InputError):
+        batch_table(sheet=sheet, default_sheet="x")
+
+
+def test_spans_from_json_text_objects_or_a_file(tmp_path):
+    from animepipe.commands.synthesize import _spans
+    from animepipe.errors import InputError
+    from animepipe.synthesize import _check_spans
+
+    assert _spans(None) is None
+    assert _spans('[[0, 1.5, "happy", 0.5]]') == [[0, 1.5, "happy", 0.5]]
+    p = tmp_path / "spans.json"
+    p.write_text(json.dumps([{"start": 0, "end": 1, "emotion": "sad"}]))
+    assert _spans(str(p)) == [[0, 1, "sad", 1.0]]
+    with pytest.raises(InputError):
+        _spans(str(tmp_path / "missing.json"))
+    with pytest.raises(InputError):
+        _spans("[not json")
+    assert _check_spans([[0, 1, "sad", 1.0]]) == [(0.0, 1.0, "sad", 1.0)]
+    for bad in ([[0, 1, "bored", 1.0]], [[1, 0, "sad", 1.0]], [[0, 1, "sad", 2.0]], [[0, 1]]):
+        with pytest.raises(InputError):
+            _check_spans(bad)

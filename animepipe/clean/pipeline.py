@@ -1,10 +1,11 @@
 """The cleaning pipeline of one take: swaps, spikes, rigid head motion, gaps, low-pass.
 
-Order matters: label swaps are undone first (they would otherwise look like two long spikes
-and pull the head fit), spikes are cut to one-frame gaps, the head transform is fitted to the
-head markers and removed, gaps are filled in head coordinates (where the remaining motion is
-the face's own low-rank deformation), and finally markers and head motion are low-passed
-with a zero-phase filter.
+Order matters: a robust rigid fit to the head markers comes first (one bad head marker cannot
+move it), so that spikes and label swaps are looked for in head coordinates, where fast head
+motion no longer hides them; spikes are cut to one-frame gaps and swaps undone; gaps are filled
+in head coordinates (where the remaining motion is the face's own low-rank deformation); the
+fast part of the head motion is then re-estimated from every marker, and finally the markers
+are low-passed in head coordinates with a zero-phase filter.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class CleanParams:
     head_refine_iterations: int = 1
     filter_order: int = 4
     spike_min_mm: float = 3.0
-    spike_sigma: float = 8.0
+    spike_sigma: float = 3.0
     swap_neighbours: int = 4
     swap_min_flip_mm: float = 1.5
     swap_min_frames: int = 1
@@ -90,28 +91,40 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     v["n_frames"], v["n_markers"], v["rate_hz"] = f, m, float(track.rate)
     v["gap_percent"] = round(100.0 * float((~visible).mean()), 4)
 
-    # 1. spikes become one-frame gaps
-    spikes = flt.find_spikes(x, min_mm=params.spike_min_mm, n_sigma=params.spike_sigma)
+    # 1. rigid head motion from the head markers, per frame (robust: a spike or a swap on one
+    # head marker does not move it)
+    hi = track.index("head")
+
+    def head_fit(x, visible):
+        ref = rigid.reference_shape(x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
+        rot, trans, res, ok = rigid.robust_fit(ref, x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
+        if not ok.all():
+            rot, trans = _interpolate_pose(rot, trans, ok)
+        return ref, rot, trans, res, ok
+
+    ref, rot, trans, res, ok = head_fit(x, visible)
+
+    # 2. spikes become one-frame gaps; found in head coordinates, where fast head motion is gone
+    spikes = flt.find_spikes(rigid.apply_inverse(rot, trans, x), min_mm=params.spike_min_mm,
+                             n_sigma=params.spike_sigma)
     x = x.copy()
     x[spikes] = np.nan
     visible &= ~spikes
     v["spikes_removed"] = int(spikes.sum())
 
-    # 2. label swaps (world coordinates)
-    x, found = swaps.detect_swaps(x, visible, k=params.swap_neighbours, min_flip_mm=params.swap_min_flip_mm,
-                                  min_frames=params.swap_min_frames, min_jump_ratio=params.swap_min_jump_ratio)
+    # 3. label swaps, from the pairs' vectors in head coordinates (world positions are swapped back)
+    h0, found = swaps.detect_swaps(rigid.apply_inverse(rot, trans, x), visible, k=params.swap_neighbours,
+                                   min_flip_mm=params.swap_min_flip_mm, min_frames=params.swap_min_frames,
+                                   min_jump_ratio=params.swap_min_jump_ratio)
+    x = swaps.apply_swaps(x, found)
     visible = ~np.isnan(x).any(axis=2)
     rep.spikes = swaps.apply_swaps(spikes, found)
     rep.swaps = found
     v["swaps_repaired"] = len(found)
     v["swap_frames"] = int(sum(s.end - s.start + 1 for s in found))
-
-    # 3. rigid head motion from the head markers, per frame (noisy but consistent with the markers)
-    hi = track.index("head")
-    ref = rigid.reference_shape(x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
-    rot, trans, res, ok = rigid.robust_fit(ref, x[:, hi], visible[:, hi], scale_mm=params.head_scale_mm)
-    if not ok.all():
-        rot, trans = _interpolate_pose(rot, trans, ok)
+    head_set = set(hi.tolist())
+    if spikes[:, hi].any() or any({s.a, s.b} & head_set for s in found):
+        ref, rot, trans, res, ok = head_fit(x, visible)  # without the bad head-marker frames
     r_ok = res[visible[:, hi]]
     v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(r_ok ** 2))), 4) if r_ok.size else float("nan")
     v["rigid_max_mm"] = round(float(r_ok.max()), 4) if r_ok.size else float("nan")

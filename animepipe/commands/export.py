@@ -37,10 +37,25 @@ def run(args: argparse.Namespace) -> int:
     if not (args.arkit_csv or args.glb or args.markers_csv):
         raise InputError(None, "nothing to write: give --arkit-csv, --glb and/or --markers-csv")
     motion = Track.load(args.motion)
-    rig, binding, rest = load_rig(cfg, mesh_path=args.mesh, binding_path=args.binding, pca_path=args.pca,
-                                  rest_path=args.rest, names=motion.names, render_cfg=full["render"])
-    stats = export_clip(motion=motion, rig=rig, binding=binding, rest=rest, cfg=cfg, arkit_csv=args.arkit_csv,
-                        glb=args.glb, markers_csv=args.markers_csv)
+    rig, binding, rest = load_rig(
+        cfg,
+        mesh_path=args.mesh,
+        binding_path=args.binding,
+        pca_path=args.pca,
+        rest_path=args.rest,
+        names=motion.names,
+        render_cfg=full["render"],
+    )
+    stats = export_clip(
+        motion=motion,
+        rig=rig,
+        binding=binding,
+        rest=rest,
+        cfg=cfg,
+        arkit_csv=args.arkit_csv,
+        glb=args.glb,
+        markers_csv=args.markers_csv,
+    )
     text = json.dumps(stats)
     if args.stats:
         write_text(args.stats, text + "\n")

@@ -1,0 +1,113 @@
+"""``animepipe bench export``: ARKit solve on the ICT-FaceKit rig for the demo held-out clips.
+
+Clips: the workflow's synthesized held-out clips (``{results}/clips/heldout-*/motion.h5`` with
+``{results}/capture/face/rest.h5``) when they exist; otherwise a tiny simulated corpus is made
+in the scratch folder and its held-out utterances' recorded (truth, head-coordinate) motions
+are used. Figures: ``solve_residual_mm`` (mean marker error of the solved weights, over all
+frames of all clips), ``solve_ms_per_frame``, ``glb_roundtrip_ok`` (1 when every ``.glb``
+reads back with the same weights and names), with per-clip rows.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._util import shared_data, workdir
+
+
+def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], Path, str]:
+    from ..config import ROOT
+
+    results = Path(cfg["results"])
+    results = results if results.is_absolute() else ROOT / results
+    synth = sorted(results.glob("clips/heldout-*/motion.h5"))
+    rest = results / "capture" / "face" / "rest.h5"
+    if synth and rest.is_file():
+        return [(p.parent.name, p) for p in synth[: 2 if quick else None]], rest, "synthesized held-out clips"
+    from ..simulate import plan, simulate_session
+
+    df = plan(preset="tiny", seed=cfg["seed"])
+    held = list(df.loc[df["split"] == "heldout", "utterance"])
+    simulate_session(tmp / "capture", preset="tiny", seed=cfg["seed"], threads=2)
+    clips = [(u, tmp / "capture" / "truth" / f"{u}.head.h5") for u in held[: 1 if quick else None]]
+    return clips, tmp / "capture" / "face" / "rest.h5", "recorded held-out utterances (tiny simulated corpus)"
+
+
+def run(args) -> dict:
+    from ..config import load_config
+    from ..export import export_clip, load_rig, read_glb
+    from ..track import Track
+
+    full = json.loads(json.dumps(load_config(args.config)))
+    cfg = full["export"]
+    root = shared_data()
+    if root is None or not (root / "meshes" / "ict_facekit" / "expression_deltas.npz").is_file():
+        return {"error": "ICT-FaceKit rig not found in ../shared/data/meshes/ict_facekit"}
+    cfg["rig"], cfg["rig_dir"] = "ict", str(root / "meshes" / "ict_facekit")
+    rows = []
+    with workdir(args.workdir) as tmp:
+        clips, rest, source = _clips(full, tmp, args.quick)
+        t0 = time.perf_counter()
+        names = Track.load(clips[0][1]).names
+        rig, binding, rest_pos = load_rig(cfg, rest_path=rest, names=names, render_cfg=full["render"])
+        setup_s = time.perf_counter() - t0
+        ok = True
+        frames = 0
+        res_sum = 0.0
+        solve_ms = 0.0
+        for clip, path in clips:
+            motion = Track.load(path)
+            glb = tmp / f"{clip}.glb"
+            s = export_clip(
+                motion=motion,
+                rig=rig,
+                binding=binding,
+                rest=rest_pos,
+                cfg=cfg,
+                arkit_csv=tmp / f"{clip}.csv",
+                glb=glb,
+            )
+            back = read_glb(glb)
+            import pandas as pd
+
+            csv = pd.read_csv(tmp / f"{clip}.csv")
+            cols = [n[0].upper() + n[1:] for n in rig.names]
+            same = (
+                back["names"] == rig.names
+                and back["weights"].shape == (s["frames"], len(rig.names))
+                and np.allclose(back["weights"], csv[cols].to_numpy(), atol=1e-5)
+            )
+            ok &= bool(same)
+            rows.append(
+                {
+                    "clip": clip,
+                    "frames": s["frames"],
+                    "residual_mm": s["solve_residual_mm"],
+                    "residual_p95_mm": s["solve_residual_p95_mm"],
+                    "ms_per_frame": s["solve_ms_per_frame"],
+                    "glb_ok": int(same),
+                }
+            )
+            frames += s["frames"]
+            res_sum += s["solve_residual_mm"] * s["frames"]
+            solve_ms += s["solve_ms_per_frame"] * s["frames"]
+    return {
+        "clips_source": source,
+        "clips": len(rows),
+        "frames": frames,
+        "fps": cfg["fps"],
+        "rig_shapes": len(rig.names),
+        "markers": len(binding.names),
+        "landmark_fit_mm": round(binding.fit_error_mm, 3),
+        "setup_s": round(setup_s, 2),
+        "solve_residual_mm": round(res_sum / max(frames, 1), 4),
+        "solve_ms_per_frame": round(solve_ms / max(frames, 1), 3),
+        "glb_roundtrip_ok": int(ok),
+        "goal_residual_mm": 1.0,
+        "goal_ms_per_frame": 5.0,
+        "per_clip": rows,
+    }

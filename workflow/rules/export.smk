@@ -1,0 +1,52 @@
+# Export for animation tools (issue 12, not in the paper): per clip, ARKit-52 blendshape weights
+# as a Live Link Face CSV, a glTF binary with the rig's mesh, morph targets and the weight
+# animation, and the marker trajectories as CSV.
+# Rig (config export.rig): the ICT-FaceKit head in export.rig_dir, or, without it, the demo face
+# with shapes from the database's PCA modes ({R}/models/pca_ica.npz).
+# Which clips are exported is up to the Snakefile: request {R}/clips/{clip}/arkit.csv.
+
+_XCFG = config["export"]
+_XRIG = _XCFG["rig"]
+if _XRIG == "auto":
+    _rig_dir = Path(_XCFG["rig_dir"] or "")
+    _XRIG = "ict" if _XCFG["rig_dir"] and (_rig_dir / "expression_deltas.npz").is_file() else "pca"
+
+EXPORT_INPUTS = {"rest": f"{CAPTURE}/face/rest.h5"}
+if _XRIG == "pca":
+    EXPORT_INPUTS.update(
+        mesh=f"{CAPTURE}/face/face.obj",
+        binding=f"{CAPTURE}/face/face_markers.json",
+        pca=f"{R}/models/pca_ica.npz",
+    )
+
+
+def _export_args(wildcards, input):
+    import shlex
+
+    return f"--rig {_XRIG} " + " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in EXPORT_INPUTS)
+
+
+rule export:
+    input:
+        unpack(lambda wc: EXPORT_INPUTS),
+        motion=f"{R}/clips/{{clip}}/motion.h5",
+    output:
+        csv=f"{R}/clips/{{clip}}/arkit.csv",
+        glb=f"{R}/clips/{{clip}}/{{clip}}.glb",
+        markers=f"{R}/clips/{{clip}}/markers.csv",
+        stats=f"{R}/clips/{{clip}}/export.json",
+    params:
+        config=CFG_PATH,
+        rig=_export_args,
+    log:
+        f"{LOGS}/export/{{clip}}.log",
+    benchmark:
+        f"{BENCH}/export/{{clip}}.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe export --config {params.config:q} {input.motion:q} {params.rig} "
+        "--arkit-csv {output.csv:q} --glb {output.glb:q} --markers-csv {output.markers:q} "
+        "--stats {output.stats:q} > {log:q} 2>&1"
