@@ -33,8 +33,16 @@ lint: install
 	$(BIN)/ruff check animepipe tests
 	$(BIN)/snakemake --lint
 
+# The SLURM test needs root (Debian packages + daemons); elsewhere it skips with the reason.
 test: lint
-	$(BIN)/python -m pytest -q -x --durations=15
+	@if [ "$$(id -u)" = 0 ]; then tests/slurm/cluster.sh install && tests/slurm/cluster.sh start \
+	  || echo "SLURM could not be started: the cluster test will skip"; fi
+	$(BIN)/python -m pytest -q --durations=15; rc=$$?; \
+	  [ "$$(id -u)" = 0 ] && tests/slurm/cluster.sh stop; exit $$rc
+
+slurm-test: install
+	tests/slurm/cluster.sh install && tests/slurm/cluster.sh start
+	$(BIN)/python -m pytest -q tests/test_workflow.py; rc=$$?; tests/slurm/cluster.sh stop; exit $$rc
 
 bench: install
 	@for b in $$($(BIN)/animepipe bench --help >/dev/null; $(BIN)/python -c "from animepipe.commands.bench import _names; print(' '.join(_names()))"); do \

@@ -39,11 +39,23 @@ if not Path(CFG_PATH).exists() or Path(CFG_PATH).read_text() != _cfg_text:
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/capture.smk"
+include: "workflow/rules/clean.smk"
 include: "workflow/rules/align.smk"
 include: "workflow/rules/graph.smk"
 include: "workflow/rules/classify.smk"
 include: "workflow/rules/emotion_map.smk"
 include: "workflow/rules/synthesis.smk"
+include: "workflow/rules/render.smk"
+include: "workflow/rules/export.smk"
+include: "workflow/rules/regression.smk"
+
+
+# Rendered and exported: every batch clip (the demo sentences) and the first held-out takes.
+SHOWCASE = CLIPS + [f"heldout-{u}" for u in HELDOUT[: config["render"].get("heldout_clips", 2)]]
+add_targets(
+    *expand(f"{R}/clips/{{clip}}/clip.mp4", clip=SHOWCASE),
+    *expand(f"{R}/clips/{{clip}}/arkit.csv", clip=SHOWCASE),
+)
 
 
 rule all:

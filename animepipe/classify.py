@@ -10,14 +10,20 @@ Two feature sets, both computed on 16 kHz mono audio:
     For real, multi-speaker speech: utterance statistics of log-mel bands, MFCCs and their
     deltas, pitch (semitones) and energy contours, plus a Fisher vector of the MFCC + delta
     frames under a diagonal GMM learned on the training frames. Frames and utterance vectors
-    are normalised per speaker (mean / standard deviation over that speaker's clips).
+    are normalised per speaker (mean / standard deviation over that speaker's clips); after
+    scaling, the Fisher-vector columns are weighted down (``fisher_weight``) so that its 1280
+    dimensions do not drown the 410 statistics in the kernel distance.
 
 Either set is scaled to [-1, 1] (MinMax, kept with the model) and classified by libsvm's
 C-SVC (``sklearn.svm.SVC``) with a linear or RBF kernel. Per-class probabilities come from
-``CalibratedClassifierCV(SVC(...), ensemble=False)`` (Platt sigmoids on cross-validated
-one-vs-rest decision values; ``SVC(probability=True)`` is deprecated in scikit-learn 1.9).
-After fitting, the model is reduced to arrays (support vectors, dual coefficients,
-intercepts, sigmoid parameters, scaler, normalisation statistics, GMM) and every prediction
+``CalibratedClassifierCV(SVC(...), ensemble=False)`` fitted on cross-validated one-vs-rest
+decision values (``SVC(probability=True)`` is deprecated in scikit-learn 1.9). The default
+calibration is temperature scaling, a single inverse temperature: it is monotone, so the most
+probable emotion is always the SVM's own decision, and one parameter stays sound with a
+handful of clips per emotion; ``calibration="sigmoid"`` gives per-class Platt sigmoids, whose
+argmax can disagree with the SVM on small corpora. After fitting, the model is reduced to
+arrays (support vectors, dual coefficients, intercepts, calibration parameters, scaler,
+normalisation statistics, GMM) and every prediction
 is computed from those arrays in numpy, so a model reloaded from HDF5 gives the very same
 numbers; ``fit`` checks that the arrays reproduce scikit-learn's probabilities.
 """
@@ -398,14 +404,16 @@ def svc_decision(x: np.ndarray, *, support_vectors: np.ndarray, dual_coef: np.nd
     return votes + conf / (3 * (np.abs(conf) + 1))
 
 
-def calibrated_proba(dec: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Platt-sigmoid probabilities from decision values, as CalibratedClassifierCV.
+def calibrated_proba(dec: np.ndarray, params: dict) -> np.ndarray:
+    """Probabilities from SVC decision values, as CalibratedClassifierCV.
 
     Parameters
     ----------
     dec : ndarray, shape (n,) for two classes or (n, k)
-    a, b : ndarray, shape (1,) or (k,)
-        Sigmoid slope and offset per calibrator: p = 1 / (1 + exp(a f + b)).
+    params : dict
+        ``{"beta": (1,)}``: temperature scaling, softmax(beta * logits) with logits the
+        decision values ((-f, f) for two classes); or ``{"a": (m,), "b": (m,)}``: Platt
+        sigmoids per class (m = 1 for two classes), p = 1 / (1 + exp(a f + b)), normalised.
 
     Returns
     -------
@@ -414,6 +422,14 @@ def calibrated_proba(dec: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     """
     from scipy.special import expit
 
+    if "beta" in params:
+        logits = np.stack([-dec, dec], axis=1) if dec.ndim == 1 else dec
+        z = params["beta"][0] * logits
+        z = np.exp(z - z.max(axis=1, keepdims=True))
+        proba = z / z.sum(axis=1, keepdims=True)
+        proba[(proba > 1.0) & (proba <= 1.0 + 1e-5)] = 1.0
+        return proba
+    a, b = params["a"], params["b"]
     if dec.ndim == 1:
         p1 = expit(-(a[0] * dec + b[0]))
         proba = np.stack([1.0 - p1, p1], axis=1)
@@ -429,8 +445,8 @@ def calibrated_proba(dec: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
 # the estimator
 
 _ARRAYS = ("scale_", "min_", "support_vectors_", "dual_coef_", "intercept_", "n_support_", "calib_a_",
-           "calib_b_", "norm_mean_", "norm_std_", "frame_mean_", "frame_std_", "gmm_weights_", "gmm_means_",
-           "gmm_vars_")
+           "calib_b_", "calib_beta_", "norm_mean_", "norm_std_", "frame_mean_", "frame_std_", "gmm_weights_",
+           "gmm_means_", "gmm_vars_")
 
 
 class EmotionClassifier:
@@ -456,6 +472,11 @@ class EmotionClassifier:
         RBF grid, as multiples of the ``"scale"`` value.
     n_components : int
         ``best``: GMM components of the Fisher vector.
+    fisher_weight : float
+        ``best``: factor on the scaled Fisher-vector columns (0.25: about a fifth of the
+        kernel distance; 1: every column counts alike).
+    calibration : {"temperature", "sigmoid"}
+        CalibratedClassifierCV method (see the module notes).
     calibration_folds : int
         Cross-validation folds of the probability calibration (fewer when a class is small).
 
@@ -474,11 +495,13 @@ class EmotionClassifier:
                  gamma: str | float = "scale", features: str = "paper", seed: int = 0,
                  speaker_norm: bool | None = None, C_grid: Sequence[float] | None = None,
                  gamma_grid: Sequence[float] | None = None, n_components: int = 16,
-                 fisher_weight: float = 1.0, calibration_folds: int = 5):
+                 fisher_weight: float = 0.25, calibration: str = "temperature", calibration_folds: int = 5):
         if kernel not in ("linear", "rbf"):
             raise ValueError(f"kernel must be 'linear' or 'rbf', not {kernel!r}")
         if features not in ("paper", "best"):
             raise ValueError(f"features must be 'paper' or 'best', not {features!r}")
+        if calibration not in ("temperature", "sigmoid"):
+            raise ValueError(f"calibration must be 'temperature' or 'sigmoid', not {calibration!r}")
         if not (isinstance(gamma, int | float) and gamma > 0) and gamma != "scale":
             raise ValueError(f"gamma must be 'scale' or a positive number, not {gamma!r}")
         self.kernel = kernel
@@ -492,6 +515,7 @@ class EmotionClassifier:
         self.gamma_grid = None if gamma_grid is None else [float(g) for g in gamma_grid]
         self.n_components = int(n_components)
         self.fisher_weight = float(fisher_weight)
+        self.calibration = calibration
         self.calibration_folds = int(calibration_folds)
 
     # ---- configuration
@@ -500,13 +524,14 @@ class EmotionClassifier:
         return {"kernel": self.kernel, "n_cepstrum": self.n_cepstrum, "C": self.C, "gamma": self.gamma,
                 "features": self.features, "seed": self.seed, "speaker_norm": self.speaker_norm,
                 "C_grid": self.C_grid, "gamma_grid": self.gamma_grid, "n_components": self.n_components,
-                "fisher_weight": self.fisher_weight, "calibration_folds": self.calibration_folds}
+                "fisher_weight": self.fisher_weight, "calibration": self.calibration,
+                "calibration_folds": self.calibration_folds}
 
     @classmethod
     def from_config(cls, section: dict, *, seed: int, preset: str | None = None) -> EmotionClassifier:
         """From the config's ``classify`` section; ``preset="best"`` uses its ``best`` block."""
         keys = ("kernel", "n_cepstrum", "C", "gamma", "features", "speaker_norm", "C_grid", "gamma_grid",
-                "n_components", "fisher_weight", "calibration_folds")
+                "n_components", "fisher_weight", "calibration", "calibration_folds")
         src = dict(section.get(preset, {})) if preset else section
         return cls(seed=seed, **{k: src[k] for k in keys if k in src})
 
@@ -646,7 +671,7 @@ class EmotionClassifier:
         k = int(min(self.calibration_folds, counts.min()))
         cv = _stratified(k, self.seed)
         svc = SVC(kernel=self.kernel, C=C, gamma=gamma)
-        cal = CalibratedClassifierCV(svc, method="sigmoid", cv=cv, ensemble=False).fit(xs, y)
+        cal = CalibratedClassifierCV(svc, method=self.calibration, cv=cv, ensemble=False).fit(xs, y)
         (part,) = cal.calibrated_classifiers_
         est = part.estimator
         self.support_vectors_ = np.asarray(est.support_vectors_, dtype=np.float64)
@@ -654,8 +679,13 @@ class EmotionClassifier:
         self.intercept_ = np.asarray(est.intercept_, dtype=np.float64)
         self.n_support_ = np.asarray(est.n_support_, dtype=np.int64)
         self.gamma_ = float(est._gamma) if self.kernel == "rbf" else 0.0
-        self.calib_a_ = np.array([c.a_ for c in part.calibrators], dtype=np.float64)
-        self.calib_b_ = np.array([c.b_ for c in part.calibrators], dtype=np.float64)
+        for name in ("calib_a_", "calib_b_", "calib_beta_"):
+            self.__dict__.pop(name, None)
+        if self.calibration == "temperature":
+            self.calib_beta_ = np.array([float(part.calibrators[0].beta_)], dtype=np.float64)
+        else:
+            self.calib_a_ = np.array([c.a_ for c in part.calibrators], dtype=np.float64)
+            self.calib_b_ = np.array([c.b_ for c in part.calibrators], dtype=np.float64)
         # The arrays must reproduce scikit-learn, or saved models would not mean the same thing.
         ref = cal.predict_proba(xs)
         mine = self._proba_scaled(xs)
@@ -690,7 +720,9 @@ class EmotionClassifier:
         dec = svc_decision(xs, support_vectors=self.support_vectors_, dual_coef=self.dual_coef_,
                            intercept=self.intercept_, n_support=self.n_support_, kernel=self.kernel,
                            gamma=self.gamma_)
-        return calibrated_proba(dec, self.calib_a_, self.calib_b_)
+        params = ({"beta": self.calib_beta_} if self.calibration == "temperature"
+                  else {"a": self.calib_a_, "b": self.calib_b_})
+        return calibrated_proba(dec, params)
 
     def predict_proba_descriptors(self, desc: Descriptors, *, speakers: Sequence | None = None) -> np.ndarray:
         """:meth:`predict_proba` on precomputed descriptors."""

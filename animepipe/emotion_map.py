@@ -309,6 +309,8 @@ class RBFMap:
       kernels are very local, so between centres the paper's map is nearly the identity; the
       linear term carries the systematic change there. ``"offset"``: a constant shift b;
       ``"diagonal"``: a gain and shift per dimension; ``"full"``: x A + b; ``"none"``: eq. 7.
+      Gains fitted to DTW-aligned samples shrink towards zero (alignment noise dilutes the
+      regression), which damps the motion; the offset keeps the source's own dynamics.
     * ``clip``: the change ``F(x) - x`` is evaluated at x clipped to the range of the
       training samples, so a value never seen in training (a blink in a component that
       barely moved) gets the change of the nearest seen value instead of an extrapolation.
@@ -343,7 +345,7 @@ class RBFMap:
     LINEAR = ("none", "offset", "diagonal", "full")
 
     def __init__(self, *, n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
-                 linear: str = "diagonal", clip: bool = True, seed: int = 2005):
+                 linear: str = "offset", clip: bool = True, seed: int = 2005):
         if linear not in self.LINEAR:
             raise ValueError(f"linear must be one of {self.LINEAR}, got {linear!r}")
         self.n_centres = n_centres
@@ -475,7 +477,7 @@ class EmotionMapper:
     def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.995,
                  max_components: int = 40, threshold: float = 0.5, n_emotion: int | None = None,
                  n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
-                 linear: str = "diagonal", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,
+                 linear: str = "offset", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,
                  dtw: Callable | None = None):
         self.emotions = tuple(emotions)
         self.variance = variance

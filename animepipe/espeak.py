@@ -8,7 +8,12 @@ Three jobs, used by the simulator and the aligner alike:
 - :func:`espeak_to_arpabet`: espeak mnemonics to ARPAbet phones (no stress, ``animepipe.vocab``).
 
 libespeak-ng keeps global state and is not re-entrant, so every call here holds one lock;
-parallel synthesis needs processes, not threads.
+parallel synthesis needs processes, not threads. It also carries synthesis state from one
+call to the next (the same text comes out a few samples different each time), so
+:func:`synthesize` runs each synthesis in a fresh fork of a small helper process
+(``animepipe._espeak_zygote``) whose library has never synthesized: same call, same samples.
+The library itself is loaded in this process only for :func:`phonemize` (and for
+``synthesize(..., deterministic=False)``).
 """
 
 from __future__ import annotations
@@ -83,7 +88,14 @@ class _Zygote:
     def close(self) -> None:
         if self.proc.poll() is None:
             self.proc.stdin.close()
-            self.proc.wait(timeout=10)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout):
+            if f is not None and not f.closed:
+                f.close()
 
 
 def _zygote() -> _Zygote:

@@ -150,7 +150,10 @@ def check_markers(track: Track, *, cfg: dict, params: IngestParams, path: str | 
     try:
         groups = marker_groups(cfg, track.names)
     except KeyError as exc:
-        raise InputError(path, f"{exc.args[0]}, named in the config, is missing in the file") from None
+        msg = str(exc.args[0])
+        if "matches no marker" in msg:
+            raise InputError(path, f"the config's {msg} of the file") from None
+        raise InputError(path, f"{msg}, named in the config, is missing in the file") from None
     chosen = set().union(*groups.values())
     names = [n for n in track.names if n in chosen]
     dropped = len(track.names) - len(names)

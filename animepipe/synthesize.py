@@ -535,20 +535,25 @@ def _num(v: Any) -> Any:
 def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) -> None:
     """Write ``outdir/motion.h5`` (Track), ``outdir/motion.c3d`` (with the audio) and ``meta.json``.
 
-    The three files are written atomically, meta.json last.
+    All three are written to temporary names first and renamed together at the end, so a
+    failure leaves none of them.
     """
+    import contextlib
     import json
 
-    from .atomic import write_text
+    from .atomic import atomic_path
     from .io.c3d import write_c3d
 
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    syn.track.save(out / "motion.h5")
-    write_c3d(out / "motion.c3d", syn.track, audio=audio.mono())
-    write_text(
-        out / "meta.json", json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n"
-    )
+    text = json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n"
+    with contextlib.ExitStack() as stack:
+        t_track = stack.enter_context(atomic_path(out / "motion.h5"))
+        t_c3d = stack.enter_context(atomic_path(out / "motion.c3d"))
+        t_meta = stack.enter_context(atomic_path(out / "meta.json"))
+        syn.track.save(t_track)
+        write_c3d(t_c3d, syn.track, audio=audio.mono())
+        t_meta.write_text(text, encoding="utf-8")
 
 
 def _json_default(o: Any) -> Any:

@@ -68,6 +68,7 @@ synthesis:
     lookahead: 4           # phones per window of the windowed search (paper: 3-6)
     weights: [100, 1, 0.01]  # jump count, jump cost, audio cost
   # post-processing (paper 4.3) and the held-out regression (animepipe.synthesize / evaluate)
+  warp: dtw                # time-warping of each node onto its phoneme: dtw (paper 4.3) or linear (uniform)
   blend: true              # join jump matches (transition example, else extension + cross-blend)
   examples: true           # use a connected pair with the same two phones as the transition example
   smooth: true             # low-pass with the cut-offs learned from the database
@@ -88,7 +89,8 @@ emotion_map:               # paper section 5: ICA style/content split + RBF maps
   n_emotion: null          # or a fixed number of emotion components (largest criteria)
   n_centres: 250           # K-means centres per map (paper: 250)
   width_scale: 1.0         # RBF width = this x distance between the two closest centres (paper: 1)
-  affine: true             # least-squares affine term under the RBFs (beyond the paper; false = eq. 7)
+  linear: offset           # term under the RBFs: none (eq. 7) | offset | diagonal | full (beyond the paper)
+  clip: true               # evaluate the change at inputs clipped to the training range (beyond the paper)
   blend_s: 0.3             # blend at each change of wanted emotion within a motion, s
 classify:
   # The pipeline's classifier (classify-fit) is the paper's: mean, variance, RMS and the first
@@ -108,6 +110,7 @@ classify:
     C_grid: [1.0, 10.0, 100.0]
     gamma_grid: [0.5, 1.0, 2.0]   # multiples of gamma "scale"
     n_components: 16
+    fisher_weight: 0.25    # Fisher-vector columns x 0.25 after scaling: the statistics keep their say
 render:
   # Paper section 7: markers bound to a face mesh at rest, region-wise RBF mapping, headless
   # OpenGL (moderngl + EGL). Every key and its default: data_schemas/config.schema.yaml.
@@ -115,9 +118,11 @@ render:
   binding: null            # its marker binding JSON (markers -> vertices, vertex regions)
   rest: null               # one-frame track of marker rest positions; null: the demo face's rest.h5
   fps: 30                  # video frame rate; the 120 Hz motion is resampled
+  heldout_clips: 2         # held-out takes rendered (besides every batch clip)
   width: 640
   height: 480
   formats: [png, exr]      # frames: 8-bit sRGB PNG and linear half-float EXR
+  exr_compression: rle     # rle: ~8 ms a frame here; zip: ~40% smaller files, ~14 ms
   threads: 2               # frame writer threads
   rbf: {kernel: linear, blend_mm: 10, falloff_mm: [30, 80]}  # region blend half-width; motion fades far from markers
   shading: gouraud         # or phong (per pixel, slower on a CPU)
@@ -132,5 +137,20 @@ export:
   fps: 60                  # Live Link Face rate
   smoothness: 1.0          # temporal smoothness of the bounded least-squares solve
   pca_modes: 6             # pca rig: shapes per group = 2 x modes + 1
+video:
+  # Motion capture from talking-face video (animepipe track-video / video-corpus): MediaPipe face
+  # mesh (0.10.14, `pip install -e '.[video]'`) -> 97 virtual markers named as the simulator's.
+  clips: null              # folder of clips (+ transcripts) for workflow/rules/video.smk; null: off
+  rate: 120                # marker rate written to the C3D, Hz (the session's; null: the video's)
+  audio_rate: 48000        # C3D analog channel and WAV rate, Hz (a whole multiple of `rate`)
+  interocular_mm: 63.0     # eye-centre distance that scales each clip to mm
+  normalise_speakers: true # one shared rest face and face size for every speaker
+  rest_quantile: 0.15      # a speaker's rest pose: median of this share of frames, mouth most closed
+  heldout_every: 5         # every 5th clip (sorted by path) is held out (0: none)
+  default_emotion: neutral # clips without an emotion code (GRID, LRS2)
+  emotions: {ANG: angry, DIS: frustrated, FEA: frustrated, HAP: happy, NEU: neutral, SAD: sad}  # CREMA-D codes; null skips
+  min_detection_confidence: 0.5
+  min_tracking_confidence: 0.5
 batch: {}
-regression: {}
+regression:
+  reference: null          # null: config/reference/{preset}.tsv (metric, reference, tolerance, better)

@@ -134,6 +134,8 @@ properties:
   synthesis:
     type: object
     default: {}
+    additionalProperties: false
+    description: lip-sync synthesis and the held-out regression (animepipe.synthesize, postprocess, evaluate; paper 4.2-4.3)
     properties:
       search:
         type: object
@@ -152,6 +154,7 @@ properties:
             description: "equation 2: weights of jump count, jump cost, audio cost"
           max_candidates: {type: [integer, "null"], minimum: 1, default: null, description: keep only this many lowest-audio-cost candidates per phone}
           group: {type: string, enum: [lips, upper, head], default: lips, description: motion group of the jump cost}
+      warp: {type: string, enum: [dtw, linear], default: dtw, description: "time-warping of each node onto its input phoneme: DTW on the prosody curves (paper 4.3) or uniform scaling"}
       blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
       smooth: {type: boolean, default: true, description: low-pass every group with the cut-offs learned from the database}
@@ -206,7 +209,8 @@ properties:
       n_centres: {type: integer, minimum: 2, default: 250}
       width_scale: {type: number, exclusiveMinimum: 0, default: 1.0}
       ridge: {type: number, minimum: 0, default: 1.0e-9}
-      affine: {type: boolean, default: true}
+      linear: {type: string, enum: [none, offset, diagonal, full], default: offset}
+      clip: {type: boolean, default: true}
       blend_s: {type: number, minimum: 0, default: 0.3}
   classify:
     type: object
@@ -223,6 +227,8 @@ properties:
       C_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: null}
       gamma_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: null}
       n_components: {type: integer, minimum: 1, maximum: 256, default: 16}
+      fisher_weight: {type: number, minimum: 0, maximum: 1, default: 0.25}
+      calibration: {type: string, enum: [temperature, sigmoid], default: temperature, description: "CalibratedClassifierCV method: temperature keeps the SVM's decision as the most probable class"}
       calibration_folds: {type: integer, minimum: 2, maximum: 20, default: 5}
       table1:
         type: object
@@ -247,6 +253,8 @@ properties:
           C_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [1.0, 10.0, 100.0]}
           gamma_grid: {type: [array, "null"], items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [0.5, 1.0, 2.0]}
           n_components: {type: integer, minimum: 1, maximum: 256, default: 16, description: GMM components of the Fisher vector}
+          fisher_weight: {type: number, minimum: 0, maximum: 1, default: 0.25, description: "scale of the Fisher-vector columns after MinMax (their share of the kernel distance)"}
+          calibration: {type: string, enum: [temperature, sigmoid], default: temperature}
           calibration_folds: {type: integer, minimum: 2, maximum: 20, default: 5}
   render:
     type: object
@@ -260,6 +268,7 @@ properties:
       rest: {type: [string, "null"], default: null, description: "one-frame track of marker rest positions"}
       units: {type: [string, "null"], enum: [mm, cm, m, in, null], default: null, description: "mesh units (null: the binding's)"}
       fps: {type: number, exclusiveMinimum: 0, maximum: 240, default: 30}
+      heldout_clips: {type: integer, minimum: 0, default: 2, description: "held-out takes rendered and exported besides the batch clips"}
       width: {type: integer, minimum: 16, maximum: 8192, multipleOf: 2, default: 640}
       height: {type: integer, minimum: 16, maximum: 8192, multipleOf: 2, default: 480}
       formats:
@@ -269,7 +278,7 @@ properties:
         default: [png, exr]
       png_compression: {type: integer, minimum: 0, maximum: 9, default: 1}
       exr_dtype: {type: string, enum: [half, float], default: half}
-      exr_compression: {type: string, enum: [none, rle, zip, zips, piz, pxr24, b44, dwaa, dwab], default: zip}
+      exr_compression: {type: string, enum: [none, rle, zip, zips, piz, pxr24, b44, dwaa, dwab], default: rle}
       threads: {type: integer, minimum: 1, maximum: 64, default: 2, description: frame writer threads}
       rbf:
         type: object
@@ -395,9 +404,38 @@ properties:
                   LIP_L0: 5518, LIP_CORNER_L: 6213, LIP_CORNER_R: 5708, LIP_U1_L: 4275, LIP_U1_R: 2081,
                   LIP_L2_L: 6461, LIP_L2_R: 5957, CHIN_C: 966, BROW_L1: 3615, BROW_R1: 1401, BROW_L3: 4114,
                   BROW_R3: 1914, BROW_L4: 2509, BROW_R4: 268, LID_UP_L: 3751, LID_UP_R: 1537, LID_LO_L: 3732,
-                  LID_LO_R: 1518, CHIN_L: 3661, CHIN_R: 1447, JAW_L4: 4390, JAW_R4: 2199, JAW_L1: 3927,
-                  JAW_R1: 1722, JAW_L2: 3924, JAW_R2: 1719, JAW_L5: 2608, JAW_R5: 367}
+                  LID_LO_R: 1518}
         description: "marker label -> rig vertex (ICT-FaceKit 68-landmark vertices), for the similarity onto the rig"
       warp: {type: boolean, default: true, description: "thin-plate warp after the similarity: landmarks land exactly"}
+  video:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: motion capture from talking-face video (animepipe.videotrack)
+    properties:
+      clips: {type: [string, "null"], default: null, description: "folder of talking-face clips with transcripts (workflow/rules/video.smk); null: off"}
+      rate: {type: [number, "null"], exclusiveMinimum: 0, default: 120, description: "marker rate of the written capture, Hz; null: the video's"}
+      audio_rate: {type: integer, minimum: 8000, default: 48000, description: audio rate of the C3D analog channel and WAV, Hz}
+      interocular_mm: {type: number, exclusiveMinimum: 0, default: 63.0, description: eye-centre distance each clip is scaled to, mm}
+      normalise_speakers: {type: boolean, default: true, description: shared rest face and face size for all speakers}
+      rest_quantile: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.15, description: share of a speaker's frames (mouth most closed) giving the rest pose}
+      heldout_every: {type: integer, minimum: 0, default: 5, description: every n-th clip is held out (0 none)}
+      default_emotion: {type: string, enum: [neutral, happy, sad, angry, frustrated], default: neutral}
+      emotions:
+        type: object
+        default: {}
+        description: emotion code in file names (CREMA-D) to one of the five emotions; null skips the clip
+        additionalProperties: {enum: [neutral, happy, sad, angry, frustrated, null]}
+      min_detection_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
+      min_tracking_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
   batch: {type: object, default: {}}
-  regression: {type: object, default: {}}
+  regression:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: regression runs over the held-out sentences (animepipe.regress)
+    properties:
+      reference:
+        type: [string, "null"]
+        default: null
+        description: "reference metrics TSV (metric, reference, tolerance, better); null: config/reference/{preset}.tsv"

@@ -98,7 +98,8 @@ def test_features_resample_to_16k_and_average_channels():
     left, right = synth_clip("happy", rng, seconds=1.0), synth_clip("sad", rng, seconds=1.0)
     stereo48 = Audio(np.stack([left.samples, right.samples], 1), SR).resample(48000)
     mono16 = Audio(stereo48.samples.mean(axis=1), 48000).resample(SR)
-    assert np.array_equal(describe([stereo48], n_cepstrum=100).stats, describe([mono16], n_cepstrum=100).stats)
+    same = describe([mono16], n_cepstrum=100).stats
+    assert np.array_equal(describe([stereo48], n_cepstrum=100).stats, same)
     assert not np.array_equal(describe([Audio(mono16.samples, 48000)], n_cepstrum=100).stats,
                               describe([mono16], n_cepstrum=100).stats)
 
@@ -149,9 +150,10 @@ def test_fisher_vector_is_normalised_and_sees_the_component_shift():
 # the numpy SVM is scikit-learn's
 
 
+@pytest.mark.parametrize("method", ["temperature", "sigmoid"])
 @pytest.mark.parametrize("kernel", ["linear", "rbf"])
 @pytest.mark.parametrize("n_classes", [2, 4])
-def test_numpy_decision_and_probabilities_equal_scikit_learn(kernel, n_classes):
+def test_numpy_decision_and_probabilities_equal_scikit_learn(kernel, n_classes, method):
     from sklearn.calibration import CalibratedClassifierCV
     from sklearn.model_selection import StratifiedKFold
     from sklearn.svm import SVC
@@ -163,14 +165,21 @@ def test_numpy_decision_and_probabilities_equal_scikit_learn(kernel, n_classes):
     mine = svc_decision(x, support_vectors=svc.support_vectors_, dual_coef=svc.dual_coef_,
                         intercept=svc.intercept_, n_support=svc.n_support_, kernel=kernel, gamma=svc._gamma)
     assert np.allclose(mine, svc.decision_function(x), atol=1e-10)
-    cal = CalibratedClassifierCV(SVC(kernel=kernel, gamma=0.3), cv=StratifiedKFold(3, shuffle=True,
-                                 random_state=0), ensemble=False).fit(x, y)
+    cal = CalibratedClassifierCV(SVC(kernel=kernel, gamma=0.3), method=method, ensemble=False,
+                                 cv=StratifiedKFold(3, shuffle=True, random_state=0)).fit(x, y)
     (part,) = cal.calibrated_classifiers_
     est = part.estimator
     dec = svc_decision(x, support_vectors=est.support_vectors_, dual_coef=est.dual_coef_,
                        intercept=est.intercept_, n_support=est.n_support_, kernel=kernel, gamma=est._gamma)
-    a = np.array([c.a_ for c in part.calibrators])
-    p = calibrated_proba(dec, a, np.array([c.b_ for c in part.calibrators]))
+    if method == "temperature":
+        params = {"beta": np.array([part.calibrators[0].beta_])}
+        # one monotone map: the most probable class is the SVM's decision
+        top = dec.argmax(1) if n_classes > 2 else (dec >= 0).astype(int)
+        assert np.array_equal(calibrated_proba(dec, params).argmax(1), top)
+    else:
+        params = {"a": np.array([c.a_ for c in part.calibrators]),
+                  "b": np.array([c.b_ for c in part.calibrators])}
+    p = calibrated_proba(dec, params)
     assert p.shape == (y.size, n_classes)
     assert np.allclose(p, cal.predict_proba(x), atol=1e-12)
     assert np.allclose(p.sum(1), 1.0)
@@ -228,9 +237,19 @@ def test_save_load_roundtrip_is_exact_and_safe(tmp_path, synthetic, features):
         kinds = []
         f.visititems(lambda _, obj: kinds.append(obj.dtype.kind) if isinstance(obj, h5py.Dataset) else None)
         assert set(kinds) <= {"f", "i"}
-        assert {"support_vectors", "dual_coef", "intercept", "calib_a", "calib_b", "scale", "min"} <= set(f)
+        assert {"support_vectors", "dual_coef", "intercept", "calib_beta", "scale", "min"} <= set(f)
         if features == "best":
             assert {"gmm_means", "gmm_vars", "gmm_weights", "frame_mean", "cv_results"} <= set(f)
+
+
+def test_sigmoid_calibration_roundtrip(tmp_path, synthetic):
+    _, labels, desc = synthetic
+    model = EmotionClassifier(kernel="linear", calibration="sigmoid", seed=2).fit_descriptors(desc, labels)
+    model.save(tmp_path / "m.h5")
+    back = EmotionClassifier.load(tmp_path / "m.h5")
+    with h5py.File(tmp_path / "m.h5") as f:
+        assert f["calib_a"].shape == (5,) and "calib_beta" not in f
+    assert np.array_equal(back.predict_proba_descriptors(desc), model.predict_proba_descriptors(desc))
 
 
 def test_load_rejects_other_files(tmp_path):
@@ -426,3 +445,36 @@ def test_config_section_and_schema(tmp_path):
     (tmp_path / "c.yaml").write_text(text)
     with pytest.raises(InputError, match="classify/kernel"):
         load_config(tmp_path / "c.yaml")
+
+
+@pytest.fixture(scope="session")
+def tiny_session(tmp_path_factory):
+    """The simulator's tiny capture session (48 kHz WAVs beside sessions.tsv)."""
+    simulate = pytest.importorskip("animepipe.simulate")
+    out = tmp_path_factory.mktemp("classify_tiny") / "capture"
+    simulate.simulate_session(out, preset="tiny", seed=2005)
+    return out
+
+
+def test_simulated_session_fit_classify_and_table1(tiny_session, tmp_path):
+    sheet = tiny_session / "sessions.tsv"
+    cfg = ROOT / "config" / "config.yaml"
+    model = tmp_path / "svm.h5"
+    # the capture WAVs are 48 kHz; the classifier resamples to 16 kHz itself
+    assert main(["classify-fit", "--config", str(cfg), "--sheet", str(sheet), "--audio-dir",
+                 str(tiny_session), "-o", str(model)]) == 0
+    df = pd.read_csv(sheet, sep="\t")
+    held = [str(tiny_session / f"{u}.wav") for u in df.utterance[df.split == "heldout"]]
+    assert main(["classify", "--model", str(model), *held, "-o", str(tmp_path / "p.tsv")]) == 0
+    p = pd.read_csv(tmp_path / "p.tsv", sep="\t")
+    assert len(p) == len(held) and set(p.emotion) <= set(EMOTIONS)
+    assert np.allclose(p.filter(like="p_").sum(axis=1), 1.0, atol=1e-5)
+    out = tmp_path / "classify"
+    assert main(["table1", "--config", str(cfg), "--sheet", str(sheet), "--audio-dir", str(tiny_session),
+                 "-o", str(out / "table1.tsv"), "--plot", str(out / "table1.png"), "--confusion",
+                 str(out / "confusion.tsv")]) == 0
+    t = pd.read_csv(out / "table1.tsv", sep="\t")
+    lin = t[(t.setting == "training_set") & (t.kernel == "linear")]
+    assert lin.accuracy.tolist() == [1.0] * 4  # the paper: 94-100 % on the training set
+    n_test = sum(c // 2 for c in df.emotion.value_counts())
+    assert t[t.setting == "half_half"].n_test.unique().tolist() == [n_test]

@@ -134,8 +134,8 @@ def test_rbf_interpolates_its_centres_with_closest_pair_width():
     rng = np.random.default_rng(3)
     x = rng.uniform(-1, 1, size=(60, 2))
     y = np.c_[np.sin(2 * x[:, 0]), x[:, 1] ** 2]
-    for affine in (False, True):
-        m = RBFMap(n_centres=250, affine=affine).fit(x, y)  # fewer samples than centres: all kept
+    for linear in RBFMap.LINEAR:
+        m = RBFMap(n_centres=250, linear=linear).fit(x, y)  # fewer samples than centres: all kept
         assert len(m.centres_) == 60
         d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
         assert m.width_ == pytest.approx(d[np.triu_indices(60, 1)].min())
@@ -145,24 +145,33 @@ def test_rbf_interpolates_its_centres_with_closest_pair_width():
         np.testing.assert_allclose(m.centres_, x[which], atol=1e-12)
         np.testing.assert_allclose(m.predict(m.centres_), y[which], atol=1e-6)
     # Far from every centre the paper's map (eq. 7) is the identity.
-    paper = RBFMap(affine=False).fit(x, y)
+    paper = RBFMap(linear="none", clip=False).fit(x, y)
     far = np.array([[50.0, -40.0]])
     np.testing.assert_allclose(paper.predict(far), far)
+    # With clipping the change far away is the change at the nearest training range corner.
+    clipped = RBFMap(linear="full").fit(x, y)
+    corner = np.clip(far, x.min(axis=0), x.max(axis=0))
+    np.testing.assert_allclose(clipped.predict(far) - far, clipped.predict(corner) - corner)
 
 
-def test_rbf_kmeans_reduces_to_n_centres_and_affine_carries_a_shift():
+def test_rbf_kmeans_reduces_to_n_centres_and_linear_terms_carry_shift_and_gain():
     rng = np.random.default_rng(4)
     x = rng.normal(size=(2000, 3))
-    y = 1.5 * x + np.array([2.0, -1.0, 0.5])
-    m = RBFMap(n_centres=250, seed=0).fit(x, y)
+    shift = np.array([2.0, -1.0, 0.5])
+    q = rng.normal(size=(200, 3)) * 0.8  # new points between the centres
+    m = RBFMap(n_centres=250, seed=0, linear="diagonal").fit(x, 1.5 * x + shift)
     assert m.centres_.shape == (250, 3) and m.coef_.shape == (250, 3)
-    q = rng.normal(size=(200, 3))  # new points between the centres
-    np.testing.assert_allclose(m.predict(q), 1.5 * q + [2.0, -1.0, 0.5], atol=1e-3)
-    paper = RBFMap(n_centres=250, seed=0, affine=False).fit(x, y)
-    err_paper = np.abs(paper.predict(q) - (1.5 * q + [2.0, -1.0, 0.5])).mean()
-    assert err_paper > 100 * np.abs(m.predict(q) - (1.5 * q + [2.0, -1.0, 0.5])).mean()
-    a = RBFMap(n_centres=250, seed=0).fit(x, y)
-    np.testing.assert_array_equal(a.coef_, m.coef_)  # fixed seed: same model
+    np.testing.assert_allclose(m.predict(q), 1.5 * q + shift, atol=1e-3)
+    off = RBFMap(n_centres=250, seed=0).fit(x, x + shift)  # default: offset
+    np.testing.assert_allclose(off.linear_[-1], shift, atol=1e-12)
+    np.testing.assert_allclose(off.predict(q), q + shift, atol=1e-3)
+    # The paper's map (eq. 7) only corrects near its centres: between them it falls short.
+    paper = RBFMap(n_centres=250, seed=0, linear="none").fit(x, x + shift)
+    assert np.abs(paper.predict(q) - (q + shift)).mean() > 100 * np.abs(off.predict(q) - (q + shift)).mean()
+    again = RBFMap(n_centres=250, seed=0).fit(x, x + shift)
+    np.testing.assert_array_equal(again.coef_, off.coef_)  # fixed seed: same model
+    with pytest.raises(ValueError, match="linear"):
+        RBFMap(linear="cubic")
 
 
 # ------------------------------------------------------------------- mapping quality
@@ -325,8 +334,8 @@ def test_helpers_group_and_configure(corpus):
     assert sorted(sets) == [f"s{i}" for i in range(6)]
     sheet = pd.DataFrame([dict(t.meta, transcript="x") for t in tracks])
     assert {t.meta["split"] for t in annotate(tracks, sheet, split="train")} == {"train"}
-    m = mapper_from_config({"seed": 7, "emotion_map": {"n_centres": 10, "affine": False}})
-    assert (m.seed, m.n_centres, m.affine, m.blend_s) == (7, 10, False, 0.3)
+    m = mapper_from_config({"seed": 7, "emotion_map": {"n_centres": 10, "linear": "none"}})
+    assert (m.seed, m.n_centres, m.linear, m.clip, m.blend_s) == (7, 10, "none", True, 0.3)
 
 
 # ------------------------------------------------------------------ simulated corpus

@@ -486,3 +486,45 @@ def test_face_without_rest_uses_the_mesh(corpus, cfg):
     )
     assert isinstance(f, Face)
     np.testing.assert_allclose(f.rest, f.binding.points(f.mesh.vertices))
+
+
+def test_textured_mesh_with_uv_seams(cfg, tmp_path):
+    """The MediaPipe face (cm, UVs): a checker texture shows on the drawn surface."""
+    if not MEDIAPIPE.is_file():
+        pytest.skip(f"MediaPipe mesh not found at {MEDIAPIPE}")
+    from animepipe.render.bind import make_binding
+
+    m = read_obj(MEDIAPIPE)
+    ids = [1, 13, 14, 33, 61, 152, 159, 263, 291, 386]
+    names = [f"M{i}" for i in ids]
+    b = make_binding(
+        mesh=m,
+        names=names,
+        vertex_markers=dict(zip(names, ids)),
+        marker_regions={"upper_face": names},
+        units="cm",
+        blend_mm=0,
+    )
+    face = Face(mesh=m, binding=b, rest=b.points(m.vertices) * 10.0)
+    yy, xx = np.mgrid[0:256, 0:256]
+    checker = np.where(((yy // 16) + (xx // 16)) % 2 == 0, 230, 40).astype(np.uint8)
+    tex = np.repeat(checker[..., None], 3, axis=2)
+    write_png(tmp_path / "tex.png", tex)
+    model = np.eye(4)[None]
+    h, w = cfg["height"], cfg["width"]
+    out = {}
+    for t in (None, str(tmp_path / "tex.png")):
+        r = make_renderer(face, model, dict(cfg, texture=t, cull=False), linear=False)
+        try:
+            r.draw(m.vertices.astype(np.float32), model[0])
+            out[t is None] = r.read_srgb(np.empty((h, w, 3), np.uint8)).astype(float)
+        finally:
+            r.release()
+    plain, textured = out[True], out[False]
+    bg = np.round(255 * np.asarray(cfg["background"]))
+    mask = np.abs(plain - bg).sum(2) > 12
+    assert mask.mean() > 0.05
+    # neighbouring pixels differ far more on the checkered face than on the plain one
+    grad = lambda img: np.abs(np.diff(img.mean(2), axis=1))[mask[:, 1:] & mask[:, :-1]].mean()  # noqa: E731
+    assert grad(textured) > 3 * grad(plain)
+    assert textured[mask].mean(1).std() > 2 * plain[mask].mean(1).std()

@@ -217,6 +217,8 @@ def test_phone_tables(tiny):
         assert df.start.iloc[0] == 0.0 and df.phone.iloc[0] == "sil" and df.phone.iloc[-1] == "sil"
         assert np.allclose(df.start.iloc[1:].to_numpy(), df.end.iloc[:-1].to_numpy())
         assert (df.end > df.start).all()
+        inner = df.iloc[1:-1]
+        assert ((inner.end - inner.start)[inner.phone == "sil"] >= 0.04).all()
         words = [w for w in df.word if w]
         transcript = Track.load(p.with_name(p.name.replace(".phones.tsv", ".h5"))).meta["transcript"]
         assert set(words) <= {w.strip(".,").lower() for w in transcript.split()}

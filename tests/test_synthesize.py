@@ -312,6 +312,7 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     assert cap.track.n_frames == t.n_frames
     np.testing.assert_allclose(cap.track.markers, t.world(), atol=1e-3)  # world coordinates, float32
     assert cap.analog is not None and abs(cap.analog.duration - t.duration) < 0.01
+    assert not list(out.glob(".*tmp*"))  # no temporary files left behind
     # bad input: one line on stderr, exit 2, nothing written
     bad = tmp_path / "bad"
     r = subprocess.run(

@@ -2,14 +2,16 @@
 
 The maps are trained on the train sentences spoken in all five emotions; for every held-out
 sentence spoken in several emotions, the recorded motion of emotion i is mapped to j and
-compared with the recorded motion of j after DTW alignment (on the speech components):
-``mapped_error_mm``; ``unmapped_error_mm`` compares the source with the target directly.
-Errors are the mean face-marker distance (upper + lips, head coordinates) along the path,
-averaged over all take pairs; ratios are mean mapped / mean unmapped error.
+compared with the recorded motion of j after DTW alignment (``mapped_error_mm``);
+``unmapped_error_mm`` compares the source with the target directly. Errors are the mean
+face-marker distance (upper + lips, head coordinates, mm) along the path, averaged over all
+take pairs; ratios are mean mapped / mean unmapped error. The path comes from the two
+recordings (DTW on their mean-removed face markers), not from the model, so every model is
+scored on the same correspondences.
 
-Baselines in the same run: the paper's map without the affine term (eq. 7 as printed), and
-``take_to_take_error_mm``, two takes of the same sentence and emotion (the floor no map can
-beat: it is the variation between repetitions).
+Baselines in the same run: the paper's map as printed (eq. 7: identity plus RBFs, no linear
+term, no clipping), and ``take_to_take_error_mm``, two takes of one sentence and emotion
+(the variation between repetitions, which no map can remove).
 
 Data: the simulator's truth tracks in head coordinates (``source: truth``), so that the
 figures measure the maps, not the cleaning stage.
@@ -46,6 +48,17 @@ def _capture(wd: Path, *, preset: str, seed: int) -> Path:
     return capture
 
 
+def alignment(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """DTW path between two recorded face motions (n, 3 * n_face) mm, independent of any model.
+
+    Each motion's mean pose is removed first, so that the static expression of an emotion
+    does not pull the alignment; the same path serves the mapped and the unmapped error.
+    """
+    from ..dtw import dtw
+
+    return dtw(xa - xa.mean(axis=0), xb - xb.mean(axis=0))[1]
+
+
 def evaluate(mapper, sets: dict) -> dict:
     """Mapped and unmapped errors per ordered pair on sentence sets.
 
@@ -61,7 +74,6 @@ def evaluate(mapper, sets: dict) -> dict:
     dict with ``pairs`` {source: {target: {mapped_error_mm, unmapped_error_mm, ratio, n}}},
     ``mapped_error_mm``, ``unmapped_error_mm``, ``mapped_over_unmapped``, ``max_pair_ratio``.
     """
-    from ..dtw import dtw
     from ..emotion_map import aligned_error, face_matrix
 
     rows: dict[tuple[str, str], list[tuple[float, float]]] = {}
@@ -72,8 +84,7 @@ def evaluate(mapper, sets: dict) -> dict:
             for ta, tb in product(by_emotion[a], by_emotion[b]):
                 out = mapper.apply(ta, source=a, target=b)
                 idx_a, idx_b = ta.index(mapper.names_), tb.index(mapper.names_)
-                fa, fb = face_matrix(ta, mapper.names_), face_matrix(tb, mapper.names_)
-                _, path = dtw(mapper.split_.speech_features(fa), mapper.split_.speech_features(fb))
+                path = alignment(face_matrix(ta, mapper.names_), face_matrix(tb, mapper.names_))
                 mapped = aligned_error(out.markers[:, idx_a], tb.markers[:, idx_b], path)
                 unmapped = aligned_error(ta.markers[:, idx_a], tb.markers[:, idx_b], path)
                 rows.setdefault((a, b), []).append((mapped, unmapped))
@@ -95,15 +106,13 @@ def evaluate(mapper, sets: dict) -> dict:
 
 def take_to_take(mapper, sets: dict) -> float | None:
     """Mean error between two takes of one sentence and emotion (after DTW), mm."""
-    from ..dtw import dtw
     from ..emotion_map import aligned_error, face_matrix
 
     errs = []
     for by_emotion in sets.values():
         for takes in by_emotion.values():
             for ta, tb in zip(takes[:-1], takes[1:]):
-                fa, fb = face_matrix(ta, mapper.names_), face_matrix(tb, mapper.names_)
-                _, path = dtw(mapper.split_.speech_features(fa), mapper.split_.speech_features(fb))
+                path = alignment(face_matrix(ta, mapper.names_), face_matrix(tb, mapper.names_))
                 errs.append(aligned_error(ta.markers[:, ta.index(mapper.names_)],
                                           tb.markers[:, tb.index(mapper.names_)], path))
     return round(float(np.mean(errs)), 4) if errs else None
@@ -134,7 +143,8 @@ def run(args) -> dict:
         mapper.fit(train)
         fit_s = time.perf_counter() - t0
         res = evaluate(mapper, test)
-        paper = mapper_from_config({**cfg, "emotion_map": {**cfg["emotion_map"], "affine": False}}).fit(train)
+        literal = {**cfg["emotion_map"], "linear": "none", "clip": False}
+        paper = mapper_from_config({**cfg, "emotion_map": literal}).fit(train)
         res_paper = evaluate(paper, test)
         split = mapper.split_
         return {

@@ -32,14 +32,19 @@ def find_spikes(markers: np.ndarray, *, min_mm: float, n_sigma: float, min_cos: 
         return out
     back = markers[:-2] - markers[1:-1]  # x(t-1) - x(t), for t = 1 .. f-2
     fwd = markers[2:] - markers[1:-1]  # x(t+1) - x(t)
-    nb, nf = np.linalg.norm(back, axis=-1), np.linalg.norm(fwd, axis=-1)
-    step = np.linalg.norm(np.diff(markers, axis=0), axis=-1)
+    nb, nf = norm3(back), norm3(fwd)
+    step = norm3(np.diff(markers, axis=0))
     sigma = 1.4826 * nanmedian(step, axis=0)  # robust scale of one step, per marker
     thresh = np.maximum(min_mm, n_sigma * np.nan_to_num(sigma))[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         cos = np.einsum("fmd,fmd->fm", back, fwd) / (nb * nf)
         out[1:-1] = (nb > thresh) & (nf > thresh) & (cos > min_cos)
     return out
+
+
+def norm3(v: np.ndarray) -> np.ndarray:
+    """Length of 3-vectors along the last axis (NaN in, NaN out); faster than ``np.linalg.norm``."""
+    return np.sqrt(np.einsum("...d,...d->...", v, v))
 
 
 def nanmedian(a: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -243,7 +243,8 @@ def _boundary_offsets(h: np.ndarray, visible: np.ndarray, model: LowRankModel, f
     return out[0], out[1]
 
 
-def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int, smooth: bool = True) -> np.ndarray:
+def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int,
+                smoothing: float | None = None) -> np.ndarray:
     """Cubic-spline values for the frames of one gap from ``context`` visible frames each side.
 
     Parameters
@@ -253,10 +254,10 @@ def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int, s
     visible : ndarray of bool, shape (n_frames,)
     gap : Gap
     context : int
-    smooth : bool
-        A cubic smoothing spline (penalty chosen by generalised cross-validation) instead of
-        the interpolating one: the knots carry 0.2-0.5 mm of noise, which an interpolating
-        spline would amplify across the gap.
+    smoothing : float, optional
+        Penalty of a cubic smoothing spline on the curvature (frames^4 units: about
+        ``(1 / (2 pi f))^4`` passes frequencies below ``f`` cycles per frame). The knots carry
+        0.2-0.5 mm of noise, which an interpolating spline (None) would amplify across the gap.
 
     Returns
     -------
@@ -271,9 +272,74 @@ def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int, s
     inside = np.arange(gap.start, gap.end + 1)
     if len(before) == 0 or len(after) == 0 or len(knots) < 5:
         return np.array([np.interp(inside, knots, y[knots, d]) for d in range(3)]).T
-    if smooth:
-        return make_smoothing_spline(knots.astype(float), y[knots], axis=0)(inside)
+    if smoothing is not None:
+        return make_smoothing_spline(knots.astype(float), y[knots], lam=smoothing, axis=0)(inside)
     return CubicSpline(knots, y[knots], axis=0)(inside)
+
+
+def local_fill(h: np.ndarray, visible: np.ndarray, gap: Gap, *, n_predictors: int,
+               min_train: int = 24) -> np.ndarray | None:
+    """Reconstruct one gap from the markers that move with the gap's marker.
+
+    The predictors are the ``n_predictors`` markers, seen throughout the gap, whose positions
+    best explain the gap's marker (R^2 of a 3x3 linear fit over the frames both are seen). The
+    marker is regressed on them over the take's frames where all are seen, by ridge regression
+    (a soft principal-component regression: it shrinks the predictors' weak principal
+    directions), with the penalty chosen by generalised cross-validation, and predicted in the
+    gap.
+
+    Parameters
+    ----------
+    h : ndarray, shape (n_frames, n_markers, 3)
+        Positions (head coordinates), mm, NaN in gaps.
+    visible : ndarray of bool, shape (n_frames, n_markers)
+    gap : Gap
+    n_predictors : int
+    min_train : int
+        Fewest training frames; with fewer, None.
+
+    Returns
+    -------
+    ndarray, shape (gap.length, 3), or None when the take cannot train it.
+    """
+    k = gap.marker
+    inside = slice(gap.start, gap.end + 1)
+    cand = np.flatnonzero(visible[inside].all(axis=0))
+    cand = cand[cand != k]
+    train = visible[:, k].copy()
+    train[inside] = False
+    if train.sum() < min_train or len(cand) < 1:
+        return None
+    y = h[train, k]  # (n, 3)
+    w = visible[train][:, cand].astype(np.float64)  # (n, C)
+    xc = np.where(w[..., None] > 0, h[train][:, cand], 0.0)  # (n, C, 3)
+    n_c = np.maximum(w.sum(axis=0), 1.0)
+    mx = xc.sum(axis=0) / n_c[:, None]  # (C, 3)
+    my = (w.T @ y) / n_c[:, None]  # (C, 3), the target's mean over each candidate's frames
+    sxx = np.einsum("nci,ncj->cij", xc, xc) - n_c[:, None, None] * mx[:, :, None] * mx[:, None, :]
+    sxy = np.einsum("nci,nj->cij", xc, y) - n_c[:, None, None] * mx[:, :, None] * my[:, None, :]
+    syy = w.T @ np.einsum("ni,ni->n", y, y) - n_c * np.einsum("ci,ci->c", my, my)
+    sxx[:, np.arange(3), np.arange(3)] += 1e-6
+    r2 = np.einsum("cij,cij->c", sxy, np.linalg.solve(sxx, sxy)) / np.maximum(syy, 1e-12)
+    r2[n_c < min_train] = -np.inf
+    pred = cand[np.argsort(-r2)[:n_predictors]]
+    rows = train & visible[:, pred].all(axis=1)
+    if rows.sum() < min_train:
+        return None
+    x = h[:, pred].reshape(h.shape[0], -1)
+    xm, ym = x[rows].mean(axis=0), h[rows, k].mean(axis=0)
+    xt, yc = x[rows] - xm, h[rows, k] - ym
+    u, sv, vt = np.linalg.svd(xt, full_matrices=False)
+    uty = u.T @ yc
+    n = len(yc)
+    lams = (sv[0] ** 2) * np.logspace(-8, 0, 17)
+    shrink = sv[None, :] ** 2 / (sv[None, :] ** 2 + lams[:, None])  # (L, p): fraction kept per direction
+    q = (uty ** 2).sum(axis=1)
+    rss = float((yc ** 2).sum() - q.sum()) + ((1.0 - shrink) ** 2) @ q
+    gcv = n * rss / np.maximum(n - shrink.sum(axis=1), 1.0) ** 2
+    best_lam = lams[int(np.argmin(gcv))]
+    b = vt.T @ ((sv / (sv ** 2 + best_lam))[:, None] * uty)
+    return ym + (x[inside] - xm) @ b
 
 
 @dataclass
@@ -283,6 +349,7 @@ class FillReport:
     gaps: int = 0
     spline: int = 0
     lowrank: int = 0
+    local: int = 0
     over_max: int = 0
     frames_filled: int = 0
     longest_frames: int = 0
@@ -292,7 +359,8 @@ class FillReport:
 def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max_gap_frames: int,
               energy: float, max_rank: int, n_iter: int, ramp_frames: int,
               spline_context: int, noise_factor: float | None = 4.0,
-              rigid_modes: bool = True) -> tuple[np.ndarray, FillReport]:
+              rigid_modes: bool = True, local_predictors: int = 0,
+              spline_smoothing: float | None = None) -> tuple[np.ndarray, FillReport]:
     """Fill every gap of a take.
 
     Parameters
@@ -325,18 +393,25 @@ def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max
         return out, rep
     rep.longest_frames = max(g.length for g in gaps)
     rep.over_max = sum(g.length > max_gap_frames for g in gaps)
-    x = h.reshape(f, 3 * m)
-    obs = np.repeat(visible, 3, axis=1)
-    filled, model = lowrank_fill(x, obs, energy=energy, max_rank=max_rank, n_iter=n_iter,
-                                 noise_factor=noise_factor, rigid_modes=rigid_modes)
-    rep.rank = int(model.basis_.shape[1])
-    recon = filled.reshape(f, m, 3)
+    model, filled = None, None
     for g in gaps:
         if g.length <= spline_max_frames and 0 < g.start and g.end < f - 1:
             out[g.start:g.end + 1, g.marker] = spline_fill(h[:, g.marker], visible[:, g.marker], g,
-                                                           context=spline_context)
+                                                           context=spline_context, smoothing=spline_smoothing)
             rep.spline += 1
             continue
+        rep.lowrank += 1
+        if local_predictors:
+            loc = local_fill(h, visible, g, n_predictors=local_predictors)
+            if loc is not None:
+                out[g.start:g.end + 1, g.marker] = loc
+                rep.local += 1
+                continue
+        if model is None:  # the whole-take model, fitted once, only when a gap needs it
+            obs = np.repeat(visible, 3, axis=1)
+            filled, model = lowrank_fill(h.reshape(f, 3 * m), obs, energy=energy, max_rank=max_rank,
+                                         n_iter=n_iter, noise_factor=noise_factor, rigid_modes=rigid_modes)
+            rep.rank = int(model.basis_.shape[1])
         d0, d1 = _boundary_offsets(h, visible, model, filled, g, ramp_frames)
         if d0 is None and d1 is None:
             d0 = d1 = np.zeros(3)
@@ -345,6 +420,6 @@ def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max
         elif d1 is None:
             d1 = d0
         s = (np.arange(1, g.length + 1) / (g.length + 1))[:, None]
+        recon = filled.reshape(f, m, 3)
         out[g.start:g.end + 1, g.marker] = recon[g.start:g.end + 1, g.marker] + d0 * (1 - s) + d1 * s
-        rep.lowrank += 1
     return out, rep

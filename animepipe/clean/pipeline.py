@@ -32,9 +32,10 @@ class CleanParams:
     max_gap_s: float = 1.0
     lowrank_energy: float = 0.999
     lowrank_max_rank: int = 30
-    lowrank_iterations: int = 4
+    lowrank_iterations: int = 2
     lowrank_noise_factor: float | None = 4.0
     lowrank_rigid_modes: bool = True
+    local_predictors: int = 10
     ramp_frames: int = 0
     spline_context: int = 12
     lowpass_hz: float = 12.0
@@ -140,7 +141,9 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
                                  max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
                                  max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
                                  ramp_frames=params.ramp_frames, spline_context=params.spline_context,
-                                 noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes)
+                                 noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes,
+                                 local_predictors=params.local_predictors,
+                                 spline_smoothing=_spline_penalty(rate, params.lowpass_hz))
 
     # 5. the head motion's fast part from every marker: the face deforms smoothly, so whatever
     # moves the low-passed head coordinates off the observations from frame to frame is rigid.
@@ -154,7 +157,7 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     if rep_fill.over_max:
         log.warning("%d gap(s) longer than %.2f s were reconstructed", rep_fill.over_max, params.max_gap_s)
     rep.filled = ~visible
-    v.update(gaps=rep_fill.gaps, gaps_spline=rep_fill.spline, gaps_lowrank=rep_fill.lowrank,
+    v.update(gaps=rep_fill.gaps, gaps_spline=rep_fill.spline, gaps_lowrank=rep_fill.lowrank, gaps_local=rep_fill.local,
              gaps_over_max=rep_fill.over_max, frames_filled=rep_fill.frames_filled,
              longest_gap_s=round(rep_fill.longest_frames / rate, 4), lowrank_rank=rep_fill.rank)
 
@@ -164,13 +167,20 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
                         order=params.filter_order)
         trans = flt.lowpass(trans, rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
         rot = rigid.from_quaternion(q)
-    fit_res = np.linalg.norm(x[:, hi] - rigid.apply(rot, trans, ref), axis=-1)[visible[:, hi]]
+    fit_res = flt.norm3(x[:, hi] - rigid.apply(rot, trans, ref))[visible[:, hi]]
     v["rigid_smooth_rms_mm"] = round(float(np.sqrt(np.mean(fit_res ** 2))), 4) if fit_res.size else float("nan")
     h = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,
                     order=params.filter_order)
     head = rigid.to_homogeneous(rot, trans)
     v["clean_seconds"] = round(time.perf_counter() - t0, 4)
     return track.with_markers(h, head=head), rep
+
+
+def _spline_penalty(rate: float, cutoff_hz: float) -> float | None:
+    """Smoothing-spline penalty that passes what the low-pass passes (None: interpolate)."""
+    if cutoff_hz <= 0:
+        return None
+    return float((rate / (2 * np.pi * cutoff_hz)) ** 4)
 
 
 def _interpolate_pose(rot: np.ndarray, trans: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

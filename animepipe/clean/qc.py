@@ -12,7 +12,7 @@ from ..errors import InputError
 
 #: Leading QC columns, in order; any further facts follow.
 QC_COLUMNS = ("utterance", "emotion", "take", "split", "n_frames", "n_markers", "rate_hz", "gap_percent",
-              "gaps", "frames_filled", "gaps_spline", "gaps_lowrank", "gaps_over_max", "longest_gap_s",
+              "gaps", "frames_filled", "gaps_spline", "gaps_lowrank", "gaps_local", "gaps_over_max", "longest_gap_s",
               "spikes_removed", "swaps_repaired", "swap_frames", "rigid_rms_mm", "rigid_max_mm", "rigid_smooth_rms_mm",
               "head_outliers", "head_unfitted_frames", "lowrank_rank", "audio_source", "audio_channels",
               "audio_rate_in", "audio_offset_ms", "audio_corr", "audio_duration_s", "motion_duration_s",

@@ -15,7 +15,7 @@ from itertools import permutations, product
 
 import numpy as np
 
-from .filter import nanmedian
+from .filter import nanmedian, norm3
 
 
 def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +46,7 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
     mu_o = np.einsum("fk,fkd->fd", wn, obs)
     rc = (ref if per_frame else ref[None]) - mu_r[:, None]  # (F, K, 3)
     oc = obs - mu_o[:, None]
-    cov = np.einsum("fk,fki,fkj->fij", wn, oc, rc)  # sum_k w o r^T
+    cov = np.matmul((oc * wn[..., None]).transpose(0, 2, 1), rc)  # sum_k w o r^T, (F, 3, 3)
     u, _, vt = np.linalg.svd(cov)
     d = np.sign(np.linalg.det(u @ vt))
     d[d == 0] = 1.0
@@ -79,30 +79,28 @@ def refine_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_m
     w = visible.astype(np.float64)
     rot, trans = kabsch(ref, obs0, w)
     for _ in range(n_irls):
-        r = np.linalg.norm(obs0 - apply(rot, trans, ref), axis=-1)
+        r = norm3(obs0 - apply(rot, trans, ref))
         rot, trans = kabsch(ref, obs0, w / (1.0 + (r / scale_mm) ** 2))
     return rot, trans
 
 
 def apply(rot: np.ndarray, trans: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """``R @ p + t`` per frame: pts (n_points, 3) or (n_frames, n_points, 3) -> (n_frames, n_points, 3)."""
-    if pts.ndim == 2:
-        return np.einsum("fij,kj->fki", rot, pts) + trans[:, None]
-    return np.einsum("fij,fkj->fki", rot, pts) + trans[:, None]
+    return np.matmul(pts, rot.transpose(0, 2, 1)) + trans[:, None]
 
 
 def apply_inverse(rot: np.ndarray, trans: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """``R^T @ (p - t)`` per frame: world (n_frames, n_points, 3) to head coordinates."""
-    return np.einsum("fji,fkj->fki", rot, pts - trans[:, None])
+    return np.matmul(pts - trans[:, None], rot)
 
 
 def _residuals(ref, obs, rot, trans) -> np.ndarray:
     """Distance of each observed point from its fitted reference point, (n_frames, n_points), mm."""
-    return np.linalg.norm(obs - apply(rot, trans, ref), axis=-1)
+    return norm3(obs - apply(rot, trans, ref))
 
 
 def robust_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1.0,
-               n_irls: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               n_irls: int = 3, leave_one_out: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame rigid fit that one bad marker cannot spoil.
 
     Every frame is fitted with all visible markers and with each marker left out in turn; the
@@ -118,6 +116,8 @@ def robust_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_m
     scale_mm : float
         Cauchy scale: residuals well above it get little weight.
     n_irls : int
+    leave_one_out : bool
+        Try the fits without each marker (skipped in cheap preliminary rounds).
 
     Returns
     -------
@@ -140,7 +140,7 @@ def robust_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_m
     best_r, best_t = kabsch(ref, obs0, vis)
     best_l = loss(best_r, best_t)
     k = ref.shape[0]
-    if k >= 4:
+    if k >= 4 and leave_one_out:
         for j in range(k):
             w = vis.copy()
             w[:, j] = 0.0
@@ -192,7 +192,7 @@ def canonical_frame(shape: np.ndarray) -> np.ndarray:
 
 
 def reference_shape(obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1.0,
-                    n_iter: int = 3) -> np.ndarray:
+                    n_iter: int = 2) -> np.ndarray:
     """Mean shape of rigid markers by generalised Procrustes, in the canonical frame.
 
     Parameters
@@ -216,8 +216,8 @@ def reference_shape(obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1
         first = visible.argmax(axis=0)
         miss = np.isnan(ref).any(axis=1)
         ref[miss] = obs[first[miss], np.flatnonzero(miss)] - np.nanmean(seed, axis=0)
-    for _ in range(n_iter):
-        rot, trans, _, ok = robust_fit(ref, obs, visible, scale_mm=scale_mm, n_irls=1)
+    for it in range(n_iter):  # leave-one-out only in the last round: the median resists the rest
+        rot, trans, _, ok = robust_fit(ref, obs, visible, scale_mm=scale_mm, n_irls=1, leave_one_out=it == n_iter - 1)
         local = apply_inverse(rot, trans, np.where(visible[..., None], obs, np.nan))
         local[~ok] = np.nan
         ref = nanmedian(local, axis=0)

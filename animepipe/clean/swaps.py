@@ -1,13 +1,14 @@
 """Label-swap detection and repair.
 
 Two neighbouring markers that exchange labels for some frames show two signs: the vector
-between them reverses (faces do not fold, so neighbours never trade places for real), and both
-trajectories jump by the distance between them where the swap starts and ends. Frames are
-flagged by the first sign (distances and directions to the neighbour, robust to head
-rotation), runs of flagged frames are bridged across frames where one of the pair is unseen,
-and the run ends are moved to the biggest jump of the visible marker (trajectory continuity).
-Pairs are repaired greedily, strongest evidence first, and the test is re-run, because one
-swap also upsets the pair of a swapped marker and a third marker nearby.
+between them reverses (faces do not fold, so neighbours never trade places for real), and it
+reverses suddenly, within one frame, where the swap starts and ends (trajectory continuity: a
+genuine crossing would be gradual). Frames are flagged by the first sign (direction and
+distance to the neighbour, in head coordinates), runs of flagged frames are bridged across
+frames where one of the pair is unseen, runs whose ends are not sudden are dropped, and run
+ends inside an unseen stretch are moved to the biggest jump of the visible marker. Pairs are
+repaired greedily, strongest evidence first, and the test is re-run, because one swap also
+upsets the pair of a swapped marker and a third marker nearby.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .filter import nanmedian
+from .filter import nanmedian, norm3
 
 
 @dataclass(frozen=True)
@@ -29,40 +30,32 @@ class Swap:
     end: int
 
 
-def neighbour_pairs(markers: np.ndarray, visible: np.ndarray, *, k: int, groups: list[np.ndarray] | None = None,
-                    max_frames: int = 100) -> tuple[np.ndarray, np.ndarray]:
-    """Each marker with its ``k`` nearest markers (median distance over frames, so head motion does not matter).
+def neighbour_pairs(markers: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each marker with its ``k`` nearest markers, by median position over frames.
 
     Parameters
     ----------
     markers : ndarray, shape (n_frames, n_markers, 3)
-    visible : ndarray of bool, shape (n_frames, n_markers)
+        Positions in head coordinates (so that the median shape is the face's), NaN in gaps.
     k : int
-    groups : list of index arrays, optional
-        Unused here; kept so callers can restrict pairs later.
-    max_frames : int
-        Frames sampled for the medians.
 
     Returns
     -------
     pairs : ndarray of int, shape (n_pairs, 2)
         Unordered pairs (a < b).
     dist : ndarray, shape (n_pairs,)
-        Their median distance, mm.
+        Distance of their median positions, mm.
     """
-    f, m, _ = markers.shape
-    step = max(1, f // max_frames)
-    x = markers[::step]
-    d = np.linalg.norm(x[:, :, None] - x[:, None, :], axis=-1)  # (F', M, M)
-    med = nanmedian(d, axis=0)
-    med[np.isnan(med)] = np.inf
-    np.fill_diagonal(med, np.inf)
+    m = markers.shape[1]
+    med = nanmedian(markers, axis=0)  # (M, 3)
+    d = norm3(med[:, None] - med[None])
+    d[np.isnan(d)] = np.inf
+    np.fill_diagonal(d, np.inf)
     kk = min(k, m - 1)
-    nn = np.argsort(med, axis=1)[:, :kk]
+    nn = np.argsort(d, axis=1)[:, :kk]
     a = np.repeat(np.arange(m), kk)
-    b = nn.ravel()
-    pairs = np.unique(np.sort(np.stack([a, b], axis=1), axis=1), axis=0)
-    dist = med[pairs[:, 0], pairs[:, 1]]
+    pairs = np.unique(np.sort(np.stack([a, nn.ravel()], axis=1), axis=1), axis=0)
+    dist = d[pairs[:, 0], pairs[:, 1]]
     keep = np.isfinite(dist)
     return pairs[keep], dist[keep]
 
@@ -96,7 +89,7 @@ def _pair_vectors(markers: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, n
     """
     rel = markers[:, pairs[:, 1]] - markers[:, pairs[:, 0]]  # (F, P, 3)
     ref = nanmedian(rel, axis=0)  # (P, 3)
-    norm = np.linalg.norm(ref, axis=1)
+    norm = norm3(ref)
     unit = ref / np.maximum(norm, 1e-9)[:, None]
     return rel, np.einsum("fpd,pd->fp", rel, unit), norm
 
@@ -113,7 +106,7 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
     Parameters
     ----------
     markers : ndarray, shape (n_frames, n_markers, 3)
-        World positions, mm, NaN in gaps.
+        Positions, mm, NaN in gaps: head coordinates (world ones do, when the head turns little).
     visible : ndarray of bool, shape (n_frames, n_markers)
     k : int
         Neighbours per marker that it may swap with.
@@ -136,7 +129,7 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
     """
     x = markers.copy()
     vis = visible.copy()
-    pairs, _ = neighbour_pairs(x, vis, k=k)
+    pairs, _ = neighbour_pairs(x, k=k)
     found: list[Swap] = []
     if len(pairs) == 0:
         return x, found

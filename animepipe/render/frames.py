@@ -53,7 +53,7 @@ def write_png(path: str | os.PathLike, image: np.ndarray, *, compression: int = 
 
 
 def write_exr(
-    path: str | os.PathLike, image: np.ndarray, *, dtype: str = "half", compression: str = "zip"
+    path: str | os.PathLike, image: np.ndarray, *, dtype: str = "half", compression: str = "rle"
 ) -> None:
     """Write a linear-light OpenEXR image.
 
@@ -134,7 +134,7 @@ class FrameWriter:
         threads: int = 2,
         png_compression: int = 1,
         exr_dtype: str = "half",
-        exr_compression: str = "zip",
+        exr_compression: str = "rle",
     ):
         self.folder = Path(folder)
         self.png, self.exr = png, exr

@@ -70,8 +70,8 @@ def paper_sentences(n: int) -> list[str]:
     out: list[str] = []
     while len(out) < n:
         s = f"{rng.choice(_SUBJECTS)} {rng.choice(_VERBS)} {rng.choice(_OBJECTS)}"
-        # about a third with a place phrase: the paper's 53 minutes over 1326 takes is 2.4 s each
-        s = f"{s} {rng.choice(_PLACES)}." if rng.random() < 0.35 else f"{s}."
+        # some with a place phrase: the paper's 53 minutes over 1326 takes is 2.4 s each
+        s = f"{s} {rng.choice(_PLACES)}." if rng.random() < 0.12 else f"{s}."
         s = s[0].upper() + s[1:]
         if s not in seen:
             seen.add(s)

@@ -67,16 +67,17 @@ def inject(markers: np.ndarray, *, names: list[str], groups: dict[str, list[str]
             start = int(rng.integers(1, n - length))
             obs[start:start + length, [k, j]] = obs[start:start + length, [j, k]]
             swaps.append([names[k], names[j], start, start + length])
-    # spikes: one-frame jumps of 5-20 mm
+    for lab, s, e in gaps:
+        obs[s:e, names.index(lab)] = np.nan
+    # spikes: one-frame jumps of 5-20 mm, where the marker is seen
     spikes: list[list] = []
     for _ in range(rng.poisson(0.6)):
         k = pick({"lips": 0.5, "upper": 0.4, "head": 0.1})
         f = int(rng.integers(0, n))
         v = rng.normal(size=3)
-        obs[f, k] += rng.uniform(5.0, 20.0) * v / np.linalg.norm(v)
-        spikes.append([names[k], f])
-    for lab, s, e in gaps:
-        obs[s:e, names.index(lab)] = np.nan
+        if np.isfinite(obs[f, k]).all():
+            obs[f, k] += rng.uniform(5.0, 20.0) * v / np.linalg.norm(v)
+            spikes.append([names[k], f])
     record = {"noise_mm": [round(float(s), 4) for s in sigma], "gaps": gaps, "swaps": swaps,
               "spikes": spikes, "frame_ranges": "[start, end) frames, end exclusive"}
     return obs, record

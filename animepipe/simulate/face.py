@@ -134,7 +134,8 @@ def _relief(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     h += 5.0 * _g(x, y, 0.0, -14.0, 8.0, 6.0)
     h += 4.0 * _g(ax, y, 12.0, -19.0, 5.0, 4.5)
     # eye sockets with the eyeball bulge, brow ridge, cheeks
-    h += -9.0 * _g(ax, y, X_EYE, Y_EYE, 15.0, 10.0) + 5.5 * _g(ax, y, X_EYE, Y_EYE, 10.0, 6.5)
+    h += -12.0 * _g(ax, y, X_EYE, Y_EYE, 16.0, 11.0) + 8.0 * _g(ax, y, X_EYE, Y_EYE, 10.0, 6.0)
+    h += -1.5 * _g(ax, y, X_EYE, Y_EYE + 7.5, 11.0, 1.5)  # upper-lid crease
     h += 4.5 * _g(ax, y, 28.0, 40.0, 22.0, 5.0)
     h += 5.0 * _g(ax, y, 40.0, -6.0, 16.0, 16.0)
     # muzzle, lips (a groove at the slit), chin
@@ -235,10 +236,11 @@ def build_face() -> FaceModel:
 
     # mouth cavity: a dark curved patch behind the lips (rigid, upper jaw)
     z_lips = float(verts[vid[j_mouth, N_COLS // 2], 2])
-    cx = np.linspace(-MOUTH_HW + 2, MOUTH_HW - 2, 14)
-    cy = np.linspace(Y_MOUTH - 16, Y_MOUTH + 6, 10)
+    cx = np.linspace(-MOUTH_HW - 6, MOUTH_HW + 6, 18)
+    cy = np.linspace(Y_MOUTH - 24, Y_MOUTH + 8, 12)
     gy, gx = np.meshgrid(cy, cx, indexing="ij")
-    cav = np.stack([gx, gy, z_lips - 16.0 - 0.012 * gx ** 2], axis=-1).reshape(-1, 3)
+    cav = np.stack([gx, gy, z_lips - 16.0 - 0.012 * gx ** 2 - 0.02 * (gy - Y_MOUTH + 6) ** 2],
+                   axis=-1).reshape(-1, 3)
     c0 = verts.shape[0]
     cid = c0 + np.arange(cav.shape[0]).reshape(len(cy), len(cx))
     for j in range(len(cy) - 1):

@@ -32,9 +32,9 @@ class Prosody:
 PROSODY = {
     "neutral": Prosody(162, 40, 30, 90, 0, 0),
     "happy": Prosody(178, 76, 95, 115, 0, 0),
-    "sad": Prosody(142, 22, 5, 50, 1, 150),
+    "sad": Prosody(145, 22, 5, 50, 0, 140),
     "angry": Prosody(198, 55, 62, 200, 0, 0),
-    "frustrated": Prosody(158, 34, 72, 100, 1, 180),
+    "frustrated": Prosody(160, 34, 72, 100, 0, 180),
 }
 
 #: voice quality per emotion: (spectral tilt: + brighter / - darker, breath noise, drive)
@@ -47,6 +47,9 @@ VOICE_QUALITY = {
 }
 
 VOICE = "en-us"
+
+#: pauses shorter than this (s) inside an utterance are not given their own ``sil`` phone
+MIN_PAUSE = 0.04
 
 
 def take_prosody(emotion: str, rng: np.random.Generator) -> Prosody:
@@ -151,9 +154,12 @@ def phone_segments(events: list[espeak.PhonemeEvent], *, offset: float, end: flo
     if rows[-1][2] < end:
         rows.append([SILENCE, rows[-1][2], end, 0, ""])
     merged: list[list] = []
-    for r in rows:
+    for i, r in enumerate(rows):
+        inner = 0 < i < len(rows) - 1
         if merged and r[0] == SILENCE and merged[-1][0] == SILENCE:
             merged[-1][2] = r[2]
+        elif merged and r[0] == SILENCE and inner and r[2] - r[1] < MIN_PAUSE:
+            merged[-1][2] = r[2]  # a blip of silence between words is part of the phone before
         elif r[2] - r[1] > 1e-9:
             merged.append(r)
     return [tuple(r) for r in merged]

@@ -22,7 +22,7 @@ if config["capture"]["source"] == "simulate":
         params:
             preset=config["capture"]["preset"],
             seed=config["seed"],
-            outdir=f"{R}/capture",
+            outdir=lambda wildcards, output: os.path.dirname(output.sheet),
         log:
             f"{LOGS}/simulate.log",
         benchmark:

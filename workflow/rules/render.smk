@@ -26,11 +26,18 @@ def _render_face_args(wildcards, input):
     return " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in RENDER_FACE)
 
 
+def clip_audio(clip):
+    """The audio a clip was synthesized from: a held-out utterance's or a batch row's."""
+    if clip.startswith("heldout-"):
+        return f"{R}/audio/{clip.removeprefix('heldout-')}.wav"
+    return BATCH_AUDIO[clip]
+
+
 rule render:
     input:
         unpack(lambda wc: RENDER_FACE),
         motion=f"{R}/clips/{{clip}}/motion.h5",
-        audio=f"{R}/clips/{{clip}}/audio.wav",
+        audio=lambda wc: clip_audio(wc.clip),
     output:
         frames=directory(f"{R}/clips/{{clip}}/frames"),
         video=f"{R}/clips/{{clip}}/clip.mp4",

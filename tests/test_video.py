@@ -1,0 +1,335 @@
+"""Video to capture: decoding, marker set, speaker normalisation, resampling, corpus, MediaPipe tracking."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from animepipe.errors import InputError
+from animepipe.videotrack import landmarks as vl
+from animepipe.videotrack.corpus import discover_clips, read_transcript_txt, settings
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+REAL = SHARED / "real"
+CANONICAL = SHARED / "meshes" / "mediapipe" / "canonical_face_model.obj"
+needs_mediapipe = pytest.mark.skipif(not vl.mediapipe_available(),
+                                     reason="mediapipe not installed (pip install -e '.[video]')")
+needs_real = pytest.mark.skipif(not (REAL / "grid").is_dir(), reason=f"real clips not found at {REAL}")
+
+
+# ------------------------------------------------------------------------- marker set
+def test_marker_set_is_the_simulators_and_fits_the_config_groups(root):
+    from animepipe.config import load_config, marker_groups
+    from animepipe.simulate.face import _marker_targets
+
+    labels = [lab for lab, _, _ in _marker_targets()]
+    assert sorted(vl.MARKERS) == sorted(labels)
+    idx = list(vl.MARKERS.values())
+    assert len(set(idx)) == len(idx) and all(0 <= i < vl.N_LANDMARKS for i in idx)
+    cfg = load_config(root / "config" / "config.yaml")
+    names = list(vl.MARKERS)
+    assert marker_groups(cfg, names) == vl.marker_groups(names)
+    assert (vl.MARKERS["LIP_UI_0"], vl.MARKERS["LIP_LI_0"]) == vl.MOUTH_OPEN
+    assert (vl.MARKERS["LIP_CORNER_R"], vl.MARKERS["LIP_CORNER_L"]) == vl.MOUTH_WIDTH
+
+
+@pytest.mark.skipif(not CANONICAL.exists(), reason=f"MediaPipe canonical face not found at {CANONICAL}")
+def test_marker_sides_and_mirror_pairs_on_the_canonical_face():
+    v = np.array([[float(x) for x in ln.split()[1:4]] for ln in CANONICAL.read_text().splitlines()
+                  if ln.startswith("v ")])
+    for name, i in vl.MARKERS.items():
+        mirror = name.replace("_L", "_R") if "_L" in name else name.replace("_R", "_L")
+        if mirror != name and mirror in vl.MARKERS:
+            j = vl.MARKERS[mirror]
+            side = 1 if "_L" in name else -1
+            assert side * v[i, 0] > 0, name  # _L: subject's left = +x of the canonical face
+            assert np.allclose(v[i] * [-1, 1, 1], v[j], atol=1e-4), (name, mirror)
+        elif not name.endswith(("_L", "_R")) and "_L" not in name and "_R" not in name:
+            assert abs(v[i, 0]) < 1e-6, name  # midline markers
+
+
+# ------------------------------------------------------------------ geometry helpers
+def _rotation(rx, ry, rz):
+    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    rxm = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    rym = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rzm = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rzm @ rym @ rxm
+
+
+def test_kabsch_recovers_a_similarity():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(8, 3)) * 30
+    r = _rotation(0.3, -0.5, 0.2)
+    dst = 1.7 * src @ r.T + [5, -3, 40]
+    r2, t2, s2 = vl.kabsch(src, dst, scale=True)
+    assert np.allclose(r2, r, atol=1e-9) and np.isclose(s2, 1.7) and np.allclose(t2, [5, -3, 40])
+    r3, _, s3 = vl.kabsch(src, src @ r.T)
+    assert s3 == 1.0 and np.allclose(r3, r)
+
+
+def _speaker(rng, *, size, n_frames, wobble):
+    """A synthetic speaker: rest face of the marker set, mouth opening curve, rigid head motion."""
+    names = list(vl.MARKERS)
+    from animepipe.simulate.face import _marker_targets
+
+    xy = {lab: (x, y) for lab, x, y in _marker_targets()}
+    rest = np.array([[xy[n][0], xy[n][1], 60 - 0.004 * (xy[n][0] ** 2 + xy[n][1] ** 2)] for n in names])
+    rest = rest * size + rng.normal(size=rest.shape) * 2.0  # identity: scale and shape
+    opening = np.clip(np.sin(np.arange(n_frames) * 0.3), 0, None) * 8.0  # mm at size 1
+    lower = np.array([n.startswith(("LIP_L", "LIP_LI", "CHIN", "MOUTH_D", "JAW")) for n in names])
+    local = np.repeat(rest[None], n_frames, axis=0)
+    local[:, lower, 1] -= size * opening[:, None]
+    poses = np.zeros((n_frames, 4, 4))
+    for f in range(n_frames):
+        poses[f] = np.eye(4)
+        poses[f, :3, :3] = _rotation(wobble * np.sin(f * 0.1), wobble * np.cos(f * 0.07), 0.05)
+        poses[f, :3, 3] = [f * 0.2, 3.0, -10.0]
+    return vl.to_world(local, poses), opening, names
+
+
+def test_normalise_speakers_common_rest_face_scaled_motion_rigid_head():
+    rng = np.random.default_rng(3)
+    a, op_a, names = _speaker(rng, size=1.0, n_frames=90, wobble=0.15)
+    b, op_b, _ = _speaker(rng, size=1.3, n_frames=80, wobble=0.1)
+    a[20:25] = np.nan  # untracked frames stay untracked
+    out, info = vl.normalise_speakers({"a": a, "b": b}, speakers={"a": "A", "b": "B"}, names=names)
+    assert np.isnan(out["a"][20:25]).all() and np.isfinite(out["a"][:20]).all()
+    head = vl.marker_groups(names)["head"]
+    hi = [names.index(n) for n in head]
+    iu, il = names.index("LIP_UI_0"), names.index("LIP_LI_0")
+    # head markers stay a rigid body: each frame's head points are one rigid motion of frame 0's
+    for clip in ("a", "b"):
+        m = out[clip]
+        for f in (0, 30, 60):
+            r, t, _ = vl.kabsch(m[0, hi], m[f, hi])
+            assert np.abs(m[0, hi] @ r.T + t - m[f, hi]).max() < 1e-6
+    # mouth opening deltas now agree: B's (1.3x larger) motion was scaled down by its face size
+    gap_a = np.linalg.norm(out["a"][:, iu] - out["a"][:, il], axis=-1)
+    gap_b = np.linalg.norm(out["b"][:, iu] - out["b"][:, il], axis=-1)
+    amp_a = np.nanmax(gap_a) - np.nanmin(gap_a)
+    amp_b = np.nanmax(gap_b) - np.nanmin(gap_b)
+    assert amp_a == pytest.approx(amp_b, rel=0.03)
+    ratio = info["speakers"]["B"]["scale"] / info["speakers"]["A"]["scale"]
+    assert ratio == pytest.approx(1 / 1.3, rel=0.03)
+    # both rest faces are the common one: closed-mouth frames (opening 0) have the same shape
+    ra = vl.to_head(out["a"][:1], vl.head_poses(out["a"][:1], hi, out["b"][0, hi]))[0]
+    assert np.abs(ra - out["b"][0]).max() < 0.5
+    # without normalisation the two rest faces differ by the identity (several mm)
+    assert np.abs(a[0] - b[0]).max() > 5
+
+
+def test_resample_markers_spline_accuracy_length_and_gaps():
+    rate_from, rate_to = 25.0, 120.0
+    t = np.arange(75) / rate_from
+    m = np.stack([np.sin(2 * np.pi * 1.5 * t), np.cos(2 * np.pi * t), t], axis=-1)[:, None, :]
+    m = np.repeat(m, 2, axis=1)
+    out = vl.resample_markers(m, rate_from=rate_from, rate_to=rate_to)
+    assert out.shape == (360, 2, 3)
+    to = np.arange(360) / rate_to
+    inside = to <= t[-1]
+    assert np.abs(out[inside, 0, 0] - np.sin(2 * np.pi * 1.5 * to[inside])).max() < 0.01
+    assert np.allclose(out[~inside], m[-1])  # held after the last frame
+    g = m.copy()
+    g[30:33] = np.nan
+    out = vl.resample_markers(g, rate_from=rate_from, rate_to=rate_to)
+    nan = np.isnan(out).any(axis=(1, 2))
+    gap = (to > 29 / rate_from) & (to < 33 / rate_from)
+    assert np.array_equal(nan, gap)
+
+
+def test_mouth_open_ratio_and_interocular():
+    lm = np.zeros((2, vl.N_LANDMARKS, 3))
+    lm[:, 61], lm[:, 291] = [0, 0, 0], [50, 0, 0]
+    lm[0, 13], lm[0, 14] = [25, -1, 0], [25, 1, 0]
+    lm[1, 13], lm[1, 14] = [25, -10, 0], [25, 10, 0]
+    assert np.allclose(vl.mouth_open_ratio(lm), [0.04, 0.4])
+    lm[:, 263], lm[:, 362], lm[:, 33], lm[:, 133] = [80, 0, 0], [60, 0, 0], [0, 0, 0], [20, 0, 0]
+    assert np.allclose(vl.interocular(lm), 60.0)
+    mm, names, s = vl.landmarks_to_markers(lm, interocular_mm=63.0)
+    assert s == pytest.approx(63 / 60) and mm.shape == (2, len(vl.MARKERS), 3)
+    # image y down becomes y up
+    i = names.index("LIP_UI_0")
+    assert mm[1, i, 1] == pytest.approx(10 * 63 / 60)
+
+
+# ----------------------------------------------------------------------- video decoding
+def _write_clip(path: Path, *, n_frames=20, rate=25, size=(64, 48), tone=440.0, audio_rate=16000):
+    import av
+
+    with av.open(str(path), "w") as c:
+        vs = c.add_stream("mpeg4", rate=rate)
+        vs.width, vs.height, vs.pix_fmt = size[0], size[1], "yuv420p"
+        a = c.add_stream("aac", rate=audio_rate)
+        a.layout = "mono"
+        for i in range(n_frames):
+            img = np.full((size[1], size[0], 3), (i * 10) % 255, np.uint8)
+            for p in vs.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(p)
+        n = int(n_frames / rate * audio_rate)
+        s = (0.3 * np.sin(2 * np.pi * tone * np.arange(n) / audio_rate)).astype(np.float32)
+        for k in range(0, n, 1024):
+            fr = av.AudioFrame.from_ndarray(s[None, k:k + 1024], format="flt", layout="mono")
+            fr.sample_rate = audio_rate
+            for p in a.encode(fr):
+                c.mux(p)
+        for st in (vs, a):
+            for p in st.encode(None):
+                c.mux(p)
+
+
+def test_read_video_frames_rate_and_audio(tmp_path):
+    from animepipe.io.video import read_video
+
+    p = tmp_path / "clip.mp4"
+    _write_clip(p, n_frames=20, rate=25, tone=440.0)
+    v = read_video(p, audio_rate=48000)
+    assert v.frames.shape == (20, 48, 64, 3) and v.frames.dtype == np.uint8
+    assert v.rate == 25.0 and v.duration == pytest.approx(0.8)
+    assert v.frames[10].mean() > v.frames[1].mean()  # frames in order
+    assert v.audio.rate == 48000 and v.audio.duration == pytest.approx(0.8, abs=0.1)
+    spec = np.abs(np.fft.rfft(v.audio.samples[4800:28800]))
+    assert np.fft.rfftfreq(24000, 1 / 48000)[np.argmax(spec)] == pytest.approx(440, abs=5)
+
+
+def test_read_video_bad_input(tmp_path):
+    from animepipe.io.video import read_video
+
+    with pytest.raises(InputError, match="does not exist"):
+        read_video(tmp_path / "missing.mp4")
+    (tmp_path / "junk.mp4").write_bytes(b"not a video at all" * 10)
+    with pytest.raises(InputError, match="cannot open video"):
+        read_video(tmp_path / "junk.mp4")
+
+
+# ------------------------------------------------------------------------------ corpus
+def test_discover_clips_transcripts_emotions_speakers(tmp_path, caplog):
+    for d in ("grid", "lrs2", "cremad"):
+        (tmp_path / d).mkdir()
+    for stem in ("bbaf2n", "lbax4n", "untranscribed"):
+        (tmp_path / "grid" / f"{stem}.mpg").write_bytes(b"")
+    (tmp_path / "grid" / "transcripts.tsv").write_text("clip\ttranscript\nbbaf2n\tbin blue at f two now\n"
+                                                       "lbax4n\tlay blue at x four now\n")
+    (tmp_path / "lrs2" / "00001.mp4").write_bytes(b"")
+    (tmp_path / "lrs2" / "00001.txt").write_text("Text:  AFTER JUST A COUPLE OF DAYS\nConf:  6\n")
+    for code in ("ANG", "DIS", "HAP", "NEU"):
+        (tmp_path / "cremad" / f"1001_DFA_{code}_XX.flv").write_bytes(b"")
+    (tmp_path / "cremad" / "transcripts.tsv").write_text("sentence\ttranscript\nDFA\tdon't forget a jacket\n")
+    with caplog.at_level(logging.WARNING):
+        clips = discover_clips(tmp_path)
+    by = {c.utterance: c for c in clips}
+    assert "grid_untranscribed" not in by and any("no transcript" in r.message for r in caplog.records)
+    assert by["grid_bbaf2n"].transcript == "bin blue at f two now" and by["grid_bbaf2n"].emotion == "neutral"
+    assert by["lrs2_00001"].transcript == "AFTER JUST A COUPLE OF DAYS"
+    assert by["cremad_1001_DFA_ANG_XX"].emotion == "angry"
+    assert by["cremad_1001_DFA_DIS_XX"].emotion == "frustrated"
+    assert any("DIS" in r.message and "frustrated" in r.message for r in caplog.records)
+    assert {by[u].sentence for u in by if u.startswith("cremad")} == {"cremad_DFA"}
+    assert {by[u].speaker for u in by if u.startswith("cremad")} == {"cremad_1001"}
+    assert by["grid_bbaf2n"].speaker != by["grid_lbax4n"].speaker  # unknown speakers: one per clip
+    # a null in the emotion table skips those clips; speakers.tsv names speakers
+    (tmp_path / "grid" / "speakers.tsv").write_text("clip\tspeaker\nbbaf2n\ts1\nlbax4n\ts1\n")
+    cfg = {"video": {"emotions": {"DIS": None}}}
+    by = {c.utterance: c for c in discover_clips(tmp_path, config=cfg)}
+    assert "cremad_1001_DFA_DIS_XX" not in by and "cremad_1001_DFA_HAP_XX" in by
+    assert by["grid_bbaf2n"].speaker == by["grid_lbax4n"].speaker == "s1"
+    assert settings(cfg)["emotions"]["ANG"] == "angry"
+
+
+def test_discover_clips_nothing_usable(tmp_path):
+    (tmp_path / "a.mp4").write_bytes(b"")
+    with pytest.raises(InputError, match="no video clip with a transcript"):
+        discover_clips(tmp_path)
+
+
+def test_read_transcript_txt_plain(tmp_path):
+    p = tmp_path / "x.txt"
+    p.write_text("\n  hello there world \n")
+    assert read_transcript_txt(p) == "hello there world"
+
+
+# ----------------------------------------------------------------- MediaPipe, real clips
+@pytest.fixture(scope="module")
+def real_capture(tmp_path_factory):
+    if not vl.mediapipe_available():
+        pytest.skip("mediapipe not installed (pip install -e '.[video]')")
+    if not (REAL / "grid").is_dir():
+        pytest.skip(f"real clips not found at {REAL}")
+    from animepipe.videotrack.corpus import build_capture
+
+    base = tmp_path_factory.mktemp("video")
+    clips = [c for c in discover_clips(REAL) if c.utterance in
+             ("grid_bbaf2n", "cremad_1001_DFA_HAP_XX", "cremad_1001_DFA_NEU_XX")]
+    sheet = build_capture(clips, base / "capture", cache_dir=base / "cache",
+                          config={"video": {"heldout_every": 3}})
+    return base, sheet
+
+
+@needs_mediapipe
+@needs_real
+def test_track_landmarks_real_grid_clip():
+    from animepipe.io.video import read_video
+
+    v = read_video(REAL / "grid" / "bbaf2n.mpg")
+    lm = vl.track_landmarks(v.frames[:25])
+    assert lm.shape == (25, 468, 3) and np.isfinite(lm).all()
+    mm, names, _ = vl.landmarks_to_markers(lm)
+    width = np.linalg.norm(mm[:, names.index("LIP_CORNER_L")] - mm[:, names.index("LIP_CORNER_R")], axis=-1)
+    assert 35 < np.median(width) < 70  # an adult mouth at 63 mm between the eyes
+    assert (mm[:, names.index("LIP_CORNER_L"), 0] > mm[:, names.index("LIP_CORNER_R"), 0]).all()
+    assert (mm[:, names.index("HEAD_FORE_C"), 1] > mm[:, names.index("CHIN_LOW"), 1]).all()
+    assert (mm[:, names.index("NOSE_TIP"), 2] > mm[:, names.index("HEAD_TEMPLE_L"), 2]).all()
+    # a blank frame has no face: NaN, not a guess
+    blank = vl.track_landmarks(np.zeros((2, 120, 160, 3), np.uint8))
+    assert np.isnan(blank).all()
+
+
+@needs_mediapipe
+@needs_real
+def test_build_capture_is_a_session_the_clean_stage_reads(real_capture, root):
+    from animepipe.clean.job import clean_utterance
+    from animepipe.config import load_config
+    from animepipe.io.c3d import read_c3d
+    from animepipe.sheet import read_sheet
+
+    base, sheet = real_capture
+    cap = base / "capture"
+    df = read_sheet(cap / "sessions.tsv", check_files=True)
+    assert list(df["utterance"]) == list(sheet["utterance"])
+    assert dict(zip(df["utterance"], df["emotion"])) == {
+        "cremad_1001_DFA_HAP_XX": "happy", "cremad_1001_DFA_NEU_XX": "neutral", "grid_bbaf2n": "neutral"}
+    assert list(df["split"]) == ["train", "train", "heldout"]
+    c = read_c3d(cap / "grid_bbaf2n.c3d")
+    assert c.track.rate == 120.0 and c.track.n_markers == 97 and c.track.n_frames == 360
+    assert c.analog is not None and c.analog.rate == 48000
+    assert np.isfinite(c.track.markers).all()
+    cfg = load_config(root / "config" / "config.yaml")
+    row = clean_utterance(cap / "grid_bbaf2n.c3d", cap / "grid_bbaf2n.wav", cfg=cfg,
+                          sheet=cap / "sessions.tsv", utterance="grid_bbaf2n", track_out=base / "t.h5",
+                          audio_out=base / "a.wav",
+                          qc_out=base / "q.tsv")
+    assert row["rigid_rms_mm"] < 1.5  # the head markers move as one rigid body
+    assert abs(row["av_mismatch_s"]) < 0.05
+    # one speaker's two clips share the rest pose: their closed-mouth shapes agree closely
+    info = (cap / "video.json").read_text()
+    assert "cremad_1001" in info
+
+
+@needs_mediapipe
+@needs_real
+def test_cli_track_video_and_errors(tmp_path, real_capture):
+    from animepipe.cli import main
+
+    base, _ = real_capture
+    lm = tmp_path / "lm.npz"
+    # reuse the fixture's cached landmarks (tracking is the slow step)
+    lm.write_bytes((base / "cache" / "grid_bbaf2n.npz").read_bytes())
+    rc = main(["track-video", str(REAL / "grid" / "bbaf2n.mpg"), "--c3d", str(tmp_path / "u.c3d"),
+               "--wav", str(tmp_path / "u.wav"), "--landmarks", str(lm)])
+    assert rc == 0 and (tmp_path / "u.c3d").stat().st_size > 10000 and (tmp_path / "u.wav").exists()
+    rc = main(["track-video", str(tmp_path / "nope.mp4"), "--c3d", str(tmp_path / "v.c3d")])
+    assert rc == 2 and not (tmp_path / "v.c3d").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial files

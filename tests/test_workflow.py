@@ -1,0 +1,154 @@
+"""The workflow: lint, dry-run caching behaviour, and the whole DAG on the tiny preset.
+
+The end-to-end run (simulate -> clean -> align -> graph -> classifier, emotion maps ->
+synthesis -> render/export -> regression) is the slowest test of the suite (a few minutes on
+two cores); later tests reuse its results. The SLURM test runs the batch-synthesis part of
+the same DAG through ``--executor slurm`` on a single-node cluster started on this machine
+and compares its outputs with the local run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+
+
+def _config(tmp: Path, **changes) -> Path:
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["capture"]["preset"] = "tiny"
+    cfg["results"] = str(tmp / "results")
+    cfg["logs"] = str(tmp / "logs")
+    cfg["benchmarks"] = str(tmp / "benchmarks")
+    cfg["render"]["width"], cfg["render"]["height"] = 320, 240
+    cfg["render"]["heldout_clips"] = 1
+    for dotted, value in changes.items():
+        node = cfg
+        *parents, leaf = dotted.split("__")
+        for k in parents:
+            node = node.setdefault(k, {})
+        node[leaf] = value
+    p = tmp / "config.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def _smk(configfile: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", str(configfile), *args],
+                       cwd=ROOT, capture_output=True, text=True, env=env)
+    if check and r.returncode != 0:
+        raise AssertionError(f"snakemake {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-6000:]}")
+    return r
+
+
+def _planned_rules(out: str) -> set[str]:
+    """Rule names of a dry run's job table."""
+    rules, in_table = set(), False
+    for line in out.splitlines():
+        s = line.strip()
+        if s.startswith("job") and "count" in s:
+            in_table = True
+            continue
+        if in_table:
+            if not s or s.startswith("total"):
+                break
+            if not s.startswith("-"):
+                rules.add(s.split()[0])
+    return rules
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("workflow")
+    cfg = _config(tmp)
+    _smk(cfg)
+    return tmp, cfg
+
+
+def test_lint_is_clean():
+    r = subprocess.run([SNAKEMAKE, "--lint"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+
+
+def test_bad_config_stops_with_the_field_named(tmp_path):
+    cfg = _config(tmp_path, capture__preset="enormous")
+    r = _smk(cfg, "-n", check=False)
+    assert r.returncode != 0
+    assert "preset" in (r.stdout + r.stderr) and "enormous" in (r.stdout + r.stderr)
+
+
+def test_tiny_dag_builds_every_stage(tiny_run):
+    tmp, _ = tiny_run
+    res = tmp / "results"
+    for rel in ["capture/sessions.tsv", "qc/qc.tsv", "models/pca_ica.npz", "graph/nodes.parquet",
+                "graph/curves.h5", "models/svm.h5", "classify/table1.tsv", "models/emotion_maps.h5",
+                "regression/heldout.tsv", "regression/metrics.tsv"]:
+        assert (res / rel).is_file(), rel
+    videos = sorted(res.glob("clips/*/clip.mp4"))
+    assert videos and all(v.stat().st_size > 10_000 for v in videos)
+    assert sorted(res.glob("clips/*/frames/*.png")) and sorted(res.glob("clips/*/frames/*.exr"))
+    # nothing half-written left behind
+    assert not [p for p in res.rglob("*") if ".tmp" in p.name]
+
+
+def test_second_run_does_nothing(tiny_run):
+    _, cfg = tiny_run
+    r = _smk(cfg, "-n")
+    assert "Nothing to be done" in r.stdout + r.stderr
+
+
+def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
+    tmp, _ = tiny_run
+    cfg = _config(tmp, render__fps=24)
+    planned = _planned_rules(_smk(cfg, "-n").stdout)
+    assert planned and planned <= {"render", "all"}, planned
+    cfg = _config(tmp, classify__C=2.0)
+    planned = _planned_rules(_smk(cfg, "-n").stdout)
+    assert "classify_fit" in planned and not planned & {"clean", "align", "graph", "decompose", "render"}, planned
+    _config(tmp)  # restore
+
+
+def _slurm_available() -> str | None:
+    if shutil.which("sbatch") is None:
+        return "SLURM is not installed (make slurm-test installs it)"
+    r = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True)
+    if r.returncode != 0 or not r.stdout.strip():
+        return "no SLURM cluster is running (tests/slurm/cluster.sh start)"
+    return None
+
+
+@pytest.mark.slurm
+def test_batch_synthesis_through_slurm_equals_local(tiny_run, tmp_path):
+    reason = _slurm_available()
+    if reason:
+        pytest.skip(reason)
+    tmp, _ = tiny_run
+    local = tmp / "results"
+    clips = sorted(p.parent.name for p in local.glob("clips/*/motion.h5") if not p.parent.name.startswith("heldout-"))
+    assert clips
+    # The cluster run starts from the local database with the batch clips removed.
+    remote = tmp_path / "results"
+    shutil.copytree(local, remote, symlinks=True, copy_function=shutil.copy2)
+    for c in clips:
+        shutil.rmtree(remote / "clips" / c)
+    cfg = _config(tmp_path)
+    targets = [str(remote / "clips" / c / "motion.h5") for c in clips]
+    r = subprocess.run([SNAKEMAKE, "--profile", "workflow/profiles/slurm", "--configfile", str(cfg),
+                        "--jobs", "4", *targets], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
+    assert "slurm" in (r.stdout + r.stderr).lower()
+    for c in clips:
+        with h5py.File(local / "clips" / c / "motion.h5") as a, h5py.File(remote / "clips" / c / "motion.h5") as b:
+            np.testing.assert_array_equal(a["markers"][()], b["markers"][()])
+            np.testing.assert_array_equal(a["head"][()], b["head"][()])

@@ -1,0 +1,35 @@
+# Regression runs: the held-out metrics of synthesis, classification and emotion mapping in
+# one table, compared with the reference table kept in the repository for this preset. The
+# rule fails, naming the metric, when one is worse than its tolerance.
+
+REGRESSION_REFERENCE = config["regression"].get("reference") or (
+    f"config/reference/{config['capture']['preset']}.tsv"
+    if config["capture"]["source"] == "simulate"
+    else None
+)
+REGRESSION_SOURCES = {"synthesis": f"{R}/regression/heldout_metrics.tsv"}
+
+
+rule regress:
+    input:
+        unpack(lambda wc: REGRESSION_SOURCES),
+        reference=REGRESSION_REFERENCE,
+    output:
+        table=f"{R}/regression/metrics.tsv",
+    params:
+        sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
+    log:
+        f"{LOGS}/regress.log",
+    benchmark:
+        f"{BENCH}/regress.tsv"
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    shell:
+        "animepipe regress {params.sources:q} --reference {input.reference:q} "
+        "-o {output.table:q} > {log:q} 2>&1"
+
+
+if REGRESSION_REFERENCE and HELDOUT:
+    add_targets(f"{R}/regression/metrics.tsv")
