@@ -130,8 +130,9 @@ def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:
 
 def _same_file(given: str | os.PathLike, expected: Path, sheet: Path, what: str) -> None:
     if Path(given).resolve() != expected:
-        raise InputError(sheet, f"the sheet names {expected} as the {what} of this utterance, "
-                                f"but {given} was given")
+        raise InputError(
+            sheet, f"the sheet names {expected} as the {what} of this utterance, but {given} was given"
+        )
 
 
 # ---------------------------------------------------------------------------- markers
@@ -145,8 +146,9 @@ def check_markers(track: Track, *, cfg: dict, params: IngestParams, path: str | 
         coordinates outside gaps, a marker missing in too many frames, too few head markers.
     """
     if params.frame_rate is not None and abs(track.rate - float(params.frame_rate)) > 1e-6:
-        raise InputError(path, f"frame rate {track.rate:g} Hz differs from the session's "
-                               f"{float(params.frame_rate):g} Hz")
+        raise InputError(
+            path, f"frame rate {track.rate:g} Hz differs from the session's {float(params.frame_rate):g} Hz"
+        )
     try:
         groups = marker_groups(cfg, track.names)
     except KeyError as exc:
@@ -167,13 +169,19 @@ def check_markers(track: Track, *, cfg: dict, params: IngestParams, path: str | 
     bad = np.isinf(x).any(axis=2) | ((n_nan > 0) & (n_nan < 3))
     if bad.any():
         f, m = np.argwhere(bad)[0]
-        raise InputError(path, f"marker {names[m]}: NaN or infinite coordinate outside a gap at frame {f} "
-                               f"({int(bad.sum())} such frame(s) in all)")
+        raise InputError(
+            path,
+            f"marker {names[m]}: NaN or infinite coordinate outside a gap at frame {f} "
+            f"({int(bad.sum())} such frame(s) in all)",
+        )
     share = (n_nan == 3).mean(axis=0)
     worst = int(np.argmax(share))
     if share[worst] > params.max_gap_share:
-        raise InputError(path, f"marker {names[worst]} is missing in {100 * share[worst]:.1f}% of the frames "
-                               f"(more than the configured {100 * params.max_gap_share:.1f}%)")
+        raise InputError(
+            path,
+            f"marker {names[worst]} is missing in {100 * share[worst]:.1f}% of the frames "
+            f"(more than the configured {100 * params.max_gap_share:.1f}%)",
+        )
     return Track(sel.markers, sel.rate, sel.names, groups=groups, units=sel.units, meta=dict(sel.meta))
 
 
@@ -196,8 +204,11 @@ def check_audio(audio: Audio, *, params: IngestParams, path: str | os.PathLike) 
     peak_per_sample = np.abs(s) if s.ndim == 1 else np.abs(s).max(axis=1)
     clipped = float((peak_per_sample >= params.clip_level).mean())
     if clipped > params.max_clipped_share:
-        raise InputError(path, f"clipped audio: {100 * clipped:.2f}% of the samples at full scale "
-                               f"(at most {100 * params.max_clipped_share:.2f}% allowed)")
+        raise InputError(
+            path,
+            f"clipped audio: {100 * clipped:.2f}% of the samples at full scale "
+            f"(at most {100 * params.max_clipped_share:.2f}% allowed)",
+        )
     if audio.n_channels > 1:
         msg = f"{audio.n_channels}-channel audio mixed down to mono"
         log.warning("%s: %s", path, msg)
@@ -206,7 +217,9 @@ def check_audio(audio: Audio, *, params: IngestParams, path: str | os.PathLike) 
     rms = float(np.sqrt(np.mean(np.square(audio.samples, dtype=np.float64))))
     level = 20 * np.log10(max(rms, 1e-12))
     if level < params.silence_dbfs:
-        raise InputError(path, f"silent audio: RMS level {level:.1f} dBFS (below {params.silence_dbfs:g} dBFS)")
+        raise InputError(
+            path, f"silent audio: RMS level {level:.1f} dBFS (below {params.silence_dbfs:g} dBFS)"
+        )
     return audio, warnings
 
 
@@ -248,8 +261,9 @@ def _shift(audio: Audio, offset_s: float) -> Audio:
 
 
 # ----------------------------------------------------------------------------- ingest
-def ingest(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: str | os.PathLike,
-           utterance: str) -> Capture:
+def ingest(
+    c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: str | os.PathLike, utterance: str
+) -> Capture:
     """Read and check one utterance's capture.
 
     Parameters
@@ -281,14 +295,20 @@ def ingest(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: 
 
     cap = read_c3d(c3d)
     if cap.meta.get("truncated"):
-        raise InputError(c3d, f"truncated C3D file: {cap.meta['n_frames']} of the {cap.meta['header_frames']} "
-                              "frames the header announces")
+        raise InputError(
+            c3d,
+            f"truncated C3D file: it holds {cap.meta['n_frames']} of the {cap.meta['header_frames']} "
+            "frames the header announces",
+        )
     track = check_markers(cap.track, cfg=cfg, params=params, path=c3d)
 
     raw = read_audio(wav)
     audio, warnings = check_audio(raw, params=params, path=wav)
-    facts: dict[str, Any] = {"audio_source": "wav", "audio_channels": raw.n_channels,
-                             "audio_rate_in": raw.rate}
+    facts: dict[str, Any] = {
+        "audio_source": "wav",
+        "audio_channels": raw.n_channels,
+        "audio_rate_in": raw.rate,
+    }
     audio = audio.resample(params.audio_rate)
     offset_ms, corr = float("nan"), float("nan")
     if cap.analog is not None and cap.analog.samples.size:
@@ -297,21 +317,40 @@ def ingest(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: 
         offset_ms = 1000.0 * off
         log.info("%s: WAV vs C3D audio channel: offset %.2f ms, correlation %.3f", wav, offset_ms, corr)
         if corr < params.min_audio_corr:
-            raise InputError(wav, f"audio does not match the C3D's audio channel {cap.meta.get('audio_channel')!r}"
-                                  f" (cross-correlation {corr:.2f} < {params.min_audio_corr:g})")
+            raise InputError(
+                wav,
+                f"audio does not match the C3D's audio channel {cap.meta.get('audio_channel')!r}"
+                f" (cross-correlation {corr:.2f} < {params.min_audio_corr:g})",
+            )
         if params.sync_audio and abs(off) * params.audio_rate >= 1:
             audio = _shift(audio, off)
             warnings.append(f"WAV shifted by {offset_ms:.1f} ms onto the C3D clock")
     mismatch = audio.duration - track.duration
     if abs(mismatch) > params.max_av_mismatch_s:
         word = "longer" if mismatch > 0 else "shorter"
-        raise InputError(wav, f"audio ({audio.duration:.3f} s) is {abs(mismatch):.3f} s {word} than the motion "
-                              f"({track.duration:.3f} s); at most {params.max_av_mismatch_s:g} s allowed")
-    facts.update(audio_offset_ms=round(offset_ms, 3), audio_corr=round(corr, 4),
-                 audio_duration_s=round(audio.duration, 4), motion_duration_s=round(track.duration, 4),
-                 av_mismatch_s=round(mismatch, 4), warnings="; ".join(warnings))
-    meta = {"utterance": utterance, "sentence": row["sentence"], "transcript": row["transcript"],
-            "emotion": row["emotion"], "take": int(row["take"]), "split": row["split"],
-            "source_c3d": os.fspath(c3d), "source_wav": os.fspath(wav), "source_sheet": os.fspath(sheet)}
+        raise InputError(
+            wav,
+            f"audio ({audio.duration:.3f} s) is {abs(mismatch):.3f} s {word} than the motion "
+            f"({track.duration:.3f} s); at most {params.max_av_mismatch_s:g} s allowed",
+        )
+    facts.update(
+        audio_offset_ms=round(offset_ms, 3),
+        audio_corr=round(corr, 4),
+        audio_duration_s=round(audio.duration, 4),
+        motion_duration_s=round(track.duration, 4),
+        av_mismatch_s=round(mismatch, 4),
+        warnings="; ".join(warnings),
+    )
+    meta = {
+        "utterance": utterance,
+        "sentence": row["sentence"],
+        "transcript": row["transcript"],
+        "emotion": row["emotion"],
+        "take": int(row["take"]),
+        "split": row["split"],
+        "source_c3d": os.fspath(c3d),
+        "source_wav": os.fspath(wav),
+        "source_sheet": os.fspath(sheet),
+    }
     track = Track(track.markers, track.rate, track.names, groups=track.groups, units=track.units, meta=meta)
     return Capture(track=track, audio=audio, facts=facts)

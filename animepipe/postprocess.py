@@ -31,6 +31,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
+from .vocab import SILENCE
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,19 @@ def linear_path(m: int, n: int) -> np.ndarray:
     """A uniform time scaling of n source frames onto m target frames, as a path (m, 2)."""
     j = np.rint(np.arange(m) * (n - 1) / max(m - 1, 1)).astype(np.int64)
     return np.stack([np.arange(m, dtype=np.int64), j], axis=1)
+
+
+def anchored_path(m: int, n: int, *, anchor: str) -> np.ndarray:
+    """n source frames onto m target frames at their own speed, as a path (m, 2).
+
+    ``anchor="end"`` aligns the last frames (the source's start is held or cut before them),
+    ``"start"`` the first frames (its end is held or cut after them).
+    """
+    t = np.arange(m, dtype=np.int64)
+    j = t - (m - n) if anchor == "end" else t.copy()
+    if anchor not in ("start", "end"):
+        raise ValueError(f"anchor must be 'start' or 'end', got {anchor!r}")
+    return np.stack([t, np.clip(j, 0, n - 1)], axis=1)
 
 
 def apply_warp(motion: np.ndarray, path: np.ndarray, n_target: int) -> np.ndarray:
@@ -227,6 +241,8 @@ def stitch(
     select_group: str = "lips",
     blend: bool = True,
     warp: str = "dtw",
+    blend_frames: int | None = None,
+    anchor_silences: bool = False,
 ) -> Stitched:
     """Time-warp and blend the motion of a searched node sequence into continuous curves.
 
@@ -252,6 +268,15 @@ def stitch(
     warp : {"dtw", "linear"}
         ``dtw``: the paper's time-warping along the prosody curves; ``linear``: uniform
         scaling of each node to its phoneme's frames (an ablation).
+    anchor_silences : bool
+        Do not stretch an utterance-initial or -final silence node: align it to the speech
+        onset (offset) frame for frame and hold its outer frame (:func:`anchored_path`; an
+        extension: the paper warps every node).
+    blend_frames : int, optional
+        Cross-blend only this many frames on each side of a jump's joint (fewer where a
+        segment is shorter); None blends over both whole segments as in the paper. A short
+        window removes the discontinuity while keeping the chosen nodes' own motion away
+        from the joint (an extension).
 
     Returns
     -------
@@ -278,6 +303,13 @@ def stitch(
 
     # Time warps, one per node, shared by all groups.
     warps = [warp_of(t, a) for a, t in zip(path, targets)]
+    if anchor_silences and len(path) > 1:
+        # Edge silences are rest: keep the node's frames at their own speed, aligned to the
+        # speech onset (first) or offset (last), and hold its end frame over the rest.
+        phone_of = graph.phone_
+        for i, side in ((0, "end"), (len(path) - 1, "start")):
+            if str(phone_of[path[i]]) == SILENCE:
+                warps[i] = anchored_path(int(lengths[i]), int(graph.prosody(path[i]).shape[0]), anchor=side)
     segs = {
         g: [apply_warp(graph.motion(a, g), w, int(m)) for a, w, m in zip(path, warps, lengths)]
         for g in groups
@@ -295,6 +327,9 @@ def stitch(
             joins.append(Join(i, "edge"))
             continue
         s, j, e = bounds[i], bounds[i + 1], bounds[i + 2]
+        if blend_frames is not None:  # blend window [s, e) around the joint j
+            s, e = max(s, j - int(blend_frames)), min(e, j + int(blend_frames))
+        s0, e0 = bounds[i], bounds[i + 2]
         pairs = (
             np.asarray(graph.connected_pairs(phones[a], phones[b]), dtype=np.int64).reshape(-1, 2)
             if examples
@@ -314,12 +349,13 @@ def stitch(
             wm = warp_of(targets[i], m_node)
             wn = warp_of(targets[i + 1], n_node)
             for g in groups:
+                # The example is warped onto both whole phonemes, then cut to the blend window.
                 example = np.concatenate(
                     [
-                        apply_warp(graph.motion(m_node, g), wm, j - s),
-                        apply_warp(graph.motion(n_node, g), wn, e - j),
+                        apply_warp(graph.motion(m_node, g), wm, j - s0),
+                        apply_warp(graph.motion(n_node, g), wn, e0 - j),
                     ]
-                )
+                )[s - s0 : e - s0]
                 curves[g][s:e] = example_blend(curves[g][s:e], example, joint=j - s)
             joins.append(Join(i, "example", (m_node, n_node)))
         else:

@@ -15,6 +15,24 @@ and the first frame of node i+1 (equation 4); ``audio_i`` is the DTW cost
 input prosody curve of phone i and the node's (equation 5). Default weights are the paper's
 (100, 1, 0.01).
 
+Extensions (beyond the paper; all off by default, so the default objective is equation 2)
+------------------------------------------------------------------------------------------
+``jump_metric="marker"``
+    The jump cost is the RMS lip-marker distance in mm (the ICA frames mapped through the
+    group's mixing matrix, ``graph.model``) instead of the RMS over unit-variance ICA
+    coefficients, which weighs a component by its statistics rather than by how far it moves
+    the markers.
+``duration_weight`` (w_d)
+    Adds ``w_d * |log(n_node / n_input)|`` per phone: prefer nodes whose length is close to
+    the input phone's, so time-warping stretches them less.
+``silence_weight`` (w_s)
+    Adds ``w_s`` when a silence node's position does not match the input silence's: an
+    utterance-initial silence should come from an utterance-initial silence node (rest pose
+    before speech), a final one from a final node, an inner pause from an inner one.
+
+These terms are per (phone, candidate), so they join the audio term and both methods stay
+exact over the extended cost (``SearchResult.extra_cost`` holds their sum).
+
 Methods
 -------
 ``exact``
@@ -63,11 +81,12 @@ import pandas as pd
 
 from .dtw import dtw_costs_flat, njit
 from .graph import PROSODY, AnimeGraph, phone_curves
-from .vocab import normalize_phone
+from .vocab import SILENCE, normalize_phone
 
 log = logging.getLogger(__name__)
 
 METHODS = ("exact", "windowed")
+JUMP_METRICS = ("ica", "marker")
 _FULL_MATRIX = 1_000_000  # windowed search: precompute a step's transitions up to this many pairs
 DEFAULT_WEIGHTS = (100.0, 1.0, 0.01)
 
@@ -85,6 +104,7 @@ class SearchResult:
     method: str = ""
     weights: tuple[float, float, float] = DEFAULT_WEIGHTS
     seconds: float = 0.0
+    extra_cost: float = 0.0
 
 
 @dataclass
@@ -100,6 +120,11 @@ class SearchProblem:
     fallback : bool array (n,): phone i is absent from the graph (viseme fallback used)
     weights : (w1, w2, w3)
     group : motion group of the jump costs
+    last, first : float arrays (N, k); every node's last / first frame in the jump metric's
+        space (the ICA coefficients, or for ``jump_metric="marker"`` scaled so that their RMS
+        distance is the RMS lip-marker distance in mm)
+    extra : list of float arrays; ``extra[i][c]`` = the extension terms of phone i and
+        candidate c (zeros when all extension weights are 0)
     """
 
     graph: AnimeGraph
@@ -109,7 +134,22 @@ class SearchProblem:
     fallback: np.ndarray
     weights: tuple[float, float, float]
     group: str
+    last: np.ndarray | None = None
+    first: np.ndarray | None = None
+    extra: list[np.ndarray] | None = None
     _trans: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.last is None:
+            self.last = self.graph.last_frames(self.group)
+        if self.first is None:
+            self.first = self.graph.first_frames(self.group)
+        if self.extra is None:
+            self.extra = [np.zeros(len(c)) for c in self.candidates]
+
+    def unary(self, i: int) -> np.ndarray:
+        """Per-candidate cost of phone i: ``w3 * audio + extension terms``."""
+        return self.weights[2] * self.audio[i] + self.extra[i]
 
     @property
     def n(self) -> int:
@@ -122,18 +162,16 @@ class SearchProblem:
         (K_i, K_{i+1}), or (len(rows), K_{i+1}) for the candidate indices ``rows`` (not cached).
         """
         if rows is not None:
-            return _transition(self.graph, self.candidates[i][rows], self.candidates[i + 1],
-                               self.weights, self.group)
+            return _transition(self, self.candidates[i][rows], self.candidates[i + 1])
         if i not in self._trans:
-            self._trans[i] = _transition(self.graph, self.candidates[i], self.candidates[i + 1],
-                                         self.weights, self.group)
+            self._trans[i] = _transition(self, self.candidates[i], self.candidates[i + 1])
         return self._trans[i]
 
 
-def _rms(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, group: str) -> np.ndarray:
+def _rms(problem: SearchProblem, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) RMS distance between the last frame of each a and the first of each b."""
-    last = graph.last_frames(group)[a]
-    first = graph.first_frames(group)[b]
+    last = problem.last[a]
+    first = problem.first[b]
     k = last.shape[1]
     sq = (np.einsum("ij,ij->i", last, last)[:, None] + np.einsum("ij,ij->i", first, first)[None, :]
           - 2.0 * (last @ first.T))
@@ -142,9 +180,10 @@ def _rms(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, group: str) -> np.ndar
     return np.sqrt(sq, out=sq)
 
 
-def _transition(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, weights, group: str) -> np.ndarray:
-    w1, w2, _ = weights
-    cost = _rms(graph, a, b, group)
+def _transition(problem: SearchProblem, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    graph = problem.graph
+    w1, w2, _ = problem.weights
+    cost = _rms(problem, a, b)
     cost *= w2
     cost += w1
     # Perfect matches: b holds a's graph successor.
@@ -156,9 +195,56 @@ def _transition(graph: AnimeGraph, a: np.ndarray, b: np.ndarray, weights, group:
     return cost
 
 
+def _marker_frames(graph: AnimeGraph, group: str) -> tuple[np.ndarray, np.ndarray]:
+    """Node end frames scaled so that their RMS distance is the RMS marker distance (mm).
+
+    Markers are ``mean + U^T (A s + m)`` with orthonormal PCA rows U, so a difference d of ICA
+    frames moves the flat marker vector by ``|A d|``; the RMS over the group's n markers of the
+    3-D distance is ``|A d| / sqrt(n)``. Frames mapped by ``sqrt(k / n) A`` have exactly that
+    RMS distance over their k values.
+    """
+    model = graph.model
+    if model is None or group not in getattr(model, "groups_", {}):
+        raise ValueError(f"jump_metric='marker' needs the graph's motion model with group {group!r}")
+    gm = model.groups_[group]
+    a = np.asarray(gm.mixing_, dtype=np.float64)
+    scale = a * np.sqrt(a.shape[1] / len(gm.names_))
+    return (np.ascontiguousarray(graph.last_frames(group) @ scale.T),
+            np.ascontiguousarray(graph.first_frames(group) @ scale.T))
+
+
+def _extension_costs(graph: AnimeGraph, phones: list[str], lengths: list[int], cands: list[np.ndarray], *,
+                     duration_weight: float, silence_weight: float) -> list[np.ndarray]:
+    """Duration and silence-position terms per (phone, candidate) (see the module docstring)."""
+    out = []
+    n_frames = graph.end_frame_ - graph.start_frame_
+    n = len(phones)
+    for i, (p, m, c) in enumerate(zip(phones, lengths, cands)):
+        x = np.zeros(len(c))
+        if duration_weight:
+            x += duration_weight * np.abs(np.log(np.maximum(n_frames[c], 1) / max(m, 1)))
+        if silence_weight and p == SILENCE:
+            first, last = graph.prev_[c] < 0, graph.next_[c] < 0
+            if i == 0 and n > 1:
+                bad = ~first
+            elif i == n - 1 and n > 1:
+                bad = ~last
+            else:
+                bad = (first | last) if n > 1 else np.zeros(len(c), dtype=bool)
+            x += silence_weight * bad
+        out.append(x)
+    return out
+
+
 def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
-            weights=DEFAULT_WEIGHTS, max_candidates: int | None = None, group: str = "lips") -> SearchProblem:
+            weights=DEFAULT_WEIGHTS, max_candidates: int | None = None, group: str = "lips",
+            jump_metric: str = "ica", duration_weight: float = 0.0,
+            silence_weight: float = 0.0) -> SearchProblem:
     """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
+    if jump_metric not in JUMP_METRICS:
+        raise ValueError(f"jump_metric must be one of {JUMP_METRICS}, got {jump_metric!r}")
+    if duration_weight < 0 or silence_weight < 0:
+        raise ValueError("duration_weight and silence_weight must be non-negative")
     if len(phones) != len(prosody):
         raise ValueError(f"{len(phones)} phones but {len(prosody)} prosody curves")
     weights = tuple(float(w) for w in weights)
@@ -191,9 +277,12 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
             if len(ids) > max_candidates:
                 keep = np.sort(np.argsort(cost, kind="stable")[:max_candidates])
                 cands[i], audio[i] = ids[keep], cost[keep]
+    extra = _extension_costs(graph, phones, [len(c) for c in curves], cands,
+                             duration_weight=float(duration_weight), silence_weight=float(silence_weight))
+    last, first = _marker_frames(graph, group) if jump_metric == "marker" else (None, None)
     return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
                          fallback=np.array([p not in present for p in phones], dtype=bool),
-                         weights=weights, group=group)
+                         weights=weights, group=group, last=last, first=first, extra=extra)
 
 
 def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float = 0.0) -> SearchResult:
@@ -203,16 +292,18 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
     if len(path) != problem.n:
         raise ValueError(f"path has {len(path)} nodes for {problem.n} phones")
     audio = np.empty(problem.n)
+    extra = np.empty(problem.n)
     for i, node in enumerate(path):
         j = np.searchsorted(problem.candidates[i], node)
         if j >= len(problem.candidates[i]) or problem.candidates[i][j] != node:
             raise ValueError(f"node {node} is not a candidate of phone {i} ({problem.phones[i]})")
         audio[i] = problem.audio[i][j]
+        extra[i] = problem.extra[i][j]
     jump = np.zeros(problem.n, dtype=bool)
     jc = np.zeros(problem.n)
     if problem.n > 1:
         jump[1:] = g.next_[path[:-1]] != path[1:]
-        d = g.last_frames(problem.group)[path[:-1]] - g.first_frames(problem.group)[path[1:]]
+        d = problem.last[path[:-1]] - problem.first[path[1:]]
         jc[1:] = np.where(jump[1:], np.sqrt(np.mean(d * d, axis=1)), 0.0)
     nodes = g.nodes
     steps = pd.DataFrame({
@@ -223,10 +314,10 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
         "n_candidates": [len(c) for c in problem.candidates], "fallback": problem.fallback,
         "jump": jump, "jump_cost": jc, "audio_cost": audio,
     })
-    n_jumps, jsum, asum = int(jump.sum()), float(jc.sum()), float(audio.sum())
-    return SearchResult(path=path, cost=w1 * n_jumps + w2 * jsum + w3 * asum, n_jumps=n_jumps,
+    n_jumps, jsum, asum, esum = int(jump.sum()), float(jc.sum()), float(audio.sum()), float(extra.sum())
+    return SearchResult(path=path, cost=w1 * n_jumps + w2 * jsum + w3 * asum + esum, n_jumps=n_jumps,
                         jump_cost=jsum, audio_cost=asum, steps=steps, method=method,
-                        weights=problem.weights, seconds=seconds)
+                        weights=problem.weights, seconds=seconds, extra_cost=esum)
 
 
 # --------------------------------------------------------------------------- methods
@@ -270,10 +361,10 @@ def _exact(problem: SearchProblem) -> np.ndarray:
     because jump costs are non-negative) and graph edges (cost 0) are then checked for every
     target, so no candidate x candidate matrix is built.
     """
-    g, (w1, w2, w3) = problem.graph, problem.weights
+    g, (w1, w2, _) = problem.graph, problem.weights
     n = problem.n
-    last_all, first_all = g.last_frames(problem.group), g.first_frames(problem.group)
-    best = w3 * problem.audio[0]
+    last_all, first_all = problem.last, problem.first
+    best = problem.unary(0)
     back = []
     for i in range(n - 1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
@@ -287,7 +378,7 @@ def _exact(problem: SearchProblem) -> np.ndarray:
         better = hit[best[pos[hit]] <= val[hit]]
         val[better] = best[pos[better]]
         arg[better] = pos[better]
-        best = val + w3 * problem.audio[i + 1]
+        best = val + problem.unary(i + 1)
         back.append(arg)
     idx = np.empty(n, dtype=np.int64)
     idx[-1] = int(np.argmin(best))
@@ -298,8 +389,7 @@ def _exact(problem: SearchProblem) -> np.ndarray:
 
 def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) -> np.ndarray:
     """Best-first branch and bound over phones s..e-1; ``start`` = cost of entering phone s."""
-    w3 = problem.weights[2]
-    audio = [w3 * problem.audio[q] for q in range(s, e)]
+    audio = [problem.unary(q) for q in range(s, e)]
     m = e - s
     # Transition rows: from a matrix per step when it is small, else computed per expansion.
     mats = {}
@@ -368,12 +458,13 @@ def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult
     if total > limit:
         raise ValueError(f"{total} paths: too many for brute force")
     g, (w1, w2, w3) = problem.graph, problem.weights
-    last, first = g.last_frames(problem.group), g.first_frames(problem.group)
+    last, first = problem.last, problem.first
     audio = [dict(zip(c.tolist(), a.tolist())) for c, a in zip(problem.candidates, problem.audio)]
+    extra = [dict(zip(c.tolist(), x.tolist())) for c, x in zip(problem.candidates, problem.extra)]
     best, best_path = np.inf, None
     for path in itertools.product(*(c.tolist() for c in problem.candidates)):
         # Equation 2 straight from the graph, independent of the transition matrices.
-        cost = w3 * sum(audio[i][node] for i, node in enumerate(path))
+        cost = sum(w3 * audio[i][node] + extra[i][node] for i, node in enumerate(path))
         for a, b in zip(path[:-1], path[1:]):
             if g.next_[a] != b:
                 cost += w1 + w2 * float(np.sqrt(np.mean((last[a] - first[b]) ** 2)))
@@ -384,7 +475,8 @@ def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult
 
 def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
            method: str = "exact", weights=DEFAULT_WEIGHTS, lookahead: int = 4,
-           max_candidates: int | None = None, group: str = "lips") -> SearchResult:
+           max_candidates: int | None = None, group: str = "lips", jump_metric: str = "ica",
+           duration_weight: float = 0.0, silence_weight: float = 0.0) -> SearchResult:
     """The anime node path for an input phone sequence.
 
     Parameters
@@ -405,6 +497,11 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
         Keep only this many candidates per phone (lowest audio cost first).
     group : str
         Motion group whose ICA coefficients define the jump cost.
+    jump_metric : "ica" or "marker"
+        Jump cost as RMS over ICA coefficients (the paper) or RMS marker distance in mm
+        (needs ``graph.model``).
+    duration_weight, silence_weight : float
+        Weights of the duration and silence-position extensions (0: the paper's cost).
 
     Returns
     -------
@@ -416,7 +513,8 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
         raise ValueError(f"lookahead must be >= 1, got {lookahead}")
     t0 = time.perf_counter()
     problem = prepare(graph, phones=phones, prosody=prosody, emotion=emotion, weights=weights,
-                      max_candidates=max_candidates, group=group)
+                      max_candidates=max_candidates, group=group, jump_metric=jump_metric,
+                      duration_weight=duration_weight, silence_weight=silence_weight)
     if problem.n == 0:
         return path_cost(problem, [], method=method)
     idx = _exact(problem) if method == "exact" else _windowed(problem, int(lookahead))

@@ -49,6 +49,8 @@ def settings(config: dict | None) -> dict:
     s = dict(config.get("synthesis", config) if config else {})
     out = {
         "blend": True,
+        "blend_frames": None,
+        "anchor_silences": False,
         "examples": True,
         "smooth": True,
         "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
@@ -431,7 +433,16 @@ def synthesize(
     # 4. search
     kwargs = {
         k: sopts[k]
-        for k in ("method", "lookahead", "weights", "max_candidates", "group")
+        for k in (
+            "method",
+            "lookahead",
+            "weights",
+            "max_candidates",
+            "group",
+            "jump_metric",
+            "duration_weight",
+            "silence_weight",
+        )
         if sopts.get(k) is not None
     }
     if "weights" in kwargs:
@@ -450,6 +461,8 @@ def synthesize(
         examples=bool(opts["examples"]),
         blend=bool(opts["blend"]),
         warp=str(opts["warp"]),
+        blend_frames=None if opts["blend_frames"] is None else int(opts["blend_frames"]),
+        anchor_silences=bool(opts["anchor_silences"]),
     )
     curves = db.smoother.transform(st.curves) if opts["smooth"] else st.curves
     t = tick("post-processing", t)
@@ -503,7 +516,10 @@ def synthesize(
             }
             for i in path
         ],
-        "cost": {k: _num(getattr(result, k, None)) for k in ("cost", "n_jumps", "jump_cost", "audio_cost")},
+        "cost": {
+            k: _num(getattr(result, k, None))
+            for k in ("cost", "n_jumps", "jump_cost", "audio_cost", "extra_cost")
+        },
         "search": {
             "emotion": search_emotion,
             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},

@@ -24,6 +24,26 @@ GROUPS = ("head", "upper", "lips")
 FORMAT = "animepipe.track/1"
 
 
+def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation and translation with ``dst ~ src @ rot.T + trans`` (Kabsch).
+
+    Parameters
+    ----------
+    src, dst : ndarray, shape (n_points, 3)
+
+    Returns
+    -------
+    rot : ndarray, shape (3, 3)
+        A proper rotation (det +1).
+    trans : ndarray, shape (3,)
+    """
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rot, cd - rot @ cs
+
+
 @dataclass
 class Track:
     """Marker trajectories of one take.
@@ -131,6 +151,31 @@ class Track:
             return self.markers.copy()
         r, t = self.head[:, :3, :3], self.head[:, :3, 3]
         return np.einsum("fij,fmj->fmi", r, self.markers) + t[:, None, :]
+
+    def in_head_frame_of(self, reference: Track, *, group: str = "head") -> Track:
+        """This track re-expressed in the head frame of another (a rest pose, say).
+
+        Head coordinates are defined per take by the cleaning stage (from the rigid head
+        markers), and a face mesh has its own. A rigid fit of this track's head markers (their
+        median over frames) onto the reference's (its first frame) maps one frame to the
+        other; ``head`` is updated so that :meth:`world` is unchanged.
+        """
+        names = [n for n in self.groups.get(group, []) if n in set(reference.names)]
+        if len(names) < 3:
+            raise ValueError(f"need three {group!r} markers shared with the reference, got {len(names)}")
+        src = np.nanmedian(self.markers[:, self.index(names)], axis=0)
+        dst = reference.markers[0, reference.index(names)]
+        ok = np.isfinite(src).all(axis=1) & np.isfinite(dst).all(axis=1)
+        if ok.sum() < 3:
+            raise ValueError(f"fewer than three {group!r} markers are seen in both tracks")
+        rot, trans = rigid_fit(src[ok], dst[ok])
+        markers = self.markers @ rot.T + trans
+        head = None
+        if self.head is not None:
+            inv = np.eye(4)
+            inv[:3, :3], inv[:3, 3] = rot.T, -rot.T @ trans
+            head = self.head @ inv
+        return replace(self, markers=markers, head=head, meta=dict(self.meta))
 
     # -------------------------------------------------------------------- I/O
     def save(self, path: str | os.PathLike) -> None:

@@ -32,13 +32,16 @@ clean:
   # Cleaning (paper section 3.2, automated)
   spline_max_gap_s: 0.05     # gaps up to this long: cubic smoothing spline; longer: low-rank reconstruction
   spline_context: 12         # visible frames each side that the spline fits
+  local_predictors: 10       # markers that move with a gap's marker, its low-rank regression's inputs
   max_gap_s: 1.0             # longer gaps are still filled, but counted in the QC row
-  lowrank_noise_factor: 4.0  # rank = components above this x the noise edge (Marchenko-Pastur)
+  lowrank_noise_factor: 4.0  # whole-take PPCA fallback: rank = components above this x the noise edge
   lowrank_max_rank: 30
-  ramp_frames: 0             # frames each side that tie a reconstruction to the data (0: none)
-  lowpass_hz: 12.0           # zero-phase Butterworth cut-off for the markers, Hz
-  head_lowpass_hz: 0         # and for the rigid head motion, Hz (0: none)
-  spike_min_mm: 3.0          # a spike departs at least this far from its running median
+  ramp_frames: 0             # fallback: frames each side that tie a reconstruction to the data (0: none)
+  lowpass_hz: 12.0           # zero-phase Butterworth cut-off for the markers in head coordinates, Hz
+  head_lowpass_hz: 0         # and for the rigid head motion, Hz (0: none; its fast part is real)
+  head_refine_iterations: 1  # re-estimate the head motion's fast part from every marker
+  spike_min_mm: 3.0          # a spike jumps at least this far away and back
+  spike_sigma: 3.0           # and this many robust standard deviations of the marker's steps
   swap_min_flip_mm: 1.5      # a swapped pair's vector points backwards by at least this
 align:
   # Phoneme segmentation (paper 4.1). pocketsphinx: forced alignment of each transcript

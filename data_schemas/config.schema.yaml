@@ -61,17 +61,20 @@ properties:
       sync_audio: {type: boolean, default: true, description: shift the WAV onto the C3D clock by the measured offset}
       audio_rate: {type: integer, minimum: 8000, default: 16000, description: output audio rate, Hz}
       spline_max_gap_s: {type: number, minimum: 0, default: 0.05, description: gaps up to this long are spline-interpolated, s}
+      local_predictors: {type: integer, minimum: 0, default: 10, description: "markers that move with a gap's marker, the inputs of its low-rank regression (0: whole-take PPCA only)"}
       max_gap_s: {type: number, exclusiveMinimum: 0, default: 1.0, description: longer gaps are counted in the QC row, s}
       lowrank_energy: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999, description: most variance share the low-rank model keeps}
       lowrank_noise_factor: {type: [number, "null"], exclusiveMinimum: 0, default: 4.0, description: "keep components above this x the noise edge; null: energy only"}
       lowrank_max_rank: {type: integer, minimum: 1, default: 30}
-      lowrank_iterations: {type: integer, minimum: 1, default: 4, description: rounds of fit and refill}
+      lowrank_iterations: {type: integer, minimum: 1, default: 2, description: rounds of fit and refill (whole-take fallback)}
+      lowrank_rigid_modes: {type: boolean, default: true, description: add the six rigid-motion modes to the whole-take model}
       ramp_frames: {type: integer, minimum: 0, default: 0, description: "frames each side that tie a reconstruction to the data (offset ramp); 0: none"}
-      spline_context: {type: integer, minimum: 2, default: 6, description: visible frames each side a spline passes through}
+      spline_context: {type: integer, minimum: 2, default: 12, description: visible frames each side a spline fits}
       lowpass_hz: {type: number, minimum: 0, default: 12.0, description: "zero-phase low-pass cut-off for markers, Hz (0: none)"}
-      head_lowpass_hz: {type: number, minimum: 0, default: 4.0, description: "and for the head motion, Hz (0: none)"}
+      head_lowpass_hz: {type: number, minimum: 0, default: 0, description: "and for the head motion, Hz (0: none)"}
+      head_refine_iterations: {type: integer, minimum: 0, default: 1, description: rounds re-estimating the head motion's fast part from every marker}
       filter_order: {type: integer, minimum: 1, maximum: 8, default: 4}
-      spike_min_mm: {type: number, minimum: 0, default: 3.0, description: smallest departure from the running median that is a spike, mm}
+      spike_min_mm: {type: number, minimum: 0, default: 3.0, description: "a spike jumps at least this far away and back, mm"}
       spike_sigma: {type: number, exclusiveMinimum: 0, default: 3.0, description: and in robust standard deviations of that marker's frame-to-frame steps}
       swap_neighbours: {type: integer, minimum: 1, default: 4, description: nearest markers each marker may swap with}
       swap_min_flip_mm: {type: number, minimum: 0, default: 1.5, description: a swapped pair's vector points backwards by at least this, mm}

@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from animepipe.clean import CleanParams, clean_track
+from animepipe.clean import CleanParams, clean_track, rigid, swaps
 from animepipe.clean import filter as flt
 from animepipe.clean import gaps as gp
-from animepipe.clean import rigid, swaps
 from animepipe.track import Track
 
 RATE = 120.0
@@ -31,8 +30,17 @@ def face_rest(rng: np.random.Generator, n: int = 48) -> np.ndarray:
     return np.column_stack([xy, z])
 
 
-def synthetic_take(*, seed: int = 0, n_frames: int = 480, n_gaps_short: int = 6, n_gaps_long: int = 3,
-                   n_swaps: int = 2, n_spikes: int = 3, head_deg: float = 6.0, mean_pose_deg: float = 0.0):
+def synthetic_take(
+    *,
+    seed: int = 0,
+    n_frames: int = 480,
+    n_gaps_short: int = 6,
+    n_gaps_long: int = 3,
+    n_swaps: int = 2,
+    n_spikes: int = 3,
+    head_deg: float = 6.0,
+    mean_pose_deg: float = 0.0,
+):
     """A raw take and its truth.
 
     Returns
@@ -51,12 +59,14 @@ def synthetic_take(*, seed: int = 0, n_frames: int = 480, n_gaps_short: int = 6,
     lat = np.zeros((n_frames, n_lat))
     for j in range(n_lat):
         for _ in range(3):
-            lat[:, j] += rng.uniform(0.3, 1.0) * np.sin(2 * np.pi * rng.uniform(0.5, 6.0) * t + rng.uniform(0, 6.3))
+            lat[:, j] += rng.uniform(0.3, 1.0) * np.sin(
+                2 * np.pi * rng.uniform(0.5, 6.0) * t + rng.uniform(0, 6.3)
+            )
     centres = face[rng.choice(n_face, n_lat, replace=False)]
     dirs = rng.normal(size=(n_lat, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     amp = rng.uniform(2.0, 5.0, n_lat)
-    w = np.exp(-np.sum((face[None] - centres[:, None]) ** 2, -1) / (2 * 35.0 ** 2))
+    w = np.exp(-np.sum((face[None] - centres[:, None]) ** 2, -1) / (2 * 35.0**2))
     disp = np.einsum("fl,lm,ld->fmd", lat, w * amp[:, None], dirs)
     disp[:, :6] *= 0.3  # close lip pairs move together (neighbours do not trade places for real)
     local = np.concatenate([np.broadcast_to(HEAD, (n_frames, len(HEAD), 3)), face[None] + disp], axis=1)
@@ -69,8 +79,11 @@ def synthetic_take(*, seed: int = 0, n_frames: int = 480, n_gaps_short: int = 6,
     trans += [120.0, -350.0, 1620.0]
     world = np.einsum("fij,fmj->fmi", rot, local) + trans[:, None]
     m = world.shape[1]
-    names = [f"HEAD_{i}" for i in range(len(HEAD))] + [f"LIP_{i}" for i in range(12)] + \
-        [f"BROW_{i}" for i in range(n_face - 12)]
+    names = (
+        [f"HEAD_{i}" for i in range(len(HEAD))]
+        + [f"LIP_{i}" for i in range(12)]
+        + [f"BROW_{i}" for i in range(n_face - 12)]
+    )
     sigma = rng.uniform(0.2, 0.5, m)
     raw = world + rng.normal(size=world.shape) * sigma[None, :, None]
     rest = local[0]
@@ -84,7 +97,7 @@ def synthetic_take(*, seed: int = 0, n_frames: int = 480, n_gaps_short: int = 6,
         b = int(np.argmin(d[a]))
         ln = int(rng.integers(6, 36))
         s = int(rng.integers(1, n_frames - ln))
-        raw[s:s + ln, [a, b]] = raw[s:s + ln, [b, a]]
+        raw[s : s + ln, [a, b]] = raw[s : s + ln, [b, a]]
         swap_rec.append([a, b, s, s + ln])
     spike_rec = []
     for _ in range(n_spikes):
@@ -93,22 +106,32 @@ def synthetic_take(*, seed: int = 0, n_frames: int = 480, n_gaps_short: int = 6,
         raw[f, k] += rng.uniform(5, 20) * v / np.linalg.norm(v)
         spike_rec.append([k, f])
     gap_rec = []
-    for length in [int(rng.integers(3, 30)) for _ in range(n_gaps_short)] + \
-                  [int(rng.integers(36, 120)) for _ in range(n_gaps_long)]:
+    for length in [int(rng.integers(3, 30)) for _ in range(n_gaps_short)] + [
+        int(rng.integers(36, 120)) for _ in range(n_gaps_long)
+    ]:
         k = int(rng.integers(len(HEAD), m))
         s = int(rng.integers(1, n_frames - length - 1))
-        raw[s:s + length, k] = np.nan
+        raw[s : s + length, k] = np.nan
         gap_rec.append([k, s, s + length])
-    groups = {"head": names[: len(HEAD)], "upper": names[len(HEAD) + 12:], "lips": names[len(HEAD): len(HEAD) + 12]}
+    groups = {
+        "head": names[: len(HEAD)],
+        "upper": names[len(HEAD) + 12 :],
+        "lips": names[len(HEAD) : len(HEAD) + 12],
+    }
     head = rigid.to_homogeneous(rot, trans)
-    truth = Track(local, RATE, names, groups, head=head, meta={"gaps": gap_rec, "swaps": swap_rec, "spikes": spike_rec})
+    truth = Track(
+        local, RATE, names, groups, head=head, meta={"gaps": gap_rec, "swaps": swap_rec, "spikes": spike_rec}
+    )
     return Track(raw, RATE, names, groups), truth
 
 
 def _gap_rmse(cleaned: Track, truth: Track, *, short: bool) -> float:
     w, wt = cleaned.world(), truth.world()
-    err = [np.linalg.norm(w[s:e, k] - wt[s:e, k], axis=-1) for k, s, e in truth.meta["gaps"]
-           if (e - s <= 0.25 * RATE) == short]
+    err = [
+        np.linalg.norm(w[s:e, k] - wt[s:e, k], axis=-1)
+        for k, s, e in truth.meta["gaps"]
+        if (e - s <= 0.25 * RATE) == short
+    ]
     return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
 
 
@@ -133,7 +156,7 @@ def test_gap_filling_accuracy(cleaned_takes):
 
 
 def test_long_gap_is_reconstructed_not_held():
-    """A 0.8 s gap on a moving marker: the fill follows the truth; a flat hold or a straight line would not."""
+    """A 0.8 s gap on a moving marker: the fill follows the truth; a flat hold or a line would not."""
     raw, truth = synthetic_take(seed=11, n_gaps_short=0, n_gaps_long=0, n_swaps=0, n_spikes=0)
     k = int(np.argmax(np.ptp(truth.markers[:, 6:, 1], axis=0))) + 6  # the most moving face marker
     s, e = 150, 150 + 96
@@ -156,7 +179,7 @@ def test_find_gaps_and_spline_fill():
     g = gp.find_gaps(vis)
     assert [(x.marker, x.start, x.end) for x in g] == [(0, 3, 5), (1, 0, 1), (1, 19, 19)]
     t = np.arange(20, dtype=float)
-    y = np.stack([t ** 2, 2 * t, np.sin(t / 3)], 1)
+    y = np.stack([t**2, 2 * t, np.sin(t / 3)], 1)
     fill = gp.spline_fill(y, vis[:, 0], g[0], context=6)
     np.testing.assert_allclose(fill[:, :2], y[3:6, :2], rtol=1e-3, atol=1e-2)
 
@@ -173,7 +196,7 @@ def test_lowrank_model_completes_exact_low_rank_data():
 # -------------------------------------------------------------------------- swaps
 def test_swaps_are_found_and_repaired(cleaned_takes):
     hits = total = extra = 0
-    for raw, truth, cleaned, rep in cleaned_takes:
+    for _, truth, _, rep in cleaned_takes:
         true = {(min(a, b), max(a, b)): (s, e) for a, b, s, e in truth.meta["swaps"]}
         got = {(sw.a, sw.b): (sw.start, sw.end + 1) for sw in rep.swaps}
         total += len(true)
@@ -195,7 +218,7 @@ def test_swap_inside_a_gap_of_one_marker_is_repaired():
     raw, truth = synthetic_take(seed=5, n_gaps_short=0, n_gaps_long=0, n_swaps=1, n_spikes=0)
     a, b, s, e = truth.meta["swaps"][0]
     x = raw.markers.copy()
-    x[s + 3:e + 4, a] = np.nan  # one of the pair unseen over the swap's end
+    x[s + 3 : e + 4, a] = np.nan  # one of the pair unseen over the swap's end
     repaired, found = swaps.detect_swaps(x, ~np.isnan(x).any(2), k=4, min_flip_mm=1.5)
     assert [(sw.a, sw.b) for sw in found] == [(min(a, b), max(a, b))]
     wt = truth.world()
@@ -287,5 +310,6 @@ def test_clean_track_output_contract(cleaned_takes):
     assert cleaned.groups == raw.groups
     for key in ("gap_percent", "frames_filled", "swaps_repaired", "rigid_rms_mm", "spikes_removed"):
         assert key in rep.values
-    assert rep.values["frames_filled"] == int(np.isnan(raw.markers).any(2).sum()) + int(rep.spikes.sum()) - \
-        int((rep.spikes & np.isnan(raw.markers).any(2)).sum())
+    assert rep.values["frames_filled"] == int(np.isnan(raw.markers).any(2).sum()) + int(
+        rep.spikes.sum()
+    ) - int((rep.spikes & np.isnan(raw.markers).any(2)).sum())

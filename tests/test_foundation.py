@@ -139,3 +139,19 @@ def test_cli_prints_one_line_error(tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "c.yaml" in lines[0]
+
+
+def test_in_head_frame_of_maps_one_head_frame_onto_another():
+    from scipy.spatial.transform import Rotation
+
+    t = _track()
+    t.markers[:, 2:] = [[10.0, 0, 0], [0, 20.0, 5]]  # head markers fixed in head coordinates
+    t.markers[:, 0, 2] = 7.0
+    t.groups["head"] = ["M0", "M2", "M3"]
+    t.markers[:, 0] = [0.0, 0.0, 7.0]
+    rot = Rotation.from_rotvec([0.2, -0.4, 0.1]).as_matrix()
+    ref_markers = t.markers[:1] @ rot.T + [5.0, -3.0, 2.0]
+    ref = Track(ref_markers, 120.0, t.names, t.groups)
+    u = t.in_head_frame_of(ref)
+    np.testing.assert_allclose(u.markers[3, [0, 2, 3]], ref.markers[0, [0, 2, 3]], atol=1e-9)
+    np.testing.assert_allclose(u.world()[:, [0, 2, 3]], t.world()[:, [0, 2, 3]], atol=1e-9)

@@ -63,9 +63,19 @@ def speech(seconds: float, seed: int = 0, level: float = 0.25) -> np.ndarray:
     return (level * x / np.abs(x).max()).astype(np.float32)
 
 
-def make_capture(folder: Path, utt: str = "u1", *, x: np.ndarray | None = None, rate: float = RATE,
-                 wav: np.ndarray | None = None, analog: np.ndarray | None | bool = True,
-                 emotion: str = "happy", c3d_name: str = "", wav_name: str = "", extra_rows: str = "") -> dict:
+def make_capture(
+    folder: Path,
+    utt: str = "u1",
+    *,
+    x: np.ndarray | None = None,
+    rate: float = RATE,
+    wav: np.ndarray | None = None,
+    analog: np.ndarray | None | bool = True,
+    emotion: str = "happy",
+    c3d_name: str = "",
+    wav_name: str = "",
+    extra_rows: str = "",
+) -> dict:
     """Write {utt}.c3d (markers + AUDIO analog channel), {utt}.wav and sessions.tsv into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     x = markers(rate=rate) if x is None else x
@@ -73,11 +83,19 @@ def make_capture(folder: Path, utt: str = "u1", *, x: np.ndarray | None = None, 
     track = Track(x, rate, NAMES)
     if analog is True:
         analog = speech(x.shape[0] / rate)
-    write_c3d(folder / f"{utt}.c3d", track, audio=None if analog is None or analog is False else Audio(analog, SR))
+    write_c3d(
+        folder / f"{utt}.c3d", track, audio=None if analog is None or analog is False else Audio(analog, SR)
+    )
     sf.write(folder / f"{utt}.wav", audio, SR, subtype="PCM_16")
     (folder / "sessions.tsv").write_text(
-        SHEET_HEAD + f"{utt}\ts1\tBob ate a plum.\t{emotion}\t1\ttrain\t{c3d_name}\t{wav_name}\n" + extra_rows)
-    return {"sheet": folder / "sessions.tsv", "c3d": folder / f"{utt}.c3d", "wav": folder / f"{utt}.wav", "utt": utt}
+        SHEET_HEAD + f"{utt}\ts1\tBob ate a plum.\t{emotion}\t1\ttrain\t{c3d_name}\t{wav_name}\n" + extra_rows
+    )
+    return {
+        "sheet": folder / "sessions.tsv",
+        "c3d": folder / f"{utt}.c3d",
+        "wav": folder / f"{utt}.wav",
+        "utt": utt,
+    }
 
 
 @pytest.fixture()
@@ -90,10 +108,23 @@ def config(tmp_path) -> Path:
 
 
 def run_clean(cap: dict, config: Path, out: Path, capsys) -> tuple[int, str, dict]:
-    outs = {"track": out / "tracks" / "u1.h5", "audio": out / "audio" / "u1.wav", "qc": out / "qc" / "u1.tsv",
-            "plot": out / "qc" / "u1.png"}
-    argv = ["clean", "--config", str(config), "--sheet", str(cap["sheet"]), "--utterance", cap["utt"],
-            str(cap["c3d"]), str(cap["wav"])] + [a for k, v in outs.items() for a in (f"--{k}", str(v))]
+    outs = {
+        "track": out / "tracks" / "u1.h5",
+        "audio": out / "audio" / "u1.wav",
+        "qc": out / "qc" / "u1.tsv",
+        "plot": out / "qc" / "u1.png",
+    }
+    argv = [
+        "clean",
+        "--config",
+        str(config),
+        "--sheet",
+        str(cap["sheet"]),
+        "--utterance",
+        cap["utt"],
+        str(cap["c3d"]),
+        str(cap["wav"]),
+    ] + [a for k, v in outs.items() for a in (f"--{k}", str(v))]
     capsys.readouterr()
     rc = main(argv)
     return rc, capsys.readouterr().err, outs
@@ -118,7 +149,13 @@ def test_good_capture_writes_every_output(tmp_path, config, capsys):
     t = Track.load(outs["track"])
     assert t.names == NAMES and t.head.shape == (N, 4, 4) and not np.isnan(t.markers).any()
     assert set(t.groups) == {"head", "upper", "lips"} and t.groups["head"] == NAMES[:5]
-    for key, want in (("utterance", "u1"), ("emotion", "happy"), ("take", 1), ("sentence", "s1"), ("split", "train")):
+    for key, want in (
+        ("utterance", "u1"),
+        ("emotion", "happy"),
+        ("take", 1),
+        ("sentence", "s1"),
+        ("split", "train"),
+    ):
         assert t.meta[key] == want
     assert t.meta["source_c3d"].endswith("u1.c3d") and t.meta["source_wav"].endswith("u1.wav")
     # markers were cleaned into head coordinates: head markers stand still there
@@ -171,7 +208,9 @@ def test_marker_missing_in_too_many_frames(tmp_path, config, capsys):
     x = markers()
     x[: int(0.6 * N), 13] = np.nan
     cap = make_capture(tmp_path / "data", x=x)
-    assert_rejected(cap, config, tmp_path, capsys, names=cap["c3d"], says=f"marker {NAMES[13]} is missing in 60.0%")
+    assert_rejected(
+        cap, config, tmp_path, capsys, names=cap["c3d"], says=f"marker {NAMES[13]} is missing in 60.0%"
+    )
 
 
 def test_frame_rate_differs_from_session(tmp_path, config, capsys):
@@ -257,14 +296,25 @@ def test_nonfinite_coordinates_outside_gaps(tmp_path, config, capsys, what):
     pts[:3] = x.transpose(2, 1, 0)
     c["data"]["points"] = pts
     c.write(str(cap["c3d"]))
-    assert_rejected(cap, config, tmp_path, capsys, names=cap["c3d"],
-                    says=f"marker {NAMES[12]}: NaN or infinite coordinate outside a gap at frame 100")
+    assert_rejected(
+        cap,
+        config,
+        tmp_path,
+        capsys,
+        names=cap["c3d"],
+        says=f"marker {NAMES[12]}: NaN or infinite coordinate outside a gap at frame 100",
+    )
 
 
 def test_wav_that_does_not_match_the_c3d_audio(tmp_path, config, capsys):
-    cap = make_capture(tmp_path / "data", wav=speech(N / RATE, seed=1),
-                       analog=np.random.default_rng(5).normal(scale=0.1, size=int(N / RATE * SR)).astype(np.float32))
-    assert_rejected(cap, config, tmp_path, capsys, names=cap["wav"], says="does not match the C3D's audio channel")
+    cap = make_capture(
+        tmp_path / "data",
+        wav=speech(N / RATE, seed=1),
+        analog=np.random.default_rng(5).normal(scale=0.1, size=int(N / RATE * SR)).astype(np.float32),
+    )
+    assert_rejected(
+        cap, config, tmp_path, capsys, names=cap["wav"], says="does not match the C3D's audio channel"
+    )
 
 
 # ------------------------------------------------------------------ audio details

@@ -162,3 +162,67 @@ def test_exact_search_speed(medium):
     r = search(g, phones=phones, prosody=prosody, emotion=None)
     assert len(r.path) == 100
     assert time.perf_counter() - t0 < 2.0
+
+
+EXT = {"jump_metric": "marker", "duration_weight": 7.0, "silence_weight": 30.0}
+
+
+def test_extensions_cost_breakdown(small):
+    """Marker-space jump costs are the RMS lip-marker distance (mm); extra terms are as documented."""
+    g = small[0]
+    phones, prosody = _inputs(g, 6, seed=4)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, **EXT)
+    st = r.steps
+    assert r.n_jumps > 0 and (st["phone"] == "sil").sum() >= 2
+    for i in range(1, len(phones)):
+        a, b = r.path[i - 1], r.path[i]
+        if st["jump"][i]:
+            ma = g.model.reconstruct_group("lips", g.motion(a, "lips")[-1:])[0]
+            mb = g.model.reconstruct_group("lips", g.motion(b, "lips")[:1])[0]
+            want = np.sqrt(np.mean(np.sum((ma - mb) ** 2, axis=-1)))
+            assert np.isclose(st["jump_cost"][i], want, rtol=1e-9)
+    n_node = (g.nodes["end_frame"] - g.nodes["start_frame"]).to_numpy()[r.path]
+    extra = EXT["duration_weight"] * np.abs(np.log(n_node / np.array([len(p) for p in prosody])))
+    first, last = g.prev_[r.path] < 0, g.next_[r.path] < 0
+    for i, p in enumerate(phones):
+        if p == "sil":
+            bad = ~first[i] if i == 0 else (~last[i] if i == len(phones) - 1 else first[i] | last[i])
+            extra[i] += EXT["silence_weight"] * bad
+    assert np.isclose(r.extra_cost, extra.sum())
+    w1, w2, w3 = r.weights
+    assert np.isclose(r.cost, w1 * r.n_jumps + w2 * r.jump_cost + w3 * r.audio_cost + r.extra_cost)
+    plain = search(g, phones=phones, prosody=prosody, emotion=None)
+    assert plain.extra_cost == 0.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_extensions_exact_equals_brute_force(small, seed):
+    g = small[0]
+    phones, prosody = _inputs(g, 5, seed=20 + seed)
+    problem = prepare(g, phones=phones, prosody=prosody, emotion=None, **EXT)
+    ref = brute_force(problem)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, method="exact", **EXT)
+    assert np.isclose(r.cost, ref.cost, rtol=1e-12, atol=1e-9)
+    assert np.array_equal(r.path, ref.path)
+
+
+def test_extensions_exact_never_costs_more_than_windowed(medium):
+    g = medium[0]
+    phones, prosody = _inputs(g, 14, seed=42)
+    ex = search(g, phones=phones, prosody=prosody, emotion="sad", method="exact", **EXT)
+    for look in (1, 3, 6):
+        win = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed", lookahead=look, **EXT)
+        assert ex.cost <= win.cost + 1e-9
+    full = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed",
+                  lookahead=len(phones), **EXT)
+    assert np.isclose(full.cost, ex.cost, rtol=1e-12, atol=1e-9)
+
+
+def test_silence_position_prefers_matching_silences(medium):
+    """With a large silence weight, initial/final input silences use utterance-initial/final nodes."""
+    g = medium[0]
+    phones, prosody = _inputs(g, 10, seed=8)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, silence_weight=1e4)
+    assert g.prev_[r.path[0]] < 0 and g.next_[r.path[-1]] < 0
+    with pytest.raises(ValueError, match="jump_metric"):
+        search(g, phones=phones, prosody=prosody, emotion=None, jump_metric="pca")

@@ -122,6 +122,28 @@ def test_normalise_speakers_common_rest_face_scaled_motion_rigid_head():
     assert np.abs(a[0] - b[0]).max() > 5
 
 
+def test_normalise_speakers_pose_from_pose_points_makes_head_markers_rigid():
+    rng = np.random.default_rng(5)
+    a, _, names = _speaker(rng, size=1.0, n_frames=60, wobble=0.2)
+    hi = [names.index(n) for n in vl.marker_groups(names)["head"]]
+    # pose points: a rigid set carried by the same head motion as the face (the nose-bridge / eye
+    # corner landmarks); the HEAD_* markers themselves get 1.5 mm of tracking noise
+    noisy = a.copy()
+    noisy[:, hi] += rng.normal(size=(60, len(hi), 3)) * 1.5
+    lower = names.index("LIP_LI_0")
+    pts = a[:, [names.index(n) for n in ("NOSE_MID", "NOSE_TIP", "HEAD_NOSE", "BROW_C", "FORE_C")]]
+    out, _ = vl.normalise_speakers({"a": noisy}, speakers={"a": "A"}, names=names, pose_points={"a": pts})
+    m = out["a"]
+    for f in (10, 35, 59):
+        r, t, _ = vl.kabsch(m[0, hi], m[f, hi])
+        assert np.abs(m[0, hi] @ r.T + t - m[f, hi]).max() < 1e-6  # noise gone: exactly rigid
+    # the lips keep their motion relative to the (rigid) head: the gap curve is unchanged
+    iu = names.index("LIP_UI_0")
+    gap_in = np.linalg.norm(a[:, iu] - a[:, lower], axis=-1)
+    gap_out = np.linalg.norm(m[:, iu] - m[:, lower], axis=-1)
+    assert np.allclose(gap_out - gap_out.min(), gap_in - gap_in.min(), atol=1e-6)
+
+
 def test_resample_markers_spline_accuracy_length_and_gaps():
     rate_from, rate_to = 25.0, 120.0
     t = np.arange(75) / rate_from
@@ -313,9 +335,16 @@ def test_build_capture_is_a_session_the_clean_stage_reads(real_capture, root):
                           qc_out=base / "q.tsv")
     assert row["rigid_rms_mm"] < 1.5  # the head markers move as one rigid body
     assert abs(row["av_mismatch_s"]) < 0.05
-    # one speaker's two clips share the rest pose: their closed-mouth shapes agree closely
-    info = (cap / "video.json").read_text()
-    assert "cremad_1001" in info
+    # the two CREMA-D clips are one speaker (one rest pose and scale); the GRID clip is its own
+    import json
+
+    speakers = json.loads((cap / "video.json").read_text())["normalisation"]["speakers"]
+    assert sorted(speakers["cremad_1001"]["clips"]) == ["cremad_1001_DFA_HAP_XX", "cremad_1001_DFA_NEU_XX"]
+    assert speakers["grid_bbaf2n"]["clips"] == ["grid_bbaf2n"]
+    # head markers are exactly rigid in the capture (the fitted pose carries them)
+    head = c.track.index([n for n in c.track.names if n.startswith("HEAD_")])
+    r, t, _ = vl.kabsch(c.track.markers[0, head], c.track.markers[200, head])
+    assert np.abs(c.track.markers[0, head] @ r.T + t - c.track.markers[200, head]).max() < 0.01
 
 
 @needs_mediapipe

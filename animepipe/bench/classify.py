@@ -3,7 +3,9 @@
 Figures (accuracy in [0, 1]):
 
 - ``demo_linear_500_half``: the demo corpus (``animepipe simulate --preset demo``), linear
-  kernel, 500 cepstral coefficients, stratified half/half split (paper Table I: 96.96 %).
+  kernel, 500 cepstral coefficients, half/half split stratified by emotion (paper Table I:
+  96.96 %); ``..._sentence_strata``: stratified by sentence and emotion instead, so that
+  every sentence-emotion pair has takes on both sides.
 - ``ravdess{4,8}_speaker_dependent``: RAVDESS actors 01-12, half/half split stratified by
   actor and emotion, 4 emotions (neutral, happy, sad, angry) or all 8.
 - ``ravdess{4,8}_leave_actor_out``: one fold per actor, pooled accuracy.
@@ -93,11 +95,17 @@ def run(args) -> dict:
 
             labels = list(df["emotion"])
             train, test = half_split(labels, seed=seed)
+            # The same sentence in the same emotion on both sides (the takes split between the
+            # halves): whole-utterance features partly recognise the sentence, so this is easier.
+            strata = [f"{s}|{e}" for s, e in zip(df["sentence"], df["emotion"])]
+            train_s, test_s = half_split(labels, strata=strata, seed=seed)
             for prefix, make in configs.items():
                 with timer() as t:
                     desc = _descriptors(cache, f"demo_{preset}", demo_audio, feats[prefix], n_cep[prefix])
                     r = evaluate_split(make, desc, labels, train, test)
+                    r_s = evaluate_split(make, desc, labels, train_s, test_s)
                 out[f"{prefix}demo_linear_500_half"] = round(r.accuracy, 4)
+                out[f"{prefix}demo_linear_500_half_sentence_strata"] = round(r_s.accuracy, 4)
                 out[f"{prefix}demo_seconds"] = round(t["seconds"], 1)
             out["demo_clips"] = len(labels)
 

@@ -46,8 +46,7 @@ def _session(root: Path, preset: str, seed: int) -> Path:
 
 
 def _accuracy(session: Path, cfg: dict) -> dict:
-    from ..clean import CleanParams, clean_track
-    from ..clean import rigid
+    from ..clean import CleanParams, clean_track, rigid
     from ..ingest import ingest
     from ..sheet import read_sheet
     from ..track import Track
@@ -72,9 +71,11 @@ def _accuracy(session: Path, cfg: dict) -> dict:
             if name not in idx or dur > LONG_S + 1e-9:
                 continue
             d = w[s:e, idx[name]] - truth.markers[s:e, tidx[name]]
-            sq["short" if dur <= SHORT_S + 1e-9 else "long"].append(np.sum(d ** 2, axis=1))
+            sq["short" if dur <= SHORT_S + 1e-9 else "long"].append(np.sum(d**2, axis=1))
         true_sw = [(frozenset((a, b)), s, e) for a, b, s, e in truth.meta["swaps"]]
-        got_sw = [(frozenset((cleaned.names[sw.a], cleaned.names[sw.b])), sw.start, sw.end + 1) for sw in rep.swaps]
+        got_sw = [
+            (frozenset((cleaned.names[sw.a], cleaned.names[sw.b])), sw.start, sw.end + 1) for sw in rep.swaps
+        ]
         n_true += len(true_sw)
         n_found += len(got_sw)
         n_true_hit += sum(any(_match(t, g) for g in got_sw) for t in true_sw)
@@ -91,20 +92,32 @@ def _accuracy(session: Path, cfg: dict) -> dict:
         true_sp = {(idx[n], f) for n, f in truth.meta["spikes"] if n in idx}
         got_sp = set(map(tuple, np.argwhere(swaps_undone(rep)).tolist()))
         got_sp = {(m, f) for f, m in got_sp}
-        sp_true, sp_found, sp_hit = sp_true + len(true_sp), sp_found + len(got_sp), sp_hit + len(true_sp & got_sp)
+        sp_true, sp_found, sp_hit = (
+            sp_true + len(true_sp),
+            sp_found + len(got_sp),
+            sp_hit + len(true_sp & got_sp),
+        )
 
     def rms(parts):
         return round(float(np.sqrt(np.mean(np.concatenate(parts)))), 4) if parts else None
 
-    return {"utterances": len(utts), "gaps_short": len(sq["short"]), "gaps_long": len(sq["long"]),
-            "gap_fill_rmse_mm_short": rms(sq["short"]), "gap_fill_rmse_mm_long": rms(sq["long"]),
-            "swaps_injected": n_true, "swaps_repaired": n_found,
-            "swap_recall": round(n_true_hit / n_true, 4) if n_true else None,
-            "swap_precision": round(n_found_hit / n_found, 4) if n_found else None,
-            "head_residual_mm": rms(head_sq), "rigid_fit_rms_mm": round(float(np.mean(fit_rms)), 4),
-            "spikes_injected": sp_true, "spikes_removed": sp_found,
-            "spike_recall": round(sp_hit / sp_true, 4) if sp_true else None,
-            "spike_precision": round(sp_hit / sp_found, 4) if sp_found else None}
+    return {
+        "utterances": len(utts),
+        "gaps_short": len(sq["short"]),
+        "gaps_long": len(sq["long"]),
+        "gap_fill_rmse_mm_short": rms(sq["short"]),
+        "gap_fill_rmse_mm_long": rms(sq["long"]),
+        "swaps_injected": n_true,
+        "swaps_repaired": n_found,
+        "swap_recall": round(n_true_hit / n_true, 4) if n_true else None,
+        "swap_precision": round(n_found_hit / n_found, 4) if n_found else None,
+        "head_residual_mm": rms(head_sq),
+        "rigid_fit_rms_mm": round(float(np.mean(fit_rms)), 4),
+        "spikes_injected": sp_true,
+        "spikes_removed": sp_found,
+        "spike_recall": round(sp_hit / sp_true, 4) if sp_true else None,
+        "spike_precision": round(sp_hit / sp_found, 4) if sp_found else None,
+    }
 
 
 def swaps_undone(rep) -> np.ndarray:
@@ -132,9 +145,17 @@ def _clean_one(job: tuple) -> float:
     session, out, cfg, utt = job
     t0 = time.perf_counter()
     with threadpool_limits(1):
-        clean_utterance(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=session / "sessions.tsv",
-                        utterance=utt, track_out=out / "tracks" / f"{utt}.h5", audio_out=out / "audio" / f"{utt}.wav",
-                        qc_out=out / "qc" / f"{utt}.tsv", plot_out=None)
+        clean_utterance(
+            session / f"{utt}.c3d",
+            session / f"{utt}.wav",
+            cfg=cfg,
+            sheet=session / "sessions.tsv",
+            utterance=utt,
+            track_out=out / "tracks" / f"{utt}.h5",
+            audio_out=out / "audio" / f"{utt}.wav",
+            qc_out=out / "qc" / f"{utt}.tsv",
+            plot_out=None,
+        )
     return time.perf_counter() - t0
 
 
@@ -148,8 +169,11 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
     ctx = mp.get_context("fork")
     with timer() as t, ctx.Pool(workers) as pool:
         each = pool.map(_clean_one, jobs, chunksize=8)
-    return {"paper_utterances": len(utts), "paper_corpus_seconds": round(t["seconds"], 2),
-            "paper_seconds_per_utterance_cpu": round(float(np.mean(each)), 4)}
+    return {
+        "paper_utterances": len(utts),
+        "paper_corpus_seconds": round(t["seconds"], 2),
+        "paper_seconds_per_utterance_cpu": round(float(np.mean(each)), 4),
+    }
 
 
 def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
@@ -159,8 +183,14 @@ def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
     utts = list(read_sheet(session / "sessions.tsv")["utterance"])[:n]
     per = []
     for u in utts:
-        args = dict(cfg=cfg, sheet=session / "sessions.tsv", utterance=u, track_out=out / "t.h5",
-                    audio_out=out / "a.wav", qc_out=out / "q.tsv")
+        args = dict(
+            cfg=cfg,
+            sheet=session / "sessions.tsv",
+            utterance=u,
+            track_out=out / "t.h5",
+            audio_out=out / "a.wav",
+            qc_out=out / "q.tsv",
+        )
         t0 = time.perf_counter()
         clean_utterance(session / f"{u}.c3d", session / f"{u}.wav", plot_out=None, **args)
         t1 = time.perf_counter()
@@ -187,6 +217,11 @@ def run(args) -> dict:
         else:
             paper = _session(wd, "paper", seed)
             out.update(_speed(paper, scratch / "paper", cfg))
-        out["goals"] = {"gap_fill_rmse_mm_short": "<= 0.5", "gap_fill_rmse_mm_long": "<= 1.5",
-                        "swap_recall": ">= 0.95", "swap_precision": ">= 0.95", "paper_corpus_seconds": "<= 180"}
+        out["goals"] = {
+            "gap_fill_rmse_mm_short": "<= 0.5",
+            "gap_fill_rmse_mm_long": "<= 1.5",
+            "swap_recall": ">= 0.95",
+            "swap_precision": ">= 0.95",
+            "paper_corpus_seconds": "<= 180",
+        }
     return out

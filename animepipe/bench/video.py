@@ -8,7 +8,8 @@ For each clip in turn, a database is built from the other 26 (``MotionModel``, `
 the smoother and both baselines fitted on them) and the clip is synthesized from its audio, its
 aligned phonemes and its sheet emotion. Figures, means over clips:
 
-- ``tracked_frames_share``: video frames with a face found, over all frames.
+- ``tracked_frames_share``: video frames with a face found, over all frames. Frames without
+  a face (filled by the cleaning stage) are left out of the figures below: no truth there.
 - ``lip_error_over_mouth_width``: mean Euclidean error of the lip-group markers (synthesized vs
   cleaned recording, head coordinates) over the recording's mean mouth width (corner to corner).
 - ``mouth_open_corr``: Pearson r of the inner-lip gap (``LIP_UI_0``-``LIP_LI_0``), at 120 Hz.
@@ -155,6 +156,7 @@ def run(args) -> dict:
     from ..config import load_config
     from ..errors import InputError
     from ..evaluate import heldout_predictions
+    from ..io.c3d import read_c3d
     from ..sheet import read_sheet
     from ..synthesize import Database, synthesize
     from ..videotrack import mediapipe_available
@@ -197,7 +199,13 @@ def run(args) -> dict:
             t_syn += time.perf_counter() - ts
             rec, preds = heldout_predictions(fold, [u], mean_pose=mp, ridge=rr, model=db.model,
                                              synthesized={u: syn.track})
+            # the recording is only known where the face was tracked: the cleaning stage's fill of
+            # frames without a face is no ground truth, so those frames are left out of the figures
             rec = rec[u]
+            raw = read_c3d(cap / f"{u}.c3d").track.markers
+            seen = np.zeros(rec.n_frames, dtype=bool)
+            seen[:min(len(raw), rec.n_frames)] = np.isfinite(raw[:rec.n_frames]).all(axis=(1, 2))
+            rec = rec.with_markers(np.where(seen[:, None, None], rec.markers, np.nan))
             lips = rec.groups["lips"]
             width = float(np.nanmean(_dist(rec, "LIP_CORNER_L", "LIP_CORNER_R")))
             gap_rec = _dist(rec, "LIP_UI_0", "LIP_LI_0")

@@ -57,7 +57,9 @@ def _nanmedian_last(a: np.ndarray) -> np.ndarray:
     n = (~np.isnan(a)).sum(axis=-1)
     lo = np.clip((n - 1) // 2, 0, a.shape[-1] - 1)
     hi = np.clip(n // 2, 0, a.shape[-1] - 1)
-    med = 0.5 * (np.take_along_axis(s, lo[..., None], -1)[..., 0] + np.take_along_axis(s, hi[..., None], -1)[..., 0])
+    med = 0.5 * (
+        np.take_along_axis(s, lo[..., None], -1)[..., 0] + np.take_along_axis(s, hi[..., None], -1)[..., 0]
+    )
     med[n == 0] = np.nan
     return med
 

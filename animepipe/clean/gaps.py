@@ -1,12 +1,14 @@
-"""Gap filling: cubic splines for short gaps, low-rank (PPCA) reconstruction for long ones.
+"""Gap filling: cubic smoothing splines for short gaps, low-rank reconstruction for long ones.
 
-Facial markers move together: a marker's trajectory during a gap is well predicted from the
-markers that stay visible, through the low-rank structure of the whole marker set (in the style
-of PCA-based gap filling, Gløersen & Federolf 2016, and probabilistic-PCA imputation). The
-basis is fitted to the take itself by a few EM-like rounds (fill, refit, refill); each frame's
-missing coordinates are the posterior mean given its visible ones. The reconstruction is then
-tied to the observed trajectory at both ends of the gap by a linear offset ramp, so the filled
-segment joins the data without a step. Gaps never get a flat hold.
+Facial markers move together, so a marker's trajectory during a gap is predicted from the
+markers that move with it and stay visible (in the style of PCA-based gap filling, Gløersen &
+Federolf 2016, with local marker sets as in Tits et al. 2018): :func:`local_fill` picks the
+markers that best explain the gap's marker over the rest of the take and maps them onto it by
+principal-component regression, its rank chosen by generalised cross-validation. When a take
+cannot train that (too few frames), a probabilistic-PCA model of the whole marker set, fitted
+by a few EM-like rounds, gives each frame's missing coordinates as their posterior mean
+(:func:`lowrank_fill`), optionally tied to the data at both ends by an offset ramp. Gaps never
+get a flat hold.
 """
 
 from __future__ import annotations
@@ -79,8 +81,16 @@ class LowRankModel:
     noise_: float
 
     @classmethod
-    def fit(cls, x: np.ndarray, *, energy: float, max_rank: int, noise_var: float | None = None,
-            noise_factor: float = 1.0, extra: np.ndarray | None = None) -> LowRankModel:
+    def fit(
+        cls,
+        x: np.ndarray,
+        *,
+        energy: float,
+        max_rank: int,
+        noise_var: float | None = None,
+        noise_factor: float = 1.0,
+        extra: np.ndarray | None = None,
+    ) -> LowRankModel:
         """Fit to a gap-free matrix ``x`` (n_frames, n_coords).
 
         The rank is the number of components above the noise: eigenvalues over ``noise_factor``
@@ -191,9 +201,16 @@ def rigid_directions(mean: np.ndarray) -> np.ndarray:
     return out.reshape(3 * m, 6)
 
 
-def lowrank_fill(x: np.ndarray, obs: np.ndarray, *, energy: float, max_rank: int,
-                 n_iter: int, noise_factor: float | None = None,
-                 rigid_modes: bool = False) -> tuple[np.ndarray, LowRankModel]:
+def lowrank_fill(
+    x: np.ndarray,
+    obs: np.ndarray,
+    *,
+    energy: float,
+    max_rank: int,
+    n_iter: int,
+    noise_factor: float | None = None,
+    rigid_modes: bool = False,
+) -> tuple[np.ndarray, LowRankModel]:
     """Complete a matrix by alternating PPCA fits and posterior-mean refills.
 
     Parameters
@@ -216,14 +233,21 @@ def lowrank_fill(x: np.ndarray, obs: np.ndarray, *, energy: float, max_rank: int
     model = None
     for _ in range(max(n_iter, 1)):
         extra = rigid_directions(filled.mean(axis=0).reshape(-1, 3)) if rigid_modes else None
-        model = LowRankModel.fit(filled, energy=energy, max_rank=max_rank, noise_var=noise,
-                                 noise_factor=noise_factor or 1.0, extra=extra)
+        model = LowRankModel.fit(
+            filled,
+            energy=energy,
+            max_rank=max_rank,
+            noise_var=noise,
+            noise_factor=noise_factor or 1.0,
+            extra=extra,
+        )
         filled = model.complete(filled, obs)
     return filled, model
 
 
-def _boundary_offsets(h: np.ndarray, visible: np.ndarray, model: LowRankModel, filled: np.ndarray,
-                      gap: Gap, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _boundary_offsets(
+    h: np.ndarray, visible: np.ndarray, model: LowRankModel, filled: np.ndarray, gap: Gap, k: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Mean (observed - reconstructed) offset of the gap's marker over up to ``k`` frames each side.
 
     The reconstruction at the boundary frames hides the gap's marker, as inside the gap.
@@ -237,14 +261,15 @@ def _boundary_offsets(h: np.ndarray, visible: np.ndarray, model: LowRankModel, f
             out.append(None)
             continue
         obs = np.repeat(visible[fr], 3, axis=1)
-        obs[:, 3 * gap.marker:3 * gap.marker + 3] = False
-        pred = model.complete(filled[fr], obs)[:, 3 * gap.marker:3 * gap.marker + 3]
+        obs[:, 3 * gap.marker : 3 * gap.marker + 3] = False
+        pred = model.complete(filled[fr], obs)[:, 3 * gap.marker : 3 * gap.marker + 3]
         out.append((h[fr, gap.marker] - pred).mean(axis=0))
     return out[0], out[1]
 
 
-def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int,
-                smoothing: float | None = None) -> np.ndarray:
+def spline_fill(
+    y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int, smoothing: float | None = None
+) -> np.ndarray:
     """Cubic-spline values for the frames of one gap from ``context`` visible frames each side.
 
     Parameters
@@ -267,7 +292,7 @@ def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int,
 
     t = np.arange(len(y))
     before = t[: gap.start][visible[: gap.start]][-context:]
-    after = t[gap.end + 1:][visible[gap.end + 1:]][:context]
+    after = t[gap.end + 1 :][visible[gap.end + 1 :]][:context]
     knots = np.concatenate([before, after])
     inside = np.arange(gap.start, gap.end + 1)
     if len(before) == 0 or len(after) == 0 or len(knots) < 5:
@@ -277,16 +302,16 @@ def spline_fill(y: np.ndarray, visible: np.ndarray, gap: Gap, *, context: int,
     return CubicSpline(knots, y[knots], axis=0)(inside)
 
 
-def local_fill(h: np.ndarray, visible: np.ndarray, gap: Gap, *, n_predictors: int,
-               min_train: int = 24) -> np.ndarray | None:
+def local_fill(
+    h: np.ndarray, visible: np.ndarray, gap: Gap, *, n_predictors: int, min_train: int = 24
+) -> np.ndarray | None:
     """Reconstruct one gap from the markers that move with the gap's marker.
 
     The predictors are the ``n_predictors`` markers, seen throughout the gap, whose positions
     best explain the gap's marker (R^2 of a 3x3 linear fit over the frames both are seen). The
-    marker is regressed on them over the take's frames where all are seen, by ridge regression
-    (a soft principal-component regression: it shrinks the predictors' weak principal
-    directions), with the penalty chosen by generalised cross-validation, and predicted in the
-    gap.
+    marker is regressed on the leading principal components of the predictors over the take's
+    frames where all are seen (a low-rank reconstruction; the rank minimises the generalised
+    cross-validation error), and predicted in the gap.
 
     Parameters
     ----------
@@ -332,13 +357,12 @@ def local_fill(h: np.ndarray, visible: np.ndarray, gap: Gap, *, n_predictors: in
     u, sv, vt = np.linalg.svd(xt, full_matrices=False)
     uty = u.T @ yc
     n = len(yc)
-    lams = (sv[0] ** 2) * np.logspace(-8, 0, 17)
-    shrink = sv[None, :] ** 2 / (sv[None, :] ** 2 + lams[:, None])  # (L, p): fraction kept per direction
-    q = (uty ** 2).sum(axis=1)
-    rss = float((yc ** 2).sum() - q.sum()) + ((1.0 - shrink) ** 2) @ q
-    gcv = n * rss / np.maximum(n - shrink.sum(axis=1), 1.0) ** 2
-    best_lam = lams[int(np.argmin(gcv))]
-    b = vt.T @ ((sv / (sv ** 2 + best_lam))[:, None] * uty)
+    q = (uty**2).sum(axis=1)  # (p,), energy of the target along each principal direction
+    rss = float((yc**2).sum()) - np.cumsum(q)  # keeping the first r directions, r = 1..p
+    ranks = np.arange(1, len(sv) + 1)
+    gcv = n * rss / np.maximum(n - ranks, 1.0) ** 2
+    r = int(ranks[int(np.argmin(gcv))])
+    b = vt[:r].T @ (uty[:r] / sv[:r, None])
     return ym + (x[inside] - xm) @ b
 
 
@@ -356,11 +380,22 @@ class FillReport:
     rank: int = 0
 
 
-def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max_gap_frames: int,
-              energy: float, max_rank: int, n_iter: int, ramp_frames: int,
-              spline_context: int, noise_factor: float | None = 4.0,
-              rigid_modes: bool = True, local_predictors: int = 0,
-              spline_smoothing: float | None = None) -> tuple[np.ndarray, FillReport]:
+def fill_gaps(
+    h: np.ndarray,
+    visible: np.ndarray,
+    *,
+    spline_max_frames: int,
+    max_gap_frames: int,
+    energy: float,
+    max_rank: int,
+    n_iter: int,
+    ramp_frames: int,
+    spline_context: int,
+    noise_factor: float | None = 4.0,
+    rigid_modes: bool = True,
+    local_predictors: int = 0,
+    spline_smoothing: float | None = None,
+) -> tuple[np.ndarray, FillReport]:
     """Fill every gap of a take.
 
     Parameters
@@ -396,21 +431,29 @@ def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max
     model, filled = None, None
     for g in gaps:
         if g.length <= spline_max_frames and 0 < g.start and g.end < f - 1:
-            out[g.start:g.end + 1, g.marker] = spline_fill(h[:, g.marker], visible[:, g.marker], g,
-                                                           context=spline_context, smoothing=spline_smoothing)
+            out[g.start : g.end + 1, g.marker] = spline_fill(
+                h[:, g.marker], visible[:, g.marker], g, context=spline_context, smoothing=spline_smoothing
+            )
             rep.spline += 1
             continue
         rep.lowrank += 1
         if local_predictors:
             loc = local_fill(h, visible, g, n_predictors=local_predictors)
             if loc is not None:
-                out[g.start:g.end + 1, g.marker] = loc
+                out[g.start : g.end + 1, g.marker] = loc
                 rep.local += 1
                 continue
         if model is None:  # the whole-take model, fitted once, only when a gap needs it
             obs = np.repeat(visible, 3, axis=1)
-            filled, model = lowrank_fill(h.reshape(f, 3 * m), obs, energy=energy, max_rank=max_rank,
-                                         n_iter=n_iter, noise_factor=noise_factor, rigid_modes=rigid_modes)
+            filled, model = lowrank_fill(
+                h.reshape(f, 3 * m),
+                obs,
+                energy=energy,
+                max_rank=max_rank,
+                n_iter=n_iter,
+                noise_factor=noise_factor,
+                rigid_modes=rigid_modes,
+            )
             rep.rank = int(model.basis_.shape[1])
         d0, d1 = _boundary_offsets(h, visible, model, filled, g, ramp_frames)
         if d0 is None and d1 is None:
@@ -421,5 +464,5 @@ def fill_gaps(h: np.ndarray, visible: np.ndarray, *, spline_max_frames: int, max
             d1 = d0
         s = (np.arange(1, g.length + 1) / (g.length + 1))[:, None]
         recon = filled.reshape(f, m, 3)
-        out[g.start:g.end + 1, g.marker] = recon[g.start:g.end + 1, g.marker] + d0 * (1 - s) + d1 * s
+        out[g.start : g.end + 1, g.marker] = recon[g.start : g.end + 1, g.marker] + d0 * (1 - s) + d1 * s
     return out, rep

@@ -16,9 +16,18 @@ from .qc import concat_qc, plot_png, qc_text
 log = logging.getLogger(__name__)
 
 
-def clean_utterance(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: str | os.PathLike,
-                    utterance: str, track_out: str | os.PathLike, audio_out: str | os.PathLike,
-                    qc_out: str | os.PathLike, plot_out: str | os.PathLike | None = None) -> dict:
+def clean_utterance(
+    c3d: str | os.PathLike,
+    wav: str | os.PathLike,
+    *,
+    cfg: dict,
+    sheet: str | os.PathLike,
+    utterance: str,
+    track_out: str | os.PathLike,
+    audio_out: str | os.PathLike,
+    qc_out: str | os.PathLike,
+    plot_out: str | os.PathLike | None = None,
+) -> dict:
     """Ingest, check and clean one utterance; write track, 16 kHz audio, QC row and QC plot.
 
     Every input check runs before anything is written, and the outputs are renamed into place
@@ -33,17 +42,23 @@ def clean_utterance(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict
     raw = cap.track
     cleaned, rep = clean_track(raw, params=CleanParams.from_config(cfg))
     swaps = [[raw.names[s.a], raw.names[s.b], int(s.start), int(s.end)] for s in rep.swaps]
-    cleaned.meta = {**raw.meta, "swaps_repaired": swaps,
-                    "audio_offset_ms": cap.facts["audio_offset_ms"]}
+    cleaned.meta = {**raw.meta, "swaps_repaired": swaps, "audio_offset_ms": cap.facts["audio_offset_ms"]}
     row = {k: raw.meta[k] for k in ("utterance", "emotion", "take", "split")}
     row.update(rep.values)
     row.update(cap.facts)
     png = None
     if plot_out is not None:
-        png = plot_png(raw.markers, cleaned.world(), cleaned.markers, rep.filled, names=raw.names,
-                       rate=raw.rate, title=f"{utterance} ({raw.meta['emotion']}, take {raw.meta['take']}): "
-                       f"{row['gap_percent']:.2f}% gaps, {row['swaps_repaired']} swaps, "
-                       f"rigid fit {row['rigid_rms_mm']:.2f} mm")
+        png = plot_png(
+            raw.markers,
+            cleaned.world(),
+            cleaned.markers,
+            rep.filled,
+            names=raw.names,
+            rate=raw.rate,
+            title=f"{utterance} ({raw.meta['emotion']}, take {raw.meta['take']}): "
+            f"{row['gap_percent']:.2f}% gaps, {row['swaps_repaired']} swaps, "
+            f"rigid fit {row['rigid_rms_mm']:.2f} mm",
+        )
     with contextlib.ExitStack() as stack:
         t_track = stack.enter_context(atomic_path(track_out))
         t_audio = stack.enter_context(atomic_path(audio_out))
@@ -53,8 +68,21 @@ def clean_utterance(c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict
         t_qc.write_text(qc_text(row), encoding="utf-8")
         if png is not None:
             stack.enter_context(atomic_path(plot_out)).write_bytes(png)
-    log.info("%s: %s", utterance, ", ".join(f"{k}={row[k]}" for k in (
-        "gap_percent", "frames_filled", "spikes_removed", "swaps_repaired", "rigid_rms_mm", "audio_offset_ms")))
+    log.info(
+        "%s: %s",
+        utterance,
+        ", ".join(
+            f"{k}={row[k]}"
+            for k in (
+                "gap_percent",
+                "frames_filled",
+                "spikes_removed",
+                "swaps_repaired",
+                "rigid_rms_mm",
+                "audio_offset_ms",
+            )
+        ),
+    )
     return row
 
 

@@ -1,4 +1,4 @@
-"""The cleaning pipeline of one take: swaps, spikes, rigid head motion, gaps, low-pass.
+"""The cleaning pipeline of one take: rigid head motion, spikes, swaps, gaps, low-pass.
 
 Order matters: a robust rigid fit to the head markers comes first (one bad head marker cannot
 move it), so that spikes and label swaps are looked for in head coordinates, where fast head
@@ -106,17 +106,23 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     ref, rot, trans, res, ok = head_fit(x, visible)
 
     # 2. spikes become one-frame gaps; found in head coordinates, where fast head motion is gone
-    spikes = flt.find_spikes(rigid.apply_inverse(rot, trans, x), min_mm=params.spike_min_mm,
-                             n_sigma=params.spike_sigma)
+    spikes = flt.find_spikes(
+        rigid.apply_inverse(rot, trans, x), min_mm=params.spike_min_mm, n_sigma=params.spike_sigma
+    )
     x = x.copy()
     x[spikes] = np.nan
     visible &= ~spikes
     v["spikes_removed"] = int(spikes.sum())
 
     # 3. label swaps, from the pairs' vectors in head coordinates (world positions are swapped back)
-    h0, found = swaps.detect_swaps(rigid.apply_inverse(rot, trans, x), visible, k=params.swap_neighbours,
-                                   min_flip_mm=params.swap_min_flip_mm, min_frames=params.swap_min_frames,
-                                   min_jump_ratio=params.swap_min_jump_ratio)
+    _, found = swaps.detect_swaps(
+        rigid.apply_inverse(rot, trans, x),
+        visible,
+        k=params.swap_neighbours,
+        min_flip_mm=params.swap_min_flip_mm,
+        min_frames=params.swap_min_frames,
+        min_jump_ratio=params.swap_min_jump_ratio,
+    )
     x = swaps.apply_swaps(x, found)
     visible = ~np.isnan(x).any(axis=2)
     rep.spikes = swaps.apply_swaps(spikes, found)
@@ -127,23 +133,30 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     if spikes[:, hi].any() or any({s.a, s.b} & head_set for s in found):
         ref, rot, trans, res, ok = head_fit(x, visible)  # without the bad head-marker frames
     r_ok = res[visible[:, hi]]
-    v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(r_ok ** 2))), 4) if r_ok.size else float("nan")
+    v["rigid_rms_mm"] = round(float(np.sqrt(np.mean(r_ok**2))), 4) if r_ok.size else float("nan")
     v["rigid_max_mm"] = round(float(r_ok.max()), 4) if r_ok.size else float("nan")
     v["head_outliers"] = int((r_ok > 5 * params.head_scale_mm).sum())
     v["head_unfitted_frames"] = int((~ok).sum())
 
     # 4. gaps, in the per-frame head coordinates: the remaining motion is the face's low-rank
-    # deformation plus the fit's small rigid error, which the model carries as six extra modes
+    # deformation (plus the fit's small rigid error, which the predictor markers share)
     rate = track.rate
 
-    h, rep_fill = gaps.fill_gaps(rigid.apply_inverse(rot, trans, x), visible,
-                                 spline_max_frames=int(round(params.spline_max_gap_s * rate)),
-                                 max_gap_frames=int(round(params.max_gap_s * rate)), energy=params.lowrank_energy,
-                                 max_rank=params.lowrank_max_rank, n_iter=params.lowrank_iterations,
-                                 ramp_frames=params.ramp_frames, spline_context=params.spline_context,
-                                 noise_factor=params.lowrank_noise_factor, rigid_modes=params.lowrank_rigid_modes,
-                                 local_predictors=params.local_predictors,
-                                 spline_smoothing=_spline_penalty(rate, params.lowpass_hz))
+    h, rep_fill = gaps.fill_gaps(
+        rigid.apply_inverse(rot, trans, x),
+        visible,
+        spline_max_frames=int(round(params.spline_max_gap_s * rate)),
+        max_gap_frames=int(round(params.max_gap_s * rate)),
+        energy=params.lowrank_energy,
+        max_rank=params.lowrank_max_rank,
+        n_iter=params.lowrank_iterations,
+        ramp_frames=params.ramp_frames,
+        spline_context=params.spline_context,
+        noise_factor=params.lowrank_noise_factor,
+        rigid_modes=params.lowrank_rigid_modes,
+        local_predictors=params.local_predictors,
+        spline_smoothing=_spline_penalty(rate, params.lowpass_hz),
+    )
 
     # 5. the head motion's fast part from every marker: the face deforms smoothly, so whatever
     # moves the low-passed head coordinates off the observations from frame to frame is rigid.
@@ -151,28 +164,45 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     # the gaps again in the refined frame was tried: no better, as the fill carries the rigid error.)
     world = rigid.apply(rot, trans, h)
     for _ in range(params.head_refine_iterations):
-        smooth = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,
-                             order=params.filter_order)
+        smooth = flt.lowpass(
+            rigid.apply_inverse(rot, trans, world),
+            rate=rate,
+            cutoff_hz=params.lowpass_hz,
+            order=params.filter_order,
+        )
         rot, trans = rigid.refine_fit(smooth, x, visible, scale_mm=params.head_scale_mm)
     if rep_fill.over_max:
         log.warning("%d gap(s) longer than %.2f s were reconstructed", rep_fill.over_max, params.max_gap_s)
     rep.filled = ~visible
-    v.update(gaps=rep_fill.gaps, gaps_spline=rep_fill.spline, gaps_lowrank=rep_fill.lowrank, gaps_local=rep_fill.local,
-             gaps_over_max=rep_fill.over_max, frames_filled=rep_fill.frames_filled,
-             longest_gap_s=round(rep_fill.longest_frames / rate, 4), lowrank_rank=rep_fill.rank)
+    v.update(
+        gaps=rep_fill.gaps,
+        gaps_spline=rep_fill.spline,
+        gaps_lowrank=rep_fill.lowrank,
+        gaps_local=rep_fill.local,
+        gaps_over_max=rep_fill.over_max,
+        frames_filled=rep_fill.frames_filled,
+        longest_gap_s=round(rep_fill.longest_frames / rate, 4),
+        lowrank_rank=rep_fill.rank,
+    )
 
-    # 6. optional zero-phase low-pass of the head motion, then of the markers in that head frame
+    # 6. optional zero-phase low-pass of the head motion, then of the markers in that head frame;
+    # rigid_final_rms_mm: the final head motion's residual at the head markers
     if params.head_lowpass_hz > 0:
-        q = flt.lowpass(rigid.to_quaternion(rot), rate=rate, cutoff_hz=params.head_lowpass_hz,
-                        order=params.filter_order)
+        q = flt.lowpass(
+            rigid.to_quaternion(rot), rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order
+        )
         trans = flt.lowpass(trans, rate=rate, cutoff_hz=params.head_lowpass_hz, order=params.filter_order)
         rot = rigid.from_quaternion(q)
     fit_res = flt.norm3(x[:, hi] - rigid.apply(rot, trans, ref))[visible[:, hi]]
-    v["rigid_smooth_rms_mm"] = round(float(np.sqrt(np.mean(fit_res ** 2))), 4) if fit_res.size else float("nan")
-    h = flt.lowpass(rigid.apply_inverse(rot, trans, world), rate=rate, cutoff_hz=params.lowpass_hz,
-                    order=params.filter_order)
+    v["rigid_final_rms_mm"] = round(float(np.sqrt(np.mean(fit_res**2))), 4) if fit_res.size else float("nan")
+    h = flt.lowpass(
+        rigid.apply_inverse(rot, trans, world),
+        rate=rate,
+        cutoff_hz=params.lowpass_hz,
+        order=params.filter_order,
+    )
     head = rigid.to_homogeneous(rot, trans)
-    v["clean_seconds"] = round(time.perf_counter() - t0, 4)
+    log.debug("cleaned %d frames x %d markers in %.3f s", f, m, time.perf_counter() - t0)
     return track.with_markers(h, head=head), rep
 
 

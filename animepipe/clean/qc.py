@@ -11,12 +11,42 @@ import numpy as np
 from ..errors import InputError
 
 #: Leading QC columns, in order; any further facts follow.
-QC_COLUMNS = ("utterance", "emotion", "take", "split", "n_frames", "n_markers", "rate_hz", "gap_percent",
-              "gaps", "frames_filled", "gaps_spline", "gaps_lowrank", "gaps_local", "gaps_over_max", "longest_gap_s",
-              "spikes_removed", "swaps_repaired", "swap_frames", "rigid_rms_mm", "rigid_max_mm", "rigid_smooth_rms_mm",
-              "head_outliers", "head_unfitted_frames", "lowrank_rank", "audio_source", "audio_channels",
-              "audio_rate_in", "audio_offset_ms", "audio_corr", "audio_duration_s", "motion_duration_s",
-              "av_mismatch_s", "clean_seconds", "warnings")
+QC_COLUMNS = (
+    "utterance",
+    "emotion",
+    "take",
+    "split",
+    "n_frames",
+    "n_markers",
+    "rate_hz",
+    "gap_percent",
+    "gaps",
+    "frames_filled",
+    "gaps_spline",
+    "gaps_lowrank",
+    "gaps_local",
+    "gaps_over_max",
+    "longest_gap_s",
+    "spikes_removed",
+    "swaps_repaired",
+    "swap_frames",
+    "rigid_rms_mm",
+    "rigid_max_mm",
+    "rigid_final_rms_mm",
+    "head_outliers",
+    "head_unfitted_frames",
+    "lowrank_rank",
+    "audio_source",
+    "audio_channels",
+    "audio_rate_in",
+    "audio_offset_ms",
+    "audio_corr",
+    "audio_duration_s",
+    "motion_duration_s",
+    "av_mismatch_s",
+    
+    "warnings",
+)
 
 
 def qc_text(row: dict) -> str:
@@ -48,8 +78,17 @@ def concat_qc(paths: Sequence[str | os.PathLike]):
     return pd.concat(frames, ignore_index=True, sort=False).fillna("")
 
 
-def plot_png(raw: np.ndarray, world: np.ndarray, head_coords: np.ndarray, filled: np.ndarray, *,
-             names: Sequence[str], rate: float, title: str, n_markers: int = 4) -> bytes:
+def plot_png(
+    raw: np.ndarray,
+    world: np.ndarray,
+    head_coords: np.ndarray,
+    filled: np.ndarray,
+    *,
+    names: Sequence[str],
+    rate: float,
+    title: str,
+    n_markers: int = 4,
+) -> bytes:
     """QC figure: a few marker trajectories before and after cleaning, as PNG bytes.
 
     Parameters

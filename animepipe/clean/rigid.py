@@ -56,8 +56,9 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
     return rot, trans
 
 
-def refine_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_mm: float,
-               n_irls: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def refine_fit(
+    ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_mm: float, n_irls: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
     """Rigid fit of per-frame reference positions to observations with Cauchy IRLS.
 
     Parameters
@@ -99,13 +100,21 @@ def _residuals(ref, obs, rot, trans) -> np.ndarray:
     return norm3(obs - apply(rot, trans, ref))
 
 
-def robust_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1.0,
-               n_irls: int = 3, leave_one_out: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def robust_fit(
+    ref: np.ndarray,
+    obs: np.ndarray,
+    visible: np.ndarray,
+    *,
+    scale_mm: float = 1.0,
+    n_irls: int = 3,
+    leave_one_out: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame rigid fit that one bad marker cannot spoil.
 
-    Every frame is fitted with all visible markers and with each marker left out in turn; the
-    candidate with the lowest Cauchy loss over all visible markers wins, then ``n_irls``
-    iteratively reweighted steps refine it.
+    Every frame is fitted with all visible markers; frames where a marker then lies more than
+    three Cauchy scales off are also fitted with each marker left out in turn, and the candidate
+    with the lowest Cauchy loss over all visible markers wins. ``n_irls`` iteratively
+    reweighted steps refine every frame.
 
     Parameters
     ----------
@@ -138,19 +147,30 @@ def robust_fit(ref: np.ndarray, obs: np.ndarray, visible: np.ndarray, *, scale_m
         return (np.log1p((r / scale_mm) ** 2) * vis).sum(axis=1)
 
     best_r, best_t = kabsch(ref, obs0, vis)
-    best_l = loss(best_r, best_t)
     k = ref.shape[0]
-    if k >= 4 and leave_one_out:
+    suspect = np.flatnonzero(
+        np.nanmax(np.where(visible, _residuals(ref, obs0, best_r, best_t), 0.0), axis=1) > 3 * scale_mm
+    )
+    if k >= 4 and leave_one_out and len(suspect):
+        o_s, v_s = obs0[suspect], vis[suspect]
+        r_s, t_s = best_r[suspect], best_t[suspect]
+
+        def loss(rot, trans):
+            r = _residuals(ref, o_s, rot, trans)
+            return (np.log1p((r / scale_mm) ** 2) * v_s).sum(axis=1)
+
+        l_s = loss(r_s, t_s)
         for j in range(k):
-            w = vis.copy()
+            w = v_s.copy()
             w[:, j] = 0.0
             usable = w.sum(axis=1) >= 3
             if not usable.any():
                 continue
-            r_j, t_j = kabsch(ref, obs0, np.where(usable[:, None], w, vis))
+            r_j, t_j = kabsch(ref, o_s, np.where(usable[:, None], w, v_s))
             l_j = loss(r_j, t_j)
-            better = usable & (l_j < best_l)
-            best_r[better], best_t[better], best_l[better] = r_j[better], t_j[better], l_j[better]
+            better = usable & (l_j < l_s)
+            r_s[better], t_s[better], l_s[better] = r_j[better], t_j[better], l_j[better]
+        best_r[suspect], best_t[suspect] = r_s, t_s
     for _ in range(n_irls):
         r = _residuals(ref, obs0, best_r, best_t)
         w = vis / (1.0 + (r / scale_mm) ** 2)
@@ -191,8 +211,9 @@ def canonical_frame(shape: np.ndarray) -> np.ndarray:
     return c @ best.T
 
 
-def reference_shape(obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1.0,
-                    n_iter: int = 2) -> np.ndarray:
+def reference_shape(
+    obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1.0, n_iter: int = 2
+) -> np.ndarray:
     """Mean shape of rigid markers by generalised Procrustes, in the canonical frame.
 
     Parameters
@@ -217,7 +238,9 @@ def reference_shape(obs: np.ndarray, visible: np.ndarray, *, scale_mm: float = 1
         miss = np.isnan(ref).any(axis=1)
         ref[miss] = obs[first[miss], np.flatnonzero(miss)] - np.nanmean(seed, axis=0)
     for it in range(n_iter):  # leave-one-out only in the last round: the median resists the rest
-        rot, trans, _, ok = robust_fit(ref, obs, visible, scale_mm=scale_mm, n_irls=1, leave_one_out=it == n_iter - 1)
+        rot, trans, _, ok = robust_fit(
+            ref, obs, visible, scale_mm=scale_mm, n_irls=1, leave_one_out=it == n_iter - 1
+        )
         local = apply_inverse(rot, trans, np.where(visible[..., None], obs, np.nan))
         local[~ok] = np.nan
         ref = nanmedian(local, axis=0)

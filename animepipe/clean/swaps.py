@@ -94,8 +94,16 @@ def _pair_vectors(markers: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, n
     return rel, np.einsum("fpd,pd->fp", rel, unit), norm
 
 
-def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_flip_mm: float = 2.0,
-                 min_frames: int = 1, min_jump_ratio: float = 0.6, max_iter: int = 4) -> tuple[np.ndarray, list[Swap]]:
+def detect_swaps(
+    markers: np.ndarray,
+    visible: np.ndarray,
+    *,
+    k: int = 4,
+    min_flip_mm: float = 2.0,
+    min_frames: int = 1,
+    min_jump_ratio: float = 0.6,
+    max_iter: int = 4,
+) -> tuple[np.ndarray, list[Swap]]:
     """Find and undo label swaps between neighbouring markers.
 
     A swap is a run of frames where the pair's vector points backwards (seeded by frames more
@@ -144,14 +152,16 @@ def detect_swaps(markers: np.ndarray, visible: np.ndarray, *, k: int = 4, min_fl
         for p in np.flatnonzero(strong.sum(axis=0) >= min_frames):
             a, b = (int(v) for v in pairs[p])
             for s, e in _runs(_bridge(weak[:, p], known[:, p])):
-                n_strong = int(strong[s:e + 1, p].sum())
+                n_strong = int(strong[s : e + 1, p].sum())
                 if n_strong < min_frames:
                     continue
-                if not (_sudden(rel[:, p], known[:, p], s - 1, s, min_jump_ratio)
-                        and _sudden(rel[:, p], known[:, p], e, e + 1, min_jump_ratio)):
+                if not (
+                    _sudden(rel[:, p], known[:, p], s - 1, s, min_jump_ratio)
+                    and _sudden(rel[:, p], known[:, p], e, e + 1, min_jump_ratio)
+                ):
                     continue
                 s, e = _refine(x, vis, a, b, s, e, known[:, p])
-                strength = float(-np.sum(proj[s:e + 1, p][strong[s:e + 1, p]]))
+                strength = float(-np.sum(proj[s : e + 1, p][strong[s : e + 1, p]]))
                 candidates.append((strength, Swap(a, b, s, e)))
         if not candidates:
             break
@@ -185,12 +195,13 @@ def _bridge(flag: np.ndarray, known: np.ndarray) -> np.ndarray:
     # consecutive known frames both flagged: everything between them is swapped too
     both = kf[:-1] & kf[1:]
     for i in np.flatnonzero(both & (np.diff(idx) > 1)):
-        out[idx[i]:idx[i + 1] + 1] = True
+        out[idx[i] : idx[i + 1] + 1] = True
     return out
 
 
-def _refine(x: np.ndarray, vis: np.ndarray, a: int, b: int, s: int, e: int,
-            known: np.ndarray) -> tuple[int, int]:
+def _refine(
+    x: np.ndarray, vis: np.ndarray, a: int, b: int, s: int, e: int, known: np.ndarray
+) -> tuple[int, int]:
     """Extend run ends into neighbouring frames without pair evidence, up to the visible marker's jump."""
     f = x.shape[0]
     lo = s

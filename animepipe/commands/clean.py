@@ -11,7 +11,9 @@ def add_arguments_clean(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, help="config YAML")
     p.add_argument("--sheet", required=True, help="session sheet TSV (the utterance's row is checked)")
     p.add_argument("--utterance", required=True, help="utterance id (sheet row)")
-    p.add_argument("--track", required=True, help="output: cleaned track HDF5 (head coordinates + head motion)")
+    p.add_argument(
+        "--track", required=True, help="output: cleaned track HDF5 (head coordinates + head motion)"
+    )
     p.add_argument("--audio", required=True, help="output: 16 kHz mono WAV")
     p.add_argument("--qc", required=True, help="output: one-row QC TSV")
     p.add_argument("--plot", help="output: QC PNG (trajectories before and after)")
@@ -22,8 +24,17 @@ def run_clean(args: argparse.Namespace) -> int:
     from ..config import load_config
 
     cfg = load_config(args.config)
-    clean_utterance(args.c3d, args.wav, cfg=cfg, sheet=args.sheet, utterance=args.utterance,
-                    track_out=args.track, audio_out=args.audio, qc_out=args.qc, plot_out=args.plot)
+    clean_utterance(
+        args.c3d,
+        args.wav,
+        cfg=cfg,
+        sheet=args.sheet,
+        utterance=args.utterance,
+        track_out=args.track,
+        audio_out=args.audio,
+        qc_out=args.qc,
+        plot_out=args.plot,
+    )
     return 0
 
 

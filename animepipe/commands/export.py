@@ -37,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     if not (args.arkit_csv or args.glb or args.markers_csv):
         raise InputError(None, "nothing to write: give --arkit-csv, --glb and/or --markers-csv")
     motion = Track.load(args.motion)
+    if motion.groups.get("head"):
+        motion = motion.in_head_frame_of(Track.load(args.rest))  # the rest pose's head frame
     rig, binding, rest = load_rig(
         cfg,
         mesh_path=args.mesh,

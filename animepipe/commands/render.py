@@ -48,11 +48,15 @@ def run(args: argparse.Namespace) -> int:
     if not (args.frames_dir or args.video or args.contact):
         raise InputError(None, "nothing to write: give --frames-dir, --video and/or --contact")
     motion = Track.load(args.motion)
+    rest_path = args.rest or cfg["rest"]
+    if rest_path and motion.groups.get("head"):
+        # the mesh's head frame, whatever head frame the cleaning stage chose for the takes
+        motion = motion.in_head_frame_of(Track.load(rest_path))
     face = load_face(
         mesh_path=mesh,
         binding_path=binding,
         names=motion.names,
-        rest_path=args.rest or cfg["rest"],
+        rest_path=rest_path,
         regions_path=args.regions or cfg["regions"],
         cfg=cfg,
     )

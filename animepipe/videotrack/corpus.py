@@ -239,10 +239,17 @@ def build_capture(
     from ..io.c3d import write_c3d
     from ..sheet import COLUMNS
     from ..track import Track
-    from .landmarks import landmarks_to_markers, marker_groups, normalise_speakers, resample_markers
+    from .landmarks import (
+        POSE_LANDMARKS,
+        landmarks_to_markers,
+        marker_groups,
+        normalise_speakers,
+        resample_markers,
+        to_pipeline_axes,
+    )
 
     opts = settings(config)
-    markers, videos, rows, facts = {}, {}, [], {}
+    markers, pose_points, videos, rows, facts = {}, {}, {}, [], {}
     names: list[str] = []
     for c in clips:
         cache = Path(cache_dir) / f"{c.utterance}.npz" if cache_dir else None
@@ -252,13 +259,15 @@ def build_capture(
         if not ok.any():
             raise InputError(c.path, "no face found in any frame")
         markers[c.utterance] = m
+        pose_points[c.utterance] = to_pipeline_axes(lm[:, list(POSE_LANDMARKS)]) * mm_per_px
         videos[c.utterance] = video
         facts[c.utterance] = {"video_rate": video.rate, "video_frames": video.n_frames,
                               "tracked_share": float(ok.mean()), "mm_per_pixel": mm_per_px}
     norm_info: dict = {}
     if opts["normalise_speakers"]:
         markers, norm_info = normalise_speakers(markers, speakers={c.utterance: c.speaker for c in clips},
-                                                names=names, rest_quantile=float(opts["rest_quantile"]))
+                                                names=names, rest_quantile=float(opts["rest_quantile"]),
+                                                pose_points=pose_points)
     groups = marker_groups(names)
     every = int(opts["heldout_every"] or 0)
     with atomic_dir(out_dir) as tmp:

@@ -9,11 +9,13 @@ that model:
    labels, so every later stage, the config's marker groups and the demo face's binding apply),
    puts them in the pipeline's axes (x subject's left, y up, z towards the camera) and scales
    them to mm from the interocular distance (eye-centre to eye-centre, 63 mm by default).
-3. :func:`normalise_speakers` removes each speaker's identity: rigid head pose by Kabsch on the
-   ``HEAD_*`` markers, the speaker's rest pose (median of the frames with the mouth closed) is
-   replaced by one shared rest face and the expression offsets are scaled by the ratio of face
-   sizes, so lip motion of different speakers is comparable. The head motion is put back, so
-   the output is world coordinates with a rigid head, as a C3D capture is.
+3. :func:`normalise_speakers` removes each speaker's identity: the rigid head pose is fitted
+   (Kabsch) to the 18 :data:`POSE_LANDMARKS` (forehead midline, nose bridge, eye corners), the
+   speaker's rest pose (median of the frames with the mouth most closed) is replaced by one
+   shared rest face and the expression offsets are scaled by the ratio of face sizes, so lip
+   motion of different speakers is comparable. The head motion is put back (the ``HEAD_*``
+   markers carry it alone, exactly rigid), so the output is world coordinates with a rigid
+   head, as a C3D capture is, and the cleaning stage's Kabsch on ``HEAD_*`` recovers the pose.
 4. :func:`resample_markers` brings the video rate (25-30 fps) to the session's marker rate
    (120 Hz) with cubic splines inside each tracked run; gaps stay NaN for the cleaning stage.
 """
@@ -56,6 +58,10 @@ MARKERS: dict[str, int] = {
 }
 
 N_LANDMARKS = 468
+#: landmarks that move least with expression (forehead midline, nose bridge and ridge, eye
+#: corners): the head pose is fitted to these. Many points inside the face hold up under yaw,
+#: where the face-outline points (temples) slide along the silhouette.
+POSE_LANDMARKS = (10, 151, 9, 8, 168, 6, 197, 195, 5, 4, 33, 133, 362, 263, 193, 417, 122, 351)
 #: inner-lip mid points (upper, lower) and the mouth corners of the face mesh
 MOUTH_OPEN = (13, 14)
 MOUTH_WIDTH = (61, 291)
@@ -314,6 +320,7 @@ def normalise_speakers(
     speakers: Mapping[str, str],
     names: Sequence[str],
     rest_quantile: float = 0.15,
+    pose_points: Mapping[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict]:
     """Put every speaker on one shared rest face and face size, keeping head motion.
 
@@ -328,6 +335,10 @@ def normalise_speakers(
         opening that picks the rest frames).
     rest_quantile : float
         Share of a speaker's frames (smallest mouth opening) whose median is the rest pose.
+    pose_points : mapping clip -> ndarray, shape (n_frames, n_points, 3), optional
+        Points the head pose is fitted to (e.g. :data:`POSE_LANDMARKS` in mm, same frame as
+        ``clips``); default the ``HEAD_*`` markers. Either way the ``HEAD_*`` markers of the
+        output are the common rest face's, moved by the pose: exactly rigid.
 
     Returns
     -------
@@ -349,9 +360,15 @@ def normalise_speakers(
         by_speaker.setdefault(str(speakers[clip]), []).append(clip)
     rests, head_coords, poses = {}, {}, {}
     for spk, members in by_speaker.items():
-        ref = _head_reference([clips[c] for c in members], head)
+        if pose_points is None:
+            fit = {c: clips[c][:, head] for c in members}
+        else:
+            fit = {c: np.where(np.isfinite(clips[c]).all(axis=(1, 2))[:, None, None], pose_points[c], np.nan)
+                   for c in members}
+        cols = np.arange(next(iter(fit.values())).shape[1])
+        ref = _head_reference(list(fit.values()), cols)
         for c in members:
-            poses[c] = head_poses(clips[c], head, ref)
+            poses[c] = head_poses(fit[c], cols, ref)
             head_coords[c] = to_head(clips[c], poses[c])
         stack = np.concatenate([head_coords[c] for c in members])
         opening = np.linalg.norm(stack[:, iu] - stack[:, il], axis=-1)
@@ -373,6 +390,7 @@ def normalise_speakers(
         for c in by_speaker[k]:
             delta = head_coords[c] - rests[k]
             normed = common + scale * np.einsum("ij,fmj->fmi", r, delta)
+            normed[:, head] = common[head]  # the head markers carry the fitted pose only
             out[c] = to_world(normed, poses[c])
         info[k] = {"clips": list(by_speaker[k]), "face_size_mm": round(face_size(rests[k]), 3),
                    "scale": round(scale, 5)}

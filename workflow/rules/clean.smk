@@ -1,11 +1,39 @@
 # Ingest and clean one capture (paper section 3.2): gaps, spikes, noise, label swaps and
 # rigid head motion; one job per utterance, then the QC rows in one table.
 
+# The files each sheet row names (default {utt}.c3d / {utt}.wav beside the sheet).
+_CAPTURE_FILES = {
+    kind: dict(zip(SESSION["utterance"], SESSION[kind])) if kind in SESSION else {} for kind in ("c3d", "wav")
+}
+
+
+def _capture_file(kind):
+    """The capture file of one utterance, as a path (for params) and as an input.
+
+    From a real capture folder, a file the sheet names but that is missing is left out of the
+    inputs: the job then fails on its own with one line naming the sheet and the file, and
+    `snakemake --keep-going` finishes every other utterance (a missing input would stop the
+    whole DAG before any job runs).
+    """
+
+    def path(wildcards):
+        return f"{CAPTURE}/{_CAPTURE_FILES[kind].get(wildcards.utt) or wildcards.utt + '.' + kind}"
+
+    def needed(wildcards):
+        p = path(wildcards)
+        return p if config["capture"]["source"] == "simulate" or Path(p).is_file() else []
+
+    return path, needed
+
+
+_C3D_PATH, _C3D_INPUT = _capture_file("c3d")
+_WAV_PATH, _WAV_INPUT = _capture_file("wav")
+
 
 rule clean:
     input:
-        c3d=f"{CAPTURE}/{{utt}}.c3d",
-        wav=f"{CAPTURE}/{{utt}}.wav",
+        c3d=_C3D_INPUT,
+        wav=_WAV_INPUT,
         sheet=SHEET,
     output:
         track=f"{R}/tracks/{{utt}}.h5",
@@ -14,6 +42,8 @@ rule clean:
         plot=f"{R}/qc/{{utt}}.png",
     params:
         config=CFG_PATH,
+        c3d=_C3D_PATH,
+        wav=_WAV_PATH,
         settings={"clean": config["clean"], "markers": config["markers"]},
     log:
         f"{LOGS}/clean/{{utt}}.log",
@@ -24,7 +54,7 @@ rule clean:
         mem_mb=1000,
         runtime=10,
     shell:
-        "OMP_NUM_THREADS={threads} animepipe clean {input.c3d:q} {input.wav:q} --config {params.config:q} "
+        "OMP_NUM_THREADS={threads} animepipe clean {params.c3d:q} {params.wav:q} --config {params.config:q} "
         "--sheet {input.sheet:q} --utterance {wildcards.utt:q} --track {output.track:q} "
         "--audio {output.audio:q} --qc {output.qc:q} --plot {output.plot:q} > {log:q} 2>&1"
 
