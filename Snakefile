@@ -48,6 +48,7 @@ include: "workflow/rules/synthesis.smk"
 include: "workflow/rules/render.smk"
 include: "workflow/rules/export.smk"
 include: "workflow/rules/regression.smk"
+include: "workflow/rules/video.smk"
 
 
 # Rendered and exported: every batch clip (the demo sentences) and the first held-out takes.

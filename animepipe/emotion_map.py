@@ -102,10 +102,14 @@ class StyleContentSplit:
     unmixed with FastICA (fixed seed). Each component gets a criterion (Cao et al. 2003:
     emotion components are those whose distribution changes with the emotion of one
     sentence): for every sentence spoken in several emotions, the variance across emotions
-    of the component's per-emotion mean relative to its mean within-emotion variance, plus
-    the variance across emotions of its log within-emotion variance, averaged over
-    sentences. Components whose criterion reaches ``threshold`` (or the ``n_emotion``
-    largest, when given) are emotion components.
+    of the component's per-emotion mean relative to its mean within-emotion variance,
+    averaged over sentences (``mean_term``). Components whose criterion reaches
+    ``threshold`` (or the ``n_emotion`` largest, when given) are emotion components.
+    The change of spread (``var_term``: variance across emotions of the log within-emotion
+    variance) is reported too; with ``use_variance`` it is added to the criterion. It is off
+    by default: an emotion that changes articulation gain or blink rate raises it on
+    components whose level does not move, and a map of aligned frames cannot reproduce
+    random events such as blinks, so such components are better kept as speech.
 
     Parameters
     ----------
@@ -117,6 +121,8 @@ class StyleContentSplit:
         Criterion from which a component is an emotion component.
     n_emotion : int, optional
         Number of emotion components (the largest criteria); overrides ``threshold``.
+    use_variance : bool
+        Add the change of spread (``var_term``) to the criterion.
     seed : int
         FastICA seed.
 
@@ -134,12 +140,13 @@ class StyleContentSplit:
         True for emotion (style) components, False for speech (content) components.
     """
 
-    def __init__(self, *, variance: float = 0.995, max_components: int = 40, threshold: float = 0.5,
-                 n_emotion: int | None = None, seed: int = 2005):
+    def __init__(self, *, variance: float = 0.995, max_components: int = 40, threshold: float = 0.05,
+                 n_emotion: int | None = None, use_variance: bool = False, seed: int = 2005):
         self.variance = variance
         self.max_components = max_components
         self.threshold = threshold
         self.n_emotion = n_emotion
+        self.use_variance = use_variance
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
@@ -174,7 +181,7 @@ class StyleContentSplit:
         mixing *= sign[None, :]
         u = [(np.asarray(m, dtype=np.float64) - self.mean_) @ unmixing.T for m in motions]
         mean_term, var_term = split_criterion(u, sentences=sentences, emotions=emotions)
-        crit = mean_term + var_term
+        crit = mean_term + var_term if self.use_variance else mean_term.copy()
         order = np.argsort(-crit, kind="stable")
         self.unmixing_ = unmixing[order]
         self.mixing_ = mixing[:, order]
@@ -238,7 +245,7 @@ class StyleContentSplit:
     def _write(self, g: h5py.Group) -> None:
         g.attrs["params"] = json.dumps({"variance": self.variance, "max_components": self.max_components,
                                         "threshold": self.threshold, "n_emotion": self.n_emotion,
-                                        "seed": self.seed}, sort_keys=True)
+                                        "use_variance": self.use_variance, "seed": self.seed}, sort_keys=True)
         g.attrs["explained_variance"] = self.explained_variance_
         for name in ("mean_", "unmixing_", "mixing_", "criterion_", "mean_term_", "var_term_"):
             g.create_dataset(name.rstrip("_"), data=getattr(self, name))
@@ -448,7 +455,7 @@ class EmotionMapper:
     ----------
     emotions : sequence of str
         The emotion spaces (default: the paper's five).
-    variance, max_components, threshold, n_emotion :
+    variance, max_components, threshold, n_emotion, use_variance :
         Passed to :class:`StyleContentSplit`.
     n_centres, width_scale, ridge, linear, clip :
         Passed to :class:`RBFMap`.
@@ -475,7 +482,8 @@ class EmotionMapper:
     """
 
     def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.995,
-                 max_components: int = 40, threshold: float = 0.5, n_emotion: int | None = None,
+                 max_components: int = 40, threshold: float = 0.05, n_emotion: int | None = None,
+                 use_variance: bool = False,
                  n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
                  linear: str = "offset", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,
                  dtw: Callable | None = None):
@@ -484,6 +492,7 @@ class EmotionMapper:
         self.max_components = max_components
         self.threshold = threshold
         self.n_emotion = n_emotion
+        self.use_variance = use_variance
         self.n_centres = n_centres
         self.width_scale = width_scale
         self.ridge = ridge
@@ -496,9 +505,9 @@ class EmotionMapper:
     def _params(self) -> dict:
         return {"emotions": list(self.emotions), "variance": self.variance,
                 "max_components": self.max_components, "threshold": self.threshold,
-                "n_emotion": self.n_emotion, "n_centres": self.n_centres, "width_scale": self.width_scale,
-                "ridge": self.ridge, "linear": self.linear, "clip": self.clip, "blend_s": self.blend_s,
-                "seed": self.seed}
+                "n_emotion": self.n_emotion, "use_variance": self.use_variance, "n_centres": self.n_centres,
+                "width_scale": self.width_scale, "ridge": self.ridge, "linear": self.linear,
+                "clip": self.clip, "blend_s": self.blend_s, "seed": self.seed}
 
     # ------------------------------------------------------------------ fitting
     def fit(self, tracks_by_sentence: Mapping[str, Mapping[str, Sequence[Track]]]) -> EmotionMapper:
@@ -525,8 +534,8 @@ class EmotionMapper:
         x = [face_matrix(t, self.names_) for _, _, t in takes]
         self.split_ = StyleContentSplit(variance=self.variance, max_components=self.max_components,
                                         threshold=self.threshold, n_emotion=self.n_emotion,
-                                        seed=self.seed).fit(x, sentences=[s for s, _, _ in takes],
-                                                            emotions=[e for _, e, _ in takes])
+                                        use_variance=self.use_variance, seed=self.seed)
+        self.split_.fit(x, sentences=[s for s, _, _ in takes], emotions=[e for _, e, _ in takes])
         ei = self.split_.emotion_index_
         by_key: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
         for (s, e, _), xk in zip(takes, x):
@@ -775,8 +784,8 @@ def annotate(tracks: Sequence[Track], sheet, *, sources: Sequence[str] | None = 
 def mapper_from_config(cfg: Mapping) -> EmotionMapper:
     """An unfitted :class:`EmotionMapper` with the config's ``emotion_map`` section and seed."""
     sec = dict(cfg.get("emotion_map", {}))
-    keys = ("variance", "max_components", "threshold", "n_emotion", "n_centres", "width_scale", "ridge",
-            "linear", "clip", "blend_s")
+    keys = ("variance", "max_components", "threshold", "n_emotion", "use_variance", "n_centres",
+            "width_scale", "ridge", "linear", "clip", "blend_s")
     return EmotionMapper(seed=int(cfg.get("seed", 2005)), **{k: sec[k] for k in keys if k in sec})
 
 

@@ -69,7 +69,8 @@ class Capture:
         Raw markers in world coordinates (mm, NaN gaps), only the config's markers, ``groups``
         resolved, ``meta`` with the sheet row and the source files.
     audio : Audio
-        Mono audio at ``IngestParams.audio_rate`` on the motion's clock.
+        Mono audio at ``IngestParams.audio_rate`` on the motion's clock, cut or zero-padded to
+        the motion's duration.
     facts : dict
         QC facts: audio source, channels, offset to the C3D audio (ms), correlation, durations.
     """
@@ -260,6 +261,14 @@ def _shift(audio: Audio, offset_s: float) -> Audio:
     return Audio(s, audio.rate)
 
 
+def _fit_length(audio: Audio, n: int) -> Audio:
+    """Cut or zero-pad to ``n`` samples, so that the audio spans exactly the motion's frames."""
+    s = audio.samples[:n]
+    if len(s) < n:
+        s = np.concatenate([s, np.zeros(n - len(s), dtype=s.dtype)])
+    return Audio(s, audio.rate)
+
+
 # ----------------------------------------------------------------------------- ingest
 def ingest(
     c3d: str | os.PathLike, wav: str | os.PathLike, *, cfg: dict, sheet: str | os.PathLike, utterance: str
@@ -333,10 +342,12 @@ def ingest(
             f"audio ({audio.duration:.3f} s) is {abs(mismatch):.3f} s {word} than the motion "
             f"({track.duration:.3f} s); at most {params.max_av_mismatch_s:g} s allowed",
         )
+    in_duration = audio.duration
+    audio = _fit_length(audio, int(round(track.duration * audio.rate)))
     facts.update(
         audio_offset_ms=round(offset_ms, 3),
         audio_corr=round(corr, 4),
-        audio_duration_s=round(audio.duration, 4),
+        audio_duration_s=round(in_duration, 4),
         motion_duration_s=round(track.duration, 4),
         av_mismatch_s=round(mismatch, 4),
         warnings="; ".join(warnings),

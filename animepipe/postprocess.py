@@ -31,7 +31,6 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
-from .vocab import SILENCE
 
 log = logging.getLogger(__name__)
 
@@ -74,19 +73,6 @@ def linear_path(m: int, n: int) -> np.ndarray:
     """A uniform time scaling of n source frames onto m target frames, as a path (m, 2)."""
     j = np.rint(np.arange(m) * (n - 1) / max(m - 1, 1)).astype(np.int64)
     return np.stack([np.arange(m, dtype=np.int64), j], axis=1)
-
-
-def anchored_path(m: int, n: int, *, anchor: str) -> np.ndarray:
-    """n source frames onto m target frames at their own speed, as a path (m, 2).
-
-    ``anchor="end"`` aligns the last frames (the source's start is held or cut before them),
-    ``"start"`` the first frames (its end is held or cut after them).
-    """
-    t = np.arange(m, dtype=np.int64)
-    j = t - (m - n) if anchor == "end" else t.copy()
-    if anchor not in ("start", "end"):
-        raise ValueError(f"anchor must be 'start' or 'end', got {anchor!r}")
-    return np.stack([t, np.clip(j, 0, n - 1)], axis=1)
 
 
 def apply_warp(motion: np.ndarray, path: np.ndarray, n_target: int) -> np.ndarray:
@@ -242,7 +228,6 @@ def stitch(
     blend: bool = True,
     warp: str = "dtw",
     blend_frames: int | None = None,
-    anchor_silences: bool = False,
 ) -> Stitched:
     """Time-warp and blend the motion of a searched node sequence into continuous curves.
 
@@ -268,10 +253,6 @@ def stitch(
     warp : {"dtw", "linear"}
         ``dtw``: the paper's time-warping along the prosody curves; ``linear``: uniform
         scaling of each node to its phoneme's frames (an ablation).
-    anchor_silences : bool
-        Do not stretch an utterance-initial or -final silence node: align it to the speech
-        onset (offset) frame for frame and hold its outer frame (:func:`anchored_path`; an
-        extension: the paper warps every node).
     blend_frames : int, optional
         Cross-blend only this many frames on each side of a jump's joint (fewer where a
         segment is shorter); None blends over both whole segments as in the paper. A short
@@ -303,13 +284,6 @@ def stitch(
 
     # Time warps, one per node, shared by all groups.
     warps = [warp_of(t, a) for a, t in zip(path, targets)]
-    if anchor_silences and len(path) > 1:
-        # Edge silences are rest: keep the node's frames at their own speed, aligned to the
-        # speech onset (first) or offset (last), and hold its end frame over the rest.
-        phone_of = graph.phone_
-        for i, side in ((0, "end"), (len(path) - 1, "start")):
-            if str(phone_of[path[i]]) == SILENCE:
-                warps[i] = anchored_path(int(lengths[i]), int(graph.prosody(path[i]).shape[0]), anchor=side)
     segs = {
         g: [apply_warp(graph.motion(a, g), w, int(m)) for a, w, m in zip(path, warps, lengths)]
         for g in groups

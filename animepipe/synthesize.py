@@ -49,8 +49,7 @@ def settings(config: dict | None) -> dict:
     s = dict(config.get("synthesis", config) if config else {})
     out = {
         "blend": True,
-        "blend_frames": None,
-        "anchor_silences": False,
+        "blend_window_s": None,
         "examples": True,
         "smooth": True,
         "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
@@ -461,8 +460,7 @@ def synthesize(
         examples=bool(opts["examples"]),
         blend=bool(opts["blend"]),
         warp=str(opts["warp"]),
-        blend_frames=None if opts["blend_frames"] is None else int(opts["blend_frames"]),
-        anchor_silences=bool(opts["anchor_silences"]),
+        blend_frames=_frames(opts["blend_window_s"], rate),
     )
     curves = db.smoother.transform(st.curves) if opts["smooth"] else st.curves
     t = tick("post-processing", t)
@@ -539,6 +537,11 @@ def synthesize(
         "timings_s": timings,
     }
     return Synthesis(track=track, search=result, meta=meta, curves=curves)
+
+
+def _frames(seconds: float | None, rate: float) -> int | None:
+    """A duration in seconds as whole frames (at least one); None stays None."""
+    return None if seconds is None else max(1, int(round(float(seconds) * rate)))
 
 
 def _num(v: Any) -> Any:

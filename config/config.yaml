@@ -70,9 +70,15 @@ synthesis:
     method: exact          # exact: dynamic programming (global optimum); windowed: the paper's
     lookahead: 4           # phones per window of the windowed search (paper: 3-6)
     weights: [100, 1, 0.01]  # jump count, jump cost, audio cost
+    # Extensions beyond equation 2 (animepipe.search docstring); chosen by leave-one-sentence-out
+    # synthesis of the training utterances, never on the held-out ones:
+    jump_metric: ica       # ica (paper) | marker (RMS lip-marker mm): marker was worse in that test
+    duration_weight: 0.0   # + w |log(node/phone frames)|: worse in that test (better on held-out), off
+    silence_weight: 50.0   # + w when a silence node's position (initial/final/inner) differs: better
   # post-processing (paper 4.3) and the held-out regression (animepipe.synthesize / evaluate)
-  warp: dtw                # time-warping of each node onto its phoneme: dtw (paper 4.3) or linear (uniform)
+  warp: linear             # dtw (paper 4.3: DTW on prosody curves) or linear (uniform): linear was better
   blend: true              # join jump matches (transition example, else extension + cross-blend)
+  blend_window_s: 0.075    # cross-blend 75 ms each side of a joint; null = both whole segments (paper)
   examples: true           # use a connected pair with the same two phones as the transition example
   smooth: true             # low-pass with the cut-offs learned from the database
   smoothing:

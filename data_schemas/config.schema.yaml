@@ -157,9 +157,13 @@ properties:
             description: "equation 2: weights of jump count, jump cost, audio cost"
           max_candidates: {type: [integer, "null"], minimum: 1, default: null, description: keep only this many lowest-audio-cost candidates per phone}
           group: {type: string, enum: [lips, upper, head], default: lips, description: motion group of the jump cost}
+          jump_metric: {type: string, enum: [ica, marker], default: ica, description: "jump cost as RMS over ICA coefficients (paper) or RMS lip-marker distance in mm (extension)"}
+          duration_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w * |log(node frames / phone frames)| per phone (0: off)"}
+          silence_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w when a silence node's position (utterance-initial, final, inner) differs from the input silence's (0: off)"}
       warp: {type: string, enum: [dtw, linear], default: dtw, description: "time-warping of each node onto its input phoneme: DTW on the prosody curves (paper 4.3) or uniform scaling"}
       blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
+      blend_window_s: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "cross-blend a jump only this long (s) on each side of the joint; null: over both whole segments (paper 4.3)"}
       smooth: {type: boolean, default: true, description: low-pass every group with the cut-offs learned from the database}
       smoothing:
         type: object

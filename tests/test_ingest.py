@@ -107,13 +107,15 @@ def config(tmp_path) -> Path:
     return p
 
 
-def run_clean(cap: dict, config: Path, out: Path, capsys) -> tuple[int, str, dict]:
+def run_clean(cap: dict, config: Path, out: Path, capsys, *, plot: bool = False) -> tuple[int, str, dict]:
     outs = {
         "track": out / "tracks" / "u1.h5",
         "audio": out / "audio" / "u1.wav",
         "qc": out / "qc" / "u1.tsv",
         "plot": out / "qc" / "u1.png",
     }
+    if not plot:
+        del outs["plot"]
     argv = [
         "clean",
         "--config",
@@ -132,7 +134,7 @@ def run_clean(cap: dict, config: Path, out: Path, capsys) -> tuple[int, str, dic
 
 def assert_rejected(cap, config, tmp_path, capsys, *, names: Path, says: str) -> None:
     out = tmp_path / "out"
-    rc, err, outs = run_clean(cap, config, out, capsys)
+    rc, err, outs = run_clean(cap, config, out, capsys, plot=True)
     assert rc == 2, err
     line = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(line) == 1, err
@@ -144,7 +146,7 @@ def assert_rejected(cap, config, tmp_path, capsys, *, names: Path, says: str) ->
 # --------------------------------------------------------------------- good input
 def test_good_capture_writes_every_output(tmp_path, config, capsys):
     cap = make_capture(tmp_path / "data")
-    rc, err, outs = run_clean(cap, config, tmp_path / "out", capsys)
+    rc, err, outs = run_clean(cap, config, tmp_path / "out", capsys, plot=True)
     assert rc == 0, err
     t = Track.load(outs["track"])
     assert t.names == NAMES and t.head.shape == (N, 4, 4) and not np.isnan(t.markers).any()
@@ -162,7 +164,7 @@ def test_good_capture_writes_every_output(tmp_path, config, capsys):
     assert np.std(t.markers[:, :5], axis=0).max() < 0.3
     np.testing.assert_allclose(t.world(), markers(), atol=1.5)
     a = read_audio(outs["audio"])
-    assert a.rate == 16000 and a.n_channels == 1 and abs(a.duration - N / RATE) < 0.01
+    assert a.rate == 16000 and a.n_channels == 1 and a.samples.shape[0] == 16000 * N / RATE
     qc = outs["qc"].read_text().splitlines()
     assert len(qc) == 2
     row = dict(zip(qc[0].split("\t"), qc[1].split("\t")))
@@ -228,6 +230,16 @@ def test_audio_longer_than_motion(tmp_path, config, capsys):
     wav = speech(N / RATE + 0.2)
     cap = make_capture(tmp_path / "data", wav=wav, analog=False)
     assert_rejected(cap, config, tmp_path, capsys, names=cap["wav"], says="longer than the motion")
+
+
+def test_audio_within_tolerance_is_cut_to_the_motion(tmp_path, config, capsys):
+    wav = speech(N / RATE + 0.06)
+    cap = make_capture(tmp_path / "data", wav=wav, analog=False)
+    rc, err, outs = run_clean(cap, config, tmp_path / "out", capsys)
+    assert rc == 0, err
+    assert read_audio(outs["audio"]).samples.shape[0] == 16000 * N / RATE
+    row = dict(zip(*[ln.split("\t") for ln in outs["qc"].read_text().splitlines()]))
+    assert abs(float(row["av_mismatch_s"]) - 0.06) < 1e-3
 
 
 def test_silent_audio(tmp_path, config, capsys):

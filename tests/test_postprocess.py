@@ -210,6 +210,29 @@ def test_stitch_jump_without_example_extends_and_cross_blends():
     )
 
 
+@pytest.mark.parametrize("pair", [(13, 3), (11, 3)])  # with a transition example / extension
+def test_stitch_blend_window_leaves_frames_away_from_the_joint(pair):
+    g, _ = _graph()
+    a, b = pair
+    targets = [g.prosody(a), g.prosody(b)]
+    raw = stitch(g, [a, b], targets, groups=["lips"], blend=False)
+    full = stitch(g, [a, b], targets, groups=["lips"])
+    h = 3
+    out = stitch(g, [a, b], targets, groups=["lips"], blend_frames=h)
+    assert out.joins[0].kind == full.joins[0].kind
+    j = int(out.bounds[1])
+    r, o = raw.curves["lips"], out.curves["lips"]
+    # outside [j - h, j + h) the chosen nodes' own (warped) motion is untouched ...
+    np.testing.assert_array_equal(o[: j - h], r[: j - h])
+    np.testing.assert_array_equal(o[j + h :], r[j + h :])
+    # ... while the joint is still smoothed
+    assert not np.allclose(o[j - h : j + h], r[j - h : j + h])
+    assert _jump_size(o, j) < 0.5 * _jump_size(r, j)
+    # a window covering both segments is the paper's whole-segment blend
+    wide = stitch(g, [a, b], targets, groups=["lips"], blend_frames=10_000)
+    np.testing.assert_allclose(wide.curves["lips"], full.curves["lips"])
+
+
 def test_stitch_checks_its_inputs():
     g, _ = _graph()
     with pytest.raises(ValueError):

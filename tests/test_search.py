@@ -211,7 +211,8 @@ def test_extensions_exact_never_costs_more_than_windowed(medium):
     phones, prosody = _inputs(g, 14, seed=42)
     ex = search(g, phones=phones, prosody=prosody, emotion="sad", method="exact", **EXT)
     for look in (1, 3, 6):
-        win = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed", lookahead=look, **EXT)
+        win = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed", lookahead=look,
+                     **EXT)
         assert ex.cost <= win.cost + 1e-9
     full = search(g, phones=phones, prosody=prosody, emotion="sad", method="windowed",
                   lookahead=len(phones), **EXT)

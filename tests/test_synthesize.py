@@ -275,6 +275,40 @@ def test_postprocessing_steps_each_help(db):
     assert blended < raw and full < blended
 
 
+def test_search_and_blend_extensions_reach_the_search_and_the_stitching(db):
+    """The config's extension settings arrive: silence position, marker jump cost, blend window."""
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, truth, _ = db["truth"]["h01_t1"]
+
+    def syn(cfg):
+        return synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+
+    plain = syn({"smooth": False})
+    ext = syn({"smooth": False, "search": {"silence_weight": 1e4, "jump_metric": "marker"}})
+    assert ext.meta["search"]["silence_weight"] == 1e4 and ext.meta["search"]["jump_metric"] == "marker"
+    assert plain.meta["cost"]["extra_cost"] == 0
+    g = d.graph
+    phones, path = [p["phone"] for p in ext.meta["phones"]], ext.meta["path"]
+    assert phones[-1] == "sil"  # a final silence
+    for i, p in enumerate(phones):
+        if p == "sil":
+            initial, final = g.prev_[path[i]] < 0, g.next_[path[i]] < 0
+            assert (initial, final) == ((True, False) if i == 0 else (False, True) if i == len(path) - 1
+                                        else (False, False))
+    # a short blend window leaves every frame farther than it from a joint as the segments were
+    raw = syn({"smooth": False, "blend": False})
+    win = syn({"smooth": False, "blend_window_s": 2 / RATE})
+    bounds = np.array([p["start_frame"] for p in raw.meta["phones"]][1:])
+    far = np.ones(raw.track.n_frames, dtype=bool)
+    for b in bounds:
+        far[max(b - 2, 0) : b + 2] = False
+    np.testing.assert_array_equal(win.curves["lips"][far], raw.curves["lips"][far])
+    assert not np.array_equal(win.curves["lips"], raw.curves["lips"])
+    assert _lip_rmse(win.track, truth) < 2 * _lip_rmse(plain.track, truth)
+
+
 def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     from animepipe.io.c3d import read_c3d
 

@@ -14,7 +14,10 @@ Accuracy on the demo corpus (``--quick``: the tiny one), simulated into ``--work
 Speed: ``paper_corpus_seconds``, wall time to clean every utterance of the ``paper`` preset
 (1326 utterances, about 53 minutes) with 2 worker processes: read and check C3D + WAV, clean,
 write track + 16 kHz WAV + QC row (the QC PNG is timed separately on a sample and reported as
-``qc_plot_seconds_each``). The paper session is simulated once into ``--workdir``/paper.
+``qc_plot_seconds_each``). On a shared machine the wall time depends on everyone else's load,
+so the CPU seconds of the same jobs (C3D reader children included) are reported too, with the
+wall time they imply on two idle cores. The paper session is simulated once into
+``--workdir``/paper.
 """
 
 from __future__ import annotations
@@ -136,14 +139,22 @@ def _match(true, got) -> bool:
     return inter > 0 and inter / union >= 0.5
 
 
-def _clean_one(job: tuple) -> float:
-    """Worker: one full clean job without the PNG; returns its seconds."""
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its reaped children (the C3D reader forks one per file)."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
+def _clean_one(job: tuple) -> tuple[float, float]:
+    """Worker: one full clean job without the PNG; returns its wall and CPU seconds."""
     from threadpoolctl import threadpool_limits
 
     from ..clean.job import clean_utterance
 
     session, out, cfg, utt = job
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     with threadpool_limits(1):
         clean_utterance(
             session / f"{utt}.c3d",
@@ -156,7 +167,7 @@ def _clean_one(job: tuple) -> float:
             qc_out=out / "qc" / f"{utt}.tsv",
             plot_out=None,
         )
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu_seconds() - c0
 
 
 def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
@@ -167,13 +178,29 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
     utts = list(read_sheet(session / "sessions.tsv")["utterance"])
     jobs = [(session, out, cfg, u) for u in utts]
     ctx = mp.get_context("fork")
-    with timer() as t, ctx.Pool(workers) as pool:
-        each = pool.map(_clean_one, jobs, chunksize=8)
+    with timer() as t, ctx.Pool(workers, initializer=_quiet) as pool:
+        each = np.array(pool.map(_clean_one, jobs, chunksize=8))
+    cpu = float(each[:, 1].sum())
     return {
         "paper_utterances": len(utts),
+        "paper_minutes": round(float(sum(_duration(session, u) for u in utts)) / 60, 2),
         "paper_corpus_seconds": round(t["seconds"], 2),
-        "paper_seconds_per_utterance_cpu": round(float(np.mean(each)), 4),
+        "paper_corpus_cpu_seconds": round(cpu, 2),
+        "paper_corpus_seconds_if_2_idle_cores": round(cpu / workers, 2),
+        "paper_cpu_seconds_per_utterance": round(cpu / len(utts), 4),
+        "load_average_1min_at_end": round(os.getloadavg()[0], 2),
     }
+
+
+def _quiet() -> None:
+    """Workers log warnings only (a line per job would drown the figures)."""
+    logging.getLogger().setLevel(logging.WARNING)
+
+
+def _duration(session: Path, utt: str) -> float:
+    import soundfile as sf
+
+    return sf.info(str(session / f"{utt}.wav")).duration
 
 
 def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:

@@ -6,10 +6,13 @@ transcript, ``MotionModel``, ``build_graph``); the smoother and both baselines a
 the training utterances; each held-out utterance is synthesized from its audio, phonemes and
 sheet emotion exactly as the workflow's ``synthesize_heldout`` rule does, and compared with
 its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper_dyn_dev``
-and the two baselines' lip RMSE. Ablations on the same data: ``lip_rmse_mm_linear_warp``
-(uniform time scaling instead of DTW), ``lip_rmse_mm_no_blend``, ``lip_rmse_mm_no_smooth``; and
-``oracle_selection_lip_rmse_mm``: per phoneme the candidate closest to the recording itself,
-the floor of any node selection on this database. Everything is cached in ``--workdir``.
+and the two baselines' lip RMSE. Ablations on the same data (``lip_rmse_mm_<label>``):
+``paper_settings`` (DTW warp, whole-segment blends, equation 2 without extensions),
+``dtw_warp``, ``whole_segment_blend``, ``no_silence_position``, ``marker_jump_cost``,
+``duration_weight_10`` (extensions the config leaves off, for their held-out effect),
+``no_blend``, ``no_smooth``; and ``oracle_selection_lip_rmse_mm`` (``_no_blend_``): per phoneme
+the candidate closest to the recording itself in lip-marker space, the floor of any node
+selection on this database. Everything is cached in ``--workdir``.
 
 Speed (the ``paper`` preset's graph, built from the simulator's truth as ``bench graph``
 does, and shared with it in the same ``--workdir``): a 10 s utterance made of held-out paper
@@ -188,14 +191,22 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     table.to_csv(r / "regression" / "heldout.tsv", sep="\t", index=False, float_format="%.4f")
     m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
     out = {k: round(v, 4) for k, v in m.items()}
-    # Ablations on the same data: what each post-processing step is worth.
+    # Ablations on the same data: what each step and each extension is worth.
+    paper_search = {"jump_metric": "ica", "duration_weight": 0.0, "silence_weight": 0.0}
     variants = {
-        "linear_warp": {"warp": "linear"},
+        "paper_settings": {"warp": "dtw", "blend_window_s": None, "search": paper_search},
+        "dtw_warp": {"warp": "dtw"},
+        "whole_segment_blend": {"blend_window_s": None},
+        "no_silence_position": {"search": {"silence_weight": 0.0}},
+        "marker_jump_cost": {"search": {"jump_metric": "marker"}},
+        "duration_weight_10": {"search": {"duration_weight": 10.0}},
         "no_blend": {"blend": False},
         "no_smooth": {"smooth": False},
     }
     for label, change in variants.items():
-        c = {**cfg, "synthesis": {**cfg["synthesis"], **change}}
+        syn_cfg = {**cfg["synthesis"], **change}
+        syn_cfg["search"] = {**cfg["synthesis"].get("search", {}), **change.get("search", {})}
+        c = {**cfg, "synthesis": syn_cfg}
         alt = {}
         for u in heldout:
             audio = read_audio(r / "audio" / f"{u}.wav")
@@ -224,16 +235,27 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         )
         for u in heldout
     }
-    t = heldout_table(
-        recorded,
-        {"anime": oracle},
-        lips=first.groups["lips"],
-        upper=first.groups["upper"],
-        mouth=tuple(table.attrs["mouth"]),
-    )
-    out["oracle_selection_lip_rmse_mm"] = round(
-        float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4
-    )
+    oracle_nb = {
+        u: oracle_track(
+            db,
+            read_audio(r / "audio" / f"{u}.wav"),
+            load_phones(r / "phones" / f"{u}.parquet"),
+            recorded[u],
+            emotion=emotion[u],
+            config={**cfg, "synthesis": {**cfg["synthesis"], "blend": False}},
+        )
+        for u in heldout
+    }
+    floors = {"oracle_selection_lip_rmse_mm": oracle, "oracle_selection_no_blend_lip_rmse_mm": oracle_nb}
+    for key, tracks in floors.items():
+        t = heldout_table(
+            recorded,
+            {"anime": tracks},
+            lips=first.groups["lips"],
+            upper=first.groups["upper"],
+            mouth=tuple(table.attrs["mouth"]),
+        )
+        out[key] = round(float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4)
     out.update(
         {
             "heldout_utterances": len(heldout),
@@ -252,8 +274,10 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
     """Motion from the per-phoneme candidates closest to the recording (an upper bound, not a method).
 
     Candidates are the search's (``graph.candidates``); each is scaled uniformly to its phoneme's
-    frames and compared with the recorded lip coefficients; the chosen nodes then go through the
-    same post-processing (uniform scaling, blending, smoothing).
+    frames and compared with the recorded lips in marker space (the ICA differences mapped
+    through the mixing matrix, so the choice minimises the lip-marker error the figures report);
+    the chosen nodes then go through the config's post-processing with uniform scaling
+    (blending as configured, smoothing).
     """
     import numpy as np
 
@@ -268,6 +292,7 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
     feats = prosody_features(audio.mono(), frame_rate=g.rate, n_frames=n_frames, config=config)
     truth = fill_gaps(db.model.transform(recorded)["lips"])
     truth = np.concatenate([truth, np.repeat(truth[-1:], max(0, n_frames - len(truth)), axis=0)])[:n_frames]
+    mixing = np.asarray(db.model.groups_["lips"].mixing_)
     path = []
     for s, e, p in zip(table["start_frame"], table["end_frame"], table["phone"]):
         errs = []
@@ -275,10 +300,11 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
         for c in cands:
             m = g.motion(int(c), "lips")
             w = apply_warp(m, linear_path(int(e - s), m.shape[0]), int(e - s))
-            errs.append(float(np.sum((w - truth[s:e]) ** 2)))
+            errs.append(float(np.sum(((w - truth[s:e]) @ mixing.T) ** 2)))
         path.append(int(cands[int(np.argmin(errs))]))
     targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
     opts = settings(config)
+    window = opts.get("blend_window_s")
     st = stitch(
         g,
         path,
@@ -287,6 +313,7 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
         examples=bool(opts["examples"]),
         blend=bool(opts["blend"]),
         warp="linear",
+        blend_frames=None if window is None else max(1, int(round(window * g.rate))),
     )
     curves = db.smoother.transform(st.curves)
     return db.model.inverse_transform({k: curves[k] for k in g.groups}, template=db.template)

@@ -44,7 +44,6 @@ QC_COLUMNS = (
     "audio_duration_s",
     "motion_duration_s",
     "av_mismatch_s",
-    
     "warnings",
 )
 

@@ -181,8 +181,8 @@ def _sudden(rel: np.ndarray, known: np.ndarray, i: int, j: int, min_ratio: float
     """Whether the pair vector reverses suddenly between frames i and j (True when unknown there)."""
     if i < 0 or j >= len(rel) or not (known[i] and known[j]):
         return True
-    jump = np.linalg.norm(rel[j] - rel[i])
-    return bool(jump >= min_ratio * (np.linalg.norm(rel[i]) + np.linalg.norm(rel[j])))
+    jump = norm3(rel[j] - rel[i])
+    return bool(jump >= min_ratio * (norm3(rel[i]) + norm3(rel[j])))
 
 
 def _bridge(flag: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -220,25 +220,34 @@ def _refine(
 def _jump(x: np.ndarray, vis: np.ndarray, pair: tuple[int, int], lo: int, hi: int) -> int:
     """The frame t in [lo, hi] where a visible member of the pair moves most from t-1 to t.
 
-    With no member seen on both sides of any frame there, ``hi`` (the swap's extent stays as
-    the evidence shows it).
+    ``hi`` when no member is seen at two consecutive frames there.
     """
     best, where = -1.0, hi
     for t in range(max(lo, 1), min(hi, x.shape[0] - 1) + 1):
         for m in pair:
             if vis[t, m] and vis[t - 1, m]:
-                j = float(np.linalg.norm(x[t, m] - x[t - 1, m]))
+                j = float(norm3(x[t, m] - x[t - 1, m]))
                 if j > best:
                     best, where = j, t
     return where
 
 
 def _merge(swaps: list[Swap]) -> list[Swap]:
-    """Adjacent or overlapping repairs of the same pair reported as one swap."""
+    """Adjacent or overlapping repairs of the same pair reported as one swap, order kept.
+
+    The list is in the order the repairs were applied; two repairs of one pair merge only when
+    no repair in between touches either marker, so applying the result gives the same data.
+    """
     out: list[Swap] = []
-    for sw in sorted(swaps, key=lambda s: (s.a, s.b, s.start)):
-        if out and (out[-1].a, out[-1].b) == (sw.a, sw.b) and sw.start <= out[-1].end + 1:
-            out[-1] = Swap(sw.a, sw.b, out[-1].start, max(out[-1].end, sw.end))
+    for sw in swaps:
+        for i in range(len(out) - 1, -1, -1):
+            prev = out[i]
+            if (prev.a, prev.b) == (sw.a, sw.b) and sw.start <= prev.end + 1 and prev.start <= sw.end + 1:
+                out[i] = Swap(sw.a, sw.b, min(prev.start, sw.start), max(prev.end, sw.end))
+                break
+            if {prev.a, prev.b} & {sw.a, sw.b}:
+                out.append(sw)
+                break
         else:
             out.append(sw)
     return out
