@@ -59,6 +59,12 @@ add_targets(
 )
 
 
+include: "workflow/rules/report.smk"
+
+
+report: "workflow/report/workflow.rst"
+
+
 rule all:
     default_target: True
     input:

@@ -140,7 +140,7 @@ class StyleContentSplit:
         True for emotion (style) components, False for speech (content) components.
     """
 
-    def __init__(self, *, variance: float = 0.995, max_components: int = 40, threshold: float = 0.05,
+    def __init__(self, *, variance: float = 0.999, max_components: int = 40, threshold: float = 0.05,
                  n_emotion: int | None = None, use_variance: bool = False, seed: int = 2005):
         self.variance = variance
         self.max_components = max_components
@@ -481,7 +481,7 @@ class EmotionMapper:
         Aligned samples each map was learned from (before K-means).
     """
 
-    def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.995,
+    def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.999,
                  max_components: int = 40, threshold: float = 0.05, n_emotion: int | None = None,
                  use_variance: bool = False,
                  n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,

@@ -92,9 +92,10 @@ synthesis:
   evaluate:
     mouth: null            # [marker, marker] of the mouth opening; null: the pair that varies most
 emotion_map:               # paper section 5: ICA style/content split + RBF maps between emotions
-  variance: 0.995          # PCA share of face-motion variance kept before FastICA
+  variance: 0.999          # PCA share of face-motion variance kept before FastICA
   max_components: 40       # upper bound on independent components
-  threshold: 0.5           # split criterion from which a component is an emotion (style) component
+  threshold: 0.05          # split criterion (emotion-driven level shift / within-emotion variance) for style
+  use_variance: false      # also count the change of spread (gain, blink rate) in the criterion
   n_emotion: null          # or a fixed number of emotion components (largest criteria)
   n_centres: 250           # K-means centres per map (paper: 250)
   width_scale: 1.0         # RBF width = this x distance between the two closest centres (paper: 1)

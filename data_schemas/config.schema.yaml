@@ -209,9 +209,10 @@ properties:
     default: {}
     description: emotion mapping (paper section 5)
     properties:
-      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.995}
+      variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999}
       max_components: {type: integer, minimum: 2, default: 40}
-      threshold: {type: number, minimum: 0, default: 0.5}
+      threshold: {type: number, minimum: 0, default: 0.05}
+      use_variance: {type: boolean, default: false}
       n_emotion: {type: [integer, "null"], minimum: 1, default: null}
       n_centres: {type: integer, minimum: 2, default: 250}
       width_scale: {type: number, exclusiveMinimum: 0, default: 1.0}

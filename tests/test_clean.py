@@ -313,3 +313,29 @@ def test_clean_track_output_contract(cleaned_takes):
     assert rep.values["frames_filled"] == int(np.isnan(raw.markers).any(2).sum()) + int(
         rep.spikes.sum()
     ) - int((rep.spikes & np.isnan(raw.markers).any(2)).sum())
+
+
+# ------------------------------------------------------------- simulated session
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """A few utterances of the simulator's tiny session (speech, face motion, capture defects)."""
+    from animepipe.simulate import simulate_session
+
+    out = tmp_path_factory.mktemp("sim") / "tiny"
+    simulate_session(out, preset="tiny", seed=2005, limit=8)
+    return out
+
+
+def test_simulated_captures_clean_to_their_truth(simulated):
+    """The issue's figures on a small simulated session (the benchmark runs the demo one)."""
+    from animepipe.bench.clean import _accuracy
+    from animepipe.config import load_config
+
+    fig = _accuracy(simulated, load_config())
+    assert fig["utterances"] == 8 and fig["gaps_short"] > 0
+    assert fig["gap_fill_rmse_mm_short"] < 0.5, fig
+    if fig["gaps_long"]:
+        assert fig["gap_fill_rmse_mm_long"] < 1.5, fig
+    if fig["swaps_injected"]:
+        assert fig["swap_recall"] >= 0.9 and fig["swap_precision"] >= 0.9, fig
+    assert fig["head_residual_mm"] < 0.5, fig

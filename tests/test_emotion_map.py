@@ -123,7 +123,7 @@ def test_split_transform_roundtrip_and_fixed_n_emotion(corpus):
     u = split.transform(x[0])
     all_u = np.concatenate([split.transform(xi) for xi in x])
     np.testing.assert_allclose(np.std(all_u, axis=0), 1, rtol=0.05)
-    # 99.5% of the variance is kept: reconstruction error is at the noise level (0.1 mm).
+    # 99.9% of the variance is kept: reconstruction error is at the noise level (0.1 mm).
     assert np.sqrt(np.mean((split.inverse_transform(u) - x[0]) ** 2)) < 0.25
     with pytest.raises(ValueError, match="two or more emotions"):
         StyleContentSplit().fit(x[:1], sentences=sents[:1], emotions=emos[:1])

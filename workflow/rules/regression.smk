@@ -15,7 +15,7 @@ rule regress:
         unpack(lambda wc: REGRESSION_SOURCES),
         reference=REGRESSION_REFERENCE,
     output:
-        table=f"{R}/regression/metrics.tsv",
+        table=report(f"{R}/regression/metrics.tsv", caption="../report/metrics.rst", category="Regression"),
     params:
         sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
     log:

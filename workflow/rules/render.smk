@@ -40,8 +40,10 @@ rule render:
         audio=lambda wc: clip_audio(wc.clip),
     output:
         frames=directory(f"{R}/clips/{{clip}}/frames"),
-        video=f"{R}/clips/{{clip}}/clip.mp4",
-        contact=f"{R}/clips/{{clip}}/contact.png",
+        video=report(f"{R}/clips/{{clip}}/clip.mp4", caption="../report/video.rst", category="Clips",
+                     subcategory="{clip}"),
+        contact=report(f"{R}/clips/{{clip}}/contact.png", caption="../report/contact.rst",
+                       category="Clips", subcategory="{clip}"),
         stats=f"{R}/clips/{{clip}}/render.json",
     params:
         config=CFG_PATH,

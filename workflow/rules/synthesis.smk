@@ -138,7 +138,7 @@ rule evaluate:
         clips=expand(f"{R}/clips/heldout-{{utt}}/motion.h5", utt=HELDOUT),
     output:
         table=f"{R}/regression/heldout.tsv",
-        plot=f"{R}/regression/heldout.png",
+        plot=report(f"{R}/regression/heldout.png", caption="../report/heldout.rst", category="Regression"),
         metrics=f"{R}/regression/heldout_metrics.tsv",
     params:
         config=CFG_PATH,
