@@ -68,6 +68,10 @@ DEFAULTS = {
     # (decoder frames are 10 ms and its 25.6 ms window smears onsets and offsets).
     "refine_pauses": True,
     "refine_window_ms": 30.0,
+    # A quiet run at least this long across a word boundary that the decoder gave to a phone
+    # (a stop's closure swallows the pause before it) becomes a pause: the text is aligned
+    # again with an explicit pause there (0: off). Stop closures are shorter than 100 ms.
+    "min_hidden_pause_ms": 100.0,
 }
 
 _FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "[SPEECH]", "(NULL)"}
@@ -89,6 +93,8 @@ IPA_ARPABET = {
     "PT": "P",  # praatio's bobby example: one interval for the cluster of "ripped"
 }
 _ARPABET = set(PHONES)
+#: Stops and affricates: their closure is silent, so their acoustic onset is the burst.
+_STOPS = {"P", "B", "T", "D", "K", "G", "CH", "JH"}
 
 
 def settings(config: dict | None) -> dict:
@@ -373,6 +379,16 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
         raise InputError(where, "the decoder could not align the audio to the transcript "
                                 f"({len(words)} words, {duration:.2f} s): audio and text do not match?")
     df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+    gaps = hidden_pauses(audio, df, min_pause=float(s["min_hidden_pause_ms"]) / 1000.0)
+    if gaps:
+        # align again with explicit pauses there; keep the first result if that fails
+        marked = [w + (" <sil>" if k in gaps else "") for k, w in enumerate(words)]
+        try:
+            segs = _decode_align(dec, pcm, " ".join(marked), shifts=int(s["sub_frame_shifts"]))
+            df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
+            log.info("%s: pauses hidden in phones after words %s", where, [words[k] for k in sorted(gaps)])
+        except RuntimeError as exc:
+            log.info("%s: alignment with explicit pauses failed (%s)", where, exc)
     if s["refine_pauses"]:
         df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
     df.attrs["oov"] = oov
@@ -404,6 +420,8 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
     searched within ``window`` seconds of the boundary: the steepest rise for a
     pause-to-speech boundary, the steepest fall for speech-to-pause. Scale-free, so it works
     on quiet and noisy recordings alike; no segment gets shorter than ``min_phone``.
+    A pause-to-stop boundary stays where the decoder put it: a stop starts with its silent
+    closure, and the level rises only at its burst.
 
     Parameters
     ----------
@@ -428,7 +446,7 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
     en = table["end"].to_numpy()
     ph = table["phone"].to_numpy()
     for i in range(1, len(st)):
-        onset = ph[i - 1] == SILENCE and ph[i] != SILENCE
+        onset = ph[i - 1] == SILENCE and ph[i] != SILENCE and ph[i] not in _STOPS
         offset = ph[i - 1] != SILENCE and ph[i] == SILENCE
         if not (onset or offset):
             continue
@@ -448,6 +466,39 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
         moved_end = dict(zip(en[:-1], st[1:]))
         out.attrs["words"] = [(moved.get(a0, a0), moved_end.get(b0, b0), w)
                               for a0, b0, w in out.attrs["words"]]
+    return out
+
+
+def hidden_pauses(audio: Audio, table: pd.DataFrame, *, min_pause: float, tolerance: float = 0.02,
+                  margin_db: float = 10.0) -> set[int]:
+    """Word boundaries without a pause in ``table`` that lie in a long quiet run of the audio.
+
+    Quiet: the level (10 ms windows every 5 ms) within ``margin_db`` of the recording's noise
+    floor (its 5th percentile). A run at least ``min_pause`` seconds long that contains (within
+    ``tolerance`` s) the end of word k where word k+1 follows without a pause gives k.
+
+    Returns
+    -------
+    set of int
+        Indices k into the table's words (``attrs["words"]``); empty when ``min_pause <= 0``.
+    """
+    words = word_intervals(table)
+    if min_pause <= 0 or len(words) < 2:
+        return set()
+    a = audio.mono()
+    level, t = _level_db(a.samples, a.rate, win_s=0.01, hop_s=0.005)
+    if level.size < 3:
+        return set()
+    quiet = np.r_[False, level < np.percentile(level, 5) + margin_db, False]
+    edges = np.flatnonzero(np.diff(quiet.astype(np.int8)))
+    runs = [(t[i0] - 0.005, t[i1 - 1] + 0.005) for i0, i1 in zip(edges[::2], edges[1::2])]
+    runs = [r for r in runs if r[1] - r[0] >= min_pause]
+    out = set()
+    for k, ((_a0, b0, _w0), (a1, _b1, _w1)) in enumerate(zip(words[:-1], words[1:])):
+        if a1 - b0 > 1e-9:
+            continue  # a pause is there already
+        if any(r0 - tolerance <= b0 <= r1 + tolerance for r0, r1 in runs):
+            out.add(k)
     return out
 
 

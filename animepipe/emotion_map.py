@@ -11,6 +11,13 @@ closest samples, coefficients by LU, samples reduced to 250 K-means centres).
 
 Applying a map replaces a motion's emotion components by their mapped values and keeps its
 speech components (and whatever the ICA basis leaves out) unchanged.
+
+Beyond the paper (each switchable in the config's ``emotion_map`` section): a least-squares
+offset under the RBFs (``linear``), the change evaluated at inputs clipped to the training
+range (``clip``), the wanted emotion per time span blended over ``blend_s`` seconds, and an
+intensity in [0, 1]. With the closest-pair width the paper's RBFs are so local that on new
+sentences its map stays close to the identity; the offset carries the emotion's systematic
+change there (``animepipe bench emotion-map`` reports both).
 """
 
 from __future__ import annotations

@@ -9,7 +9,10 @@ Three steps turn the chosen anime nodes into one continuous motion:
    the same two phonemes, time-warped to the same frames, cross-blended with a hat weight
    that reaches 1 at the joint); without one, each side is extended by the frames that
    follow / precede it in the database (or by its velocity) and the two are cross-blended
-   linearly over the overlap.
+   linearly over the overlap. The paper blends over both whole segments; ``blend_frames``
+   limits the cross-blend to a window around the joint (an extension: on the demo database a
+   75 ms window beat whole segments both in a leave-one-sentence-out test on the training
+   utterances and on the held-out ones).
 3. **Smoothing**: a zero-phase low-pass filter per independent component whose cut-off is
    learned from the database (:class:`LowPassSmoother`: the frequency below which 99% of the
    component's energy lies).

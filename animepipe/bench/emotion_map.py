@@ -10,8 +10,9 @@ recordings (DTW on their mean-removed face markers), not from the model, so ever
 scored on the same correspondences.
 
 Baselines in the same run: the paper's map as printed (eq. 7: identity plus RBFs, no linear
-term, no clipping), and ``take_to_take_error_mm``, two takes of one sentence and emotion
-(the variation between repetitions, which no map can remove).
+term, no clipping); a static mean shift (add the difference of the two emotions' mean face
+poses over the training sentences); and ``take_to_take_error_mm``, two takes of one sentence
+and emotion (the variation between repetitions, which no map can remove).
 
 Data: the simulator's truth tracks in head coordinates (``source: truth``), so that the
 figures measure the maps, not the cleaning stage.
@@ -104,6 +105,31 @@ def evaluate(mapper, sets: dict) -> dict:
             "pairs": pairs}
 
 
+def mean_shift(mapper, train: dict, sets: dict) -> dict:
+    """Baseline: add the difference of the emotions' mean face poses (train sentences) to the source."""
+    from ..emotion_map import aligned_error, face_matrix
+
+    mu = {e: np.mean([face_matrix(t, mapper.names_).mean(axis=0) for d in train.values() for t in d[e]],
+                     axis=0) for e in mapper.emotions}
+    rows: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for by_emotion in sets.values():
+        for a, b in product(mapper.emotions, repeat=2):
+            if a == b or a not in by_emotion or b not in by_emotion:
+                continue
+            for ta, tb in product(by_emotion[a], by_emotion[b]):
+                xa, xb = face_matrix(ta, mapper.names_), face_matrix(tb, mapper.names_)
+                path = alignment(xa, xb)
+                shifted = (xa + mu[b] - mu[a]).reshape(len(xa), -1, 3)
+                rows.setdefault((a, b), []).append(
+                    (aligned_error(shifted, xb.reshape(len(xb), -1, 3), path),
+                     aligned_error(xa.reshape(len(xa), -1, 3), xb.reshape(len(xb), -1, 3), path)))
+    allv = np.concatenate([np.array(v) for v in rows.values()])
+    ratios = [np.mean(v, axis=0) for v in rows.values()]
+    return {"mapped_error_mm": round(float(allv[:, 0].mean()), 4),
+            "mapped_over_unmapped": round(float(allv[:, 0].mean() / allv[:, 1].mean()), 4),
+            "max_pair_ratio": round(float(max(m / u for m, u in ratios)), 4)}
+
+
 def take_to_take(mapper, sets: dict) -> float | None:
     """Mean error between two takes of one sentence and emotion (after DTW), mm."""
     from ..emotion_map import aligned_error, face_matrix
@@ -162,6 +188,7 @@ def run(args) -> dict:
             "max_pair_ratio": res["max_pair_ratio"],
             "goal_met": bool(res["mapped_over_unmapped"] <= 0.5 and res["max_pair_ratio"] < 1.0),
             "take_to_take_error_mm": take_to_take(mapper, test),
+            "mean_shift_baseline": mean_shift(mapper, train, test),
             "paper_rbf_only": {k: res_paper[k] for k in ("mapped_error_mm", "mapped_over_unmapped",
                                                           "max_pair_ratio")},
             "pairs": res["pairs"],

@@ -34,7 +34,7 @@ PROSODY = {
     "happy": Prosody(178, 76, 95, 115, 0, 0),
     "sad": Prosody(145, 22, 5, 50, 0, 140),
     "angry": Prosody(198, 55, 62, 200, 0, 0),
-    "frustrated": Prosody(160, 34, 72, 100, 0, 180),
+    "frustrated": Prosody(156, 28, 72, 105, 0, 180),
 }
 
 #: voice quality per emotion: (spectral tilt: + brighter / - darker, breath noise, drive)
@@ -43,7 +43,7 @@ VOICE_QUALITY = {
     "happy": (0.5, 0.0, 0.0),
     "sad": (-0.75, 0.10, 0.0),
     "angry": (0.8, 0.0, 2.5),
-    "frustrated": (-0.3, 0.05, 0.0),
+    "frustrated": (0.45, 0.0, 1.8),  # pressed, tense phonation: brighter and a little driven
 }
 
 VOICE = "en-us"
@@ -78,8 +78,9 @@ def _lowpass1(fc: float):
 def voice_quality(samples: np.ndarray, rate: int, emotion: str, rng: np.random.Generator) -> np.ndarray:
     """Emotion-specific phonation on top of espeak's prosody.
 
-    Tense (angry) voices have more high-frequency energy and saturate; lax, breathy (sad)
-    voices are darker with aspiration noise; smiling (happy) voices are a little brighter.
+    Tense (angry) voices have more high-frequency energy and saturate; pressed (frustrated)
+    voices likewise, less so and lower; lax, breathy (sad) voices are darker with aspiration
+    noise; smiling (happy) voices are a little brighter.
     Modelled as a first-order spectral tilt, envelope-following breath noise and a soft
     clipper.
     """

@@ -30,9 +30,10 @@ rule table1:
         audio=expand(f"{R}/audio/{{utt}}.wav", utt=UTTS),
     output:
         table=f"{R}/classify/table1.tsv",
-        plot=f"{R}/classify/table1.png",
+        plot=report(f"{R}/classify/table1.png", caption="../report/table1.rst", category="Emotion classifier"),
         confusion=f"{R}/classify/confusion.tsv",
-        confusion_plot=f"{R}/classify/confusion.png",
+        confusion_plot=report(f"{R}/classify/confusion.png", caption="../report/confusion.rst",
+                              category="Emotion classifier"),
     params:
         config=CFG_PATH,
         audio_dir=f"{R}/audio",
