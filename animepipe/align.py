@@ -22,7 +22,13 @@ praatio TextGrids), the raw frame times were 10-11 ms early.
 Two refinements work below the 10 ms frame step: the phone pass is repeated on the audio
 delayed by half a frame and the times averaged (``sub_frame_shifts``), and speech/pause
 boundaries move to the steepest level change within 30 ms (``refine_pauses``): the decoder's
-window smears both edges of every pause by about 13 ms.
+window smears both edges of every pause by about 13 ms. A pause-to-stop boundary keeps the
+decoder's time (the stop's closure is as quiet as the pause; the level rises at its burst).
+
+The decoder's stop models absorb a pause that ends in a stop closure (a 150 ms silence becomes
+one long "P"): a quiet run of at least ``min_hidden_pause_ms`` across a word boundary without a
+pause (:func:`hidden_pauses`) makes the text be aligned once more with an explicit ``<sil>``
+there.
 """
 
 from __future__ import annotations
@@ -475,7 +481,9 @@ def hidden_pauses(audio: Audio, table: pd.DataFrame, *, min_pause: float, tolera
 
     Quiet: the level (10 ms windows every 5 ms) within ``margin_db`` of the recording's noise
     floor (its 5th percentile). A run at least ``min_pause`` seconds long that contains (within
-    ``tolerance`` s) the end of word k where word k+1 follows without a pause gives k.
+    ``tolerance`` s) the end of word k where word k+1 follows without a pause gives k. Each
+    stop centred in the run explains ``min_pause`` of it as closure (a cluster such as the
+    "pt" of "ripped" is quiet for longer than one closure without being a pause).
 
     Returns
     -------
@@ -492,7 +500,10 @@ def hidden_pauses(audio: Audio, table: pd.DataFrame, *, min_pause: float, tolera
     quiet = np.r_[False, level < np.percentile(level, 5) + margin_db, False]
     edges = np.flatnonzero(np.diff(quiet.astype(np.int8)))
     runs = [(t[i0] - 0.005, t[i1 - 1] + 0.005) for i0, i1 in zip(edges[::2], edges[1::2])]
-    runs = [r for r in runs if r[1] - r[0] >= min_pause]
+    ph, mid = table["phone"].to_numpy(), 0.5 * (table["start"].to_numpy() + table["end"].to_numpy())
+    stops = mid[np.isin(ph, list(_STOPS))]
+    runs = [(r0, r1) for r0, r1 in runs
+            if r1 - r0 >= min_pause * max(1, int(np.count_nonzero((stops >= r0) & (stops <= r1))))]
     out = set()
     for k, ((_a0, b0, _w0), (a1, _b1, _w1)) in enumerate(zip(words[:-1], words[1:])):
         if a1 - b0 > 1e-9:

@@ -147,7 +147,7 @@ class StyleContentSplit:
         True for emotion (style) components, False for speech (content) components.
     """
 
-    def __init__(self, *, variance: float = 0.999, max_components: int = 40, threshold: float = 0.05,
+    def __init__(self, *, variance: float = 0.999, max_components: int = 20, threshold: float = 0.05,
                  n_emotion: int | None = None, use_variance: bool = False, seed: int = 2005):
         self.variance = variance
         self.max_components = max_components
@@ -489,7 +489,7 @@ class EmotionMapper:
     """
 
     def __init__(self, *, emotions: Sequence[str] = EMOTIONS, variance: float = 0.999,
-                 max_components: int = 40, threshold: float = 0.05, n_emotion: int | None = None,
+                 max_components: int = 20, threshold: float = 0.05, n_emotion: int | None = None,
                  use_variance: bool = False,
                  n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
                  linear: str = "offset", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,

@@ -40,7 +40,7 @@ class IngestParams:
     """Input checks and audio settings (config sections ``clean`` and ``markers``)."""
 
     frame_rate: float | None = 120.0
-    max_gap_share: float = 0.5
+    max_gap_share: float = 0.7
     audio_rate: int = 16000
     max_av_mismatch_s: float = 0.1
     silence_dbfs: float = -55.0

@@ -62,10 +62,11 @@ max_candidates=None, group="lips") -> SearchResult``
 (reference, small problems only).
 
 ``SearchResult``: ``path`` (n,) node ids; totals ``cost``, ``n_jumps``, ``jump_cost``,
-``audio_cost``; ``steps`` DataFrame, one row per input phone: ``step, phone, node, node_phone,
-utterance, emotion, n_candidates, fallback, jump`` (True when reaching this node from the
-previous one was a jump match; False for step 0), ``jump_cost`` (of that step; 0 for step 0),
-``audio_cost``; plus ``method``, ``weights``, ``seconds``.
+``audio_cost``, ``extra_cost`` (the extensions' sum, 0 without them); ``steps`` DataFrame,
+one row per input phone: ``step, phone, node, node_phone, utterance, emotion, n_candidates,
+fallback, jump`` (True when reaching this node from the previous one was a jump match; False
+for step 0), ``jump_cost`` (of that step; 0 for step 0), ``audio_cost``; plus ``method``,
+``weights``, ``seconds``.
 """
 
 from __future__ import annotations

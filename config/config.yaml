@@ -17,7 +17,7 @@ markers:
     head: ["HEAD_*"]
     upper: ["BROW_*", "FORE_*", "LID_*", "CHEEK_*", "NOSE_*"]
     lips: ["LIP_*", "JAW_*", "MOUTH_*", "CHIN_*"]
-  max_gap_share: 0.5         # a marker missing in more of the frames rejects the capture
+  max_gap_share: 0.7         # a marker missing in more of the frames rejects the capture
 
 clean:
   # Ingest checks (issue 3): a capture that fails one is rejected with one line naming the file.
@@ -52,7 +52,8 @@ align:
   time_offset_ms: 10.0         # decoder frame time -> acoustic time (half a window)
   max_speech_in_pause_ms: 1000 # voiced speech hidden in one pause => transcript mismatch (0: off)
   sub_frame_shifts: 2          # phone passes half a frame apart, times averaged (1: one pass)
-  refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms
+  refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms (not before stops)
+  min_hidden_pause_ms: 100     # quiet run this long across a word boundary without a pause => realign with one
 prosody:
   # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
   n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)
@@ -93,7 +94,7 @@ synthesis:
     mouth: null            # [marker, marker] of the mouth opening; null: the pair that varies most
 emotion_map:               # paper section 5: ICA style/content split + RBF maps between emotions
   variance: 0.999          # PCA share of face-motion variance kept before FastICA
-  max_components: 40       # upper bound on independent components
+  max_components: 20       # upper bound on independent components (sensor noise would fill more)
   threshold: 0.05          # split criterion (emotion-driven level shift / within-emotion variance) for style
   use_variance: false      # also count the change of spread (gain, blink rate) in the criterion
   n_emotion: null          # or a fixed number of emotion components (largest criteria)

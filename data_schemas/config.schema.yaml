@@ -44,7 +44,7 @@ properties:
           head: {type: array, items: {type: string}, minItems: 1}
           upper: {type: array, items: {type: string}, minItems: 1}
           lips: {type: array, items: {type: string}, minItems: 1}
-      max_gap_share: {type: number, minimum: 0, maximum: 1, default: 0.5, description: a marker missing in more of the frames rejects the capture}
+      max_gap_share: {type: number, minimum: 0, maximum: 1, default: 0.7, description: a marker missing in more of the frames rejects the capture}
   clean:
     type: object
     additionalProperties: false
@@ -101,6 +101,7 @@ properties:
       max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
       refine_pauses: {type: boolean, default: true}
       refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 30.0}
+      min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
   prosody:
     type: object
     default: {}
@@ -210,7 +211,7 @@ properties:
     description: emotion mapping (paper section 5)
     properties:
       variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999}
-      max_components: {type: integer, minimum: 2, default: 40}
+      max_components: {type: integer, minimum: 2, default: 20}
       threshold: {type: number, minimum: 0, default: 0.05}
       use_variance: {type: boolean, default: false}
       n_emotion: {type: [integer, "null"], minimum: 1, default: null}

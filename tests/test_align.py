@@ -251,3 +251,72 @@ def test_config_sections_validate(root):
     assert cfg["align"]["source"] in ("pocketsphinx", "textgrid")
     assert cfg["prosody"]["n_coeffs"] == 9
     assert A.settings(cfg)["time_offset_ms"] == cfg["align"]["time_offset_ms"]
+
+
+def _tone(rate: int, spans: list[tuple[float, float]], duration: float) -> Audio:
+    t = np.arange(int(duration * rate)) / rate
+    on = np.zeros(t.shape, bool)
+    for a, b in spans:
+        on |= (t >= a) & (t < b)
+    return Audio((0.3 * np.sin(2 * np.pi * 150 * t) * on).astype(np.float32), rate)
+
+
+def test_pause_to_stop_boundaries_keep_the_decoder_time():
+    # the level rises at 0.45 s; a vowel's start moves there, a stop's (closure first) does not
+    audio = _tone(16000, [(0.45, 0.9)], 1.0)
+    for phone, expect in (("AA", 0.45), ("P", 0.43)):
+        rows = [["sil", 0.0, 0.43, "", -1], [phone, 0.43, 0.6, "pa", 0], ["AA", 0.6, 0.9, "pa", 0],
+                ["sil", 0.9, 1.0, "", -1]]
+        out = A.refine_pauses(A._finish(rows, duration=1.0, utterance="u", edge=0.02), audio, window=0.03)
+        assert out["start"].iloc[1] == pytest.approx(expect, abs=0.004), phone
+
+
+def test_hidden_pauses_are_found_between_words():
+    # speech, 150 ms of silence, speech: the decoder gave the silence to the stop of word 1
+    audio = _tone(16000, [(0.0, 0.5), (0.65, 1.0)], 1.0)
+    rows = [["AA", 0.0, 0.5, "a", 0], ["P", 0.5, 0.7, "pa", 1], ["AA", 0.7, 1.0, "pa", 1]]
+    table = A._finish(rows, duration=1.0, utterance="u", edge=0.0)
+    assert A.hidden_pauses(audio, table, min_pause=0.1) == {0}
+    assert A.hidden_pauses(audio, table, min_pause=0.2) == set()  # shorter than asked
+    assert A.hidden_pauses(audio, table, min_pause=0.0) == set()  # switched off
+    # two stops in the quiet run ("pt" cluster): two closures explain it, no pause
+    rows2 = [["AA", 0.0, 0.5, "apt", 0], ["P", 0.5, 0.55, "apt", 0], ["T", 0.55, 0.6, "apt", 0],
+             ["AA", 0.6, 1.0, "a", 1]]
+    assert A.hidden_pauses(audio, A._finish(rows2, duration=1.0, utterance="u", edge=0.0),
+                           min_pause=0.1) == set()
+    # a pause already there
+    rows3 = [["AA", 0.0, 0.5, "a", 0], ["sil", 0.5, 0.62, "", -1], ["P", 0.62, 0.7, "pa", 1],
+             ["AA", 0.7, 1.0, "pa", 1]]
+    assert A.hidden_pauses(audio, A._finish(rows3, duration=1.0, utterance="u", edge=0.0),
+                           min_pause=0.1) == set()
+
+
+def test_hidden_pause_is_aligned_explicitly(praatio, monkeypatch, caplog):
+    # mary with 150 ms of silence spliced in before "barrel"; the decoder is made to see a hidden
+    # pause after "the" (on the demo corpus its stop models swallow such pauses) and aligns the
+    # text again with an explicit pause there
+    audio = read_audio(praatio / "mary.wav").resample(16000)
+    ref = A.table_from_textgrid(praatio / "mary.TextGrid", duration=audio.duration)
+    cut = int(round(ref.loc[ref["phone"] == "B", "start"].iloc[0] * audio.rate))
+    gap = np.zeros(int(0.15 * audio.rate), np.float32)
+    x = np.concatenate([audio.samples[:cut], gap, audio.samples[cut:]])
+    longer = Audio(x, audio.rate)
+    monkeypatch.setattr(A, "hidden_pauses", lambda *a, **k: {2})
+    with caplog.at_level(logging.INFO, logger="animepipe.align"):
+        df = A.align(longer, "Mary rolled the barrel.", utterance="m")
+    assert "pauses hidden in phones after words ['the']" in caplog.text
+    _check_contract(df, longer.duration)
+    i = df.index[df["phone"] == "B"][0]
+    assert df["phone"].iloc[i - 1] == "sil"
+    assert df["end"].iloc[i - 1] - df["start"].iloc[i - 1] > 0.08
+    assert df["start"].iloc[i] == pytest.approx(ref["start"][ref["phone"] == "B"].iloc[0] + 0.15, abs=0.04)
+    assert [w for _, _, w in A.word_intervals(df)] == ["mary", "rolled", "the", "barrel"]
+
+
+def test_real_speech_has_no_hidden_pause(praatio):
+    # bobby's "pt" cluster is one quiet run longer than a closure, but two stops explain it
+    bobby = read_audio(praatio / "bobby.wav").resample(16000)
+    table = A.align(bobby, "Bobby ripped the ledger.", utterance="b")
+    assert A.hidden_pauses(bobby, table, min_pause=0.1) == set()
+    assert A.hidden_pauses(bobby, table, min_pause=0.05)  # one stop's worth of closure would not
+    assert (table["phone"].iloc[1:-1] != "sil").all()

@@ -208,10 +208,10 @@ def test_config_marker_missing_from_file(tmp_path, config, capsys):
 
 def test_marker_missing_in_too_many_frames(tmp_path, config, capsys):
     x = markers()
-    x[: int(0.6 * N), 13] = np.nan
+    x[: int(0.8 * N), 13] = np.nan
     cap = make_capture(tmp_path / "data", x=x)
     assert_rejected(
-        cap, config, tmp_path, capsys, names=cap["c3d"], says=f"marker {NAMES[13]} is missing in 60.0%"
+        cap, config, tmp_path, capsys, names=cap["c3d"], says=f"marker {NAMES[13]} is missing in 80.0%"
     )
 
 

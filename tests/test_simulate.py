@@ -57,15 +57,17 @@ def test_tiny_plan():
 
 def test_demo_plan():
     df = plan(preset="demo", seed=1)
-    assert 80 <= len(df) <= 100
-    assert df.groupby("emotion").size().min() >= 16
+    assert 120 <= len(df) <= 160 and df["utterance"].is_unique
+    assert df.groupby("emotion").size().min() >= 20
     full = df.groupby("sentence")["emotion"].apply(lambda e: set(e) == set(EMOTIONS))
     assert full.sum() >= 8
+    # many distinct training sentences: the graph's coverage of phone contexts
+    assert df[df.split == "train"].sentence.nunique() >= 90
     held = df[df.split == "heldout"]
-    assert held.sentence.nunique() == 2
+    assert full[held.sentence.unique()].sum() == 2  # two all-five sentences held out (emotion maps)
+    assert held.groupby("emotion").size().min() >= 2
     # every take and emotion of a held-out sentence is held out
     assert set(df[df.sentence.isin(held.sentence)].split) == {"heldout"}
-    assert set(df["take"]) == {1, 2}
 
 
 def test_paper_plan_matches_the_paper():

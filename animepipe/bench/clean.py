@@ -147,27 +147,35 @@ def _cpu_seconds() -> float:
     return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
-def _clean_one(job: tuple) -> tuple[float, float]:
-    """Worker: one full clean job without the PNG; returns its wall and CPU seconds."""
+def _clean_one(job: tuple) -> tuple[float, float, str]:
+    """Worker: one full clean job without the PNG; its wall and CPU seconds, and its error if any.
+
+    A rejected capture is a result (the workflow would report it and go on), not a crash.
+    """
     from threadpoolctl import threadpool_limits
 
     from ..clean.job import clean_utterance
+    from ..errors import InputError
 
     session, out, cfg, utt = job
     t0, c0 = time.perf_counter(), _cpu_seconds()
+    error = ""
     with threadpool_limits(1):
-        clean_utterance(
-            session / f"{utt}.c3d",
-            session / f"{utt}.wav",
-            cfg=cfg,
-            sheet=session / "sessions.tsv",
-            utterance=utt,
-            track_out=out / "tracks" / f"{utt}.h5",
-            audio_out=out / "audio" / f"{utt}.wav",
-            qc_out=out / "qc" / f"{utt}.tsv",
-            plot_out=None,
-        )
-    return time.perf_counter() - t0, _cpu_seconds() - c0
+        try:
+            clean_utterance(
+                session / f"{utt}.c3d",
+                session / f"{utt}.wav",
+                cfg=cfg,
+                sheet=session / "sessions.tsv",
+                utterance=utt,
+                track_out=out / "tracks" / f"{utt}.h5",
+                audio_out=out / "audio" / f"{utt}.wav",
+                qc_out=out / "qc" / f"{utt}.tsv",
+                plot_out=None,
+            )
+        except InputError as exc:  # sent back as text: InputError does not pickle
+            error = str(exc)
+    return time.perf_counter() - t0, _cpu_seconds() - c0, error
 
 
 def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
@@ -179,8 +187,11 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
     jobs = [(session, out, cfg, u) for u in utts]
     ctx = mp.get_context("fork")
     with timer() as t, ctx.Pool(workers, initializer=_quiet) as pool:
-        each = np.array(pool.map(_clean_one, jobs, chunksize=8))
-    cpu = float(each[:, 1].sum())
+        results = pool.map(_clean_one, jobs, chunksize=8)
+    cpu = float(sum(r[1] for r in results))
+    rejected = [r[2] for r in results if r[2]]
+    for msg in rejected:
+        log.warning("rejected: %s", msg)
     return {
         "paper_utterances": len(utts),
         "paper_minutes": round(float(sum(_duration(session, u) for u in utts)) / 60, 2),
@@ -188,6 +199,7 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
         "paper_corpus_cpu_seconds": round(cpu, 2),
         "paper_corpus_seconds_if_2_idle_cores": round(cpu / workers, 2),
         "paper_cpu_seconds_per_utterance": round(cpu / len(utts), 4),
+        "paper_rejected": len(rejected),
         "load_average_1min_at_end": round(os.getloadavg()[0], 2),
     }
 

@@ -19,8 +19,8 @@ does, and shared with it in the same ``--workdir``): a 10 s utterance made of he
 utterances (audio concatenated, truth phone times shifted) is synthesized with the exact and
 the windowed search; ``search_seconds_10s`` is search + post-processing (time-warping,
 blending, smoothing, back to markers), scaled to 10 s of speech, best of three;
-``exact_over_windowed_cost`` is the mean ratio of total cost over several held-out
-utterances; ``peak_rss_mb`` is the peak memory of the process that loads the graph and
+``exact_over_windowed_cost`` is the mean ratio of total cost (equation 2, no extensions) over
+several held-out utterances; ``peak_rss_mb`` is the peak memory of the process that loads the graph and
 synthesizes. Goals: lip RMSE <= 0.6 x baseline (i) and <= 0.8 x baseline (ii); <= 1 s per
 10 s of speech; <= 2048 MB.
 """

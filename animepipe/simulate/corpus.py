@@ -32,14 +32,11 @@ DEMO_ALL_FIVE = [
     "Bring a bowl of soup to the old man.",  # held out
     "The farmer keeps sheep on the windy hill.",  # held out
 ]
-#: one extra sentence per emotion (two takes), demo only
-DEMO_SINGLE = {
-    "neutral": "The train leaves the station at seven.",
-    "happy": "We won the prize at the summer fair.",
-    "sad": "Nobody came to the party last night.",
-    "angry": "Stop moving my papers off the desk.",
-    "frustrated": "I have fixed this broken pump twice.",
-}
+#: single-emotion sentences per emotion in the demo (generated, one take each); the graph's
+#: lip-sync quality grows with the number of distinct sentences far more than with takes
+DEMO_SINGLE_PER_EMOTION = 20
+#: of those, held out per emotion (for the held-out regression)
+DEMO_SINGLE_HELDOUT = 2
 #: novel sentences for the demo clips (never in any session)
 DEMO_CLIPS = [
     ("clip_happy", "happy", "My brother plays music by the big fountain."),
@@ -63,15 +60,16 @@ _PLACES = ["by the window", "near the pool", "at the market", "before noon", "in
            "from the shop", "to the office", "in the evening", "by the mountain", "at home"]
 
 
-def paper_sentences(n: int) -> list[str]:
+def paper_sentences(n: int, *, seed: int = 442, place_share: float = 0.12,
+                    exclude: set[str] | frozenset[str] = frozenset()) -> list[str]:
     """``n`` distinct subject-verb-object(-place) sentences, the same list every time."""
-    rng = random.Random(442)
-    seen: set[str] = set()
+    rng = random.Random(seed)
+    seen: set[str] = set(exclude)
     out: list[str] = []
     while len(out) < n:
         s = f"{rng.choice(_SUBJECTS)} {rng.choice(_VERBS)} {rng.choice(_OBJECTS)}"
         # some with a place phrase: the paper's 53 minutes over 1326 takes is 2.4 s each
-        s = f"{s} {rng.choice(_PLACES)}." if rng.random() < 0.12 else f"{s}."
+        s = f"{s} {rng.choice(_PLACES)}." if rng.random() < place_share else f"{s}."
         s = s[0].upper() + s[1:]
         if s not in seen:
             seen.add(s)
@@ -103,11 +101,16 @@ def plan_rows(preset: str) -> list[dict]:
         for i, text in enumerate(DEMO_ALL_FIVE, start=1):
             split = "heldout" if i > len(DEMO_ALL_FIVE) - 2 else "train"
             for emo in EMOTIONS:
-                for take in (1, 2):
-                    rows.append(_row(f"d{i:02d}", text, emo, take, split))
-        for j, emo in enumerate(EMOTIONS, start=len(DEMO_ALL_FIVE) + 1):
-            for take in (1, 2):
-                rows.append(_row(f"d{j:02d}", DEMO_SINGLE[emo], emo, take, "train"))
+                rows.append(_row(f"d{i:02d}", text, emo, 1, split))
+        clip_texts = {t for _, _, t in DEMO_CLIPS}
+        texts = iter(paper_sentences(DEMO_SINGLE_PER_EMOTION * len(EMOTIONS), seed=2005,
+                                     place_share=0.5, exclude=clip_texts | set(DEMO_ALL_FIVE)))
+        k = len(DEMO_ALL_FIVE)
+        for emo in EMOTIONS:
+            for j in range(DEMO_SINGLE_PER_EMOTION):
+                k += 1
+                split = "heldout" if j >= DEMO_SINGLE_PER_EMOTION - DEMO_SINGLE_HELDOUT else "train"
+                rows.append(_row(f"d{k:03d}", next(texts), emo, 1, split))
     elif preset == "paper":
         n_unique = sum(PAPER_COUNTS.values()) - PAPER_ALL_FIVE * (len(EMOTIONS) - 1)
         texts = paper_sentences(n_unique)

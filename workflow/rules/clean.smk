@@ -1,39 +1,30 @@
 # Ingest and clean one capture (paper section 3.2): gaps, spikes, noise, label swaps and
 # rigid head motion; one job per utterance, then the QC rows in one table.
 
-# The files each sheet row names (default {utt}.c3d / {utt}.wav beside the sheet).
-_CAPTURE_FILES = {
-    kind: dict(zip(SESSION["utterance"], SESSION[kind])) if kind in SESSION else {} for kind in ("c3d", "wav")
+# The files each sheet row names (default {utt}.c3d / {utt}.wav beside the sheet). From a real
+# capture folder, a file the sheet names but that is missing is left out of the job's inputs:
+# the job then fails on its own with one line naming the sheet and the file, and
+# `snakemake --keep-going` finishes every other utterance (a missing input would stop the whole
+# DAG before any job runs).
+_CAPTURE_NAME = {kind: dict(zip(UTTS, SESSION[kind])) if kind in SESSION else {} for kind in ("c3d", "wav")}
+_CAPTURE_PATH = {
+    kind: {u: f"{CAPTURE}/{_CAPTURE_NAME[kind].get(u) or f'{u}.{kind}'}" for u in UTTS} for kind in ("c3d", "wav")
 }
-
-
-def _capture_file(kind):
-    """The capture file of one utterance, as a path (for params) and as an input.
-
-    From a real capture folder, a file the sheet names but that is missing is left out of the
-    inputs: the job then fails on its own with one line naming the sheet and the file, and
-    `snakemake --keep-going` finishes every other utterance (a missing input would stop the
-    whole DAG before any job runs).
-    """
-
-    def path(wildcards):
-        return f"{CAPTURE}/{_CAPTURE_FILES[kind].get(wildcards.utt) or wildcards.utt + '.' + kind}"
-
-    def needed(wildcards):
-        p = path(wildcards)
-        return p if config["capture"]["source"] == "simulate" or Path(p).is_file() else []
-
-    return path, needed
-
-
-_C3D_PATH, _C3D_INPUT = _capture_file("c3d")
-_WAV_PATH, _WAV_INPUT = _capture_file("wav")
+_CAPTURE_MADE_HERE = config["capture"]["source"] == "simulate"
 
 
 rule clean:
     input:
-        c3d=_C3D_INPUT,
-        wav=_WAV_INPUT,
+        c3d=lambda w: (
+            _CAPTURE_PATH["c3d"][w.utt]
+            if _CAPTURE_MADE_HERE or Path(_CAPTURE_PATH["c3d"][w.utt]).is_file()
+            else []
+        ),
+        wav=lambda w: (
+            _CAPTURE_PATH["wav"][w.utt]
+            if _CAPTURE_MADE_HERE or Path(_CAPTURE_PATH["wav"][w.utt]).is_file()
+            else []
+        ),
         sheet=SHEET,
     output:
         track=f"{R}/tracks/{{utt}}.h5",
@@ -42,8 +33,8 @@ rule clean:
         plot=f"{R}/qc/{{utt}}.png",
     params:
         config=CFG_PATH,
-        c3d=_C3D_PATH,
-        wav=_WAV_PATH,
+        c3d=lambda w: _CAPTURE_PATH["c3d"][w.utt],
+        wav=lambda w: _CAPTURE_PATH["wav"][w.utt],
         settings={"clean": config["clean"], "markers": config["markers"]},
     log:
         f"{LOGS}/clean/{{utt}}.log",
