@@ -30,9 +30,8 @@ BENCH = config["benchmarks"]
 # read. Rewritten only when it changes, so its mtime triggers nothing; reruns after a change
 # come from each rule's own config section in its params.
 CFG_PATH = f"{R}/config.yaml"
-_cfg_text = "# effective config of the last run: written by the Snakefile\n" + yaml.safe_dump(
-    json.loads(json.dumps(config)), sort_keys=True
-)
+_cfg_yaml = yaml.safe_dump(json.loads(json.dumps(config)), sort_keys=True)
+_cfg_text = f"# effective config of the last run: written by the Snakefile\n{_cfg_yaml}"
 if not Path(CFG_PATH).exists() or Path(CFG_PATH).read_text() != _cfg_text:
     write_text(CFG_PATH, _cfg_text)
 

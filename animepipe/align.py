@@ -33,6 +33,7 @@ there.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import re
@@ -74,6 +75,9 @@ DEFAULTS = {
     # (decoder frames are 10 ms and its 25.6 ms window smears onsets and offsets).
     "refine_pauses": True,
     "refine_window_ms": 30.0,
+    # Vowel-nasal and nasal-stop boundaries moved to their band-energy landmark within
+    # +-refine_window_ms (LANDMARKS).
+    "refine_landmarks": True,
     # A quiet run at least this long across a word boundary that the decoder gave to a phone
     # (a stop's closure swallows the pause before it) becomes a pause: the text is aligned
     # again with an explicit pause there (0: off). Stop closures are shorter than 100 ms.
@@ -101,6 +105,16 @@ IPA_ARPABET = {
 _ARPABET = set(PHONES)
 #: Stops and affricates: their closure is silent, so their acoustic onset is the burst.
 _STOPS = {"P", "B", "T", "D", "K", "G", "CH", "JH"}
+_VOWELS = {"AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW"}
+_NASALS = {"M", "N", "NG"}
+#: Inner boundaries with an acoustic landmark (Stevens' abrupt band-energy changes): phones
+#: before, phones after, band in Hz, and the level change that marks the boundary. Kept only
+#: where it helped on simulated speech of other sentences than the benchmark's and did not hurt
+#: the real references (animepipe/bench/align.py; other classes tried made things worse).
+LANDMARKS = (
+    (_VOWELS, _NASALS, (1000.0, 3000.0), "fall"),  # oral closure: F2-F3 energy drops
+    (_NASALS, _STOPS, (0.0, 1000.0), "fall"),  # velum closes: the nasal murmur ends
+)
 
 
 def settings(config: dict | None) -> dict:
@@ -397,6 +411,8 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
             log.info("%s: alignment with explicit pauses failed (%s)", where, exc)
     if s["refine_pauses"]:
         df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
+    if s["refine_landmarks"]:
+        df = refine_landmarks(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
     df.attrs["oov"] = oov
     limit = float(s["max_speech_in_pause_ms"]) / 1000.0
     if limit > 0:
@@ -462,12 +478,74 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
             continue
         j = idx[np.argmax(slope[idx])] if onset else idx[np.argmin(slope[idx])]
         st[i] = round(float(min(max(t[j], lo), hi)), 6)
+    return _moved(table, st)
+
+
+def refine_landmarks(table: pd.DataFrame, audio: Audio, *, window: float = 0.03, lag: float = 0.005,
+                     min_phone: float = 0.01, landmarks=LANDMARKS) -> pd.DataFrame:
+    """Move inner boundaries of the classes in ``landmarks`` to their band-energy landmark.
+
+    For each rule (phones before, phones after, band, "rise" or "fall") the band's level is
+    taken in 10 ms windows every 1 ms (4th-order Butterworth, zero phase) and a matching
+    boundary moves to its steepest rise or fall (change over ``lag`` either side) within
+    ``window`` seconds; no segment gets shorter than ``min_phone``.
+
+    Returns
+    -------
+    DataFrame
+        A copy with moved times (same rows; ``attrs`` kept, words moved with their phones).
+    """
+    import scipy.signal as sig
+
+    a = audio.mono()
+    x = a.samples.astype(np.float64)
+    st = table["start"].to_numpy().copy()
+    en = table["end"].to_numpy()
+    ph = table["phone"].to_numpy()
+    k = max(1, int(round(lag / 0.001)))
+    for before, after, (lo, hi), change in landmarks:
+        hits = [i for i in range(1, len(st)) if ph[i - 1] in before and ph[i] in after]
+        if not hits:
+            continue
+        sos = _band_filter(float(lo), float(hi), int(a.rate))
+        for i in hits:
+            # filter only the stretch around the boundary (50 ms of context beyond the window)
+            c0 = max(0, int((st[i] - window - 0.05) * a.rate))
+            c1 = min(x.shape[0], int((st[i] + window + 0.05) * a.rate))
+            if c1 - c0 < int(0.05 * a.rate):
+                continue
+            level, t = _level_db(sig.sosfiltfilt(sos, x[c0:c1]), a.rate, win_s=0.01, hop_s=0.001)
+            t = t + c0 / a.rate
+            slope = np.zeros_like(level)
+            slope[k:-k] = level[2 * k:] - level[:-2 * k]
+            lo_t, hi_t = st[i - 1] + min_phone, en[i] - min_phone
+            idx = np.flatnonzero((t > max(st[i] - window, lo_t)) & (t < min(st[i] + window, hi_t)))
+            if idx.size < 3:
+                continue
+            j = idx[np.argmax(slope[idx])] if change == "rise" else idx[np.argmin(slope[idx])]
+            st[i] = round(float(t[j]), 6)
+    return _moved(table, st)
+
+
+@functools.lru_cache(maxsize=16)
+def _band_filter(lo: float, hi: float, rate: int) -> np.ndarray:
+    """4th-order Butterworth band (low-pass when ``lo <= 0``) as second-order sections."""
+    import scipy.signal as sig
+
+    hi = min(hi, 0.49 * rate)
+    if lo <= 0:
+        return sig.butter(4, hi, btype="lowpass", fs=rate, output="sos")
+    return sig.butter(4, [lo, hi], btype="bandpass", fs=rate, output="sos")
+
+
+def _moved(table: pd.DataFrame, st: np.ndarray) -> pd.DataFrame:
+    """``table`` with new phone starts ``st`` (ends follow); word edges move with their phones."""
+    en = table["end"].to_numpy()
     out = table.copy()
     out["start"] = st
     out["end"] = np.r_[st[1:], en[-1]]
     out.attrs = dict(table.attrs)
     if out.attrs.get("words"):
-        # word edges move with their first / last phone
         moved = dict(zip(table["start"].to_numpy()[1:], st[1:]))
         moved_end = dict(zip(en[:-1], st[1:]))
         out.attrs["words"] = [(moved.get(a0, a0), moved_end.get(b0, b0), w)

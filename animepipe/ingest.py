@@ -17,6 +17,7 @@ raised as :class:`~animepipe.errors.InputError` naming the file and the problem:
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .audio import Audio, read_audio
-from .config import marker_groups, validate
+from .config import load_schema, marker_groups
 from .errors import InputError
 from .sheet import COLUMNS, capture_file
 from .track import Track
@@ -115,10 +116,10 @@ def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:
         rec["take"] = int(rec["take"])
     except ValueError:
         raise InputError(sheet, f"{where}: take {rec['take']!r} is not an integer") from None
-    try:
-        validate(rec, "sessions", source=sheet, set_defaults=False)
-    except InputError as exc:
-        raise InputError(sheet, f"{where}: {exc.message}") from None
+    errors = sorted(_row_validator().iter_errors(rec), key=lambda e: list(e.absolute_path))
+    if errors:
+        field_ = "/".join(str(p) for p in errors[0].absolute_path) or "(row)"
+        raise InputError(sheet, f"{where}: {field_}: {errors[0].message}")
     for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
         name = rec.get(col) or utterance + ext
         rec[col] = name
@@ -127,6 +128,15 @@ def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:
         except InputError as exc:
             raise InputError(sheet, f"{where}: {exc.message}") from None
     return rec
+
+
+@functools.lru_cache(maxsize=1)
+def _row_validator():
+    """The session-sheet row schema's validator, built once per process (the YAML parse is slow)."""
+    import jsonschema
+
+    schema = load_schema("sessions")
+    return jsonschema.validators.validator_for(schema)(schema)
 
 
 def _same_file(given: str | os.PathLike, expected: Path, sheet: Path, what: str) -> None:

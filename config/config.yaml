@@ -54,6 +54,7 @@ align:
   sub_frame_shifts: 2          # phone passes half a frame apart, times averaged (1: one pass)
   refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms (not before stops)
   min_hidden_pause_ms: 100     # quiet run this long across a word boundary without a pause => realign with one
+  refine_landmarks: true       # vowel-nasal, nasal-stop boundaries to their band-energy landmark (30 ms)
 prosody:
   # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
   n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)

@@ -101,6 +101,7 @@ properties:
       max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
       refine_pauses: {type: boolean, default: true}
       refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 30.0}
+      refine_landmarks: {type: boolean, default: true, description: "vowel-nasal and nasal-stop boundaries to their band-energy landmark"}
       min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
   prosody:
     type: object

@@ -320,3 +320,25 @@ def test_real_speech_has_no_hidden_pause(praatio):
     assert A.hidden_pauses(bobby, table, min_pause=0.1) == set()
     assert A.hidden_pauses(bobby, table, min_pause=0.05)  # one stop's worth of closure would not
     assert (table["phone"].iloc[1:-1] != "sil").all()
+
+
+def test_vowel_nasal_boundaries_move_to_the_band_landmark():
+    # a vowel (harmonics up to 3 kHz) until 0.5123 s, then a nasal murmur (250 Hz, its higher
+    # harmonics 26 dB down)
+    rate = 16000
+    t = np.arange(int(1.0 * rate)) / rate
+    vowel = sum(np.sin(2 * np.pi * 150 * h * t) / h for h in range(1, 21))
+    fade = np.clip((t - 0.5123) / 0.004 + 0.5, 0.0, 1.0)  # 4 ms cross-fade: no click
+    murmur = np.sin(2 * np.pi * 250 * t) + 0.05 * vowel
+    x = (0.2 * ((1 - fade) * vowel + fade * murmur)).astype(np.float32)
+    audio = Audio(x, rate)
+    for phone, expect in (("N", 0.5123), ("L", 0.49)):  # only the listed classes move
+        rows = [["AA", 0.0, 0.49, "an", 0], [phone, 0.49, 1.0, "an", 0]]
+        table = A._finish(rows, duration=1.0, utterance="u", edge=0.0)
+        out = A.refine_landmarks(table, audio, window=0.03)
+        assert out["start"].iloc[1] == pytest.approx(expect, abs=0.005), phone
+        A.validate_table(out, duration=1.0)
+        assert A.word_intervals(out) == A.word_intervals(table)  # a word-inner boundary
+    far = A._finish([["AA", 0.0, 0.4, "an", 0], ["N", 0.4, 1.0, "an", 0]], duration=1.0, utterance="u",
+                    edge=0.0)
+    assert abs(A.refine_landmarks(far, audio, window=0.03)["start"].iloc[1] - 0.4) <= 0.03

@@ -12,8 +12,8 @@ aligned phone sequences are matched by edit distance on their labels; the error 
 the start of the matched aligned segment minus the reference start. Boundaries whose segment
 has no match are counted in ``*_boundaries_matched`` and left out of the error figures.
 
-``baseline_*`` figures come from the same run without the sub-frame refinements (one phone
-pass, pause boundaries where the decoder put them).
+``baseline_*`` figures come from the same run without the refinements (one phone pass, no
+realignment of hidden pauses, every boundary where the decoder put it).
 """
 
 from __future__ import annotations
@@ -180,7 +180,8 @@ def run(args: argparse.Namespace) -> dict:
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
         out.update(_real(cfg, timing))
         # baseline in the same run: the decoder's own frame times, no sub-frame refinement
-        base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False}}
+        base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False,
+                                 "refine_landmarks": False, "min_hidden_pause_ms": 0.0}}
         spare = {"wall": 0.0, "cpu": 0.0, "audio": 0.0}
         try:
             b = _demo(args, base, Path(wd), spare, prefix="baseline_")

@@ -50,6 +50,7 @@ def _session(root: Path, preset: str, seed: int) -> Path:
 
 def _accuracy(session: Path, cfg: dict) -> dict:
     from ..clean import CleanParams, clean_track, rigid
+    from ..errors import InputError
     from ..ingest import ingest
     from ..sheet import read_sheet
     from ..track import Track
@@ -61,8 +62,14 @@ def _accuracy(session: Path, cfg: dict) -> dict:
     n_true = n_found = n_true_hit = n_found_hit = 0
     head_sq, fit_rms = [], []
     sp_true = sp_found = sp_hit = 0
+    rejected = 0
     for utt in utts:
-        cap = ingest(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=sheet, utterance=utt)
+        try:
+            cap = ingest(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=sheet, utterance=utt)
+        except InputError as exc:
+            log.warning("rejected: %s", exc)
+            rejected += 1
+            continue
         cleaned, rep = clean_track(cap.track, params=params)
         truth = Track.load(session / "truth" / f"{utt}.h5")
         truth_head = Track.load(session / "truth" / f"{utt}.head.h5")
@@ -106,6 +113,7 @@ def _accuracy(session: Path, cfg: dict) -> dict:
 
     return {
         "utterances": len(utts),
+        "rejected": rejected,
         "gaps_short": len(sq["short"]),
         "gaps_long": len(sq["long"]),
         "gap_fill_rmse_mm_short": rms(sq["short"]),
@@ -180,10 +188,12 @@ def _clean_one(job: tuple) -> tuple[float, float, str]:
 
 def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
     import multiprocessing as mp
+    import shutil
 
     from ..sheet import read_sheet
 
     utts = list(read_sheet(session / "sessions.tsv")["utterance"])
+    shutil.rmtree(out, ignore_errors=True)
     jobs = [(session, out, cfg, u) for u in utts]
     ctx = mp.get_context("fork")
     with timer() as t, ctx.Pool(workers, initializer=_quiet) as pool:

@@ -135,7 +135,9 @@ def plot_png(
     for ax in axes[-1]:
         ax.set_xlabel("s")
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(
+        left=0.09, right=0.98, top=0.9, bottom=0.08, hspace=0.15, wspace=0.15
+    )  # tight_layout is slow
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)

@@ -11,19 +11,9 @@ if config["align"].get("source") == "textgrid" and not config["align"].get("text
     raise ValueError("config align.source is 'textgrid' but align.textgrid_dir is not set")
 
 
-def _align_inputs(wildcards):
-    inputs = {
-        "audio": f"{R}/audio/{wildcards.utt}.wav",
-        "track": f"{R}/tracks/{wildcards.utt}.h5",
-    }
-    if config["align"].get("source", "pocketsphinx") == "textgrid":
-        inputs["textgrid"] = f"{config['align']['textgrid_dir']}/{wildcards.utt}.TextGrid"
-    return inputs
-
-
 rule align:
     input:
-        unpack(_align_inputs),
+        unpack(align_inputs),
     output:
         phones=f"{R}/phones/{{utt}}.parquet",
         textgrid=f"{R}/phones/{{utt}}.TextGrid",
@@ -37,6 +27,8 @@ rule align:
         textgrid_in=lambda wc, input: (
             f"--textgrid-in {shlex.quote(input.textgrid)}" if "textgrid" in input.keys() else ""
         ),
+    conda:
+        ENV
     log:
         f"{LOGS}/align/{{utt}}.log",
     benchmark:

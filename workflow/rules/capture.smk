@@ -23,6 +23,8 @@ if config["capture"]["source"] == "simulate":
             preset=config["capture"]["preset"],
             seed=config["seed"],
             outdir=lambda wildcards, output: os.path.dirname(output.sheet),
+        conda:
+            ENV
         log:
             f"{LOGS}/simulate.log",
         benchmark:

@@ -9,8 +9,11 @@ rule classify_fit:
     output:
         model=f"{R}/models/svm.h5",
     params:
+        settings=settings("classify", "seed"),
         config=CFG_PATH,
-        audio_dir=f"{R}/audio",
+        audio_dir=lambda wc, input: str(Path(input.audio[0]).parent),
+    conda:
+        ENV
     log:
         f"{LOGS}/classify_fit.log",
     benchmark:
@@ -35,8 +38,11 @@ rule table1:
         confusion_plot=report(f"{R}/classify/confusion.png", caption="../report/confusion.rst",
                               category="Emotion classifier"),
     params:
+        settings=settings("classify", "seed"),
         config=CFG_PATH,
-        audio_dir=f"{R}/audio",
+        audio_dir=lambda wc, input: str(Path(input.audio[0]).parent),
+    conda:
+        ENV
     log:
         f"{LOGS}/table1.log",
     benchmark:

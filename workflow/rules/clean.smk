@@ -36,6 +36,8 @@ rule clean:
         c3d=lambda w: _CAPTURE_PATH["c3d"][w.utt],
         wav=lambda w: _CAPTURE_PATH["wav"][w.utt],
         settings={"clean": config["clean"], "markers": config["markers"]},
+    conda:
+        ENV
     log:
         f"{LOGS}/clean/{{utt}}.log",
     benchmark:
@@ -55,6 +57,8 @@ rule qc_table:
         expand(f"{R}/qc/{{utt}}.tsv", utt=UTTS),
     output:
         f"{R}/qc/qc.tsv",
+    conda:
+        ENV
     log:
         f"{LOGS}/qc_table.log",
     benchmark:

@@ -2,6 +2,9 @@
 # Rule files use: R (results folder), CFG_PATH, CAPTURE (folder with sessions.tsv, C3D, WAV),
 # SHEET, UTTS (all utterances), TRAIN, HELDOUT, and the helpers below.
 
+import json
+import shlex
+
 import pandas as pd
 
 
@@ -30,6 +33,10 @@ TRANSCRIPT = dict(zip(SESSION["utterance"], SESSION["transcript"]))
 EMOTION = dict(zip(SESSION["utterance"], SESSION["emotion"]))
 
 
+#: the software environment of every rule (for --use-conda; `make` uses .venv)
+ENV = "../envs/animepipe.yaml"
+
+
 wildcard_constraints:
     utt=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
     clip=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
@@ -45,3 +52,32 @@ def add_targets(*paths):
 
 def all_targets(wildcards=None):
     return _TARGETS
+
+
+def settings(*sections):
+    """The named config sections as one JSON string: a rule's params, so that changing them
+    re-runs the rule (and what depends on it), and nothing else."""
+    return json.dumps({k: config[k] for k in sections}, sort_keys=True)
+
+
+def option_args(input, keys):
+    """``--key 'path'`` for each named input in ``keys`` (shell-quoted)."""
+    return " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in keys)
+
+
+def align_inputs(wildcards):
+    """The alignment job's inputs: the utterance's audio and track, and an external TextGrid."""
+    inputs = {
+        "audio": f"{R}/audio/{wildcards.utt}.wav",
+        "track": f"{R}/tracks/{wildcards.utt}.h5",
+    }
+    if config["align"].get("source", "pocketsphinx") == "textgrid":
+        inputs["textgrid"] = f"{config['align']['textgrid_dir']}/{wildcards.utt}.TextGrid"
+    return inputs
+
+
+def clip_audio(clip):
+    """The audio a clip was synthesized from: a held-out utterance's or a batch row's."""
+    if clip.startswith("heldout-"):
+        return f"{R}/audio/{clip.removeprefix('heldout-')}.wav"
+    return BATCH_AUDIO[clip]

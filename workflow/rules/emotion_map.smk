@@ -8,9 +8,12 @@ rule emotion_map:
         tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
     output:
         model=f"{R}/models/emotion_maps.h5",
-        report=f"{R}/emotion_map/split.tsv",
+        report=report(f"{R}/emotion_map/split.tsv", caption="../report/emotion_map.rst", category="Emotion mapping"),
     params:
+        settings=settings("emotion_map", "seed"),
         config=CFG_PATH,
+    conda:
+        ENV
     log:
         f"{LOGS}/emotion_map.log",
     benchmark:

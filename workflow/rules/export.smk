@@ -20,12 +20,6 @@ if _XRIG == "pca":
     )
 
 
-def _export_args(wildcards, input):
-    import shlex
-
-    return f"--rig {_XRIG} " + " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in EXPORT_INPUTS)
-
-
 rule export:
     input:
         unpack(lambda wc: EXPORT_INPUTS),
@@ -36,8 +30,11 @@ rule export:
         markers=f"{R}/clips/{{clip}}/markers.csv",
         stats=f"{R}/clips/{{clip}}/export.json",
     params:
+        settings=settings("export", "render"),
         config=CFG_PATH,
-        rig=_export_args,
+        rig=lambda wc, input: f"--rig {_XRIG} {option_args(input, EXPORT_INPUTS)}",
+    conda:
+        ENV
     log:
         f"{LOGS}/export/{{clip}}.log",
     benchmark:

@@ -14,6 +14,8 @@ rule decompose:
         config=CFG_PATH,
         # the stage's own settings, so that changing them refits the model
         settings=json.dumps({"decompose": config["decompose"], "seed": config["seed"]}, sort_keys=True),
+    conda:
+        ENV
     log:
         f"{LOGS}/decompose.log",
     benchmark:
@@ -40,7 +42,9 @@ rule graph:
     params:
         config=CFG_PATH,
         settings=json.dumps({"graph": config["graph"]}, sort_keys=True),
-        outdir=f"{R}/graph",
+        outdir=lambda wc, output: str(Path(output.nodes).parent),
+    conda:
+        ENV
     log:
         f"{LOGS}/graph.log",
     benchmark:

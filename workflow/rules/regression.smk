@@ -18,6 +18,8 @@ rule regress:
         table=report(f"{R}/regression/metrics.tsv", caption="../report/metrics.rst", category="Regression"),
     params:
         sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
+    conda:
+        ENV
     log:
         f"{LOGS}/regress.log",
     benchmark:

@@ -20,19 +20,6 @@ else:
     }
 
 
-def _render_face_args(wildcards, input):
-    import shlex
-
-    return " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in RENDER_FACE)
-
-
-def clip_audio(clip):
-    """The audio a clip was synthesized from: a held-out utterance's or a batch row's."""
-    if clip.startswith("heldout-"):
-        return f"{R}/audio/{clip.removeprefix('heldout-')}.wav"
-    return BATCH_AUDIO[clip]
-
-
 rule render:
     input:
         unpack(lambda wc: RENDER_FACE),
@@ -46,8 +33,11 @@ rule render:
                        category="Clips", subcategory="{clip}"),
         stats=f"{R}/clips/{{clip}}/render.json",
     params:
+        settings=settings("render"),
         config=CFG_PATH,
-        face=_render_face_args,
+        face=lambda wc, input: option_args(input, RENDER_FACE),
+    conda:
+        ENV
     log:
         f"{LOGS}/render/{{clip}}.log",
     benchmark:

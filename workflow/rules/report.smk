@@ -9,6 +9,8 @@ rule report_figures:
     output:
         alignment=report(f"{R}/report/alignment.png", caption="../report/alignment.rst", category="Alignment"),
         search=report(f"{R}/report/search_path.png", caption="../report/search.rst", category="Synthesis"),
+    conda:
+        ENV
     log:
         f"{LOGS}/report_figures.log",
     benchmark:

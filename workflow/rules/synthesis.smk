@@ -30,8 +30,11 @@ rule smoother:
     output:
         smoother=f"{R}/models/smoother.json",
     params:
+        settings=settings("synthesis"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.nodes).parents[1]),
+    conda:
+        ENV
     log:
         f"{LOGS}/smoother.log",
     benchmark:
@@ -55,8 +58,11 @@ rule baselines:
     output:
         baselines=f"{R}/models/baselines.npz",
     params:
+        settings=settings("synthesis"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
+    conda:
+        ENV
     log:
         f"{LOGS}/baselines.log",
     benchmark:
@@ -80,10 +86,13 @@ rule synthesize_heldout:
         c3d=f"{R}/clips/heldout-{{utt}}/motion.c3d",
         meta=f"{R}/clips/heldout-{{utt}}/meta.json",
     params:
+        settings=settings("synthesis", "seed"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
         outdir=f"{R}/clips/heldout-{{utt}}",
         emotion=lambda wc: EMOTION[wc.utt],
+    conda:
+        ENV
     log:
         f"{LOGS}/synthesize/heldout-{{utt}}.log",
     benchmark:
@@ -110,9 +119,12 @@ rule synthesize_batch:
     wildcard_constraints:
         clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
     params:
+        settings=settings("synthesis", "seed"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
         outdir=f"{R}/clips/{{clip}}",
+    conda:
+        ENV
     log:
         f"{LOGS}/synthesize/{{clip}}.log",
     benchmark:
@@ -141,9 +153,12 @@ rule evaluate:
         plot=report(f"{R}/regression/heldout.png", caption="../report/heldout.rst", category="Regression"),
         metrics=f"{R}/regression/heldout_metrics.tsv",
     params:
+        settings=settings("synthesis"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
         heldout=HELDOUT,
+    conda:
+        ENV
     log:
         f"{LOGS}/evaluate.log",
     benchmark:

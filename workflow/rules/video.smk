@@ -15,7 +15,10 @@ if config.get("video", {}).get("clips"):
         output:
             landmarks=f"{R}/video_landmarks/{{vclip}}.npz",
         params:
+            settings=settings("video"),
             config=CFG_PATH,
+        conda:
+            ENV
         log:
             f"{LOGS}/track_video/{{vclip}}.log",
         benchmark:
@@ -36,10 +39,13 @@ if config.get("video", {}).get("clips"):
             c3d=expand(f"{R}/video_capture/{{vclip}}.c3d", vclip=list(VIDEO_CLIPS)),
             wav=expand(f"{R}/video_capture/{{vclip}}.wav", vclip=list(VIDEO_CLIPS)),
         params:
+            settings=settings("video"),
             clips=config["video"]["clips"],
             config=CFG_PATH,
             outdir=f"{R}/video_capture",
             cache=f"{R}/video_landmarks",
+        conda:
+            ENV
         log:
             f"{LOGS}/video_corpus.log",
         benchmark:
