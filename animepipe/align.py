@@ -61,6 +61,10 @@ DEFAULTS = {
     "pbeam": 1e-120,
     "retry_beam": 1e-200,  # one retry with wider beams before giving up
     "silprob": 0.1,  # prior of an optional pause between words (pocketsphinx default 0.005)
+    # pocketsphinx's spectral noise subtraction (the en-us model's default): off, because it
+    # made boundaries worse on both references of animepipe bench align (clean recordings);
+    # worth trying on noisy ones.
+    "remove_noise": False,
     # Phone passes on the audio delayed by k/n of a frame, times averaged (1: off; each more
     # costs one phone pass, about half an alignment).
     "sub_frame_shifts": 2,
@@ -147,13 +151,19 @@ def decoder(config: dict | None = None, *, wide: bool = False):
     """
     s = settings(config)
     beams = (s["retry_beam"],) * 3 if wide else (s["beam"], s["wbeam"], s["pbeam"])
-    key = (*(float(b) for b in beams), float(s["silprob"]))
+    key = (*(float(b) for b in beams), float(s["silprob"]), bool(s["remove_noise"]))
     if key not in _DECODERS:
         from pocketsphinx import Decoder
 
         # bestpath=False: with the lattice rescoring the second (phone) pass can fail.
-        _DECODERS[key] = Decoder(samprate=16000, bestpath=False, beam=key[0], wbeam=key[1],
-                                 pbeam=key[2], silprob=key[3], loglevel="FATAL")
+        dec = Decoder(samprate=16000, bestpath=False, beam=key[0], wbeam=key[1],
+                      pbeam=key[2], silprob=key[3], loglevel="FATAL")
+        if dec.config["remove_noise"] != key[4]:
+            # the model's feat.params switches noise subtraction on over the constructor's
+            # arguments; the setting applies once the feature extraction is rebuilt
+            dec.config["remove_noise"] = key[4]
+            dec.reinit_feat()
+        _DECODERS[key] = dec
     return _DECODERS[key]
 
 
@@ -205,6 +215,17 @@ def _g2p(word: str) -> list[str]:
     return [p for p in phones if p in _ARPABET]
 
 
+def _fresh_features(dec) -> None:
+    """Restart the decoder's feature extraction (about 40 us).
+
+    With ``remove_noise`` on, the spectral noise subtraction carries its noise estimate over
+    from one utterance to the next; without the restart an utterance's times depend on what
+    the process aligned before (bobby's P-DH boundary moved by 10 ms). Called before each
+    utterance's first pass; its later passes keep the estimate made on its own audio.
+    """
+    dec.reinit_feat()
+
+
 def _decode_align(dec, pcm: bytes, text: str, *, shifts: int = 1):
     """Two-pass alignment; segments (name, start_frame, end_frame, word, word_id).
 
@@ -213,6 +234,7 @@ def _decode_align(dec, pcm: bytes, text: str, *, shifts: int = 1):
     give the same phone sequence, which halves the 10 ms quantisation.
     """
     dec.set_align_text(text)
+    _fresh_features(dec)
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
     dec.end_utt()
@@ -248,6 +270,7 @@ def _recognise_phones(dec, pcm: bytes):
         dec.add_allphone_file("allphone", os.path.join(get_model_path(), "en-us", "en-us-phone.lm.bin"))
         _ALLPHONE.add(id(dec))
     dec.activate_search("allphone")
+    _fresh_features(dec)
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
     dec.end_utt()

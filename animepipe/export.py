@@ -187,15 +187,28 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
     """
     from .render import make_rbf
 
+    from .track import rigid_fit
+
     rbf = make_rbf(face, cfg)
     pos = {n: i for i, n in enumerate(face.binding.names)}
     names, deltas = [], []
+    # The model lives in the cleaning stage's head frame, the face in its own: a rigid fit of
+    # the model's mean face markers onto the rest pose carries the modes over.
+    src, dst = [], []
+    for group in ("lips", "upper"):
+        g = model.groups_.get(group)
+        if g is not None:
+            for j, n in enumerate(g.names_):
+                if n in pos:
+                    src.append(g.mean_.reshape(-1, 3)[j])
+                    dst.append(face.rest[pos[n]])
+    rot, trans = rigid_fit(np.array(src), np.array(dst)) if len(src) >= 3 else (np.eye(3), np.zeros(3))
     for group in ("lips", "upper"):
         g = model.groups_.get(group)
         if g is None or g.n_components_ == 0:
             continue
         idx = [pos.get(n, -1) for n in g.names_]
-        mean = g.mean_.reshape(-1, 3)
+        mean = g.mean_.reshape(-1, 3) @ rot.T + trans
         std = np.sqrt(np.clip(np.diag(g.mixing_ @ g.mixing_.T), 0, None))
         rows = []
         offset = np.zeros((face.binding.n_markers, 3))
@@ -204,7 +217,7 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
                 offset[i] = mean[j] - face.rest[i]
         rows.append((f"{group}_mean", offset))
         for k in range(min(n_modes, g.n_components_)):
-            axis = g.components_[k].reshape(-1, 3) * std[k] * sigma
+            axis = g.components_[k].reshape(-1, 3) @ rot.T * std[k] * sigma
             d = np.zeros((face.binding.n_markers, 3))
             for j, i in enumerate(idx):
                 if i >= 0:

@@ -28,6 +28,8 @@ def read_metrics(path: str | os.PathLike) -> pd.DataFrame:
             df = pd.DataFrame(rows, columns=["metric", "value"])
         else:
             df = pd.read_csv(path, sep="\t")
+            if {"setting", "kernel", "n_cepstrum", "accuracy"} <= set(df.columns):
+                df = table1_metrics(df)
             if not {"metric", "value"} <= set(df.columns):
                 raise InputError(path, "a metrics table needs columns 'metric' and 'value'")
             df = df[["metric", "value"]].astype({"metric": str, "value": float})
@@ -35,6 +37,14 @@ def read_metrics(path: str | os.PathLike) -> pd.DataFrame:
         raise InputError(path, f"cannot read metrics: {exc}") from None
     df["source"] = path.name
     return df
+
+
+def table1_metrics(table: pd.DataFrame) -> pd.DataFrame:
+    """The classifier's Table I (setting, kernel, n_cepstrum, accuracy) as metric rows named
+    ``classify_<setting>_<kernel>_<n_cepstrum>``."""
+    names = ("classify_" + table["setting"].astype(str) + "_" + table["kernel"].astype(str) + "_"
+             + table["n_cepstrum"].astype(str))
+    return pd.DataFrame({"metric": names, "value": table["accuracy"].astype(float)})
 
 
 def gather(paths: list[str | os.PathLike]) -> pd.DataFrame:

@@ -50,6 +50,7 @@ align:
   source: pocketsphinx
   textgrid_dir: null
   time_offset_ms: 10.0         # decoder frame time -> acoustic time (half a window)
+  remove_noise: false          # pocketsphinx noise subtraction: worse on both clean references; try on noisy audio
   max_speech_in_pause_ms: 1000 # voiced speech hidden in one pause => transcript mismatch (0: off)
   sub_frame_shifts: 2          # phone passes half a frame apart, times averaged (1: one pass)
   refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms (not before stops)

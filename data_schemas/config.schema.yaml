@@ -94,6 +94,7 @@ properties:
       pbeam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-120}
       retry_beam: {type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0e-200}
       silprob: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.1}
+      remove_noise: {type: boolean, default: false, description: "pocketsphinx spectral noise subtraction (off: better on clean speech)"}
       sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 2}
       time_offset_ms: {type: number, minimum: -50, maximum: 50, default: 10.0}
       edge_silence_ms: {type: number, minimum: 0, default: 20.0}

@@ -342,3 +342,16 @@ def test_vowel_nasal_boundaries_move_to_the_band_landmark():
     far = A._finish([["AA", 0.0, 0.4, "an", 0], ["N", 0.4, 1.0, "an", 0]], duration=1.0, utterance="u",
                     edge=0.0)
     assert abs(A.refine_landmarks(far, audio, window=0.03)["start"].iloc[1] - 0.4) <= 0.03
+
+
+@pytest.mark.parametrize("remove_noise", [False, True])
+def test_alignment_does_not_depend_on_what_came_before(praatio, remove_noise):
+    cfg = {"align": {"remove_noise": remove_noise}}
+    bobby = read_audio(praatio / "bobby.wav").resample(16000)
+    mary = read_audio(praatio / "mary.wav").resample(16000)
+    A._DECODERS.clear()
+    first = A.align(bobby, "Bobby ripped the ledger.", config=cfg)
+    A.align(mary, "Mary rolled the barrel.", config=cfg)
+    again = A.align(bobby, "Bobby ripped the ledger.", config=cfg)
+    pd.testing.assert_frame_equal(first, again)
+    assert A.decoder(cfg).config["remove_noise"] is remove_noise

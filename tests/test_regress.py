@@ -52,3 +52,10 @@ def test_cli_fails_naming_the_metric(tmp_path):
     assert r.returncode == 1
     assert "regression: lip_rmse_mm: 2 is worse" in r.stderr and "accuracy" not in r.stderr
     assert out.exists()
+
+
+def test_table1_rows_become_metrics(tmp_path):
+    (tmp_path / "table1.tsv").write_text("setting\tkernel\tn_cepstrum\taccuracy\tn_train\tn_test\n"
+                                         "half_half\tlinear\t500\t0.97\t45\t45\n")
+    df = gather([tmp_path / "table1.tsv"])
+    assert dict(zip(df["metric"], df["value"])) == {"classify_half_half_linear_500": 0.97}

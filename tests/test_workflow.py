@@ -102,6 +102,33 @@ def test_tiny_dag_builds_every_stage(tiny_run):
     assert not [p for p in res.rglob("*") if ".tmp" in p.name]
 
 
+def test_rendered_frames_show_a_moving_face(tiny_run):
+    from animepipe.render.frames import read_image
+
+    tmp, _ = tiny_run
+    frames = sorted((tmp / "results" / "clips").glob("clip_*/frames/*.png"))
+    imgs = np.stack([read_image(f)[..., :3] for f in frames[:: max(1, len(frames) // 12)]]).astype(float)
+    background = imgs[:, :3, :3].reshape(len(imgs), -1, 3).mean(axis=1)[:, None, None]
+    face = np.abs(imgs - background).sum(axis=-1) > 0.12  # lit skin vs the backdrop (0-1 floats)
+    # one solid face in view: a motion in the wrong head frame tears the mesh into pieces
+    assert face.mean(axis=(1, 2)).min() > 0.1
+    for mask in face:
+        rows = [np.flatnonzero(r) for r in mask]
+        fill = [len(x) / (x[-1] - x[0] + 1) for x in rows if len(x) > 5]
+        assert np.mean(fill) > 0.95
+    assert np.abs(np.diff(imgs, axis=0)).max() > 0.1  # and it moves
+
+
+def test_report_is_one_self_contained_html(tiny_run):
+    tmp, cfg = tiny_run
+    out = tmp / "report.html"
+    _smk(cfg, "--report", str(out))
+    html = out.read_text(errors="replace")
+    assert out.stat().st_size > 100_000 and "<html" in html.lower()
+    for caption in ("Table I", "Held-out regression", "Graph-search path", "Cleaning QC"):
+        assert caption in html, caption
+
+
 def test_second_run_does_nothing(tiny_run):
     _, cfg = tiny_run
     r = _smk(cfg, "-n")
@@ -112,7 +139,7 @@ def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
     tmp, _ = tiny_run
     cfg = _config(tmp, render__fps=24)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
-    assert planned and planned <= {"render", "report_figures", "all"}, planned
+    assert planned and planned <= {"render", "export", "all"}, planned
     cfg = _config(tmp, classify__C=2.0)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
     assert "classify_fit" in planned and not planned & {"clean", "align", "graph", "decompose", "render"}, planned

@@ -7,7 +7,10 @@ REGRESSION_REFERENCE = config["regression"].get("reference") or (
     if config["capture"]["source"] == "simulate"
     else None
 )
-REGRESSION_SOURCES = {"synthesis": f"{R}/regression/heldout_metrics.tsv"}
+REGRESSION_SOURCES = {
+    "synthesis": f"{R}/regression/heldout_metrics.tsv",
+    "classifier": f"{R}/classify/table1.tsv",
+}
 
 
 rule regress:
