@@ -28,7 +28,11 @@ decoder's time (the stop's closure is as quiet as the pause; the level rises at 
 The decoder's stop models absorb a pause that ends in a stop closure (a 150 ms silence becomes
 one long "P"): a quiet run of at least ``min_hidden_pause_ms`` across a word boundary without a
 pause (:func:`hidden_pauses`) makes the text be aligned once more with an explicit ``<sil>``
-there.
+there. Vowel-nasal and nasal-stop boundaries move to their band-energy landmark within 30 ms
+(:data:`LANDMARKS`, :func:`refine_landmarks`).
+
+The model's spectral noise subtraction is off by default (``remove_noise``): it made both
+references worse, and it kept state from one utterance to the next (now reset per utterance).
 """
 
 from __future__ import annotations

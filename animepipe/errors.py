@@ -15,3 +15,7 @@ class InputError(Exception):
         self.path = None if path is None else os.fspath(path)
         self.message = message
         super().__init__(f"{self.path}: {message}" if self.path else message)
+
+    def __reduce__(self):
+        # picklable, so that an error raised in a multiprocessing worker reaches the parent
+        return (type(self), (self.path, self.message))

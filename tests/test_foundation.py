@@ -155,3 +155,10 @@ def test_in_head_frame_of_maps_one_head_frame_onto_another():
     u = t.in_head_frame_of(ref)
     np.testing.assert_allclose(u.markers[3, [0, 2, 3]], ref.markers[0, [0, 2, 3]], atol=1e-9)
     np.testing.assert_allclose(u.world()[:, [0, 2, 3]], t.world()[:, [0, 2, 3]], atol=1e-9)
+
+
+def test_input_error_survives_pickling():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(InputError("a.c3d", "truncated")))
+    assert (e.path, e.message, str(e)) == ("a.c3d", "truncated", "a.c3d: truncated")

@@ -56,7 +56,7 @@ rule qc_table:
     input:
         expand(f"{R}/qc/{{utt}}.tsv", utt=UTTS),
     output:
-        f"{R}/qc/qc.tsv",
+        report(f"{R}/qc/qc.tsv", caption="../report/qc.rst", category="Cleaning"),
     conda:
         ENV
     log:

@@ -13,27 +13,29 @@ REGRESSION_SOURCES = {
 }
 
 
-rule regress:
-    input:
-        unpack(lambda wc: REGRESSION_SOURCES),
-        reference=REGRESSION_REFERENCE,
-    output:
-        table=report(f"{R}/regression/metrics.tsv", caption="../report/metrics.rst", category="Regression"),
-    params:
-        sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
-    conda:
-        ENV
-    log:
-        f"{LOGS}/regress.log",
-    benchmark:
-        f"{BENCH}/regress.tsv"
-    threads: 1
-    resources:
-        mem_mb=500,
-        runtime=5,
-    shell:
-        "animepipe regress {params.sources:q} --reference {input.reference:q} "
-        "-o {output.table:q} > {log:q} 2>&1"
+if REGRESSION_REFERENCE:
+
+    rule regress:
+        input:
+            unpack(lambda wc: REGRESSION_SOURCES),
+            reference=REGRESSION_REFERENCE,
+        output:
+            table=report(f"{R}/regression/metrics.tsv", caption="../report/metrics.rst", category="Regression"),
+        params:
+            sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
+        conda:
+            ENV
+        log:
+            f"{LOGS}/regress.log",
+        benchmark:
+            f"{BENCH}/regress.tsv"
+        threads: 1
+        resources:
+            mem_mb=500,
+            runtime=5,
+        shell:
+            "animepipe regress {params.sources:q} --reference {input.reference:q} "
+            "-o {output.table:q} > {log:q} 2>&1"
 
 
 if REGRESSION_REFERENCE and HELDOUT:
