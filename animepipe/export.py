@@ -186,7 +186,6 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
         The config's ``render`` section (RBF settings).
     """
     from .render import make_rbf
-
     from .track import rigid_fit
 
     rbf = make_rbf(face, cfg)

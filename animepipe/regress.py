@@ -24,7 +24,8 @@ def read_metrics(path: str | os.PathLike) -> pd.DataFrame:
     try:
         if path.suffix == ".json":
             data = json.loads(path.read_text())
-            rows = [(k, float(v)) for k, v in data.items() if isinstance(v, int | float) and not isinstance(v, bool)]
+            rows = [(k, float(v)) for k, v in data.items()
+                    if isinstance(v, int | float) and not isinstance(v, bool)]
             df = pd.DataFrame(rows, columns=["metric", "value"])
         else:
             df = pd.read_csv(path, sep="\t")

@@ -135,7 +135,8 @@ def test_vocab():
 def test_cli_prints_one_line_error(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("markers: 3\n")
-    r = subprocess.run([sys.executable, "-m", "animepipe", "validate", str(p)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "animepipe", "validate", str(p)],
+                       capture_output=True, text=True)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "c.yaml" in lines[0]

@@ -142,7 +142,8 @@ def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
     assert planned and planned <= {"render", "export", "all"}, planned
     cfg = _config(tmp, classify__C=2.0)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
-    assert "classify_fit" in planned and not planned & {"clean", "align", "graph", "decompose", "render"}, planned
+    upstream = {"clean", "align", "graph", "decompose", "render"}
+    assert "classify_fit" in planned and not planned & upstream, planned
     _config(tmp)  # restore
 
 
@@ -162,7 +163,8 @@ def test_batch_synthesis_through_slurm_equals_local(tiny_run, tmp_path):
         pytest.skip(reason)
     tmp, _ = tiny_run
     local = tmp / "results"
-    clips = sorted(p.parent.name for p in local.glob("clips/*/motion.h5") if not p.parent.name.startswith("heldout-"))
+    clips = sorted(p.parent.name for p in local.glob("clips/*/motion.h5")
+                   if not p.parent.name.startswith("heldout-"))
     assert clips
     # The cluster run starts from the local database with the batch clips removed.
     remote = tmp_path / "results"
@@ -176,6 +178,7 @@ def test_batch_synthesis_through_slurm_equals_local(tiny_run, tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
     assert "slurm" in (r.stdout + r.stderr).lower()
     for c in clips:
-        with h5py.File(local / "clips" / c / "motion.h5") as a, h5py.File(remote / "clips" / c / "motion.h5") as b:
+        a_path, b_path = local / "clips" / c / "motion.h5", remote / "clips" / c / "motion.h5"
+        with h5py.File(a_path) as a, h5py.File(b_path) as b:
             np.testing.assert_array_equal(a["markers"][()], b["markers"][()])
             np.testing.assert_array_equal(a["head"][()], b["head"][()])

@@ -12,7 +12,8 @@ import sys
 def _names() -> list[str]:
     import animepipe.bench as pkg
 
-    return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_"))
+    mods = pkgutil.iter_modules(pkg.__path__)
+    return sorted(m.name.replace("_", "-") for m in mods if not m.name.startswith("_"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,8 @@ import sys
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sources", nargs="+", help="metrics sources (TSV metric/value or JSON)")
-    p.add_argument("--reference", required=True, help="reference table (metric, reference, tolerance, better)")
+    p.add_argument("--reference", required=True,
+                   help="reference table (metric, reference, tolerance, better)")
     p.add_argument("-o", "--output", required=True, help="the gathered, judged table (TSV)")
 
 
