@@ -142,7 +142,8 @@ def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
     assert planned and planned <= {"render", "export", "all"}, planned
     cfg = _config(tmp, classify__C=2.0)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
-    upstream = {"clean", "align", "graph", "decompose", "render"}
+    # the classifier feeds synthesis (clips without a given emotion), so clips follow; upstream not
+    upstream = {"simulate", "clean", "align", "decompose", "graph", "emotion_map", "baselines"}
     assert "classify_fit" in planned and not planned & upstream, planned
     _config(tmp)  # restore
 

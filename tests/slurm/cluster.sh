@@ -66,7 +66,10 @@ CONF
 stop)
   pkill -x slurmd 2>/dev/null || true
   pkill -x slurmctld 2>/dev/null || true
-  for _ in $(seq 20); do pgrep -x 'slurmd|slurmctld' >/dev/null || break; sleep 0.5; done
+  for _ in $(seq 20); do
+    pgrep -x slurmd >/dev/null || pgrep -x slurmctld >/dev/null || break
+    sleep 0.5
+  done
   ;;
 *) echo "usage: $0 install|start|stop" >&2; exit 2 ;;
 esac
