@@ -142,7 +142,7 @@ def half_split(labels: Sequence, *, strata: Sequence | None = None,
         k = (idx.size + 1) // 2
         train.extend(idx[:k])
         test.extend(idx[k:])
-    return np.sort(train), np.sort(test)
+    return np.sort(np.asarray(train, dtype=np.int64)), np.sort(np.asarray(test, dtype=np.int64))
 
 
 ModelFactory = Callable[[], EmotionClassifier]

@@ -103,9 +103,11 @@ def run(args) -> dict:
                 with timer() as t:
                     desc = _descriptors(cache, f"demo_{preset}", demo_audio, feats[prefix], n_cep[prefix])
                     r = evaluate_split(make, desc, labels, train, test)
-                    r_s = evaluate_split(make, desc, labels, train_s, test_s)
+                    # needs sentences with several takes per emotion (the demo has one each)
+                    r_s = evaluate_split(make, desc, labels, train_s, test_s) if len(test_s) else None
                 out[f"{prefix}demo_linear_500_half"] = round(r.accuracy, 4)
-                out[f"{prefix}demo_linear_500_half_sentence_strata"] = round(r_s.accuracy, 4)
+                if r_s is not None:
+                    out[f"{prefix}demo_linear_500_half_sentence_strata"] = round(r_s.accuracy, 4)
                 out[f"{prefix}demo_seconds"] = round(t["seconds"], 1)
             out["demo_clips"] = len(labels)
 
