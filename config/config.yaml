@@ -164,6 +164,7 @@ video:
   emotions: {ANG: angry, DIS: frustrated, FEA: frustrated, HAP: happy, NEU: neutral, SAD: sad}  # CREMA-D codes; null skips
   min_detection_confidence: 0.5
   min_tracking_confidence: 0.5
-batch: {}
+batch:
+  sheet: null              # TSV: clip, audio[, transcript, emotion, intensity, spans]; null: the demo clips
 regression:
   reference: null          # null: config/reference/{preset}.tsv (metric, reference, tolerance, better)

@@ -439,7 +439,16 @@ properties:
         additionalProperties: {enum: [neutral, happy, sad, angry, frustrated, null]}
       min_detection_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
       min_tracking_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
-  batch: {type: object, default: {}}
+  batch:
+    type: object
+    default: {}
+    additionalProperties: false
+    description: batch synthesis (one clip per row of a sheet)
+    properties:
+      sheet:
+        type: [string, "null"]
+        default: null
+        description: "TSV with columns clip, audio[, transcript, emotion, intensity, spans]; null: the demo sentences"
   regression:
     type: object
     default: {}

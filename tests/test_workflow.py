@@ -148,6 +148,26 @@ def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
     _config(tmp)  # restore
 
 
+def test_a_bad_batch_row_fails_alone(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    demo = tmp / "results" / "capture" / "demo"
+    (tmp_path / "good.wav").write_bytes((demo / "clip_happy.wav").read_bytes())
+    (tmp_path / "bad.wav").write_bytes(b"RIFF....WAVEfmt not really audio")
+    sheet = tmp_path / "batch.tsv"
+    sheet.write_text("clip\taudio\ttranscript\temotion\tintensity\n"
+                     "b_good\tgood.wav\tMy brother plays music by the big fountain.\thappy\t1.0\n"
+                     "b_bad\tbad.wav\tThis file is broken.\tsad\t1.0\n")
+    cfg = _config(tmp, batch__sheet=str(sheet))
+    res = tmp / "results" / "clips"
+    r = _smk(cfg, "--keep-going", str(res / "b_good" / "motion.h5"), str(res / "b_bad" / "motion.h5"),
+             check=False)
+    _config(tmp)  # restore
+    assert r.returncode != 0
+    assert (res / "b_good" / "motion.h5").is_file() and not (res / "b_bad").joinpath("motion.h5").exists()
+    log = (tmp / "logs" / "synthesize" / "b_bad.log").read_text().strip().splitlines()
+    assert log[-1].startswith("error: ") and "bad.wav" in log[-1]
+
+
 def _slurm_available() -> str | None:
     if shutil.which("sbatch") is None:
         return "SLURM is not installed (make slurm-test installs it)"
@@ -164,8 +184,7 @@ def test_batch_synthesis_through_slurm_equals_local(tiny_run, tmp_path):
         pytest.skip(reason)
     tmp, _ = tiny_run
     local = tmp / "results"
-    clips = sorted(p.parent.name for p in local.glob("clips/*/motion.h5")
-                   if not p.parent.name.startswith("heldout-"))
+    clips = sorted(p.parent.name for p in local.glob("clips/clip_*/motion.h5"))  # the demo batch
     assert clips
     # The cluster run starts from the local database with the batch clips removed.
     remote = tmp_path / "results"
