@@ -43,6 +43,8 @@ SchedulerType=sched/backfill
 SelectType=select/cons_tres
 SelectTypeParameters=CR_CPU
 MinJobAge=300
+# fail fast when the controller is down (snakemake's slurm plugin runs squeue at every start)
+MessageTimeout=2
 AccountingStorageType=accounting_storage/none
 JobAcctGatherType=jobacct_gather/none
 JobCompType=jobcomp/none

@@ -3,6 +3,7 @@
 # SHEET, UTTS (all utterances), TRAIN, HELDOUT, and the helpers below.
 
 import json
+import re
 import shlex
 
 import pandas as pd
@@ -38,7 +39,8 @@ ENV = "../envs/animepipe.yaml"
 
 
 wildcard_constraints:
-    utt=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
+    # only the session's utterances (so that e.g. qc/qc.tsv is never read as an utterance's QC row)
+    utt="|".join(re.escape(u) for u in UTTS),
     clip=r"[A-Za-z0-9][A-Za-z0-9_.-]*",
 
 
