@@ -315,28 +315,7 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     audio_path = db["path"] / "audio" / "h01_t1.wav"
     phones = db["path"] / "phones" / "h01_t1.parquet"
     out = tmp_path / "clip"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "animepipe",
-            "synthesize",
-            str(audio_path),
-            "--phones",
-            str(phones),
-            "--emotion",
-            "neutral",
-            "--db",
-            str(db["path"]),
-            "--config",
-            str(db["path"] / "config.yaml"),
-            "-o",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = _synthesize_cli(audio_path, phones, "neutral", db["path"], out)
     assert r.returncode == 0, r.stderr
     assert "it/s" not in r.stderr and "step/s" not in r.stderr  # no progress bar off a terminal
     t = Track.load(out / "motion.h5")
@@ -349,28 +328,17 @@ def test_cli_synthesize_writes_track_c3d_meta(db, tmp_path):
     assert not list(out.glob(".*tmp*"))  # no temporary files left behind
     # bad input: one line on stderr, exit 2, nothing written
     bad = tmp_path / "bad"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "animepipe",
-            "synthesize",
-            str(audio_path),
-            "--phones",
-            str(phones),
-            "--emotion",
-            "bored",
-            "--db",
-            str(db["path"]),
-            "-o",
-            str(bad),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = _synthesize_cli(audio_path, phones, "bored", db["path"], bad)
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error:")
     assert not bad.exists() or not any(bad.iterdir())
+
+
+def _synthesize_cli(audio_path, phones, emotion, db_path, out):
+    """``animepipe synthesize`` in a subprocess (not a terminal: no progress bar)."""
+    cmd = [sys.executable, "-m", "animepipe", "synthesize", str(audio_path), "--phones", str(phones),
+           "--emotion", emotion, "--db", str(db_path), "--config", str(db_path / "config.yaml"),
+           "-o", str(out)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
 
 
 def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):

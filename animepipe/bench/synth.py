@@ -224,29 +224,17 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         )
     # The floor of node selection on this database: per phoneme, the candidate whose (uniformly
     # time-scaled) lip motion is closest to the recording; no search can beat it by choice alone.
-    oracle = {
-        u: oracle_track(
-            db,
-            read_audio(r / "audio" / f"{u}.wav"),
-            load_phones(r / "phones" / f"{u}.parquet"),
-            recorded[u],
-            emotion=emotion[u],
-            config=cfg,
-        )
-        for u in heldout
+    no_blend = {**cfg, "synthesis": {**cfg["synthesis"], "blend": False}}
+    floors = {
+        key: {
+            u: oracle_track(db, read_audio(r / "audio" / f"{u}.wav"),
+                            load_phones(r / "phones" / f"{u}.parquet"), recorded[u],
+                            emotion=emotion[u], config=conf)
+            for u in heldout
+        }
+        for key, conf in (("oracle_selection_lip_rmse_mm", cfg),
+                          ("oracle_selection_no_blend_lip_rmse_mm", no_blend))
     }
-    oracle_nb = {
-        u: oracle_track(
-            db,
-            read_audio(r / "audio" / f"{u}.wav"),
-            load_phones(r / "phones" / f"{u}.parquet"),
-            recorded[u],
-            emotion=emotion[u],
-            config={**cfg, "synthesis": {**cfg["synthesis"], "blend": False}},
-        )
-        for u in heldout
-    }
-    floors = {"oracle_selection_lip_rmse_mm": oracle, "oracle_selection_no_blend_lip_rmse_mm": oracle_nb}
     for key, tracks in floors.items():
         t = heldout_table(
             recorded,
