@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    from .progress import use_bars
+
+    use_bars(sys.stderr.isatty())  # a bar on a terminal, a few log lines in a rule's log
     try:
         rc = args._run(args)
     except InputError as exc:

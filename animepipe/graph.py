@@ -50,6 +50,7 @@ import pandas as pd
 from .atomic import atomic_dir
 from .decompose import MotionModel, _head_params_many, fill_gaps
 from .errors import InputError
+from .progress import progress
 from .track import Track
 from .vocab import SILENCE, normalize_phone, viseme_of
 
@@ -491,7 +492,7 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
     ctx_lengths, lengths = [], []
     n = 0
     poses = dict(zip(order, _head_params_many([tracks[u] for u in order])))
-    for utt in order:
+    for utt in progress(order, desc="graph", unit="utterances"):
         track = tracks[utt]
         if utt not in phones:
             raise InputError(None, f"utterance {utt!r} has no phone table")

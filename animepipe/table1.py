@@ -20,6 +20,7 @@ from .atomic import atomic_path
 from .audio import Audio, read_audio
 from .classify import Descriptors, EmotionClassifier, describe
 from .errors import InputError
+from .progress import progress
 
 #: RAVDESS emotion codes (file name field 3), in code order.
 RAVDESS_EMOTIONS = {1: "neutral", 2: "calm", 3: "happy", 4: "sad", 5: "angry", 6: "fearful", 7: "disgust",
@@ -90,7 +91,7 @@ def load_sheet_audio(sheet: str | os.PathLike, audio_dir: str | os.PathLike, *,
     if df.empty:
         raise InputError(sheet, f"no utterances{' in split ' + split if split else ''}")
     audios = []
-    for utt in df["utterance"]:
+    for utt in progress(list(df["utterance"]), desc="load audio", unit="clips"):
         p = Path(audio_dir) / f"{utt}.wav"
         if not p.exists():
             raise InputError(p, "audio file missing")
@@ -234,18 +235,18 @@ def table1(desc: Descriptors, labels: Sequence[str], *, n_cepstra: Sequence[int]
     everything = np.arange(len(labels))
     train, test = half_split(labels, seed=seed)
     rows, half = [], {}
-    for kernel in kernels:
-        for n in n_cepstra:
-            def make(kernel=kernel, n=n):
-                return EmotionClassifier(kernel=kernel, n_cepstrum=n, C=C, gamma=gamma, features="paper",
-                                         seed=seed)
-            on_train = evaluate_split(make, desc, labels, everything, everything)
-            rows.append({"setting": "training_set", "kernel": kernel, "n_cepstrum": n,
-                         "accuracy": on_train.accuracy, "n_train": len(labels), "n_test": len(labels)})
-            r = evaluate_split(make, desc, labels, train, test)
-            half[(kernel, n)] = r
-            rows.append({"setting": "half_half", "kernel": kernel, "n_cepstrum": n, "accuracy": r.accuracy,
-                         "n_train": len(train), "n_test": len(test)})
+    grid = [(k, n) for k in kernels for n in n_cepstra]
+    for kernel, n in progress(grid, desc="table I", unit="configurations"):
+        def make(kernel=kernel, n=n):
+            return EmotionClassifier(kernel=kernel, n_cepstrum=n, C=C, gamma=gamma, features="paper",
+                                     seed=seed)
+        on_train = evaluate_split(make, desc, labels, everything, everything)
+        rows.append({"setting": "training_set", "kernel": kernel, "n_cepstrum": n,
+                     "accuracy": on_train.accuracy, "n_train": len(labels), "n_test": len(labels)})
+        r = evaluate_split(make, desc, labels, train, test)
+        half[(kernel, n)] = r
+        rows.append({"setting": "half_half", "kernel": kernel, "n_cepstrum": n, "accuracy": r.accuracy,
+                     "n_train": len(train), "n_test": len(test)})
     kernels = list(kernels)
     rows.sort(key=lambda r: (r["setting"] != "training_set", kernels.index(r["kernel"]), r["n_cepstrum"]))
     return pd.DataFrame(rows), half

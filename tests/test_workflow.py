@@ -102,6 +102,16 @@ def test_tiny_dag_builds_every_stage(tiny_run):
     assert not [p for p in res.rglob("*") if ".tmp" in p.name]
 
 
+def test_long_rules_log_their_progress(tiny_run):
+    tmp, _ = tiny_run
+    logs = tmp / "logs"
+    for log, prefix in (("simulate.log", "simulate: "), ("graph.log", "graph: "), ("table1.log", "table I: "),
+                        (next((logs / "render").glob("*.log")).relative_to(logs), "render: ")):
+        text = (logs / log).read_text()
+        assert f"{prefix}0/" in text and "done in" in text, (log, text[-2000:])
+        assert "\r" not in text  # lines, not a redrawn bar
+
+
 def test_rendered_frames_show_a_moving_face(tiny_run):
     from animepipe.render.frames import read_image
 

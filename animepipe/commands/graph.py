@@ -31,8 +31,10 @@ def load_tracks(paths, *, sheet, sheet_path=None) -> dict:
     from ..track import Track
 
     split = dict(zip(sheet["utterance"], sheet["split"]))
+    from ..progress import progress
+
     out = {}
-    for p in paths:
+    for p in progress(list(paths), desc="load tracks", unit="tracks"):
         utt = _utt(p)
         if utt not in split:
             raise InputError(p, f"utterance {utt!r} is not in the session sheet {sheet_path or ''}".rstrip())

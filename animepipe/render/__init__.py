@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -327,7 +328,7 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
                 )
             try:
                 t_loop = time.perf_counter()
-                for j in range(n):
+                for j in progress(range(n), desc="render", unit="frames"):
                     s = j % n_slots
                     for p in pending[s]:
                         _wait(p)

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..atomic import atomic_dir, atomic_path, write_text
 from ..audio import Audio
+from ..progress import progress
 from ..track import Track
 from ..vocab import EMOTIONS
 from . import articulation as art
@@ -226,9 +227,10 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
 
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(threads, len(jobs))) as pool:
-                done = pool.map(_worker, jobs, chunksize=max(1, len(jobs) // (8 * threads)))
+                done = list(progress(pool.imap(_worker, jobs, chunksize=max(1, len(jobs) // (8 * threads))),
+                                     desc="simulate", total=len(jobs), unit="utterances"))
         else:
-            done = [_worker(j) for j in jobs]
+            done = [_worker(j) for j in progress(jobs, desc="simulate", unit="utterances")]
         seconds = sum(d for _, d in done)
         write_face(tmp, face)
         write_demo_clips(tmp, preset=preset, seed=seed)
