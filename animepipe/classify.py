@@ -39,6 +39,7 @@ import numpy as np
 from .atomic import atomic_path
 from .audio import Audio
 from .errors import InputError
+from .progress import progress
 from .vocab import EMOTIONS
 
 #: Sampling rate of every feature (Hz); other rates are resampled first.
@@ -304,9 +305,10 @@ def describe(audios: Sequence[Audio], *, features: str = "paper", n_cepstrum: in
         raise InputError(None, "no audio clips given")
     if features == "paper":
         stats = np.stack([paper_features(_prepare(a, i), n_cepstrum=n_cepstrum)
-                          for i, a in enumerate(audios)])
+                          for i, a in progress(list(enumerate(audios)), desc="features", unit="clips")])
         return Descriptors("paper", stats)
-    out = [best_descriptors(_prepare(a, i)) for i, a in enumerate(audios)]
+    out = [best_descriptors(_prepare(a, i))
+           for i, a in progress(list(enumerate(audios)), desc="features", unit="clips")]
     return Descriptors("best", np.stack([s for s, _ in out]), [f for _, f in out])
 
 
