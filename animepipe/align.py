@@ -22,14 +22,18 @@ praatio TextGrids), the raw frame times were 10-11 ms early.
 Two refinements work below the 10 ms frame step: the phone pass is repeated on the audio
 delayed by half a frame and the times averaged (``sub_frame_shifts``), and speech/pause
 boundaries move to the steepest level change within 30 ms (``refine_pauses``): the decoder's
-window smears both edges of every pause by about 13 ms. A pause-to-stop boundary keeps the
-decoder's time (the stop's closure is as quiet as the pause; the level rises at its burst).
+window smears both edges of every pause by about 13 ms. A gradual onset (a nasal's murmur, a
+breathy vowel) is steepest in the middle of its rise, so from there the boundary moves back
+to where the level leaves the pause's own level by ``pause_margin_db`` (and an offset forward
+to where it comes back): the two-threshold endpoint rule of Rabiner & Sambur (1975). A
+pause-to-stop boundary keeps the decoder's time (the stop's closure is as quiet as the pause;
+the level rises at its burst).
 
 The decoder's stop models absorb a pause that ends in a stop closure (a 150 ms silence becomes
 one long "P"): a quiet run of at least ``min_hidden_pause_ms`` across a word boundary without a
 pause (:func:`hidden_pauses`) makes the text be aligned once more with an explicit ``<sil>``
-there. Vowel-nasal and nasal-stop boundaries move to their band-energy landmark within 30 ms
-(:data:`LANDMARKS`, :func:`refine_landmarks`).
+there. Vowel-nasal, nasal-stop and plosive-fricative boundaries move to their band-energy
+landmark within 30 ms (:data:`LANDMARKS`, :func:`refine_landmarks`).
 
 The model's spectral noise subtraction is off by default (``remove_noise``): it made both
 references worse, and it kept state from one utterance to the next (now reset per utterance).
@@ -83,8 +87,13 @@ DEFAULTS = {
     # (decoder frames are 10 ms and its 25.6 ms window smears onsets and offsets).
     "refine_pauses": True,
     "refine_window_ms": 30.0,
-    # Vowel-nasal and nasal-stop boundaries moved to their band-energy landmark within
-    # +-refine_window_ms (LANDMARKS).
+    # ... then back (onsets) or forward (offsets) to where the level is within this many dB of
+    # the pause's median level: the edge of a gradual rise or decay, not its middle (None: off).
+    # Chosen on simulated sentences other than the benchmark's (3-20 dB gave the same share
+    # within 20 ms there and on the real references; 10-15 dB the lowest median error).
+    "pause_margin_db": 10.0,
+    # Vowel-nasal, nasal-stop and plosive-fricative boundaries moved to their band-energy
+    # landmark within +-refine_window_ms (LANDMARKS).
     "refine_landmarks": True,
     # A quiet run at least this long across a word boundary that the decoder gave to a phone
     # (a stop's closure swallows the pause before it) becomes a pause: the text is aligned
@@ -115,13 +124,21 @@ _ARPABET = set(PHONES)
 _STOPS = {"P", "B", "T", "D", "K", "G", "CH", "JH"}
 _VOWELS = {"AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW"}
 _NASALS = {"M", "N", "NG"}
+_PLOSIVES = {"P", "B", "T", "D", "K", "G"}
+_FRICATIVES = {"F", "V", "TH", "DH", "S", "Z", "SH", "ZH", "HH"}
 #: Inner boundaries with an acoustic landmark (Stevens' abrupt band-energy changes): phones
 #: before, phones after, band in Hz, and the level change that marks the boundary. Kept only
 #: where it helped on simulated speech of other sentences than the benchmark's and did not hurt
-#: the real references (animepipe/bench/align.py; other classes tried made things worse).
+#: the real references (animepipe/bench/align.py). Tried and left out: liquid-vowel and
+#: vowel-liquid (worse on simulated speech, whose liquids end later than the real ones' labels),
+#: vowel-stop and fricative-vowel (better on simulated speech, worse on the real references),
+#: fricative-stop (no real reference boundary to check it on).
 LANDMARKS = (
     (_VOWELS, _NASALS, (1000.0, 3000.0), "fall"),  # oral closure: F2-F3 energy drops
     (_NASALS, _STOPS, (0.0, 1000.0), "fall"),  # velum closes: the nasal murmur ends
+    # the release: burst and frication start together; above 1 kHz, clear of the voice bar
+    # of a voiced closure
+    (_PLOSIVES, _FRICATIVES, (1000.0, 8000.0), "rise"),
 )
 
 
@@ -404,7 +421,8 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
         segs = _recognise_phones(decoder(config), pcm)
         df = _table(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
         if s["refine_pauses"]:
-            df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
+            df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0,
+                               margin_db=_margin(s))
         df.attrs["oov"] = {}
         return df
     words = normalize_text(transcript)
@@ -437,7 +455,7 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
         except RuntimeError as exc:
             log.info("%s: alignment with explicit pauses failed (%s)", where, exc)
     if s["refine_pauses"]:
-        df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
+        df = refine_pauses(df, audio, window=float(s["refine_window_ms"]) / 1000.0, margin_db=_margin(s))
     if s["refine_landmarks"]:
         df = refine_landmarks(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
     df.attrs["oov"] = oov
@@ -451,6 +469,12 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
     return df
 
 
+def _margin(s: dict) -> float | None:
+    """The ``pause_margin_db`` setting (None when off)."""
+    m = s["pause_margin_db"]
+    return None if m is None else float(m)
+
+
 def _level_db(x: np.ndarray, rate: int, *, win_s: float = 0.005, hop_s: float = 0.001):
     """Short-time level in dB (window ``win_s``, step ``hop_s``) and the window centres in s."""
     w, h = max(1, int(win_s * rate)), max(1, int(hop_s * rate))
@@ -462,13 +486,18 @@ def _level_db(x: np.ndarray, rate: int, *, win_s: float = 0.005, hop_s: float = 
 
 
 def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, lag: float = 0.005,
-                  min_phone: float = 0.01) -> pd.DataFrame:
+                  min_phone: float = 0.01, margin_db: float | None = None) -> pd.DataFrame:
     """Move each speech/pause boundary to the steepest level change near it.
 
     The level is taken in 5 ms windows every 1 ms; its change over ``lag`` either side is
     searched within ``window`` seconds of the boundary: the steepest rise for a
-    pause-to-speech boundary, the steepest fall for speech-to-pause. Scale-free, so it works
-    on quiet and noisy recordings alike; no segment gets shorter than ``min_phone``.
+    pause-to-speech boundary, the steepest fall for speech-to-pause. With ``margin_db`` the
+    boundary then moves back from the steepest rise (forward from the steepest fall), still
+    within the window, to the last point whose level is more than ``margin_db`` above the
+    pause's median level: a gradual onset or decay starts (ends) there, not at its steepest
+    point (the endpoint rule of Rabiner & Sambur 1975 with the pause as the noise reference).
+    Scale-free, so it works on quiet and noisy recordings alike; no segment gets shorter than
+    ``min_phone``.
     A pause-to-stop boundary stays where the decoder put it: a stop starts with its silent
     closure, and the level rises only at its burst.
 
@@ -478,6 +507,9 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
         A phoneme table (contiguous).
     audio : Audio
         The utterance's audio.
+    margin_db : float, optional
+        Level above the pause's median (dB) that marks the edge of a rise or decay; None:
+        the boundary stays at the steepest change.
 
     Returns
     -------
@@ -504,6 +536,15 @@ def refine_pauses(table: pd.DataFrame, audio: Audio, *, window: float = 0.05, la
         if idx.size < 3:
             continue
         j = idx[np.argmax(slope[idx])] if onset else idx[np.argmin(slope[idx])]
+        if margin_db is not None:
+            # from the steepest change to the edge of the rise (decay): where the level comes
+            # within margin_db of the pause's own (median) level
+            p0, p1 = (st[i - 1], en[i - 1]) if onset else (st[i], en[i])
+            pause = level[(t >= p0) & (t < p1)]
+            if pause.size:
+                quiet, step = float(np.median(pause)) + float(margin_db), -1 if onset else 1
+                while idx[0] < j + step < idx[-1] and level[j + step] > quiet:
+                    j += step
         st[i] = round(float(min(max(t[j], lo), hi)), 6)
     return _moved(table, st)
 

@@ -54,8 +54,9 @@ align:
   max_speech_in_pause_ms: 1000 # voiced speech hidden in one pause => transcript mismatch (0: off)
   sub_frame_shifts: 2          # phone passes half a frame apart, times averaged (1: one pass)
   refine_pauses: true          # speech/pause edges to the steepest level change within 30 ms (not before stops)
+  pause_margin_db: 10          # ... then to the edge of the rise/decay: level within 10 dB of the pause's (null: off)
   min_hidden_pause_ms: 100     # quiet run this long across a word boundary without a pause => realign with one
-  refine_landmarks: true       # vowel-nasal, nasal-stop boundaries to their band-energy landmark (30 ms)
+  refine_landmarks: true       # vowel-nasal, nasal-stop, plosive-fricative boundaries to their band-energy landmark (30 ms)
 prosody:
   # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
   n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)
@@ -101,9 +102,13 @@ emotion_map:               # paper section 5: ICA style/content split + RBF maps
   use_variance: false      # also count the change of spread (gain, blink rate) in the criterion
   n_emotion: null          # or a fixed number of emotion components (largest criteria)
   n_centres: 250           # K-means centres per map (paper: 250)
-  width_scale: 1.0         # RBF width = this x distance between the two closest centres (paper: 1)
+  # width_scale, ridge, keep_residual: chosen by 3-fold cross-validation over the train sentences
+  # of the cleaned demo tracks (animepipe bench emotion-map reports it), not on held-out figures
+  width_scale: 16.0        # RBF width = this x distance between the two closest centres (paper: 1)
+  ridge: 1.0               # added to the kernel matrix's diagonal (paper: 0, exact interpolation)
   linear: offset           # term under the RBFs: none (eq. 7) | offset | diagonal | full (beyond the paper)
   clip: true               # evaluate the change at inputs clipped to the training range (beyond the paper)
+  keep_residual: false     # false: rebuild the face from the ICA components (drops noise outside them)
   blend_s: 0.3             # blend at each change of wanted emotion within a motion, s
 classify:
   # The pipeline's classifier (classify-fit) is the paper's: mean, variance, RMS and the first
@@ -149,6 +154,8 @@ export:
   rig_dir: ../shared/data/meshes/ict_facekit
   fps: 60                  # Live Link Face rate
   smoothness: 1.0          # temporal smoothness of the bounded least-squares solve
+  rigid_groups: [head]     # markers fixed to the skull: no shape moves them (head coordinates)
+  calibrate_mm: 5.0        # ict rig: markers may move this far (rig mm) to fit the training motion (0: off)
   pca_modes: 6             # pca rig: shapes per group = 2 x modes + 1
 video:
   # Motion capture from talking-face video (animepipe track-video / video-corpus): MediaPipe face
@@ -164,6 +171,12 @@ video:
   emotions: {ANG: angry, DIS: frustrated, FEA: frustrated, HAP: happy, NEU: neutral, SAD: sad}  # CREMA-D codes; null skips
   min_detection_confidence: 0.5
   min_tracking_confidence: 0.5
+  bridge_margin_s: 0.1     # database: frames with no face (+ this margin, ~ the 12 Hz clean low-pass) bridged linearly
+  normalise_articulation: true  # database: each training speaker's expression scaled to the median speaker's lip amplitude
+  # bench video: synthesis settings (overrides of `synthesis`) chosen per clip by cross-validation
+  # among the other clips (9 groups; a database per pair of groups; best inner mouth-opening r)
+  select: [{}, {average_n: 2}, {average_n: 4}, {average_n: 8}]
+  select_groups: 9
 batch:
   sheet: null              # TSV: clip, audio[, transcript, emotion, intensity, spans]; null: the demo clips
 regression:

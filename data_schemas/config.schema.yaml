@@ -102,7 +102,8 @@ properties:
       max_speech_in_pause_ms: {type: number, minimum: 0, default: 1000.0}
       refine_pauses: {type: boolean, default: true}
       refine_window_ms: {type: number, minimum: 0, maximum: 200, default: 30.0}
-      refine_landmarks: {type: boolean, default: true, description: "vowel-nasal and nasal-stop boundaries to their band-energy landmark"}
+      pause_margin_db: {type: [number, "null"], minimum: 0, default: 10.0, description: "pause edges from the steepest level change to where the level is within this many dB of the pause (null: off)"}
+      refine_landmarks: {type: boolean, default: true, description: "vowel-nasal, nasal-stop and plosive-fricative boundaries to their band-energy landmark"}
       min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
   prosody:
     type: object
@@ -163,10 +164,15 @@ properties:
           jump_metric: {type: string, enum: [ica, marker], default: ica, description: "jump cost as RMS over ICA coefficients (paper) or RMS lip-marker distance in mm (extension)"}
           duration_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w * |log(node frames / phone frames)| per phone (0: off)"}
           silence_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w when a silence node's position (utterance-initial, final, inner) differs from the input silence's (0: off)"}
+          context_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w per neighbour phone (up to context_width each side) of the candidate in its source sentence that differs from the input's (0: off)"}
+          context_width: {type: integer, minimum: 1, maximum: 4, default: 1, description: "neighbours each side compared by the context term; offset d counts 1/d"}
+          context_viseme_cost: {type: number, minimum: 0, maximum: 1, default: 0.5, description: "context term for a neighbour of the same viseme class but another phone (1 = a full mismatch)"}
       warp: {type: string, enum: [dtw, linear], default: dtw, description: "time-warping of each node onto its input phoneme: DTW on the prosody curves (paper 4.3) or uniform scaling"}
       blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
       blend_window_s: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "cross-blend a jump only this long (s) on each side of the joint; null: over both whole segments (paper 4.3)"}
+      average_n: {type: integer, minimum: 1, maximum: 32, default: 1, description: "extension: mean of the n node sequences of lowest min-marginal cost per phoneme (1: the single searched path, paper)"}
+      average_temperature: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "weights exp(-(min-marginal - path cost) / T) for the averaged sequences; null: equal weights"}
       smooth: {type: boolean, default: true, description: low-pass every group with the cut-offs learned from the database}
       smoothing:
         type: object
@@ -222,6 +228,7 @@ properties:
       ridge: {type: number, minimum: 0, default: 1.0e-9}
       linear: {type: string, enum: [none, offset, diagonal, full], default: offset}
       clip: {type: boolean, default: true}
+      keep_residual: {type: boolean, default: true, description: "keep the face motion outside the ICA basis when applying a map"}
       blend_s: {type: number, minimum: 0, default: 0.3}
   classify:
     type: object
@@ -418,6 +425,13 @@ properties:
                   LID_LO_R: 1518}
         description: "marker label -> rig vertex (ICT-FaceKit 68-landmark vertices), for the similarity onto the rig"
       warp: {type: boolean, default: true, description: "thin-plate warp after the similarity: landmarks land exactly"}
+      rigid_groups:
+        type: array
+        items: {type: string}
+        default: [head]
+        description: "marker groups fixed to the skull: in head coordinates no rig shape moves them, whatever the rig's skin under them does"
+      calibrate_mm: {type: number, minimum: 0, default: 5.0, description: "ict rig: radius (rig mm) within which each marker's binding moves to the vertex that best reproduces the training motion (animepipe export-bind); 0: the geometric binding"}
+      calibrate_frames: {type: integer, minimum: 100, default: 4000, description: "training frames (evenly spaced, at the export rate) the calibration uses at most"}
   video:
     type: object
     additionalProperties: false
@@ -439,6 +453,15 @@ properties:
         additionalProperties: {enum: [neutral, happy, sad, angry, frustrated, null]}
       min_detection_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
       min_tracking_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
+      bridge_margin_s: {type: [number, "null"], minimum: 0, default: 0.1, description: "motion database (bench video): frames without a face are bridged linearly (animepipe.videotrack.repair), with this many seconds of tracked frames each side; null: keep the cleaning stage's fill"}
+      normalise_articulation: {type: boolean, default: true, description: "motion database (bench video): each training speaker's expression (offsets from their rest pose) scaled to the median training speaker's RMS lip amplitude (animepipe.videotrack.articulation); the clip synthesized is never scaled"}
+      select:
+        type: array
+        minItems: 1
+        default: [{}]
+        items: {type: object}
+        description: "bench video: candidate overrides of the synthesis section; with more than one, each clip's is chosen by cross-validation among the other clips (best inner mouth-opening r)"
+      select_groups: {type: integer, minimum: 3, default: 9, description: "bench video: groups the clips are dealt into for that selection (a database per pair of groups)"}
   batch:
     type: object
     default: {}

@@ -232,10 +232,9 @@ def test_pause_boundaries_move_to_the_level_edges():
 
 def test_sub_frame_shifts_refine_times(praatio):
     audio = read_audio(praatio / "mary.wav").resample(16000)
-    one = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 1,
-                                                                     "refine_pauses": False}})
-    two = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 2,
-                                                                     "refine_pauses": False}})
+    raw = {"refine_pauses": False, "refine_landmarks": False}  # decoder frame times only
+    one = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 1, **raw}})
+    two = A.align(audio, "Mary rolled the barrel", config={"align": {"sub_frame_shifts": 2, **raw}})
     _check_contract(two, audio.duration)
     assert one["phone"].tolist() == two["phone"].tolist()
     inner = one["start"].to_numpy()[1:]
@@ -355,3 +354,77 @@ def test_alignment_does_not_depend_on_what_came_before(praatio, remove_noise):
     again = A.align(bobby, "Bobby ripped the ledger.", config=cfg)
     pd.testing.assert_frame_equal(first, again)
     assert A.decoder(cfg).config["remove_noise"] is remove_noise
+
+
+def test_gradual_pause_edges_move_to_where_the_level_leaves_the_pause():
+    # a tone whose level (dB) rises along a logistic curve centred on 0.43 s and falls along
+    # one centred on 0.70 s, over a noise floor: the steepest change is at the centres, the
+    # edges (10 dB above the floor) are 10-12 ms outside them
+    rate, width = 16000, 0.008
+    t = np.arange(int(1.0 * rate)) / rate
+    rise = 1 / (1 + np.exp(-(t - 0.43) / width))
+    fall = 1 / (1 + np.exp((t - 0.70) / width))
+    env_db = -60.0 + 55.0 * np.minimum(rise, fall)
+    noise = np.random.default_rng(0).normal(size=t.shape) * 1e-3  # -60 dB
+    x = (np.sqrt(2) * 10 ** (env_db / 20) * np.sin(2 * np.pi * 150 * t) + noise).astype(np.float32)
+    audio = Audio(x, rate)
+    # the edges: where the tone's power is 9 x the noise's (the sum is 10 dB above the floor)
+    edge = t[np.flatnonzero(10 ** (env_db / 10) >= 9e-6)[[0, -1]]]
+    rows = [["sil", 0.0, 0.425, "", -1], ["AA", 0.425, 0.705, "a", 0], ["sil", 0.705, 1.0, "", -1]]
+    table = A._finish(rows, duration=1.0, utterance="u", edge=0.02)
+    steep = A.refine_pauses(table, audio, window=0.03)
+    assert steep["start"].iloc[1] == pytest.approx(0.43, abs=0.003)
+    assert steep["start"].iloc[2] == pytest.approx(0.70, abs=0.003)
+    out = A.refine_pauses(table, audio, window=0.03, margin_db=10.0)
+    assert out["start"].iloc[1] == pytest.approx(edge[0], abs=0.003)
+    assert out["start"].iloc[2] == pytest.approx(edge[1], abs=0.003)
+    assert out["start"].iloc[1] < 0.422 and out["start"].iloc[2] > 0.708
+    A.validate_table(out, duration=1.0)
+    # the setting reaches refine_pauses through align's defaults
+    assert A.settings(None)["pause_margin_db"] == 10.0
+    assert A.settings({"align": {"pause_margin_db": None}})["pause_margin_db"] is None
+
+
+def test_plosive_fricative_boundary_moves_to_the_release():
+    # vowel, a voiced closure (its voice bar grows at 0.432 s), and at 0.4567 s the release:
+    # burst and frication above 2 kHz; the decoder put the fricative's start in the closure
+    import scipy.signal as sig
+
+    rate = 16000
+    t = np.arange(int(1.0 * rate)) / rate
+    vowel = sum(np.sin(2 * np.pi * 150 * h * t) / h for h in range(1, 21)) * (t < 0.3)
+    grow = np.clip((t - 0.432) / 0.005 + 0.5, 0.0, 1.0)  # over 5 ms: no click
+    bar = np.sin(2 * np.pi * 150 * t) * (0.02 + 0.18 * grow) * (t >= 0.3)
+    rng = np.random.default_rng(1)
+    hiss = sig.sosfilt(sig.butter(4, 2000, btype="highpass", fs=rate, output="sos"), rng.normal(size=t.shape))
+    hiss *= 0.05 * np.clip((t - 0.4567) / 0.005, 0.0, 1.0)  # the burst: 5 ms to full level
+    floor = rng.normal(size=t.shape) * 1e-3  # -60 dB of recording noise
+    audio = Audio((0.2 * vowel + bar + hiss + floor).astype(np.float32), rate)
+    for fricative in ("DH", "S"):
+        rows = [["AH", 0.0, 0.3, "a", 0], ["D", 0.3, 0.43, "a", 0], [fricative, 0.43, 0.7, "b", 1],
+                ["AH", 0.7, 1.0, "b", 1]]
+        table = A._finish(rows, duration=1.0, utterance="u", edge=0.0)
+        out = A.refine_landmarks(table, audio, window=0.03)
+        # (the level's 10 ms windows: the estimate is good to about half a window)
+        assert out["start"].iloc[2] == pytest.approx(0.4567, abs=0.005), fricative
+        assert A.word_intervals(out)[1][0] == out["start"].iloc[2]  # a word boundary moves too
+        A.validate_table(out, duration=1.0)
+    # a broadband level would take the voice bar's rise for the release
+    broad = [(A._PLOSIVES, A._FRICATIVES, (0.0, 8000.0), "rise")]
+    assert A.refine_landmarks(table, audio, window=0.03, landmarks=broad)["start"].iloc[2] < 0.44
+
+
+def test_real_references_meet_the_boundary_goal(praatio):
+    # issue 4's goal on the hand-labelled recordings, measured as animepipe bench align does
+    # (21 of 27 boundaries; without the pause-edge margin mary's M onset is 23 ms late: 20)
+    from animepipe.bench.align import boundary_errors
+
+    errs, labels = [], []
+    for name, (tg, text) in REAL.items():
+        audio = read_audio(praatio / f"{name}.wav").resample(16000)
+        ref = A.table_from_textgrid(praatio / tg, utterance=name, duration=audio.duration)
+        e, _ = boundary_errors(ref, A.align(audio, text, utterance=name), labels=labels)
+        errs.append(e)
+    e = np.abs(np.concatenate(errs))
+    assert len(e) == len(labels) == 27 and labels[:2] == ["sil-M", "M-AH"]  # mary first
+    assert np.mean(e <= 0.020) >= 0.75

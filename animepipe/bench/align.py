@@ -14,12 +14,18 @@ has no match are counted in ``*_boundaries_matched`` and left out of the error f
 
 ``baseline_*`` figures come from the same run without the refinements (one phone pass, no
 realignment of hidden pauses, every boundary where the decoder put it).
+
+Speed: ``realtime_factor`` is audio seconds aligned per wall-clock second (decoder start-up
+excluded, ``decoder_startup_s``), ``realtime_factor_cpu`` per CPU second of this process. On
+a shared machine the wall figure drops with the load (``cpu_share``: CPU over wall time,
+``load_average_1min`` before and after); the CPU figure does not.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -66,10 +72,17 @@ def _match(ref: list[str], hyp: list[str]) -> list[tuple[int, int]]:
     return pairs[::-1]
 
 
-def boundary_errors(ref: pd.DataFrame, hyp: pd.DataFrame) -> tuple[np.ndarray, int]:
-    """Signed boundary errors in seconds (hyp - ref) and the number of reference boundaries."""
+def boundary_errors(ref: pd.DataFrame, hyp: pd.DataFrame, *,
+                    labels: list | None = None) -> tuple[np.ndarray, int]:
+    """Signed boundary errors in seconds (hyp - ref) and the number of reference boundaries.
+
+    ``labels``, when given, gets the reference phone pair of each error ("R-IH").
+    """
     r, h = _segments(ref), _segments(hyp)
-    errs = [h[j][1] - r[i][1] for i, j in _match([p for p, _ in r], [p for p, _ in h]) if i > 0 and j > 0]
+    pairs = [(i, j) for i, j in _match([p for p, _ in r], [p for p, _ in h]) if i > 0 and j > 0]
+    if labels is not None:
+        labels.extend(f"{r[i - 1][0]}-{r[i][0]}" for i, _ in pairs)
+    errs = [h[j][1] - r[i][1] for i, j in pairs]
     return np.asarray(errs, dtype=np.float64), max(len(r) - 1, 0)
 
 
@@ -146,7 +159,7 @@ def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
     folder = data / "alignment" / "praatio" if data else None
     if folder is None or not (folder / "mary.wav").exists():
         return {"real_note": "praatio recordings not found"}
-    errs, n_ref = [], 0
+    errs, n_ref, misses = [], 0, []
     for name, tg, text in REAL:
         audio = read_audio(folder / f"{name}.wav").mono().resample(16000)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -155,10 +168,13 @@ def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
         timing["cpu"] += time.process_time() - c0
         timing["audio"] += audio.duration
         ref = table_from_textgrid(folder / tg, utterance=name, duration=audio.duration)
-        e, n = boundary_errors(ref, hyp)
+        labels: list[str] = []
+        e, n = boundary_errors(ref, hyp, labels=labels)
+        misses += [f"{name} {lab} {x * 1000.0:+.1f} ms" for lab, x in zip(labels, e) if abs(x) > 0.020]
         errs.append(e)
         n_ref += n
-    return _figures(errs, n_ref, prefix)
+    # with 27 boundaries one boundary is 3.7 points of the share: name the ones beyond 20 ms
+    return {**_figures(errs, n_ref, prefix), f"{prefix}misses": misses}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -166,8 +182,11 @@ def run(args: argparse.Namespace) -> dict:
     from ..config import load_config
 
     cfg = load_config(args.config)
+    load0 = _load_average()
     t0 = time.perf_counter()
     decoder(cfg)
+    import scipy.signal  # noqa: F401  (the refinements' filters: a one-off cost, not per utterance)
+
     startup = time.perf_counter() - t0
     timing = {"wall": 0.0, "cpu": 0.0, "audio": 0.0}
     out: dict = {}
@@ -189,13 +208,25 @@ def run(args: argparse.Namespace) -> dict:
         except Exception as exc:  # as above
             log.warning("demo corpus unavailable for the baseline: %s", exc)
         out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_").items()
-                    if k.endswith(("_ms", "within_20ms"))})
+                    if k.endswith(("_ms", "within_20ms", "misses"))})
         out["baseline_realtime_factor_cpu"] = (round(spare["audio"] / spare["cpu"], 2)
                                                if spare["cpu"] else None)
     # wall-clock figure (what a user waits for), and per CPU second (independent of other
-    # processes competing for the cores)
+    # processes competing for the cores: the one to compare between runs on a shared machine).
+    # cpu_share < 1 and the load averages show how much the wall figure was slowed by them.
     out["realtime_factor"] = round(timing["audio"] / timing["wall"], 2) if timing["wall"] else None
     out["realtime_factor_cpu"] = round(timing["audio"] / timing["cpu"], 2) if timing["cpu"] else None
+    out["cpu_share"] = round(timing["cpu"] / timing["wall"], 3) if timing["wall"] else None
+    out["load_average_1min"] = [load0, _load_average()]
+    out["cpu_cores"] = os.cpu_count()
     out["audio_seconds"] = round(timing["audio"], 2)
     out["decoder_startup_s"] = round(startup, 3)
     return out
+
+
+def _load_average() -> float | None:
+    """The machine's 1-minute load average (None where the OS has none)."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
