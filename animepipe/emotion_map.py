@@ -10,14 +10,25 @@ samples (paper eq. 7-8: identity plus Gaussian RBFs of width d, the distance bet
 closest samples, coefficients by LU, samples reduced to 250 K-means centres).
 
 Applying a map replaces a motion's emotion components by their mapped values and keeps its
-speech components (and whatever the ICA basis leaves out) unchanged.
+speech components unchanged (and, with ``keep_residual``, whatever the ICA basis leaves out).
 
 Beyond the paper (each switchable in the config's ``emotion_map`` section): a least-squares
 offset under the RBFs (``linear``), the change evaluated at inputs clipped to the training
-range (``clip``), the wanted emotion per time span blended over ``blend_s`` seconds, and an
-intensity in [0, 1]. With the closest-pair width the paper's RBFs are so local that on new
-sentences its map stays close to the identity; the offset carries the emotion's systematic
-change there (``animepipe bench emotion-map`` reports both).
+range (``clip``), a wider, regularised kernel (``width_scale``, ``ridge``), the face rebuilt
+from the components alone (``keep_residual: false``), the wanted emotion per time span
+blended over ``blend_s`` seconds, and an intensity in [0, 1].
+
+Why the paper's width leaves the RBFs idle: d, the distance between the two closest of 250
+centres, is small against the typical spacing (on the cleaned demo tracks a centre's nearest
+neighbour lies 1.6 d away, where the kernel is 0.08; a held-out frame's strongest kernel is
+about 0.12), so on a new sentence the map is the identity plus the offset, i.e. a mean
+shift. Aligned frames are noisy (take-to-take variation, alignment errors, sensor noise):
+exact interpolation of 250 noisy centre targets does not generalise either. A width some
+ten times larger with a ridge of the order of the kernel's diagonal turns the map into a
+kernel ridge regression of the change on the source's emotion components, which does carry
+over to new sentences (``animepipe bench emotion-map`` scores both against a mean shift;
+the config's settings were chosen by cross-validation over training sentences,
+:func:`cross_validate`).
 """
 
 from __future__ import annotations
@@ -314,7 +325,9 @@ class RBFMap:
     The training samples are reduced to ``n_centres`` K-means centres (clusters of the
     source samples; each centre's target is the mean target of its cluster); d is the
     distance between the two closest centres (times ``width_scale``); the coefficients
-    make the map interpolate the centres and are solved by LU decomposition.
+    solve ``(Phi + ridge I) c = targets`` by LU decomposition: with a tiny ridge the map
+    interpolates the centres (the paper), with a ridge near 1 (and a wider kernel) it is a
+    regularised regression that smooths the centres' noise.
 
     Beyond the paper, two safeguards for motions unlike the training ones:
 
@@ -336,7 +349,8 @@ class RBFMap:
     width_scale : float
         Factor on d (1 = the paper's width).
     ridge : float
-        Added to the kernel matrix's diagonal to keep LU stable when centres nearly coincide.
+        Added to the kernel matrix's diagonal (whose entries are 1): tiny keeps LU stable when
+        centres nearly coincide; of order 1 it regularises the fit.
     linear : {"none", "offset", "diagonal", "full"}
         Linear term under the RBFs.
     clip : bool
@@ -407,12 +421,17 @@ class RBFMap:
         d2 = np.sum(x ** 2, axis=1)[:, None] + np.sum(c ** 2, axis=1)[None, :] - 2.0 * x @ c.T
         return np.exp(-np.maximum(d2, 0.0) / self.width_ ** 2)
 
-    def change(self, x: np.ndarray) -> np.ndarray:
-        """``F(x) - x``, shape (n, dim) (at clipped x with ``clip``)."""
+    def parts(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two terms of ``F(x) - x``: (linear term, RBF term), each of shape (n, dim)."""
         x = np.asarray(x, dtype=np.float64)
         if self.clip:
             x = np.clip(x, self.low_, self.high_)
-        return self._linear(x) + self._kernel(x, self.centres_) @ self.coef_
+        return self._linear(x), self._kernel(x, self.centres_) @ self.coef_
+
+    def change(self, x: np.ndarray) -> np.ndarray:
+        """``F(x) - x``, shape (n, dim) (at clipped x with ``clip``)."""
+        lin, rbf = self.parts(x)
+        return lin + rbf
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Mapped samples, (n, dim) -> (n, dim)."""
@@ -466,6 +485,10 @@ class EmotionMapper:
         Passed to :class:`StyleContentSplit`.
     n_centres, width_scale, ridge, linear, clip :
         Passed to :class:`RBFMap`.
+    keep_residual : bool
+        When applying a map, keep the part of the face motion outside the ICA basis (True) or
+        rebuild the face from the components alone (False, the paper's "back to markers"):
+        on recorded motion that part is mostly sensor and cleaning noise.
     blend_s : float
         Length in seconds of the blend at each change of wanted emotion (``apply`` spans).
     seed : int
@@ -492,8 +515,8 @@ class EmotionMapper:
                  max_components: int = 20, threshold: float = 0.05, n_emotion: int | None = None,
                  use_variance: bool = False,
                  n_centres: int = 250, width_scale: float = 1.0, ridge: float = 1e-9,
-                 linear: str = "offset", clip: bool = True, blend_s: float = 0.3, seed: int = 2005,
-                 dtw: Callable | None = None):
+                 linear: str = "offset", clip: bool = True, keep_residual: bool = True, blend_s: float = 0.3,
+                 seed: int = 2005, dtw: Callable | None = None):
         self.emotions = tuple(emotions)
         self.variance = variance
         self.max_components = max_components
@@ -505,6 +528,7 @@ class EmotionMapper:
         self.ridge = ridge
         self.linear = linear
         self.clip = clip
+        self.keep_residual = keep_residual
         self.blend_s = blend_s
         self.seed = seed
         self.dtw = dtw
@@ -514,7 +538,8 @@ class EmotionMapper:
                 "max_components": self.max_components, "threshold": self.threshold,
                 "n_emotion": self.n_emotion, "use_variance": self.use_variance, "n_centres": self.n_centres,
                 "width_scale": self.width_scale, "ridge": self.ridge, "linear": self.linear,
-                "clip": self.clip, "blend_s": self.blend_s, "seed": self.seed}
+                "clip": self.clip, "keep_residual": self.keep_residual, "blend_s": self.blend_s,
+                "seed": self.seed}
 
     # ------------------------------------------------------------------ fitting
     def fit(self, tracks_by_sentence: Mapping[str, Mapping[str, Sequence[Track]]]) -> EmotionMapper:
@@ -656,8 +681,12 @@ class EmotionMapper:
                 continue
             mapped = e if emo == source else self.maps_[(source, emo)].predict(e)
             e_new += wk[:, None] * mapped
-        # Recombine: keep the speech components and the residual outside the ICA basis exactly.
+        # Recombine: keep the speech components exactly (and, with keep_residual, the part
+        # outside the ICA basis); gaps stay gaps.
         delta = (e_new - e) @ self.split_.mixing_[:, ei].T
+        if not self.keep_residual:  # faded in with the change, so intensity 0 stays the identity
+            changed = 1.0 - w[:, self.emotions.index(source)]
+            delta += changed[:, None] * (self.split_.inverse_transform(u) - x)
         idx = track.index(self.names_)
         markers = track.markers.copy()
         markers[:, idx] += delta.reshape(track.n_frames, len(idx), 3)
@@ -792,7 +821,7 @@ def mapper_from_config(cfg: Mapping) -> EmotionMapper:
     """An unfitted :class:`EmotionMapper` with the config's ``emotion_map`` section and seed."""
     sec = dict(cfg.get("emotion_map", {}))
     keys = ("variance", "max_components", "threshold", "n_emotion", "use_variance", "n_centres",
-            "width_scale", "ridge", "linear", "clip", "blend_s")
+            "width_scale", "ridge", "linear", "clip", "keep_residual", "blend_s")
     return EmotionMapper(seed=int(cfg.get("seed", 2005)), **{k: sec[k] for k in keys if k in sec})
 
 
@@ -803,3 +832,152 @@ def split_report(split: StyleContentSplit) -> str:
     for row in split.table():
         lines.append("\t".join(f"{row[c]:.6g}" if isinstance(row[c], float) else str(row[c]) for c in cols))
     return "\n".join(lines) + "\n"
+
+
+# -------------------------------------------------------------- scoring and selection
+class MeanShift:
+    """Baseline map: add the difference of the two emotions' mean face poses to every frame.
+
+    The same interface as :class:`EmotionMapper` for ``fit``/``apply`` (whole-motion target
+    only), so that both are scored by :func:`evaluate_maps` on the same correspondences.
+
+    Attributes
+    ----------
+    names_ : list of str
+        Face marker labels.
+    means_ : dict of str to ndarray, shape (3 * n_face,)
+        Mean face vector (mm) of each emotion over the training takes (each take weighs one).
+    """
+
+    def __init__(self, *, emotions: Sequence[str] = EMOTIONS):
+        self.emotions = tuple(emotions)
+
+    def fit(self, tracks_by_sentence: Mapping[str, Mapping[str, Sequence[Track]]]) -> MeanShift:
+        takes = [(e, t) for d in tracks_by_sentence.values() for e, ts in d.items() for t in ts]
+        self.names_ = face_names(takes[0][1])
+        self.means_ = {e: np.mean([face_matrix(t, self.names_).mean(axis=0) for f, t in takes if f == e],
+                                  axis=0) for e in self.emotions}
+        return self
+
+    def apply(self, track: Track, *, source: str, target: str) -> Track:
+        idx = track.index(self.names_)
+        markers = track.markers.copy()
+        markers[:, idx] += (self.means_[target] - self.means_[source]).reshape(len(idx), 3)
+        return track.with_markers(markers)
+
+
+def recorded_alignment(xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """DTW path (L, 2) between two recorded face motions (n, 3 * n_face) mm, independent of any model.
+
+    Each motion's mean pose is removed first, so that the static expression of an emotion
+    does not pull the alignment; the same path serves every model and the unmapped error.
+    """
+    from .dtw import dtw
+
+    return as_path(dtw(xa - xa.mean(axis=0), xb - xb.mean(axis=0))[1])
+
+
+def evaluate_maps(mapper, sets: Mapping[str, Mapping[str, Sequence[Track]]], *,
+                  paths: dict | None = None) -> dict:
+    """Mapped and unmapped errors per ordered pair of emotions on test sentences.
+
+    For every sentence, ordered pair (a, b) of its emotions and pair of takes, the take of a
+    is mapped to b and compared with the take of b along :func:`recorded_alignment`.
+
+    Parameters
+    ----------
+    mapper : EmotionMapper or MeanShift
+        A fitted model.
+    sets : dict sentence -> emotion -> list of Track
+        The test sentences (their takes in each emotion).
+    paths : dict, optional
+        Cache of alignments keyed by the two utterances (filled on the way), so that several
+        models scored on the same takes share the DTW.
+
+    Returns
+    -------
+    dict with ``pairs`` {source: {target: {mapped_error_mm, unmapped_error_mm, ratio, n}}},
+    ``mapped_error_mm``, ``unmapped_error_mm``, ``mapped_over_unmapped``, ``max_pair_ratio``
+    and ``rows`` (list of (source, target, mapped, unmapped) per take pair).
+    """
+    paths = {} if paths is None else paths
+    rows = []
+    for by_emotion in sets.values():
+        for a, b in product(mapper.emotions, repeat=2):
+            if a == b or a not in by_emotion or b not in by_emotion:
+                continue
+            for ta, tb in product(by_emotion[a], by_emotion[b]):
+                idx_a, idx_b = ta.index(mapper.names_), tb.index(mapper.names_)
+                key = (ta.meta.get("utterance"), tb.meta.get("utterance"))
+                if key not in paths or key[0] is None:
+                    paths[key] = recorded_alignment(face_matrix(ta, mapper.names_),
+                                                    face_matrix(tb, mapper.names_))
+                out = mapper.apply(ta, source=a, target=b)
+                mapped = aligned_error(out.markers[:, idx_a], tb.markers[:, idx_b], paths[key])
+                unmapped = aligned_error(ta.markers[:, idx_a], tb.markers[:, idx_b], paths[key])
+                rows.append((a, b, mapped, unmapped))
+    if not rows:
+        raise ValueError("no test sentence is spoken in two emotions")
+    return summarize(rows)
+
+
+def summarize(rows: Sequence[tuple[str, str, float, float]]) -> dict:
+    """Per-pair and overall figures from (source, target, mapped mm, unmapped mm) rows."""
+    by_pair: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for a, b, m, u in rows:
+        by_pair.setdefault((a, b), []).append((m, u))
+    pairs: dict[str, dict[str, dict]] = {}
+    for (a, b), vals in by_pair.items():
+        m, u = np.mean(vals, axis=0)
+        pairs.setdefault(a, {})[b] = {"mapped_error_mm": round(float(m), 4),
+                                      "unmapped_error_mm": round(float(u), 4),
+                                      "ratio": round(float(m / u), 4), "n": len(vals)}
+    allv = np.array([(m, u) for _, _, m, u in rows])
+    m, u = allv.mean(axis=0)
+    return {"mapped_error_mm": round(float(m), 4), "unmapped_error_mm": round(float(u), 4),
+            "mapped_over_unmapped": round(float(m / u), 4),
+            "max_pair_ratio": round(max(p["ratio"] for d in pairs.values() for p in d.values()), 4),
+            "pairs": pairs, "rows": list(rows)}
+
+
+def cross_validate(sets: Mapping[str, Mapping[str, Sequence[Track]]], *,
+                   candidates: Sequence[Mapping], make: Callable[[Mapping], object],
+                   n_folds: int | None = None) -> list[dict]:
+    """Score candidate settings by cross-validation over training sentences.
+
+    The sentences are split into ``n_folds`` folds (default: leave one sentence out); each
+    candidate is fitted on the other folds and scored on the held fold by
+    :func:`evaluate_maps`; the rows of every fold are pooled.
+
+    Parameters
+    ----------
+    sets : dict sentence -> emotion -> list of Track
+        Training sentences (each in every emotion).
+    candidates : list of dict
+        Settings; ``make(settings)`` returns an unfitted model.
+    n_folds : int, optional
+        Number of folds (sentences dealt round-robin in sorted order).
+
+    Returns
+    -------
+    list of dict, one per candidate in order: ``settings``, ``mapped_error_mm``,
+    ``mapped_over_unmapped``, ``max_pair_ratio``.
+    """
+    names = sorted(sets)
+    k = len(names) if n_folds is None else max(2, min(int(n_folds), len(names)))
+    if len(names) < 2:
+        raise ValueError("cross-validation needs two or more training sentences")
+    folds = [names[i::k] for i in range(k)]
+    paths: dict = {}
+    out = []
+    for settings in candidates:
+        rows = []
+        for held in folds:
+            fit_on = {s: sets[s] for s in names if s not in held}
+            model = make(settings).fit(fit_on)
+            rows += evaluate_maps(model, {s: sets[s] for s in held}, paths=paths)["rows"]
+        res = summarize(rows)
+        out.append({"settings": dict(settings), **{k_: res[k_] for k_ in
+                    ("mapped_error_mm", "mapped_over_unmapped", "max_pair_ratio")}})
+        log.info("cv %s: %s", settings, out[-1]["mapped_over_unmapped"])
+    return out

@@ -79,11 +79,22 @@ synthesis:
     jump_metric: ica       # ica (paper) | marker (RMS lip-marker mm): marker was worse in that test
     duration_weight: 0.0   # + w |log(node/phone frames)|: worse in that test (better on held-out), off
     silence_weight: 50.0   # + w when a silence node's position (initial/final/inner) differs: better
+    emotion_weight: 30.0   # + w per node of another emotion (with cross_emotion; 0: no preference): better
+    context_weight: 0.0    # + w per neighbour phone differing from the input's (coarticulation): worse, off
+    context_width: 1       # neighbours each side compared by the context term
+    context_viseme_cost: 0.5  # a neighbour of the same viseme class costs this share of a mismatch
+    rank: marginal         # order of the averaged alternatives: marginal (best path through) | unary | disjoint
   # post-processing (paper 4.3) and the held-out regression (animepipe.synthesize / evaluate)
   warp: linear             # dtw (paper 4.3: DTW on prosody curves) or linear (uniform): linear was better
   blend: true              # join jump matches (transition example, else extension + cross-blend)
   blend_window_s: 0.075    # cross-blend 75 ms each side of a joint; null = both whole segments (paper)
   examples: true           # use a connected pair with the same two phones as the transition example
+  # Extensions chosen by leave-one-sentence-out synthesis of the 120 training utterances (lip RMSE
+  # 1.310 mm with the settings above alone -> 1.217 with average_n 3 -> 1.054 with all three):
+  cross_emotion: true      # candidates of every emotion, moved to the wanted one's mean/spread (false: paper)
+  average_n: 5             # mean of the 5 lowest-min-marginal node sequences (1: the single path, paper)
+  average_temperature: null  # null: equal weights; T: exp(-(min-marginal - path cost) / T)
+  average_groups: [lips]   # averaged groups; upper face and head follow the path (keeps their dynamics)
   smooth: true             # low-pass with the cut-offs learned from the database
   smoothing:
     energy: 0.99           # per independent component: the frequency below which 99% of its energy lies
@@ -175,7 +186,7 @@ video:
   normalise_articulation: true  # database: each training speaker's expression scaled to the median speaker's lip amplitude
   # bench video: synthesis settings (overrides of `synthesis`) chosen per clip by cross-validation
   # among the other clips (9 groups; a database per pair of groups; best inner mouth-opening r)
-  select: [{}, {average_n: 2}, {average_n: 4}, {average_n: 8}]
+  select: [{average_n: 1}, {average_n: 2}, {average_n: 4}, {average_n: 8}, {average_n: 16}]
   select_groups: 9
 batch:
   sheet: null              # TSV: clip, audio[, transcript, emotion, intensity, spans]; null: the demo clips

@@ -167,11 +167,17 @@ properties:
           context_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w per neighbour phone (up to context_width each side) of the candidate in its source sentence that differs from the input's (0: off)"}
           context_width: {type: integer, minimum: 1, maximum: 4, default: 1, description: "neighbours each side compared by the context term; offset d counts 1/d"}
           context_viseme_cost: {type: number, minimum: 0, maximum: 1, default: 0.5, description: "context term for a neighbour of the same viseme class but another phone (1 = a full mismatch)"}
+          emotion_weight: {type: number, minimum: 0, default: 0.0, description: "extension: + w per candidate of another emotion than the wanted one (matters with cross_emotion; 0: off)"}
+          rank: {type: string, enum: [marginal, unary, disjoint], default: marginal, description: "order of the alternatives averaged by average_n: min-marginal cost, own per-phone cost, or disjoint whole paths"}
+          rank_context_weight: {type: number, minimum: 0, default: 0.0, description: "context term added for ranking the alternatives only"}
+          rank_duration_weight: {type: number, minimum: 0, default: 0.0, description: "duration term added for ranking the alternatives only"}
       warp: {type: string, enum: [dtw, linear], default: dtw, description: "time-warping of each node onto its input phoneme: DTW on the prosody curves (paper 4.3) or uniform scaling"}
       blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
       blend_window_s: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "cross-blend a jump only this long (s) on each side of the joint; null: over both whole segments (paper 4.3)"}
+      cross_emotion: {type: boolean, default: false, description: "extension: candidates of every emotion, each node moved to the wanted emotion's per-coefficient mean and spread (animepipe.synthesize.emotion_view); false: the wanted emotion's nodes (paper)"}
       average_n: {type: integer, minimum: 1, maximum: 32, default: 1, description: "extension: mean of the n node sequences of lowest min-marginal cost per phoneme (1: the single searched path, paper)"}
+      average_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups averaged by average_n; the others keep the searched path's curves"}
       average_temperature: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "weights exp(-(min-marginal - path cost) / T) for the averaged sequences; null: equal weights"}
       smooth: {type: boolean, default: true, description: low-pass every group with the cut-offs learned from the database}
       smoothing:

@@ -16,10 +16,13 @@ from animepipe.cli import main
 from animepipe.dtw import dtw
 from animepipe.emotion_map import (
     EmotionMapper,
+    MeanShift,
     RBFMap,
     StyleContentSplit,
     aligned_error,
     annotate,
+    cross_validate,
+    evaluate_maps,
     mapper_from_config,
     training_sets,
 )
@@ -170,8 +173,28 @@ def test_rbf_kmeans_reduces_to_n_centres_and_linear_terms_carry_shift_and_gain()
     assert np.abs(paper.predict(q) - (q + shift)).mean() > 100 * np.abs(off.predict(q) - (q + shift)).mean()
     again = RBFMap(n_centres=250, seed=0).fit(x, x + shift)
     np.testing.assert_array_equal(again.coef_, off.coef_)  # fixed seed: same model
+    lin, rbf = off.parts(q)
+    np.testing.assert_allclose(lin + rbf, off.change(q))
     with pytest.raises(ValueError, match="linear"):
         RBFMap(linear="cubic")
+
+
+def test_wide_regularised_rbf_learns_a_smooth_change_from_noisy_samples():
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-2, 2, size=(3000, 2))
+    change = np.c_[np.sin(1.5 * x[:, 0]), 0.5 * x[:, 1] ** 2]
+    y = x + change + rng.normal(size=x.shape) * 0.5  # noisy targets, as aligned frames are
+    q = rng.uniform(-1.8, 1.8, size=(500, 2))
+    want = np.c_[np.sin(1.5 * q[:, 0]), 0.5 * q[:, 1] ** 2]
+    err = {}
+    for name, kw in {"closest": {}, "wide": {"width_scale": 16.0, "ridge": 1.0}}.items():
+        m = RBFMap(n_centres=250, seed=0, **kw).fit(x, y)
+        lin, rbf = m.parts(q)
+        err[name] = np.sqrt(np.mean((lin + rbf - want) ** 2))
+        if name == "wide":
+            assert np.sqrt(np.mean(rbf ** 2)) > 0.3  # the kernels carry the change, not the offset
+    # The closest-pair width is so local that between centres the map is the offset alone.
+    assert err["wide"] < 0.5 * err["closest"], err
 
 
 # ------------------------------------------------------------------- mapping quality
@@ -334,8 +357,69 @@ def test_helpers_group_and_configure(corpus):
     assert sorted(sets) == [f"s{i}" for i in range(6)]
     sheet = pd.DataFrame([dict(t.meta, transcript="x") for t in tracks])
     assert {t.meta["split"] for t in annotate(tracks, sheet, split="train")} == {"train"}
-    m = mapper_from_config({"seed": 7, "emotion_map": {"n_centres": 10, "linear": "none"}})
+    m = mapper_from_config({"seed": 7, "emotion_map": {"n_centres": 10, "linear": "none",
+                                                       "keep_residual": False}})
     assert (m.seed, m.n_centres, m.linear, m.clip, m.blend_s) == (7, 10, "none", True, 0.3)
+    assert m.keep_residual is False
+
+
+# ---------------------------------------------------------------- scoring and selection
+def test_mean_shift_baseline_and_evaluate_maps(mapper, corpus):
+    train = {s: d for s, d in corpus.items() if s not in HELD}
+    test = {s: corpus[s] for s in HELD}
+    shift = MeanShift().fit(train)
+    t = corpus["s5"]["sad"][0]
+    out = shift.apply(t, source="sad", target="happy")
+    idx = t.index(mapper.names_)
+    want = np.mean([d["happy"][0].markers[:, idx].mean(axis=0) - d["sad"][0].markers[:, idx].mean(axis=0)
+                    for d in train.values()], axis=0)
+    np.testing.assert_allclose(out.markers[:, idx] - t.markers[:, idx],
+                               np.broadcast_to(want, (t.n_frames, *want.shape)))
+    paths: dict = {}
+    res = evaluate_maps(mapper, test, paths=paths)
+    assert len(paths) == 2 * 20 and len(res["rows"]) == 40
+    assert {a: sorted(r) for a, r in res["pairs"].items()} == {a: sorted(set(EMOTIONS) - {a})
+                                                                for a in EMOTIONS}
+    assert all(p["n"] == 2 for r in res["pairs"].values() for p in r.values())
+    base = evaluate_maps(shift, test, paths=paths)  # same paths: same unmapped error
+    assert base["unmapped_error_mm"] == res["unmapped_error_mm"]
+    # The synthetic emotions are pure offsets: the mean shift is nearly as good as the maps.
+    assert base["mapped_over_unmapped"] < 0.3 and res["max_pair_ratio"] < 1.0
+
+
+def test_cross_validation_ranks_settings_on_training_sentences(corpus):
+    train = {s: d for s, d in corpus.items() if s not in HELD}
+    cands = [{"linear": "none", "clip": False}, {"linear": "offset"}, {"model": "shift"}]
+
+    def make(st):
+        return MeanShift() if st.get("model") else EmotionMapper(n_centres=60, **st)
+
+    rows = cross_validate(train, candidates=cands, make=make, n_folds=2)
+    assert [r["settings"] for r in rows] == cands
+    # Eq. 7 alone stays near the identity on sentences it never saw; the offset does not.
+    assert rows[1]["mapped_error_mm"] < 0.5 * rows[0]["mapped_error_mm"]
+    assert all(0 < r["mapped_over_unmapped"] < 1.5 for r in rows)
+    with pytest.raises(ValueError, match="two or more"):
+        cross_validate({"s0": corpus["s0"]}, candidates=cands, make=make)
+
+
+def test_dropping_the_residual_rebuilds_the_face_from_components(mapper, corpus, tmp_path):
+    mapper.save(tmp_path / "maps.h5")
+    clean = EmotionMapper.load(tmp_path / "maps.h5")
+    clean.keep_residual = False
+    t = corpus["s5"]["neutral"][0]
+    idx = t.index(mapper.names_)
+    out = clean.apply(t, source="neutral", target="angry")
+    x = out.markers[:, idx].reshape(t.n_frames, -1)
+    split = clean.split_
+    np.testing.assert_allclose(split.inverse_transform(split.transform(x)), x, atol=1e-8)  # in the basis
+    none = clean.apply(t, source="neutral", target="angry", intensity=0.0)
+    np.testing.assert_allclose(none.markers, t.markers)
+    # The 0.1 mm noise outside the 7-component basis is gone: closer to the target than with it.
+    test = {s: corpus[s] for s in HELD}
+    err_clean, err_keep = (evaluate_maps(m, test)["mapped_error_mm"] for m in (clean, mapper))
+    assert err_clean < 0.95 * err_keep, (err_clean, err_keep)
+    assert EmotionMapper.load(tmp_path / "maps.h5").keep_residual is True
 
 
 # ------------------------------------------------------------------ simulated corpus
