@@ -44,6 +44,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
+from .progress import progress
 from .track import Track
 from .vocab import EMOTIONS
 
@@ -575,9 +576,8 @@ class EmotionMapper:
         self.sentences_ = sorted({s for s, _, _ in takes})
         self.maps_, self.n_samples_ = {}, {}
         paths: dict[tuple, np.ndarray] = {}  # (i, j) and (j, i) share one alignment
-        for a, b in product(self.emotions, repeat=2):
-            if a == b:
-                continue
+        pairs = [(a, b) for a, b in product(self.emotions, repeat=2) if a != b]
+        for a, b in progress(pairs, desc="emotion maps", unit="maps"):
             src, dst = [], []
             for s in self.sentences_:
                 for (ka, (sa, ea)), (kb, (sb, eb)) in product(enumerate(by_key.get((s, a), [])),
