@@ -21,13 +21,17 @@ from animepipe.export import (
     RigBinding,
     arkit_name,
     bind_to_rig,
+    calibrate_binding,
     export_clip,
+    group_residuals,
+    in_rest_frame,
     load_ict_rig,
     load_rig,
     read_glb,
     read_livelink_csv,
     similarity,
     timecode,
+    training_displacements,
     write_markers_csv,
 )
 from animepipe.track import Track
@@ -193,6 +197,111 @@ def test_demo_clip_on_the_ict_rig_csv_and_glb(rig, corpus, motion, cfgs, tmp_pat
     np.testing.assert_allclose(row, motion.world()[10, 0], atol=1e-3)
 
 
+def _moved_head_frame(motion: Track) -> Track:
+    """The motion in another head frame (as a synthesized clip is: the database's, not the face's)."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_euler("xyz", [12, -7, 4], degrees=True).as_matrix()
+    trans = np.array([3.0, -120.0, 40.0])
+    inv = np.eye(4)
+    inv[:3, :3], inv[:3, 3] = rot.T, -rot.T @ trans
+    return replace(motion, markers=motion.markers @ rot.T + trans, head=motion.head @ inv)
+
+
+def test_motion_in_another_head_frame_is_carried_onto_the_rest_pose(rig, corpus, motion, cfgs):
+    """The bench's 160 mm residual: synthesized clips were solved in the database's head frame."""
+    cfg, rcfg = cfgs
+    rest_path = corpus / "face" / "rest.h5"
+    r, b, rest = load_rig(dict(cfg, rig="ict"), rest_path=rest_path, names=motion.names, render_cfg=rcfg)
+    moved = _moved_head_frame(motion)
+    same = export_clip(motion=motion, rig=r, binding=b, rest=rest, cfg=cfg)
+    lost = export_clip(motion=moved, rig=r, binding=b, rest=rest, cfg=cfg)
+    back = in_rest_frame(moved, rest_path)
+    found = export_clip(motion=back, rig=r, binding=b, rest=rest, cfg=cfg)
+    assert lost["solve_residual_mm"] > 20  # the frame offset, not expression
+    assert found["solve_residual_mm"] == pytest.approx(same["solve_residual_mm"], abs=1e-3)
+    np.testing.assert_allclose(back.world(), motion.world(), atol=1e-6)  # head motion kept
+
+
+def test_head_markers_are_rigid_and_residuals_per_group(rig, corpus, motion, cfgs):
+    cfg, rcfg = cfgs
+    rest_path = corpus / "face" / "rest.h5"
+    r, b, rest = load_rig(dict(cfg, rig="ict"), rest_path=rest_path, names=motion.names, render_cfg=rcfg)
+    head = [b.names.index(n) for n in motion.groups["head"]]
+    assert b.rigid is not None and b.rigid[head].all() and b.rigid.sum() == len(head)
+    basis = b.basis(r)
+    assert (basis[head] == 0).all() and np.abs(basis[~b.rigid]).max() > 1
+    # the rig's skin under a head marker does move (forehead, nose bridge): that is what rigid undoes
+    loose = RigBinding(
+        names=b.names, vertex_ids=b.vertex_ids, bary=b.bary, scale=b.scale, rotation=b.rotation
+    )
+    assert np.abs(loose.basis(r)[head]).max() > 1
+    stats = export_clip(motion=motion, rig=r, binding=b, rest=rest, cfg=cfg)
+    assert stats["solve_residual_mm_head"] < 0.01  # truth head markers do not move in head coordinates
+    n = {g: len(v) for g, v in motion.groups.items()}
+    mean = sum(stats[f"solve_residual_mm_{g}"] * n[g] for g in n) / sum(n.values())
+    assert mean == pytest.approx(stats["solve_residual_mm"], abs=2e-4)  # groups split the metric
+    e = np.array([[1.0, 2.0, 4.0], [3.0, 2.0, 0.0]])
+    assert group_residuals(e, ["A", "B", "C"], {"x": ["A", "C"], "y": ["B"], "z": ["Q"]}) == {
+        "x": 2.0,
+        "y": 2.0,
+    }
+
+
+def test_binding_calibrated_on_training_motion(rig, corpus, cfgs, tmp_path):
+    """Markers move (a few mm at most) to where the rig's shapes reproduce training motion; the
+    fit improves on a take the calibration did not see."""
+    cfg, rcfg = cfgs
+    rest_path = corpus / "face" / "rest.h5"
+    takes = sorted((corpus / "truth").glob("*.head.h5"))
+    assert len(takes) >= 2
+    train, test = Track.load(takes[0]), Track.load(takes[1])
+    r, b, rest = load_rig(dict(cfg, rig="ict"), rest_path=rest_path, names=train.names, render_cfg=rcfg)
+    disp = training_displacements(
+        [_moved_head_frame(train)], rest_path=rest_path, names=b.names, rest=rest, fps=60, max_frames=80
+    )
+    assert disp.shape == (80, len(b.names), 3) and np.abs(disp).max() < 40  # carried into the rest frame
+    from animepipe.export import bind_surface
+
+    surface = bind_surface(r, cfg["bind_materials"])
+    cal, info = calibrate_binding(rig=r, binding=b, disp=disp, radius_mm=4.0, surface=surface)
+    assert info["train_residual_mm"][-1] < info["train_residual_mm"][0]
+    v = r.mesh.vertices * r.mm_per_unit
+    move = np.linalg.norm(
+        np.einsum("mj,mjd->md", cal.bary, v[cal.vertex_ids])
+        - np.einsum("mj,mjd->md", b.bary, v[b.vertex_ids]),
+        axis=1,
+    )
+    assert move.max() <= 4.0 + 1e-9 and (move[b.rigid] == 0).all() and info["moved"] > 0
+    face_vertices = np.unique(r.mesh.triangles[surface])
+    assert np.isin(cal.vertex_ids[move > 0], face_vertices).all()  # still on the skin
+    geo = export_clip(motion=test, rig=r, binding=b, rest=rest, cfg=cfg)
+    better = export_clip(motion=test, rig=r, binding=cal, rest=rest, cfg=cfg)
+    assert better["solve_residual_mm"] < geo["solve_residual_mm"]
+    # saved and loaded by the export (the workflow's rig_binding.json)
+    cal.save(tmp_path / "b.json", meta=info)
+    r2, b2, _ = load_rig(
+        dict(cfg, rig="ict"),
+        rest_path=rest_path,
+        names=test.names,
+        render_cfg=rcfg,
+        rig_binding=tmp_path / "b.json",
+    )
+    assert (
+        (b2.vertex_ids == cal.vertex_ids).all() and np.allclose(b2.bary, cal.bary) and b2.scale == cal.scale
+    )
+    assert (b2.rigid == cal.rigid).all()
+    (tmp_path / "bad.json").write_text('{"names": ["A"]}')
+    with pytest.raises(InputError, match="not a rig binding"):
+        load_rig(
+            dict(cfg, rig="ict"), rest_path=rest_path, names=test.names, rig_binding=tmp_path / "bad.json"
+        )
+    with pytest.raises(InputError, match="finite"):
+        calibrate_binding(rig=r, binding=b, disp=np.full_like(disp, np.nan), radius_mm=4.0)
+
+
 def test_pca_rig_for_the_demo_face(corpus, motion, cfgs, tmp_path):
     from animepipe.decompose import MotionModel
 
@@ -246,6 +355,15 @@ def test_cli_export(corpus, motion, tmp_path):
     if not (ICT / "expression_deltas.npz").is_file():
         pytest.skip(f"ICT-FaceKit rig not found at {ICT}")
     mfile = next((corpus / "truth").glob("*neutral*.head.h5"))
+    bind = [
+        sys.executable, "-m", "animepipe", "export-bind", "--config", str(ROOT / "config" / "config.yaml"),
+        "--rest", str(corpus / "face" / "rest.h5"), "--rig-dir", str(ICT), "--out", str(tmp_path / "b.json"),
+        *map(str, sorted((corpus / "truth").glob("*happy*.head.h5"))),
+    ]  # fmt: skip
+    r = subprocess.run(bind, capture_output=True, text=True, cwd=ROOT, timeout=180)
+    assert r.returncode == 0, r.stderr
+    saved = json.loads((tmp_path / "b.json").read_text())
+    assert saved["meta"]["moved"] > 0 and saved["meta"]["max_move_mm"] <= saved["meta"]["radius_mm"] + 1e-9
     cmd = [
         sys.executable,
         "-m",
@@ -260,6 +378,8 @@ def test_cli_export(corpus, motion, tmp_path):
         "ict",
         "--rig-dir",
         str(ICT),
+        "--rig-binding",
+        str(tmp_path / "b.json"),
         "--arkit-csv",
         str(tmp_path / "a.csv"),
         "--glb",

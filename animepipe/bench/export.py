@@ -3,9 +3,12 @@
 Clips: the workflow's synthesized held-out clips (``{results}/clips/heldout-*/motion.h5`` with
 ``{results}/capture/face/rest.h5``) when they exist; otherwise a tiny simulated corpus is made
 in the scratch folder and its held-out utterances' recorded (truth, head-coordinate) motions
-are used. Figures: ``solve_residual_mm`` (mean marker error of the solved weights, over all
-frames of all clips), ``solve_ms_per_frame``, ``glb_roundtrip_ok`` (1 when every ``.glb``
-reads back with the same weights and names), with per-clip rows.
+are used. Each motion is carried into the rest pose's head frame first, as ``animepipe
+export`` does (synthesized clips live in the database's head frame). Figures:
+``solve_residual_mm`` (mean marker error of the solved weights, over all frames and markers of
+all clips) and the same per marker group (``solve_residual_mm_head/_upper/_lips``),
+``solve_ms_per_frame``, ``glb_roundtrip_ok`` (1 when every ``.glb`` reads back with the same
+weights and names), with per-clip rows.
 """
 
 from __future__ import annotations
@@ -19,27 +22,38 @@ import numpy as np
 from ._util import shared_data, workdir
 
 
-def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], Path, str]:
+def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], Path, str, list[Path]]:
+    """Held-out clips, the rest pose, a description, and the training motions (for calibration)."""
+    import pandas as pd
+
     from ..config import ROOT
 
     results = Path(cfg["results"])
     results = results if results.is_absolute() else ROOT / results
     synth = sorted(results.glob("clips/heldout-*/motion.h5"))
     rest = results / "capture" / "face" / "rest.h5"
-    if synth and rest.is_file():
-        return [(p.parent.name, p) for p in synth[: 2 if quick else None]], rest, "synthesized held-out clips"
+    sheet = results / "capture" / "sessions.tsv"
+    if synth and rest.is_file() and sheet.is_file():
+        df = pd.read_csv(sheet, sep="\t")
+        train = [results / "tracks" / f"{u}.h5" for u in df.loc[df["split"] == "train", "utterance"]]
+        train = [p for p in train if p.is_file()]
+        clips = [(p.parent.name, p) for p in synth[: 2 if quick else None]]
+        return clips, rest, "synthesized held-out clips", train[: 20 if quick else None]
     from ..simulate import plan, simulate_session
 
     df = plan(preset="tiny", seed=cfg["seed"])
     held = list(df.loc[df["split"] == "heldout", "utterance"])
     simulate_session(tmp / "capture", preset="tiny", seed=cfg["seed"], threads=2)
-    clips = [(u, tmp / "capture" / "truth" / f"{u}.head.h5") for u in held[: 1 if quick else None]]
-    return clips, tmp / "capture" / "face" / "rest.h5", "recorded held-out utterances (tiny simulated corpus)"
+    truth = tmp / "capture" / "truth"
+    clips = [(u, truth / f"{u}.head.h5") for u in held[: 1 if quick else None]]
+    train = [truth / f"{u}.head.h5" for u in df.loc[df["split"] == "train", "utterance"]]
+    rest = tmp / "capture" / "face" / "rest.h5"
+    return clips, rest, "recorded held-out utterances (tiny simulated corpus)", train
 
 
 def run(args) -> dict:
     from ..config import load_config
-    from ..export import export_clip, load_rig, read_glb
+    from ..export import calibrated_rig, export_clip, in_rest_frame, read_glb
     from ..track import Track
 
     full = json.loads(json.dumps(load_config(args.config)))
@@ -50,17 +64,21 @@ def run(args) -> dict:
     cfg["rig"], cfg["rig_dir"] = "ict", str(root / "meshes" / "ict_facekit")
     rows = []
     with workdir(args.workdir) as tmp:
-        clips, rest, source = _clips(full, tmp, args.quick)
+        clips, rest, source, train = _clips(full, tmp, args.quick)
         t0 = time.perf_counter()
         names = Track.load(clips[0][1]).names
-        rig, binding, rest_pos = load_rig(cfg, rest_path=rest, names=names, render_cfg=full["render"])
+        # the binding is calibrated on the training motions only, never on the held-out clips
+        rig, binding, rest_pos, calib = calibrated_rig(
+            cfg, rest_path=rest, names=names, tracks=(Track.load(p) for p in train), render_cfg=full["render"]
+        )
         setup_s = time.perf_counter() - t0
         ok = True
         frames = 0
         res_sum = 0.0
+        group_sum: dict[str, float] = {}
         solve_ms = 0.0
         for clip, path in clips:
-            motion = Track.load(path)
+            motion = in_rest_frame(Track.load(path), rest)
             glb = tmp / f"{clip}.glb"
             s = export_clip(
                 motion=motion,
@@ -92,6 +110,10 @@ def run(args) -> dict:
                     "glb_ok": int(same),
                 }
             )
+            for key, v in s.items():
+                if key.startswith("solve_residual_mm_"):
+                    group_sum[key] = group_sum.get(key, 0.0) + v * s["frames"]
+                    rows[-1][key[len("solve_") :]] = v
             frames += s["frames"]
             res_sum += s["solve_residual_mm"] * s["frames"]
             solve_ms += s["solve_ms_per_frame"] * s["frames"]
@@ -103,8 +125,10 @@ def run(args) -> dict:
         "rig_shapes": len(rig.names),
         "markers": len(binding.names),
         "landmark_fit_mm": round(binding.fit_error_mm, 3),
+        "calibration": dict(calib, tracks=len(train)) if calib else None,
         "setup_s": round(setup_s, 2),
         "solve_residual_mm": round(res_sum / max(frames, 1), 4),
+        **{key: round(v / max(frames, 1), 4) for key, v in sorted(group_sum.items())},
         "solve_ms_per_frame": round(solve_ms / max(frames, 1), 3),
         "glb_roundtrip_ok": int(ok),
         "goal_residual_mm": 1.0,

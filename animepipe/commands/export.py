@@ -1,4 +1,5 @@
-"""``animepipe export``: blendshape weights of a motion (Live Link Face CSV, glTF) and a marker CSV."""
+"""``animepipe export``: blendshape weights of a motion (Live Link Face CSV, glTF) and a marker CSV;
+``animepipe export-bind``: the markers' places on the ICT-FaceKit rig, calibrated on training motion."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", help="demo face OBJ (pca rig)")
     p.add_argument("--binding", help="demo face marker binding JSON (pca rig)")
     p.add_argument("--pca", help="the database's PCA model, models/pca_ica.npz (pca rig)")
+    p.add_argument("--rig-binding", help="calibrated binding JSON from animepipe export-bind (ict rig)")
     p.add_argument("--arkit-csv", help="weights as a Live Link Face CSV")
     p.add_argument("--glb", help="binary glTF with the mesh, morph targets and the weight animation")
     p.add_argument("--markers-csv", help="marker trajectories as CSV")
@@ -25,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from ..atomic import write_text
     from ..config import load_config
     from ..errors import InputError
-    from ..export import export_clip, load_rig
+    from ..export import export_clip, in_rest_frame, load_rig
     from ..track import Track
 
     full = load_config(args.config)
@@ -36,15 +38,14 @@ def run(args: argparse.Namespace) -> int:
         cfg["rig_dir"] = args.rig_dir
     if not (args.arkit_csv or args.glb or args.markers_csv):
         raise InputError(None, "nothing to write: give --arkit-csv, --glb and/or --markers-csv")
-    motion = Track.load(args.motion)
-    if motion.groups.get("head"):
-        motion = motion.in_head_frame_of(Track.load(args.rest))  # the rest pose's head frame
+    motion = in_rest_frame(Track.load(args.motion), args.rest)
     rig, binding, rest = load_rig(
         cfg,
         mesh_path=args.mesh,
         binding_path=args.binding,
         pca_path=args.pca,
         rest_path=args.rest,
+        rig_binding=args.rig_binding,
         names=motion.names,
         render_cfg=full["render"],
     )
@@ -62,4 +63,34 @@ def run(args: argparse.Namespace) -> int:
     if args.stats:
         write_text(args.stats, text + "\n")
     print(text)
+    return 0
+
+
+def add_arguments_export_bind(p: argparse.ArgumentParser) -> None:
+    p.add_argument("tracks", nargs="+", help="training motions (cleaned tracks, HDF5)")
+    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
+    p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
+    p.add_argument("--out", required=True, help="binding JSON to write")
+
+
+def run_export_bind(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..export import calibrated_rig
+    from ..track import Track
+
+    full = load_config(args.config)
+    cfg = full["export"]
+    if args.rig_dir:
+        cfg["rig_dir"] = args.rig_dir
+    names = Track.load(args.tracks[0]).names
+    _, binding, _, info = calibrated_rig(
+        cfg,
+        rest_path=args.rest,
+        names=names,
+        tracks=(Track.load(t) for t in args.tracks),
+        render_cfg=full["render"],
+    )
+    binding.save(args.out, meta=dict(info, tracks=len(args.tracks)))
+    print(json.dumps(info))
     return 0

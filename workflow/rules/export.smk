@@ -3,6 +3,8 @@
 # animation, and the marker trajectories as CSV.
 # Rig (config export.rig): the ICT-FaceKit head in export.rig_dir, or, without it, the demo face
 # with shapes from the database's PCA modes ({R}/models/pca_ica.npz).
+# On the ICT rig the markers' places are calibrated once on the training tracks (export_bind:
+# each marker moves at most export.calibrate_mm to where the rig's shapes reproduce its motion).
 # Which clips are exported is up to the Snakefile: request {R}/clips/{clip}/arkit.csv.
 
 _XCFG = config["export"]
@@ -12,12 +14,38 @@ if _XRIG == "auto":
     _XRIG = "ict" if _XCFG["rig_dir"] and (_rig_dir / "expression_deltas.npz").is_file() else "pca"
 
 EXPORT_INPUTS = {"rest": f"{CAPTURE}/face/rest.h5"}
+if _XRIG == "ict":
+    EXPORT_INPUTS["rig-binding"] = f"{R}/models/rig_binding.json"
 if _XRIG == "pca":
     EXPORT_INPUTS.update(
         mesh=f"{CAPTURE}/face/face.obj",
         binding=f"{CAPTURE}/face/face_markers.json",
         pca=f"{R}/models/pca_ica.npz",
     )
+
+
+rule export_bind:
+    input:
+        rest=f"{CAPTURE}/face/rest.h5",
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+    output:
+        f"{R}/models/rig_binding.json",
+    params:
+        settings=settings("export"),  # the ict rig only: no render settings
+        config=CFG_PATH,
+    conda:
+        ENV
+    log:
+        f"{LOGS}/export/rig_binding.log",
+    benchmark:
+        f"{BENCH}/export/rig_binding.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=15,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe export-bind --config {params.config:q} --rest {input.rest:q} "
+        "--out {output:q} {input.tracks:q} > {log:q} 2>&1"
 
 
 rule export:
