@@ -43,6 +43,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
+from .progress import progress
 from .render.mesh import Mesh
 
 log = logging.getLogger(__name__)
@@ -476,7 +477,7 @@ def calibrate_binding(
     )  # fmt: skip
     solver_args = dict(solver_args or {})
     residuals = []
-    for _ in range(n_rounds):
+    for _ in progress(range(n_rounds), desc="calibrate binding", unit="rounds"):
         solver = BlendshapeSolver(**solver_args).fit(out.basis(rig))
         w = solver.transform(target)
         residuals.append(float(solver.residual_mm_.mean()) / binding.scale)
