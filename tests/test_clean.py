@@ -171,6 +171,39 @@ def test_long_gap_is_reconstructed_not_held():
     assert err < 1.0 and err < 0.25 * err_line, (err, err_line)
 
 
+def test_frames_with_no_marker_at_all_are_bridged():
+    """A 0.4 s whole-capture dropout (a video frame with no face): bridged on the line between
+    the frames around it, in head coordinates, and the frames around it are left as they were."""
+    raw, truth = synthetic_take(seed=12, n_gaps_short=0, n_gaps_long=0, n_swaps=0, n_spikes=0)
+    s, e = 200, 248
+    x = raw.markers.copy()
+    x[s:e] = np.nan
+    cleaned, rep = clean_track(raw.with_markers(x), params=CleanParams())
+    reference, ref_rep = clean_track(raw, params=CleanParams())
+    assert rep.values["frames_bridged"] == e - s and ref_rep.values["frames_bridged"] == 0
+    assert np.isfinite(cleaned.markers).all() and np.isfinite(cleaned.head).all()
+    # inside: on the straight line between the last and first seen frames (low-pass aside)
+    line = np.linspace(cleaned.markers[s - 1], cleaned.markers[e], e - s + 2)[1:-1]
+    assert np.abs(cleaned.markers[s:e] - line).max() < 1.0
+    # the face stays near its own range: a wild fill would leave it far from every real pose
+    mid = np.median(reference.markers, axis=0)
+    assert np.abs(cleaned.markers[s:e] - mid).max() < 1.5 * np.abs(reference.markers - mid).max()
+    # away from the dropout the cleaning is unchanged
+    far = np.r_[0:s - 40, e + 40:raw.n_frames]
+    assert np.abs(cleaned.markers[far] - reference.markers[far]).max() < 0.05
+
+
+def test_bridge_frames_holds_the_ends():
+    from animepipe.clean.pipeline import bridge_frames
+
+    x = np.arange(6, dtype=float)[:, None] * [1.0, 10.0]
+    bad = np.array([True, False, True, True, False, True])
+    y = bridge_frames(x, bad)
+    assert np.allclose(y[:, 0], [1, 1, 2, 3, 4, 4]) and np.allclose(y[:, 1], 10 * y[:, 0])
+    with pytest.raises(ValueError):
+        bridge_frames(x, np.ones(6, bool))
+
+
 def test_find_gaps_and_spline_fill():
     vis = np.ones((20, 2), bool)
     vis[3:6, 0] = False

@@ -158,6 +158,15 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
         spline_smoothing=_spline_penalty(rate, params.lowpass_hz),
     )
 
+    # 4b. frames where no marker at all was seen (a video frame with no face, a dropout of the
+    # whole capture) have nothing to regress from: the low-rank fill of a long whole-frame gap
+    # can land far from any real pose. They carry no measurement, so they get the plainest
+    # motion consistent with the frames around them: a straight line in head coordinates.
+    empty = ~visible.any(axis=1)
+    v["frames_bridged"] = int(empty.sum()) if (~empty).any() else 0
+    if v["frames_bridged"]:
+        h = bridge_frames(h, empty)
+
     # 5. the head motion's fast part from every marker: the face deforms smoothly, so whatever
     # moves the low-passed head coordinates off the observations from frame to frame is rigid.
     # This cuts the per-frame noise of a fit to a handful of head markers several-fold. (Filling
@@ -171,6 +180,9 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
             order=params.filter_order,
         )
         rot, trans = rigid.refine_fit(smooth, x, visible, scale_mm=params.head_scale_mm)
+        seen = visible.sum(axis=1) >= 3  # a frame with fewer seen markers has no pose of its own
+        if not seen.all() and seen.any():
+            rot, trans = _interpolate_pose(rot, trans, seen)
     if rep_fill.over_max:
         log.warning("%d gap(s) longer than %.2f s were reconstructed", rep_fill.over_max, params.max_gap_s)
     rep.filled = ~visible
@@ -204,6 +216,32 @@ def clean_track(track: Track, *, params: CleanParams) -> tuple[Track, CleanRepor
     head = rigid.to_homogeneous(rot, trans)
     log.debug("cleaned %d frames x %d markers in %.3f s", f, m, time.perf_counter() - t0)
     return track.with_markers(h, head=head), rep
+
+
+def bridge_frames(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """Frames ``bad`` of ``x`` replaced by linear interpolation between the nearest good ones.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_frames, ...)
+        Per-frame values (e.g. markers in head coordinates, mm).
+    bad : ndarray of bool, shape (n_frames,)
+        Frames to replace; before the first or after the last good frame the nearest good frame
+        is held. At least one frame must be good.
+
+    Returns
+    -------
+    ndarray, same shape as ``x`` (a copy).
+    """
+    bad = np.asarray(bad, dtype=bool)
+    keep = np.flatnonzero(~bad)
+    if not len(keep):
+        raise ValueError("no good frame to bridge from")
+    flat = np.array(x, dtype=np.float64).reshape(len(bad), -1)
+    t = np.flatnonzero(bad)
+    for j in range(flat.shape[1]):
+        flat[t, j] = np.interp(t, keep, flat[keep, j])
+    return flat.reshape(np.shape(x))
 
 
 def _spline_penalty(rate: float, cutoff_hz: float) -> float | None:

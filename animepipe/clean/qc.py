@@ -27,6 +27,7 @@ QC_COLUMNS = (
     "gaps_local",
     "gaps_over_max",
     "longest_gap_s",
+    "frames_bridged",
     "spikes_removed",
     "swaps_repaired",
     "swap_frames",
