@@ -30,8 +30,23 @@ Extensions (beyond the paper; all off by default, so the default objective is eq
     utterance-initial silence should come from an utterance-initial silence node (rest pose
     before speech), a final one from a final node, an inner pause from an inner one.
 
+``context_weight`` (w_c), ``context_width``, ``context_viseme_cost``
+    A coarticulation context term: adds ``w_c * sum_d miss_d / |d|`` over the offsets
+    d = ±1..±width, where ``miss_d`` compares the phone d steps from the candidate in its
+    source sentence (``sil`` past its ends) with the input's phone d steps away: 0 when equal,
+    ``context_viseme_cost`` when only their viseme class is equal, else 1. (In a
+    leave-one-sentence-out test on the demo's training utterances it made the lips worse at
+    every weight tried, with w1 = 100 and with smaller jump weights, so the config leaves it off.)
+
 These terms are per (phone, candidate), so they join the audio term and both methods stay
 exact over the extended cost (``SearchResult.extra_cost`` holds their sum).
+
+``n_best`` (with ``min_marginals``)
+    ``search(..., n_best=K)`` also returns, per input phone, the K candidates of lowest
+    min-marginal cost (the cost of the best complete path forced through that candidate,
+    from a forward and a backward Viterbi pass), the chosen node first:
+    ``SearchResult.alternatives`` (n, K) and ``alternative_costs``. The synthesis averages
+    these sequences (``synthesis.average_n``, :mod:`animepipe.synthesize`).
 
 Methods
 -------
@@ -57,11 +72,13 @@ max_candidates=None, group="lips") -> SearchResult``
     candidates with the lowest audio cost (faster, approximate).
 ``search_table(graph, phones_df, features, *, features_rate, emotion, **kw)``: the same from an
     alignment's phone table and the utterance's prosody features.
+``min_marginals(problem) -> list of (K_i,) arrays`` (best path cost through each candidate);
 ``prepare(graph, ...) -> SearchProblem`` (candidates, audio costs, transition matrices) and
 ``path_cost(problem, path) -> SearchResult`` (cost of any node path), ``brute_force(problem)``
 (reference, small problems only).
 
-``SearchResult``: ``path`` (n,) node ids; totals ``cost``, ``n_jumps``, ``jump_cost``,
+``SearchResult``: ``path`` (n,) node ids; ``alternatives`` / ``alternative_costs`` (n, n_best)
+or None; totals ``cost``, ``n_jumps``, ``jump_cost``,
 ``audio_cost``, ``extra_cost`` (the extensions' sum, 0 without them); ``steps`` DataFrame,
 one row per input phone: ``step, phone, node, node_phone, utterance, emotion, n_candidates,
 fallback, jump`` (True when reaching this node from the previous one was a jump match; False
@@ -71,6 +88,7 @@ for step 0), ``jump_cost`` (of that step; 0 for step 0), ``audio_cost``; plus ``
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import itertools
 import logging
@@ -82,12 +100,13 @@ import pandas as pd
 
 from .dtw import dtw_costs_flat, njit
 from .graph import PROSODY, AnimeGraph, phone_curves
-from .vocab import SILENCE, normalize_phone
+from .vocab import SILENCE, normalize_phone, viseme_of
 
 log = logging.getLogger(__name__)
 
 METHODS = ("exact", "windowed")
 JUMP_METRICS = ("ica", "marker")
+RANKS = ("marginal", "unary", "disjoint")
 _FULL_MATRIX = 1_000_000  # windowed search: precompute a step's transitions up to this many pairs
 DEFAULT_WEIGHTS = (100.0, 1.0, 0.01)
 
@@ -106,6 +125,8 @@ class SearchResult:
     weights: tuple[float, float, float] = DEFAULT_WEIGHTS
     seconds: float = 0.0
     extra_cost: float = 0.0
+    alternatives: np.ndarray | None = None
+    alternative_costs: np.ndarray | None = None
 
 
 @dataclass
@@ -214,6 +235,50 @@ def _marker_frames(graph: AnimeGraph, group: str) -> tuple[np.ndarray, np.ndarra
             np.ascontiguousarray(graph.first_frames(group) @ scale.T))
 
 
+_VISEME_CODES: dict = {}
+
+
+def _viseme_codes(graph: AnimeGraph) -> np.ndarray:
+    """(N,) viseme label of every node's phone (cached per graph)."""
+    key = id(graph)
+    hit = _VISEME_CODES.get(key)
+    if hit is None or hit[0] is not graph:
+        labels = {p: viseme_of(p) for p in graph.phones_present}
+        hit = (graph, np.array([labels[p] for p in graph.phone_], dtype=object))
+        _VISEME_CODES.clear()  # one graph at a time: no graph kept alive by the cache for long
+        _VISEME_CODES[key] = hit
+    return hit[1]
+
+
+def _context_costs(graph: AnimeGraph, phones: list[str], cands: list[np.ndarray], *, weight: float,
+                   width: int, viseme_cost: float) -> list[np.ndarray]:
+    """Coarticulation context term per (phone, candidate) (see the module docstring).
+
+    For each offset d in ±1..±width, the phone d steps away from the candidate in its source
+    utterance (``sil`` past its ends) is compared with the input's phone d steps away: 0 when
+    equal, ``viseme_cost`` when only the viseme class is equal, else 1; offset d counts 1/|d|.
+    """
+    n = len(phones)
+    node_vis = _viseme_codes(graph)
+    out = []
+    for i, c in enumerate(cands):
+        x = np.zeros(len(c))
+        for d in [*range(-width, 0), *range(1, width + 1)]:
+            want = phones[i + d] if 0 <= i + d < n else SILENCE
+            link = graph.next_ if d > 0 else graph.prev_
+            cur = np.asarray(c, dtype=np.int64)
+            for _ in range(abs(d)):
+                cur = np.where(cur >= 0, link[np.maximum(cur, 0)], -1)
+            inside = cur >= 0
+            safe = np.maximum(cur, 0)
+            same = np.where(inside, graph.phone_[safe] == want, want == SILENCE)
+            vis = viseme_of(want)
+            same_vis = np.where(inside, node_vis[safe] == vis, vis == viseme_of(SILENCE))
+            x += weight * np.where(same, 0.0, np.where(same_vis, viseme_cost, 1.0)) / abs(d)
+        out.append(x)
+    return out
+
+
 def _extension_costs(graph: AnimeGraph, phones: list[str], lengths: list[int], cands: list[np.ndarray], *,
                      duration_weight: float, silence_weight: float) -> list[np.ndarray]:
     """Duration and silence-position terms per (phone, candidate) (see the module docstring)."""
@@ -240,12 +305,15 @@ def _extension_costs(graph: AnimeGraph, phones: list[str], lengths: list[int], c
 def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
             weights=DEFAULT_WEIGHTS, max_candidates: int | None = None, group: str = "lips",
             jump_metric: str = "ica", duration_weight: float = 0.0,
-            silence_weight: float = 0.0) -> SearchProblem:
+            silence_weight: float = 0.0, context_weight: float = 0.0, context_width: int = 1,
+            context_viseme_cost: float = 0.5, emotion_weight: float = 0.0) -> SearchProblem:
     """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
     if jump_metric not in JUMP_METRICS:
         raise ValueError(f"jump_metric must be one of {JUMP_METRICS}, got {jump_metric!r}")
-    if duration_weight < 0 or silence_weight < 0:
-        raise ValueError("duration_weight and silence_weight must be non-negative")
+    if min(duration_weight, silence_weight, context_weight, emotion_weight) < 0:
+        raise ValueError("the weights of the extensions must be non-negative")
+    if int(context_width) < 1 or not 0.0 <= context_viseme_cost <= 1.0:
+        raise ValueError("context_width must be >= 1 and context_viseme_cost in [0, 1]")
     if len(phones) != len(prosody):
         raise ValueError(f"{len(phones)} phones but {len(prosody)} prosody curves")
     weights = tuple(float(w) for w in weights)
@@ -280,6 +348,12 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
                 cands[i], audio[i] = ids[keep], cost[keep]
     extra = _extension_costs(graph, phones, [len(c) for c in curves], cands,
                              duration_weight=float(duration_weight), silence_weight=float(silence_weight))
+    if emotion_weight and emotion is not None:
+        extra = [x + float(emotion_weight) * (graph.emotion_[c] != emotion) for x, c in zip(extra, cands)]
+    if context_weight:
+        ctx = _context_costs(graph, phones, cands, weight=float(context_weight), width=int(context_width),
+                             viseme_cost=float(context_viseme_cost))
+        extra = [x + y for x, y in zip(extra, ctx)]
     last, first = _marker_frames(graph, group) if jump_metric == "marker" else (None, None)
     return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
                          fallback=np.array([p not in present for p in phones], dtype=bool),
@@ -388,6 +462,47 @@ def _exact(problem: SearchProblem) -> np.ndarray:
     return idx
 
 
+def _edge_into(graph: AnimeGraph, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Graph edges from candidates a to candidates b: (indices into b, indices into a)."""
+    pred = graph.prev_[b]
+    pos = np.minimum(np.searchsorted(a, pred), len(a) - 1)
+    hit = np.flatnonzero((pred >= 0) & (a[pos] == pred))
+    return hit, pos[hit]
+
+
+def min_marginals(problem: SearchProblem) -> list[np.ndarray]:
+    """Per step, each candidate's min-marginal: the cost of the best path forced through it.
+
+    A forward and a backward Viterbi pass (the same exact scan as :func:`_exact`);
+    ``out[i][c]`` is the least total cost of any path whose node at step i is candidate c, so
+    the minimum of every ``out[i]`` is the optimum.
+    """
+    g, (w1, w2, _) = problem.graph, problem.weights
+    n = problem.n
+    last_all, first_all = problem.last, problem.first
+    fwd = [problem.unary(0)]
+    for i in range(n - 1):
+        a, b, best = problem.candidates[i], problem.candidates[i + 1], fwd[-1]
+        order = np.argsort(best, kind="stable")
+        val, _ = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
+                            np.ascontiguousarray(first_all[b]), w1, w2)
+        hb, ha = _edge_into(g, a, b)
+        val[hb] = np.minimum(val[hb], best[ha])
+        fwd.append(val + problem.unary(i + 1))
+    bwd = [np.zeros(len(problem.candidates[-1]))]
+    for i in range(n - 2, -1, -1):
+        a, b = problem.candidates[i], problem.candidates[i + 1]
+        h = bwd[0] + problem.unary(i + 1)  # cost from step i+1 on, entering candidate b
+        order = np.argsort(h, kind="stable")
+        # RMS(last[a], first[b]) is symmetric, so the same scan runs backwards.
+        val, _ = _jump_step(h[order], order, np.ascontiguousarray(first_all[b[order]]),
+                            np.ascontiguousarray(last_all[a]), w1, w2)
+        hb, ha = _edge_into(g, a, b)
+        np.minimum.at(val, ha, h[hb])
+        bwd.insert(0, val)
+    return [f + b for f, b in zip(fwd, bwd)]
+
+
 def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) -> np.ndarray:
     """Best-first branch and bound over phones s..e-1; ``start`` = cost of entering phone s."""
     audio = [problem.unary(q) for q in range(s, e)]
@@ -453,6 +568,57 @@ def _windowed(problem: SearchProblem, lookahead: int) -> np.ndarray:
     return idx
 
 
+def _alternatives(problem: SearchProblem, path: np.ndarray, k: int, *,
+                  rank: str = "marginal") -> tuple[np.ndarray, np.ndarray]:
+    """(n, k) node ids per step: the path's node, then the other candidates by rank cost.
+
+    ``rank="marginal"``: the min-marginal cost (best complete path through the candidate);
+    ``"unary"``: the candidate's own per-phone cost (``w3 * audio`` + extension terms), jumps
+    ignored. Steps with fewer than k candidates repeat their last alternative; the path's own
+    column holds its rank cost.
+    """
+    if rank not in RANKS:
+        raise ValueError(f"rank must be one of {RANKS}, got {rank!r}")
+    if rank == "disjoint":
+        return _disjoint_paths(problem, path, k)
+    marg = min_marginals(problem) if rank == "marginal" else [problem.unary(i) for i in range(problem.n)]
+    ids = np.empty((problem.n, k), dtype=np.int64)
+    costs = np.empty((problem.n, k))
+    for i, (cand, m) in enumerate(zip(problem.candidates, marg)):
+        j0 = int(np.searchsorted(cand, path[i]))
+        m = m.copy()
+        own = m[j0]
+        m[j0] = -np.inf  # the chosen node first, whatever the method
+        top = np.argsort(m, kind="stable")[:k]
+        top = np.concatenate([top, np.repeat(top[-1:], k - len(top))])
+        ids[i], costs[i] = cand[top], m[top]
+        costs[i, 0] = own
+    return ids, costs
+
+
+_REUSE = 1e9  # disjoint paths: cost of reusing a node at a step (only where a step runs out)
+
+
+def _disjoint_paths(problem: SearchProblem, path: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The path, then the optimum that avoids every node used at the same step by the earlier
+    ones, and so on (each a whole exact path, so its runs stay graph edges); costs per step are
+    each path's total cost under the unpenalised objective."""
+    ids = np.empty((problem.n, k), dtype=np.int64)
+    costs = np.empty((problem.n, k))
+    ids[:, 0] = path
+    costs[:, 0] = path_cost(problem, path).cost
+    used = [np.zeros(len(c), dtype=bool) for c in problem.candidates]
+    for j in range(1, k):
+        for i in range(problem.n):
+            used[i][np.searchsorted(problem.candidates[i], ids[i, j - 1])] = True
+        pen = dataclasses.replace(problem, extra=[e + _REUSE * u for e, u in zip(problem.extra, used)],
+                                  _trans={})
+        idx = _exact(pen)
+        ids[:, j] = [problem.candidates[i][q] for i, q in enumerate(idx)]
+        costs[:, j] = path_cost(problem, ids[:, j]).cost
+    return ids, costs
+
+
 def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult:
     """Try every path (reference for tests); refuses more than ``limit`` paths."""
     total = int(np.prod([len(c) for c in problem.candidates], dtype=np.float64))
@@ -477,7 +643,10 @@ def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult
 def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
            method: str = "exact", weights=DEFAULT_WEIGHTS, lookahead: int = 4,
            max_candidates: int | None = None, group: str = "lips", jump_metric: str = "ica",
-           duration_weight: float = 0.0, silence_weight: float = 0.0) -> SearchResult:
+           duration_weight: float = 0.0, silence_weight: float = 0.0, context_weight: float = 0.0,
+           context_width: int = 1, context_viseme_cost: float = 0.5, n_best: int = 1,
+           rank: str = "marginal", rank_context_weight: float = 0.0,
+           rank_duration_weight: float = 0.0, emotion_weight: float = 0.0) -> SearchResult:
     """The anime node path for an input phone sequence.
 
     Parameters
@@ -494,6 +663,10 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
         Weights of jump count, jump cost and audio cost (paper: 100, 1, 0.01).
     lookahead : int
         Window length of the windowed method (the paper uses 3 to 6).
+    n_best : int
+        With n_best > 1, ``SearchResult.alternatives`` (n, n_best) holds per step the chosen
+        node and then the other candidates in order of min-marginal cost (the cheapest path
+        through each; ``alternative_costs``), for the averaging extension of the synthesis.
     max_candidates : int, optional
         Keep only this many candidates per phone (lowest audio cost first).
     group : str
@@ -503,6 +676,8 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
         (needs ``graph.model``).
     duration_weight, silence_weight : float
         Weights of the duration and silence-position extensions (0: the paper's cost).
+    context_weight, context_width, context_viseme_cost : float, int, float
+        The coarticulation context extension (module docstring; weight 0: off).
 
     Returns
     -------
@@ -515,12 +690,26 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
     t0 = time.perf_counter()
     problem = prepare(graph, phones=phones, prosody=prosody, emotion=emotion, weights=weights,
                       max_candidates=max_candidates, group=group, jump_metric=jump_metric,
-                      duration_weight=duration_weight, silence_weight=silence_weight)
+                      duration_weight=duration_weight, silence_weight=silence_weight,
+                      context_weight=context_weight, context_width=context_width,
+                      context_viseme_cost=context_viseme_cost, emotion_weight=emotion_weight)
     if problem.n == 0:
         return path_cost(problem, [], method=method)
     idx = _exact(problem) if method == "exact" else _windowed(problem, int(lookahead))
     path = np.array([problem.candidates[i][j] for i, j in enumerate(idx)], dtype=np.int64)
     result = path_cost(problem, path, method=method)
+    if n_best > 1:
+        ranked = problem
+        if rank_context_weight or rank_duration_weight:
+            # The ranking's own terms join the search's per-candidate terms; the path stays.
+            cands = problem.candidates
+            more = _context_costs(graph, problem.phones, cands, weight=float(rank_context_weight),
+                                  width=int(context_width), viseme_cost=float(context_viseme_cost))
+            dur = _extension_costs(graph, problem.phones, [len(c) for c in prosody], cands,
+                                   duration_weight=float(rank_duration_weight), silence_weight=0.0)
+            extra = [e + x + y for e, x, y in zip(problem.extra, more, dur)]
+            ranked = dataclasses.replace(problem, extra=extra, _trans={})
+        result.alternatives, result.alternative_costs = _alternatives(ranked, path, int(n_best), rank=rank)
     result.seconds = time.perf_counter() - t0
     log.debug("search %s: %d phones, %d jumps, cost %.3f, %.3f s", method, problem.n, result.n_jumps,
               result.cost, result.seconds)

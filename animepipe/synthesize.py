@@ -9,6 +9,22 @@
 5. post-processing (:mod:`animepipe.postprocess`): time-warping, blending and the learned
    low-pass smoothing of every group (lips from the search; upper face and head taken along
    with the chosen nodes);
+   *extension* ``synthesis.average_n`` = n > 1 (1, the paper's single path, by default):
+   the search also ranks every phoneme's candidates by min-marginal cost (the best complete
+   path through each, :func:`animepipe.search.min_marginals`); the n sequences made of each
+   phoneme's 1st, 2nd, ... n-th candidate (the first is the searched path) are each
+   time-warped and blended like the path and their lip curves averaged (equal weights, or
+   ``exp(-(min-marginal - path cost) / average_temperature)`` per phoneme) before
+   smoothing (``average_groups``; upper face and head follow the path). One recorded take
+   is one noisy sample of how a phoneme can look in that context; the mean of several good
+   ones is closer to the expected motion;
+   *extension* ``synthesis.cross_emotion``: candidates of every emotion, each node moved to
+   the wanted emotion's per-coefficient mean and spread (:func:`emotion_view`; with
+   ``search.emotion_weight`` preferring the wanted emotion's own nodes), five times the
+   candidates on a five-emotion database; the groups outside ``cross_emotion_groups``
+   (default: upper face and head, the expression) come from the paper's search among the
+   wanted emotion's own nodes (``meta["expression_path"]``). Both were chosen by leave-one-sentence-out
+   synthesis of the training utterances (``python -m animepipe.bench.synth R VARIANTS``);
 6. back to markers (head coordinates + the head transforms), then, when emotion maps exist
    and another emotion, an intensity below 1 or time spans are asked for, emotion mapping.
 
@@ -56,6 +72,11 @@ def settings(config: dict | None) -> dict:
         "search": {},
         "min_gap_s": 0.02,
         "warp": "dtw",
+        "average_n": 1,
+        "average_temperature": None,
+        "cross_emotion": False,
+        "average_groups": ["lips"],
+        "cross_emotion_groups": ["lips"],
     }
     for k, v in s.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -96,6 +117,15 @@ class Database:
     classifier: Any = None
     path: Path | None = None
     info: dict = field(default_factory=dict)
+    _views: dict = field(default_factory=dict, repr=False)
+
+    def emotion_view(self, emotion: str) -> Any:
+        """The graph with every node moved to ``emotion``'s statistics (:func:`emotion_view`);
+        the last one is kept, so a batch of one emotion builds it once."""
+        if emotion not in self._views:
+            self._views.clear()
+            self._views[emotion] = emotion_view(self.graph, emotion)
+        return self._views[emotion]
 
     @classmethod
     def load(
@@ -168,6 +198,67 @@ class Database:
             path=db,
             info=info,
         )
+
+
+def emotion_view(graph: Any, emotion: str, *, max_gain: float = 4.0) -> Any:
+    """A copy of the graph whose motion of every emotion is moved to ``emotion``'s statistics.
+
+    Per motion group and coefficient, a node of emotion e gets ``mu_t + (x - mu_e) * sd_t / sd_e``
+    (mean and standard deviation over the node frames of each emotion; the gain clipped to
+    [1 / max_gain, max_gain]); its context frames (joins) alike, prosody untouched. Every node
+    becomes a candidate whatever its emotion (``min_candidates`` is unbounded): the emotion's
+    level shift (expression) and spread (jaw amplitude) are taken out, so a sad take of the
+    right phoneme in the right context can stand for an angry one. An extension; the paper
+    draws candidates from the wanted emotion only.
+
+    Parameters
+    ----------
+    graph : AnimeGraph
+    emotion : str
+        The target emotion; must have nodes in the graph.
+
+    Returns
+    -------
+    AnimeGraph
+        Same nodes, edges and prosody; normalised lips / upper / head curves.
+    """
+    from .graph import PROSODY, AnimeGraph
+
+    emo = np.asarray(graph.emotion_, dtype=object)
+    if not np.any(emo == emotion):
+        raise InputError(None, f"the database has no {emotion!r} nodes to normalise to")
+    rows = np.repeat(emo, np.diff(graph.offsets))
+    utt_emo = dict(zip(graph.nodes["utterance"], graph.nodes["emotion"]))
+    ctx_emo = np.repeat(
+        np.array([utt_emo.get(u, "") for u in graph.utterances], dtype=object), np.diff(graph.context_offsets)
+    )
+    curves = {PROSODY: graph.curve(PROSODY)}
+    context = {PROSODY: np.concatenate([graph.utterance_curve(u, PROSODY) for u in graph.utterances])}
+    for g in graph.groups:
+        x = graph.curve(g)
+        c = np.concatenate([graph.utterance_curve(u, g) for u in graph.utterances])
+        mt, st = x[rows == emotion].mean(axis=0), x[rows == emotion].std(axis=0)
+        nx, nc = x.copy(), c.copy()
+        for e in np.unique(emo):
+            if e == emotion:
+                continue
+            sel, csel = rows == e, ctx_emo == e
+            m, sd = x[sel].mean(axis=0), x[sel].std(axis=0)
+            gain = np.clip(st / np.maximum(sd, 1e-12), 1.0 / max_gain, max_gain)
+            nx[sel] = mt + (x[sel] - m) * gain
+            nc[csel] = mt + (c[csel] - m) * gain
+        curves[g], context[g] = nx, nc
+    return AnimeGraph(
+        nodes=graph.nodes,
+        curves=curves,
+        offsets=graph.offsets,
+        context=context,
+        context_offsets=graph.context_offsets,
+        utterances=graph.utterances,
+        rate=graph.rate,
+        model=graph.model,
+        min_candidates=np.iinfo(np.int64).max,
+    )
 
 
 def _template(model: Any, config: dict | None) -> Track:
@@ -428,6 +519,12 @@ def synthesize(
         log.warning("emotion spans given but the database has no emotion maps: spans ignored")
     # With spans or a partial intensity the base motion is neutral and the maps add the emotion.
     search_emotion = NEUTRAL if mapping else emotion
+    cross = bool(opts["cross_emotion"]) and search_emotion is not None
+    if cross and not np.any(np.asarray(graph.emotion_, dtype=object) == search_emotion):
+        log.warning("no %s nodes in the database: cross_emotion off for this clip", search_emotion)
+        cross = False
+    if cross:
+        graph = db.emotion_view(search_emotion)
     t = tick("emotion", t)
     # 4. search
     kwargs = {
@@ -441,28 +538,61 @@ def synthesize(
             "jump_metric",
             "duration_weight",
             "silence_weight",
+            "context_weight",
+            "context_width",
+            "context_viseme_cost",
+            "rank",
+            "rank_context_weight",
+            "rank_duration_weight",
+            "emotion_weight",
         )
         if sopts.get(k) is not None
     }
     if "weights" in kwargs:
         kwargs["weights"] = tuple(float(w) for w in kwargs["weights"])
+    n_avg = 1 if opts["average_n"] is None else int(opts["average_n"])
+    if n_avg < 1:
+        raise InputError(None, f"synthesis.average_n must be >= 1, got {n_avg}")
     result = graph_search(
-        graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion, **kwargs
+        graph,
+        phones=list(table["phone"]),
+        prosody=targets,
+        emotion=search_emotion,
+        **kwargs,
+        **({"n_best": n_avg} if n_avg > 1 else {}),
     )
     path = [int(i) for i in result.path]
     t = tick("search", t)
     # 5. post-processing
-    st: Stitched = stitch(
-        graph,
-        path,
-        targets,
-        groups=graph.groups,
-        examples=bool(opts["examples"]),
-        blend=bool(opts["blend"]),
-        warp=str(opts["warp"]),
-        blend_frames=_frames(opts["blend_window_s"], rate),
-    )
-    curves = db.smoother.transform(st.curves) if opts["smooth"] else st.curves
+    def stitched(nodes: Sequence[int], source: Any = None) -> Stitched:
+        return stitch(
+            graph if source is None else source,
+            nodes,
+            targets,
+            groups=graph.groups,
+            examples=bool(opts["examples"]),
+            blend=bool(opts["blend"]),
+            warp=str(opts["warp"]),
+            blend_frames=_frames(opts["blend_window_s"], rate),
+        )
+
+    st = stitched(path)
+    raw = st.curves
+    if n_avg > 1:
+        raw = _average_paths(
+            result, stitched, st, temperature=opts["average_temperature"], groups=opts["average_groups"]
+        )
+    own = [g for g in graph.groups if g not in (opts["cross_emotion_groups"] or [])] if cross else []
+    own_path = None
+    if own:
+        # These groups (by default upper face and head: the expression) come from the wanted
+        # emotion's own nodes: the paper's search on the graph as it is, its path stitched.
+        plain = graph_search(db.graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion,
+                             **kwargs)
+        own_path = [int(i) for i in plain.path]
+        st_own = stitched(own_path, db.graph)
+        raw = {g: (st_own.curves[g] if g in own else c) for g, c in raw.items()}
+    curves = db.smoother.transform(raw) if opts["smooth"] else raw
     t = tick("post-processing", t)
     # 6. markers (+ emotion mapping)
     template = db.template
@@ -472,7 +602,8 @@ def synthesize(
     )
     track = db.model.inverse_transform({g: curves[g] for g in graph.groups}, template=tmpl)
     lengths = (table["end_frame"] - table["start_frame"]).to_numpy()
-    path_emotion = _majority([str(graph.emotion_[i]) for i in path], lengths)
+    # Across emotions the nodes were moved to the searched emotion: that is the motion's emotion.
+    path_emotion = search_emotion if cross else _majority([str(graph.emotion_[i]) for i in path], lengths)
     applied = None
     maps = db.emotion_maps
     if maps is not None and emotion is not None:
@@ -529,6 +660,9 @@ def synthesize(
         "intensity": float(intensity),
         "emotion_map": applied,
         "joins": {k: sum(j.kind == k for j in st.joins) for k in ("edge", "example", "extend")},
+        "cross_emotion": cross,
+        "expression_path": own_path,
+        "average": {"n": n_avg, "temperature": opts["average_temperature"]} if n_avg > 1 else None,
         "smoothing": (
             {g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
             if opts["smooth"]
@@ -537,6 +671,32 @@ def synthesize(
         "timings_s": timings,
     }
     return Synthesis(track=track, search=result, meta=meta, curves=curves)
+
+
+def _average_paths(result: Any, stitched: Any, first: Stitched, *, temperature: float | None,
+                   groups: Sequence[str] = ("lips",)) -> dict:
+    """Mean curves of the n-best node sequences (an extension; see :func:`synthesize`).
+
+    Column j of ``result.alternatives`` (n, J) is a node sequence (the path for j = 0), each
+    stitched like the path; weights are uniform, or ``exp(-(c_j - c_0) / temperature)`` per
+    step from the min-marginal costs, spread over each phone's frames. Only ``groups`` are
+    averaged (the lips, which the search chose for); the others keep the path's curves, so the
+    upper face and head keep their recorded dynamics (brow accents, blinks).
+    """
+    alts, costs = result.alternatives, result.alternative_costs
+    lengths = np.diff(first.bounds)
+    if temperature is None:
+        w = np.ones(alts.shape)
+    else:
+        w = np.exp(-np.maximum(costs - costs[:, :1], 0.0) / float(temperature))
+    wf = np.repeat(w, lengths, axis=0)  # (T, J)
+    acc = {g: c * wf[:, :1] for g, c in first.curves.items() if g in groups}
+    for j in range(1, alts.shape[1]):
+        st = stitched([int(x) for x in alts[:, j]])
+        for g in acc:
+            acc[g] += st.curves[g] * wf[:, j : j + 1]
+    total = wf.sum(axis=1, keepdims=True)
+    return {g: (acc[g] / total if g in acc else c) for g, c in first.curves.items()}
 
 
 def _frames(seconds: float | None, rate: float) -> int | None:

@@ -92,6 +92,7 @@ synthesis:
   # Extensions chosen by leave-one-sentence-out synthesis of the 120 training utterances (lip RMSE
   # 1.310 mm with the settings above alone -> 1.217 with average_n 3 -> 1.054 with all three):
   cross_emotion: true      # candidates of every emotion, moved to the wanted one's mean/spread (false: paper)
+  cross_emotion_groups: [lips]  # from that search; upper face and head from the wanted emotion's own nodes
   average_n: 5             # mean of the 5 lowest-min-marginal node sequences (1: the single path, paper)
   average_temperature: null  # null: equal weights; T: exp(-(min-marginal - path cost) / T)
   average_groups: [lips]   # averaged groups; upper face and head follow the path (keeps their dynamics)

@@ -176,6 +176,7 @@ properties:
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
       blend_window_s: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "cross-blend a jump only this long (s) on each side of the joint; null: over both whole segments (paper 4.3)"}
       cross_emotion: {type: boolean, default: false, description: "extension: candidates of every emotion, each node moved to the wanted emotion's per-coefficient mean and spread (animepipe.synthesize.emotion_view); false: the wanted emotion's nodes (paper)"}
+      cross_emotion_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups taken from the cross-emotion search; the others come from the wanted emotion's own nodes (the paper's search)"}
       average_n: {type: integer, minimum: 1, maximum: 32, default: 1, description: "extension: mean of the n node sequences of lowest min-marginal cost per phoneme (1: the single searched path, paper)"}
       average_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups averaged by average_n; the others keep the searched path's curves"}
       average_temperature: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "weights exp(-(min-marginal - path cost) / T) for the averaged sequences; null: equal weights"}

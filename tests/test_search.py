@@ -227,3 +227,91 @@ def test_silence_position_prefers_matching_silences(medium):
     assert g.prev_[r.path[0]] < 0 and g.next_[r.path[-1]] < 0
     with pytest.raises(ValueError, match="jump_metric"):
         search(g, phones=phones, prosody=prosody, emotion=None, jump_metric="pca")
+
+
+def test_min_marginals_equal_brute_force(small):
+    """The forward-backward min-marginal of every candidate is the best path through it."""
+    import itertools
+
+    from animepipe.search import min_marginals
+
+    g = small[0]
+    phones, prosody = _inputs(g, 4, seed=3)
+    problem = prepare(g, phones=phones, prosody=prosody, emotion=None, context_weight=2.0)
+    marg = min_marginals(problem)
+    want = [np.full(len(c), np.inf) for c in problem.candidates]
+    for idx in itertools.product(*(range(len(c)) for c in problem.candidates)):
+        path = [problem.candidates[i][j] for i, j in enumerate(idx)]
+        cost = path_cost(problem, path).cost
+        for i, j in enumerate(idx):
+            want[i][j] = min(want[i][j], cost)
+    for m, w in zip(marg, want):
+        np.testing.assert_allclose(m, w, rtol=1e-10, atol=1e-9)
+    r = search(g, phones=phones, prosody=prosody, emotion=None, context_weight=2.0, n_best=3)
+    assert r.alternatives.shape == (len(phones), 3) and r.alternative_costs.shape == (len(phones), 3)
+    np.testing.assert_array_equal(r.alternatives[:, 0], r.path)
+    np.testing.assert_allclose(r.alternative_costs[:, 0], r.cost, rtol=1e-10)  # the optimum passes all
+    assert np.all(np.diff(r.alternative_costs[:, 1:], axis=1) >= 0)
+    for i, row in enumerate(r.alternatives):
+        assert set(row) <= set(problem.candidates[i].tolist())
+        k = min(3, len(problem.candidates[i]))
+        assert len(set(row.tolist())) == k  # distinct while the step has candidates enough
+    assert search(g, phones=phones, prosody=prosody, emotion=None).alternatives is None
+
+
+def test_context_term_cost_and_exactness(small):
+    """Context mismatches cost 1 per differing neighbour phone, viseme_cost for the same viseme."""
+    from animepipe.vocab import viseme_of
+
+    g = small[0]
+    phones, prosody = _inputs(g, 5, seed=11)
+    w, vc = 3.0, 0.25
+    r = search(g, phones=phones, prosody=prosody, emotion=None, context_weight=w, context_viseme_cost=vc)
+    want = 0.0
+    for i, node in enumerate(r.path):
+        for d, link in ((-1, g.prev_), (1, g.next_)):
+            nb = link[node]
+            have = g.phone_[nb] if nb >= 0 else "sil"
+            inp = phones[i + d] if 0 <= i + d < len(phones) else "sil"
+            want += w * (0.0 if have == inp else vc if viseme_of(have) == viseme_of(inp) else 1.0)
+    assert np.isclose(r.extra_cost, want)
+    for seed in range(3):
+        phones, prosody = _inputs(g, 5, seed=30 + seed)
+        kw = {"context_weight": 5.0, "context_width": 2}
+        ref = brute_force(prepare(g, phones=phones, prosody=prosody, emotion=None, **kw))
+        ex = search(g, phones=phones, prosody=prosody, emotion=None, **kw)
+        assert np.isclose(ex.cost, ref.cost, rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="non-negative"):
+        search(g, phones=phones, prosody=prosody, emotion=None, context_weight=-1.0)
+
+
+def test_emotion_view_moves_every_emotion_to_the_target_statistics(medium):
+    """cross_emotion's graph view: per coefficient, each emotion's frames get the target's mean and
+    spread; edges, prosody and node table are the graph's; every node is a candidate."""
+    from animepipe.synthesize import emotion_view
+
+    g = medium[0]
+    v = emotion_view(g, "sad")
+    rows = np.repeat(g.emotion_, np.diff(g.offsets))
+    for grp in g.groups:
+        x, y = g.curve(grp), v.curve(grp)
+        np.testing.assert_array_equal(y[rows == "sad"], x[rows == "sad"])
+        for e in ("neutral", "happy"):
+            np.testing.assert_allclose(y[rows == e].mean(0), x[rows == "sad"].mean(0), atol=1e-9)
+            sd, st = x[rows == e].std(0), x[rows == "sad"].std(0)
+            # the spread's gain is clipped to [1/4, 4]
+            want = sd * np.clip(st / np.maximum(sd, 1e-12), 0.25, 4.0)
+            np.testing.assert_allclose(y[rows == e].std(0), want, rtol=1e-6, atol=1e-12)
+        # context frames (used by the joins) follow the same map: a node's own frames agree
+        i = int(np.flatnonzero(g.emotion_ == "happy")[3])
+        ctx = v.frames_after(g.predecessor(i), g.motion(i).shape[0], grp) if g.predecessor(i) >= 0 else None
+        if ctx is not None and len(ctx) == g.motion(i).shape[0]:
+            np.testing.assert_allclose(ctx, v.motion(i, grp), atol=1e-9)
+    np.testing.assert_array_equal(v.curve("prosody"), g.curve("prosody"))
+    np.testing.assert_array_equal(v.next_, g.next_)
+    p = g.phones_present[1]
+    assert len(v.candidates(p, "sad")) == len(g.candidates(p, None)) > len(g.candidates(p, "sad"))
+    # the emotion term: with a large weight the search keeps to the wanted emotion where it can
+    phones, prosody = _inputs(g, 8, seed=2)
+    r = search(v, phones=phones, prosody=prosody, emotion="sad", emotion_weight=1e4)
+    assert set(r.steps["emotion"]) == {"sad"} and r.extra_cost == 0.0

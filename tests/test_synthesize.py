@@ -611,3 +611,68 @@ def test_spans_from_json_text_objects_or_a_file(tmp_path):
     for bad in ([[0, 1, "bored", 1.0]], [[1, 0, "sad", 1.0]], [[0, 1, "sad", 2.0]], [[0, 1]]):
         with pytest.raises(InputError):
             _check_spans(bad)
+
+
+def test_average_of_n_best_sequences(db):
+    """average_n > 1: the curves are the mean of the n-best node sequences, each stitched alone."""
+    from animepipe.postprocess import stitch
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, truth, _ = db["truth"]["h00_t1"]
+
+    def syn(cfg):
+        return synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+
+    one = syn({"smooth": False})
+    same = syn({"smooth": False, "average_n": 1})
+    np.testing.assert_array_equal(one.curves["lips"], same.curves["lips"])
+    assert one.meta["average"] is None and one.search.alternatives is None
+    avg = syn({"smooth": False, "average_n": 3})
+    assert avg.meta["average"] == {"n": 3, "temperature": None}
+    alts = avg.search.alternatives
+    np.testing.assert_array_equal(alts[:, 0], one.meta["path"])
+    targets = [np.zeros((p["end_frame"] - p["start_frame"], 9)) for p in avg.meta["phones"]]
+    # linear warping ignores the target prosody's values, so zero targets of the right length suffice
+    parts = [
+        stitch(d.graph, [int(x) for x in alts[:, j]], targets, groups=d.graph.groups, warp="linear",
+               blend_frames=None).curves["lips"]
+        for j in range(3)
+    ]
+    cfg_lin = {"smooth": False, "average_n": 3, "warp": "linear"}
+    np.testing.assert_allclose(syn(cfg_lin).curves["lips"], np.mean(parts, axis=0), atol=1e-12)
+    # only the lips are averaged: the upper face and head keep the path's own dynamics
+    for g in ("upper", "head"):
+        np.testing.assert_array_equal(avg.curves[g], one.curves[g])
+    both = syn({"smooth": False, "average_n": 3, "average_groups": ["lips", "upper"]})
+    assert not np.allclose(both.curves["upper"], one.curves["upper"])
+    weighted = syn({"smooth": False, "average_n": 3, "average_temperature": 1.0})
+    assert not np.allclose(weighted.curves["lips"], avg.curves["lips"])
+    from animepipe.errors import InputError
+
+    with pytest.raises(InputError, match="average_n"):
+        syn({"average_n": 0})
+
+
+def test_cross_emotion_view_and_its_fallback(db, caplog):
+    """cross_emotion on a one-emotion database changes nothing; a missing emotion falls back."""
+    import logging
+
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, _, _ = db["truth"]["h01_t1"]
+
+    def syn(cfg, emotion="neutral"):
+        return synthesize(audio, db=d, phones=table, emotion=emotion, config={"synthesis": cfg})
+
+    plain = syn({})
+    cross = syn({"cross_emotion": True})
+    assert cross.meta["cross_emotion"] and not plain.meta["cross_emotion"]
+    # upper face and head come from the paper's search among the wanted emotion's nodes
+    assert cross.meta["expression_path"] == plain.meta["path"] and plain.meta["expression_path"] is None
+    np.testing.assert_allclose(cross.curves["lips"], plain.curves["lips"], atol=1e-12)
+    assert "neutral" in d._views  # built once and kept for the next clip
+    with caplog.at_level(logging.WARNING, logger="animepipe.synthesize"):
+        missing = syn({"cross_emotion": True}, emotion="happy")
+    assert not missing.meta["cross_emotion"] and "cross_emotion off" in caplog.text

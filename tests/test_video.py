@@ -362,3 +362,166 @@ def test_cli_track_video_and_errors(tmp_path, real_capture):
     rc = main(["track-video", str(tmp_path / "nope.mp4"), "--c3d", str(tmp_path / "v.c3d")])
     assert rc == 2 and not (tmp_path / "v.c3d").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial files
+
+
+# ------------------------------------------------------------------ frames without a face
+def _face_track(n: int = 120, rate: float = 120.0):
+    from animepipe.track import Track
+
+    names = ["HEAD_A", "LIP_X", "LIP_Y"]
+    t = np.arange(n) / rate
+    m = np.zeros((n, 3, 3))
+    m[:, 1, 1] = 5 * np.sin(2 * np.pi * 3 * t)  # a mouth opening and closing at 3 Hz
+    m[:, 2, 0] = 0.1 * np.arange(n)
+    return Track(m, rate, names, {"head": ["HEAD_A"], "lips": ["LIP_X", "LIP_Y"]},
+                 head=np.repeat(np.eye(4)[None], n, axis=0), meta={"utterance": "u"})
+
+
+def test_untracked_mask_whole_frames_only():
+    from animepipe.videotrack.repair import untracked_mask
+
+    raw = np.zeros((6, 2, 3))
+    raw[1] = np.nan          # no face: every marker missing
+    raw[2, 0] = np.nan       # one marker missing is an ordinary gap, the cleaning stage's
+    mask = untracked_mask(raw, 8)
+    assert mask.tolist() == [False, True, False, False, False, False, False, False]
+
+
+def test_bridge_untracked_straight_line_margin_and_ends():
+    from animepipe.videotrack.repair import bridge_untracked
+
+    tr = _face_track()
+    garbage = tr.markers.copy()
+    garbage[40:60] = 95.0  # a fill far from any real pose
+    bad = np.zeros(tr.n_frames, dtype=bool)
+    bad[40:60] = True
+    out = bridge_untracked(tr.with_markers(garbage), bad, margin_frames=3)
+    assert out.meta["bridged_frames"] == 26 and out.meta["utterance"] == "u"
+    kept = np.r_[0:37, 63:tr.n_frames]
+    np.testing.assert_array_equal(out.markers[kept], garbage[kept])  # tracked frames untouched
+    # frames 37..62 lie on the line from frame 36 to frame 63
+    w = (np.arange(37, 63) - 36) / (63 - 36)
+    line = (1 - w)[:, None, None] * garbage[36] + w[:, None, None] * garbage[63]
+    np.testing.assert_allclose(out.markers[37:63], line, atol=1e-12)
+    assert np.abs(out.markers).max() < 12  # the 95 mm fill is gone
+    np.testing.assert_allclose(out.head, tr.head, atol=1e-12)  # identity poses stay identity
+    # head poses across the run: translation on the line, rotation slerped (a proper rotation)
+    from scipy.spatial.transform import Rotation
+
+    head = np.repeat(np.eye(4)[None], tr.n_frames, axis=0)
+    head[:, :3, :3] = Rotation.from_rotvec(np.outer(np.linspace(0, 0.5, tr.n_frames), [0, 1, 0])).as_matrix()
+    head[:, 0, 3] = np.arange(tr.n_frames)
+    junk = head.copy()
+    junk[40:60, :3, 3] = 90.0
+    hb = bridge_untracked(tr.with_markers(garbage, head=junk), bad, margin_frames=3).head
+    np.testing.assert_allclose(hb[:, 0, 3], np.arange(tr.n_frames), atol=1e-9)
+    np.testing.assert_allclose(hb[:, :3, :3], head[:, :3, :3], atol=1e-9)
+    # a run at the start holds the first tracked frame; nothing untracked: the same track back
+    bad2 = np.zeros(tr.n_frames, dtype=bool)
+    bad2[:10] = True
+    start = bridge_untracked(tr, bad2)
+    np.testing.assert_array_equal(start.markers[:10], np.repeat(tr.markers[10:11], 10, axis=0))
+    assert bridge_untracked(tr, np.zeros(tr.n_frames, dtype=bool)) is tr
+    with pytest.raises(ValueError, match="no tracked frame"):
+        bridge_untracked(tr, np.ones(tr.n_frames, dtype=bool))
+    with pytest.raises(ValueError, match="untracked must be"):
+        bridge_untracked(tr, np.ones(3, dtype=bool))
+
+
+@needs_mediapipe
+@needs_real
+def test_clean_fill_of_a_faceless_run_is_bridged(real_capture, root, tmp_path):
+    """A run of frames with no face (every marker missing) through the real cleaning stage."""
+    from animepipe.audio import read_audio
+    from animepipe.clean.job import clean_utterance
+    from animepipe.config import load_config
+    from animepipe.io.c3d import read_c3d, write_c3d
+    from animepipe.track import Track
+    from animepipe.videotrack.repair import bridge_untracked, untracked_mask
+
+    base, _ = real_capture
+    cap = base / "capture"
+    c = read_c3d(cap / "grid_bbaf2n.c3d")
+    raw = c.track.markers.copy()
+    raw[100:160] = np.nan  # half a second without a face
+    write_c3d(tmp_path / "u.c3d", c.track.with_markers(raw), audio=read_audio(cap / "grid_bbaf2n.wav"))
+    (tmp_path / "u.wav").write_bytes((cap / "grid_bbaf2n.wav").read_bytes())
+    (tmp_path / "sessions.tsv").write_text(
+        "utterance\tsentence\ttranscript\temotion\ttake\tsplit\n"
+        "u\tu\tbin blue at f two now\tneutral\t1\ttrain\n")
+    cfg = load_config(root / "config" / "config.yaml")
+    clean_utterance(tmp_path / "u.c3d", tmp_path / "u.wav", cfg=cfg, sheet=tmp_path / "sessions.tsv",
+                    utterance="u", track_out=tmp_path / "t.h5", audio_out=tmp_path / "a.wav",
+                    qc_out=tmp_path / "q.tsv")
+    tr = Track.load(tmp_path / "t.h5")
+    bad = untracked_mask(read_c3d(tmp_path / "u.c3d").track.markers, tr.n_frames)
+    assert bad.sum() == 60
+    out = bridge_untracked(tr, bad, margin_frames=12)
+    lips = out.index(out.groups["lips"])
+    med = np.median(out.markers[~bad][:, lips], axis=0)
+    dev = np.sqrt(np.mean(np.sum((out.markers[:, lips] - med) ** 2, axis=-1), axis=1))
+    # the bridge stays within the range the tracked frames span
+    assert dev[bad].max() <= dev[~bad].max() + 1e-9
+    np.testing.assert_array_equal(out.markers[:88], tr.markers[:88])
+
+
+# ------------------------------------------------------------------ articulation amplitude
+def _speaker_track(amplitude: float, *, n: int = 240, seed: int = 0):
+    from animepipe.track import Track
+
+    rng = np.random.default_rng(seed)
+    names = ["HEAD_A", "BROW_X", "LIP_UI_0", "LIP_LI_0"]
+    m = np.zeros((n, 4, 3))
+    m[:, 2, 1] = 5.0
+    m[:, 3, 1] = -5.0
+    opening = amplitude * np.abs(np.sin(2 * np.pi * 2 * np.arange(n) / 120.0))  # closes 4 times a second
+    m[:, 3, 1] -= opening
+    m[:, 1, 1] = 30 + 0.1 * opening + 0.01 * rng.standard_normal(n)
+    return Track(m, 120.0, names, {"head": ["HEAD_A"], "upper": ["BROW_X"], "lips": ["LIP_UI_0", "LIP_LI_0"]})
+
+
+def test_articulation_normaliser_median_amplitude_rest_kept(tmp_path):
+    from animepipe.videotrack.articulation import ArticulationNormaliser
+
+    tracks = {"a1": _speaker_track(2.0), "a2": _speaker_track(2.0, seed=1), "b": _speaker_track(4.0),
+              "c": _speaker_track(8.0)}
+    spk = {"a1": "A", "a2": "A", "b": "B", "c": "C"}
+    norm = ArticulationNormaliser(rest_quantile=0.1).fit(tracks, speakers=spk)
+    assert set(norm.amplitude_) == {"A", "B", "C"}
+    assert norm.amplitude_["A"] < norm.amplitude_["B"] < norm.amplitude_["C"]
+    assert norm.common_ == pytest.approx(norm.amplitude_["B"])  # the median speaker
+    assert norm.gain("B") == pytest.approx(1.0)
+    assert norm.gain("C") == pytest.approx(norm.amplitude_["B"] / norm.amplitude_["C"])
+    out = norm.transform(tracks["c"], speaker="C")
+    assert out.meta["articulation_gain"] == pytest.approx(norm.gain("C"), abs=1e-6)
+    # the mouth now opens as far as the median speaker's; the rest pose (closed mouth) is kept
+    gap = lambda t: t.markers[:, 2, 1] - t.markers[:, 3, 1]  # noqa: E731
+    assert gap(out).max() == pytest.approx(gap(tracks["b"]).max(), rel=0.05)
+    assert gap(out).min() == pytest.approx(gap(tracks["c"]).min(), abs=0.5)
+    still = tracks["c"].with_markers(np.repeat(norm.rests_["C"][None], 5, axis=0))
+    np.testing.assert_allclose(norm.transform(still, speaker="C").markers, still.markers, atol=1e-12)
+    np.testing.assert_array_equal(out.markers[:, 0], tracks["c"].markers[:, 0])  # head markers
+    # JSON round trip
+    norm.save(tmp_path / "a.json")
+    back = ArticulationNormaliser.load(tmp_path / "a.json")
+    np.testing.assert_allclose(back.transform(tracks["a1"], speaker="A").markers,
+                               norm.transform(tracks["a1"], speaker="A").markers, atol=1e-5)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        ArticulationNormaliser().transform(tracks["b"], speaker="B")
+
+
+def test_selection_groups_and_synthesis_overrides():
+    from animepipe.bench.video import _with_synthesis, selection_groups
+
+    utts = ([f"grid_{i}" for i in range(11)] + [f"lrs2_{i}" for i in range(10)]
+            + [f"cremad_{i}" for i in range(6)])
+    groups = selection_groups(utts, 9)
+    assert len(groups) == 9 and sorted(sum(groups, [])) == sorted(utts)
+    assert all(len(g) == 3 for g in groups)
+    assert all(sum(u.startswith("cremad") for u in g) <= 1 for g in groups)  # one actor spread out
+    assert selection_groups(utts[:4], 9) == [[u] for u in sorted(utts[:4])]  # never an empty group
+    cfg = {"synthesis": {"search": {"weights": [100, 1, 0.01], "method": "exact"}, "average_n": 1}, "x": 1}
+    out = _with_synthesis(cfg, {"average_n": 8, "search": {"method": "windowed"}})
+    assert out["synthesis"]["average_n"] == 8 and out["x"] == 1
+    assert out["synthesis"]["search"] == {"weights": [100, 1, 0.01], "method": "windowed"}
+    assert cfg["synthesis"]["average_n"] == 1  # the config itself is not changed

@@ -7,12 +7,16 @@ the training utterances; each held-out utterance is synthesized from its audio, 
 sheet emotion exactly as the workflow's ``synthesize_heldout`` rule does, and compared with
 its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper_dyn_dev``
 and the two baselines' lip RMSE. Ablations on the same data (``lip_rmse_mm_<label>``):
-``paper_settings`` (DTW warp, whole-segment blends, equation 2 without extensions),
-``dtw_warp``, ``whole_segment_blend``, ``no_silence_position``, ``marker_jump_cost``,
+``paper_settings`` (DTW warp, whole-segment blends, equation 2 without extensions, one
+path from the wanted emotion's nodes), ``no_average`` (the single searched path),
+``no_cross_emotion`` (the wanted emotion's nodes only), ``single_emotion_average_3``,
+``context_weight_30`` (the coarticulation context term, off in the config), ``dtw_warp``,
+``whole_segment_blend``, ``no_silence_position``, ``marker_jump_cost``,
 ``duration_weight_10`` (extensions the config leaves off, for their held-out effect),
 ``no_blend``, ``no_smooth``; and ``oracle_selection_lip_rmse_mm`` (``_no_blend_``): per phoneme
 the candidate closest to the recording itself in lip-marker space, the floor of any node
-selection on this database. Everything is cached in ``--workdir``.
+selection among the wanted emotion's nodes (the paper's candidates; one node per phoneme, no
+averaging). Everything is cached in ``--workdir``.
 
 Speed (the ``paper`` preset's graph, built from the simulator's truth as ``bench graph``
 does, and shared with it in the same ``--workdir``): a 10 s utterance made of held-out paper
@@ -192,9 +196,16 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
     out = {k: round(v, 4) for k, v in m.items()}
     # Ablations on the same data: what each step and each extension is worth.
-    paper_search = {"jump_metric": "ica", "duration_weight": 0.0, "silence_weight": 0.0}
+    paper_search = {"jump_metric": "ica", "duration_weight": 0.0, "silence_weight": 0.0,
+                    "context_weight": 0.0, "emotion_weight": 0.0}
     variants = {
-        "paper_settings": {"warp": "dtw", "blend_window_s": None, "search": paper_search},
+        "paper_settings": {"warp": "dtw", "blend_window_s": None, "search": paper_search,
+                           "cross_emotion": False, "average_n": 1},
+        "no_average": {"average_n": 1},
+        "no_cross_emotion": {"cross_emotion": False, "search": {"emotion_weight": 0.0}},
+        "single_emotion_average_3": {"cross_emotion": False, "average_n": 3,
+                                     "search": {"emotion_weight": 0.0}},
+        "context_weight_30": {"search": {"context_weight": 30.0}},
         "dtw_warp": {"warp": "dtw"},
         "whole_segment_blend": {"blend_window_s": None},
         "no_silence_position": {"search": {"silence_weight": 0.0}},
@@ -460,3 +471,93 @@ def run(args) -> dict:
     figures["goals"] = GOALS
     figures["meets_goals"] = all(figures[k] <= v for k, v in GOALS.items())
     return figures
+
+
+# ------------------------------------------------------------------ leave-one-sentence-out (model selection)
+def without_nodes(graph, drop):
+    """The graph less the nodes where ``drop`` (N,) is True (edges renumbered; context kept)."""
+    import numpy as np
+
+    from ..graph import AnimeGraph
+
+    keep = ~np.asarray(drop, dtype=bool)
+    new = np.cumsum(keep) - 1
+    nodes = graph.nodes.loc[keep].reset_index(drop=True).copy()
+    for col in ("prev", "next"):
+        x = nodes[col].to_numpy(dtype=np.int64)
+        nodes[col] = np.where(x >= 0, new[np.maximum(x, 0)], -1)
+    nodes["node_id"] = np.arange(len(nodes))
+    ids = np.flatnonzero(keep)
+    rows = np.concatenate([np.arange(graph.offsets[i], graph.offsets[i + 1]) for i in ids])
+    curves = {g: graph.curve(g)[rows] for g in (*graph.groups, "prosody")}
+    offsets = np.concatenate([[0], np.cumsum(graph.offsets[ids + 1] - graph.offsets[ids])])
+    graph.load_context()
+    context = {g: np.concatenate([graph.utterance_curve(u, g) for u in graph.utterances])
+               for g in (*graph.groups, "prosody")}
+    return AnimeGraph(nodes=nodes, curves=curves, offsets=offsets, context=context,
+                      context_offsets=graph.context_offsets, utterances=graph.utterances, rate=graph.rate,
+                      model=graph.model, min_candidates=graph.min_candidates)
+
+
+def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = True) -> dict:
+    """Leave-one-sentence-out lip RMSE (mm) of synthesis settings on the TRAINING utterances of R.
+
+    For every ``every``-th training sentence: the graph without that sentence's nodes, each of its
+    takes synthesized from its audio, phonemes and emotion with each variant (a dict merged into
+    the config's ``synthesis`` section, ``search`` merged too) and compared with its cleaned
+    recording; with ``baseline`` the mean-pose baseline fitted without the sentence as well.
+    How the synthesis extensions were chosen (never on the held-out utterances).
+    """
+    import numpy as np
+
+    from ..align import load_phones
+    from ..audio import read_audio
+    from ..baselines import MeanPoseBaseline
+    from ..config import load_config
+    from ..sheet import read_sheet
+    from ..synthesize import Database, synthesize
+    from ..track import Track
+
+    cfg = load_config(r / "config.yaml")
+    sheet = read_sheet(r / "capture" / "sessions.tsv")
+    train = sheet[sheet["split"] == "train"]
+    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False)
+    data = {u: (read_audio(r / "audio" / f"{u}.wav"), load_phones(r / "phones" / f"{u}.parquet"),
+                Track.load(r / "tracks" / f"{u}.h5")) for u in train["utterance"]}
+    emotion = dict(zip(train["utterance"], train["emotion"]))
+    lips = db.template.groups["lips"]
+    acc = {k: [0.0, 0] for k in [*variants, *(["mean_pose"] if baseline else [])]}
+
+    def add(key, rec, pred):
+        n = min(rec.n_frames, pred.n_frames)
+        d = np.linalg.norm(rec.markers[:n, rec.index(lips)] - pred.markers[:n, pred.index(lips)], axis=-1)
+        ok = np.isfinite(d)
+        acc[key][0] += float(np.sum(d[ok] ** 2))
+        acc[key][1] += int(ok.sum())
+
+    confs = {}
+    for k, change in variants.items():
+        syn = {**cfg["synthesis"], **{a: b for a, b in change.items() if a != "search"}}
+        syn["search"] = {**cfg["synthesis"].get("search", {}), **change.get("search", {})}
+        confs[k] = {**cfg, "synthesis": syn}
+    sentence = db.graph.nodes["sentence"].to_numpy()
+    for s in sorted(train["sentence"].unique())[::every]:
+        sub = Database(graph=without_nodes(db.graph, sentence == s), model=db.model, smoother=db.smoother,
+                       template=db.template)
+        utts = list(train.loc[train["sentence"] == s, "utterance"])
+        if baseline:
+            rest = [u for u in train["utterance"] if u not in utts]
+            mp = MeanPoseBaseline().fit([data[u][2] for u in rest], [data[u][1] for u in rest])
+        for u in utts:
+            audio, ph, rec = data[u]
+            for k, c in confs.items():
+                add(k, rec, synthesize(audio, db=sub, phones=ph, emotion=emotion[u], config=c, name=u).track)
+            if baseline:
+                add("mean_pose", rec, mp.predict(ph, n_frames=rec.n_frames, rate=rec.rate))
+    return {k: round(float(np.sqrt(a / max(n, 1))), 4) for k, (a, n) in acc.items()}
+
+
+if __name__ == "__main__":  # python -m animepipe.bench.synth R '{"label": {...}, ...}' [every]
+    logging.getLogger("animepipe").setLevel(logging.ERROR)
+    print(json.dumps(loso_lip_rmse(Path(sys.argv[1]), json.loads(sys.argv[2]),
+                                   every=int(sys.argv[3]) if len(sys.argv) > 3 else 1)))

@@ -6,7 +6,22 @@ speakers normalised, 120 Hz C3D + WAV); every utterance then goes through the re
 (``clean_utterance``; ``align_file`` with its transcript: pocketsphinx alignment and RASTA-PLP).
 For each clip in turn, a database is built from the other 26 (``MotionModel``, ``build_graph``,
 the smoother and both baselines fitted on them) and the clip is synthesized from its audio, its
-aligned phonemes and its sheet emotion. Figures, means over clips:
+aligned phonemes and its sheet emotion (none when the database has no node of it: CREMA-D's
+one clip per emotion). Two database steps beyond the capture (``video`` config section):
+
+- ``bridge_margin_s``: frames where no face was found carry no marker, and the cleaning
+  stage's fill there is no measurement (LRS2 00009's profile turn: 95 mm from any real pose,
+  enough to dominate every fold's lip PCA); they are bridged linearly in head coordinates
+  (``videotrack.repair``). They never count in the figures.
+- ``normalise_articulation``: each training speaker's expression is scaled to the median
+  training speaker's lip amplitude (``videotrack.articulation``); the clip synthesized and its
+  recording are never scaled. The graph and both baselines learn from the same tracks.
+
+Synthesis settings for this tiny database (``video.select``: overrides of ``synthesis``) are
+chosen per clip by cross-validation among the other clips only (:func:`_select`: the clips
+dealt into ``select_groups`` groups, a database per pair of groups, the candidate with the
+best mean mouth-opening r over the clips of the other groups), never by the clip's own score.
+Figures, means over clips:
 
 - ``tracked_frames_share``: video frames with a face found, over all frames. Frames without
   a face (filled by the cleaning stage) are left out of the figures below: no truth there.
@@ -20,7 +35,8 @@ aligned phonemes and its sheet emotion. Figures, means over clips:
   times. ``loudness_corr_grid_lrs2`` is the audio RMS envelope measured the same way (the peer
   report's loudness reference).
 
-Everything is cached in ``--workdir`` (landmarks, capture, cleaned tracks, alignments, folds).
+Everything is cached in ``--workdir`` (landmarks, capture, cleaned tracks, alignments, folds,
+the selection's databases and scores).
 ``--quick``: 6 clips (2 of each corpus).
 """
 
@@ -65,28 +81,66 @@ def _capture(wd: Path, *, cfg: dict, quick: bool) -> tuple[Path, list]:
 
 
 def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
-    """Clean and align every utterance of the capture (cached)."""
+    """Clean and align every utterance of the capture (cached); bridge frames without a face."""
     from ..align import align_file
     from ..clean.job import clean_utterance
+    from ..io.c3d import read_c3d
     from ..sheet import read_sheet
     from ..track import Track
+    from ..videotrack.corpus import settings
+    from ..videotrack.repair import bridge_untracked, untracked_mask
 
+    margin_s = settings(cfg)["bridge_margin_s"]  # None: keep the cleaning stage's fill
+    margin_s = None if margin_s is None else float(margin_s)
     sheet = read_sheet(cap / "sessions.tsv")
     for row in sheet.itertuples(index=False):
         u = row.utterance
         tp, ap = r / "tracks" / f"{u}.h5", r / "audio" / f"{u}.wav"
-        if not tp.exists():
+        done = Track.load(tp).meta if tp.exists() else None
+        # bridged with another margin (or bridged, now not wanted, or without the recording kept):
+        # clean again from the capture
+        if done is None or done.get("bridge_margin_s", margin_s) != margin_s or (
+                "bridge_margin_s" in done and not (r / "recorded" / f"{u}.h5").exists()):
+            (r / "recorded" / f"{u}.h5").unlink(missing_ok=True)
             clean_utterance(cap / f"{u}.c3d", cap / f"{u}.wav", cfg=cfg, sheet=cap / "sessions.tsv",
                             utterance=u, track_out=tp, audio_out=ap, qc_out=r / "qc" / f"{u}.tsv")
+        tr = Track.load(tp)
+        # A frame with no face has no marker to fill from: the cleaning stage's fill there is no
+        # measurement, so the database gets a straight line across it (videotrack.repair). The
+        # figures compare with the cleaning stage's track as it was (R/recorded).
+        bad = untracked_mask(read_c3d(cap / f"{u}.c3d").track.markers, tr.n_frames)
+        if margin_s is not None and bad.any() and "bridge_margin_s" not in tr.meta:
+            (r / "recorded").mkdir(exist_ok=True)
+            tr.save(r / "recorded" / f"{u}.h5")
+            bridged = bridge_untracked(tr, bad, margin_frames=int(round(margin_s * tr.rate)))
+            bridged.meta["bridge_margin_s"] = margin_s
+            bridged.save(tp)
         if not (r / "prosody" / f"{u}.h5").exists():
-            tr = Track.load(tp)
             align_file(ap, transcript=row.transcript, utterance=u, config=cfg,
                        phones=r / "phones" / f"{u}.parquet", prosody=r / "prosody" / f"{u}.h5",
                        rate=tr.rate, n_frames=tr.n_frames)
 
 
-def _fold(r: Path, fold: Path, train: list[str], *, cfg: dict, sheet) -> None:
-    """Motion model, graph, smoother and baselines from ``train`` into ``fold`` (cached)."""
+def _recorded(r: Path, u: str) -> Path:
+    """The cleaned recording of ``u`` (the cleaning stage's output, before any bridging)."""
+    p = r / "recorded" / f"{u}.h5"
+    return p if p.exists() else r / "tracks" / f"{u}.h5"
+
+
+def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict, sheet,
+          speakers: dict[str, str], baselines: bool = True) -> None:
+    """Motion model, graph, smoother and baselines from ``train`` into ``fold`` (cached).
+
+    ``fold/tracks`` holds the held-out clip's recording (a link: it is never rescaled) and,
+    while the fold is built, the training tracks the database is made of (with
+    ``video.normalise_articulation`` each speaker scaled to the median articulation amplitude
+    of the training speakers, :class:`~animepipe.videotrack.articulation.ArticulationNormaliser`);
+    graph, motion model, smoother and both baselines all learn from those same tracks.
+    ``baselines=False`` (the inner databases of the settings selection): no baselines, no tracks.
+    """
+    import json
+    import shutil
+
     from ..align import load_phones
     from ..baselines import save_baselines
     from ..decompose import MotionModel
@@ -95,16 +149,43 @@ def _fold(r: Path, fold: Path, train: list[str], *, cfg: dict, sheet) -> None:
     from ..prosody import load_prosody
     from ..synthesize import fit_smoother
     from ..track import Track
+    from ..videotrack.articulation import ArticulationNormaliser
+    from ..videotrack.corpus import settings
 
-    if (fold / "models" / "baselines.npz").exists():
+    vopts = settings(cfg)
+    normalise = bool(vopts["normalise_articulation"])
+    stamp = json.dumps({"train": sorted(train), "held": held, "tracks": _track_stamp(r, train),
+                        "recorded": _track_stamp(r, [held], recorded=True) if held else None,
+                        "normalise_articulation": normalise, "rest_quantile": vopts["rest_quantile"]},
+                       sort_keys=True)
+    if (fold / "inputs.json").exists() and (fold / "inputs.json").read_text() == stamp:
         return
     fold.mkdir(parents=True, exist_ok=True)
-    for sub in ("tracks", "phones", "prosody", "audio"):
+    for sub in ("phones", "prosody", "audio"):
         link = fold / sub
         if not link.exists():
             os.symlink(os.path.relpath(r / sub, fold), link)
+    tdir = fold / "tracks"
+    if tdir.is_symlink() or tdir.is_file():
+        tdir.unlink()
+    elif tdir.exists():
+        shutil.rmtree(tdir)
+    tdir.mkdir()
+    if held:  # heldout_predictions reads the recording from here
+        os.symlink(os.path.relpath(_recorded(r, held), tdir), tdir / f"{held}.h5")
     d = cfg["decompose"]
     tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
+    (fold / "models").mkdir(exist_ok=True)
+    if normalise:
+        norm = ArticulationNormaliser(rest_quantile=float(vopts["rest_quantile"]))
+        norm.fit(tracks, speakers=speakers)
+        tracks = {u: norm.transform(t, speaker=speakers[u]) for u, t in tracks.items()}
+        norm.save(fold / "models" / "articulation.json")
+    for u, t in tracks.items() if baselines else ():  # the baselines read their training tracks here
+        if normalise:
+            t.save(tdir / f"{u}.h5")
+        else:
+            os.symlink(os.path.relpath(r / "tracks" / f"{u}.h5", tdir), tdir / f"{u}.h5")
     model = MotionModel(variance=d["variance"], seed=int(cfg["seed"]), max_ica_iter=d["max_ica_iter"],
                         ica_tol=d["ica_tol"], max_ica_frames=d["max_ica_frames"],
                         head_ica=d["head_ica"]).fit(list(tracks.values()))
@@ -117,8 +198,21 @@ def _fold(r: Path, fold: Path, train: list[str], *, cfg: dict, sheet) -> None:
                         min_candidates=cfg["graph"]["min_candidates"])
     graph.save(fold / "graph")
     fit_smoother(graph, config=cfg).save(fold / "models" / "smoother.json")
-    mp, rr = fit_baselines(fold, train, config=cfg)
-    save_baselines(fold / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+    if baselines:
+        mp, rr = fit_baselines(fold, train, config=cfg)
+        save_baselines(fold / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+        for u in train:  # learned into the models now; 27 folds x 26 tracks would fill the disk
+            (tdir / f"{u}.h5").unlink()
+    (fold / "inputs.json").write_text(stamp)
+
+
+def _track_stamp(r: Path, utts: list[str], *, recorded: bool = False) -> dict[str, list[float]]:
+    """Size and modification time of each track: a fold built from other tracks is stale."""
+    out = {}
+    for u in sorted(utts):
+        st = (_recorded(r, u) if recorded else r / "tracks" / f"{u}.h5").stat()
+        out[u] = [st.st_size, st.st_mtime_ns]
+    return out
 
 
 def _dist(track, a: str, b: str) -> np.ndarray:
@@ -132,6 +226,113 @@ def _video_ratio(track, video_rate: float, n_video: int) -> np.ndarray:
     gap, width = _dist(track, "LIP_UI_0", "LIP_LI_0"), _dist(track, "LIP_CORNER_L", "LIP_CORNER_R")
     t = np.arange(n_video) / video_rate
     return np.interp(t, np.arange(track.n_frames) / track.rate, gap / width, right=np.nan)
+
+
+def _with_synthesis(cfg: dict, overrides: dict) -> dict:
+    """The config with ``overrides`` merged into its ``synthesis`` section (one level of dicts)."""
+    syn = dict(cfg["synthesis"])
+    for k, v in (overrides or {}).items():
+        syn[k] = {**syn[k], **v} if isinstance(v, dict) and isinstance(syn.get(k), dict) else v
+    return {**cfg, "synthesis": syn}
+
+
+def _emotion_in(db, emotion: str) -> str | None:
+    """The clip's emotion, or None (no preference) when the database has no node of it.
+
+    CREMA-D gives one clip per emotion: left out, its emotion is absent from the database, and
+    a preference for it can only be the search's fallback to every node, which None states.
+    """
+    return emotion if np.any(np.asarray(db.graph.emotion_) == emotion) else None
+
+
+def _seen(cap: Path, u: str, n_frames: int) -> np.ndarray:
+    """Frames (n_frames,) of the capture where the face was tracked (the only ground truth)."""
+    from ..io.c3d import read_c3d
+
+    raw = read_c3d(cap / f"{u}.c3d").track.markers
+    seen = np.zeros(n_frames, dtype=bool)
+    seen[:min(len(raw), n_frames)] = np.isfinite(raw[:n_frames]).all(axis=(1, 2))
+    return seen
+
+
+def _lip_figures(rec, pred) -> tuple[float, float]:
+    """(lip error over mouth width, mouth-opening r) of a prediction; ``rec`` NaN where not seen."""
+    lips = rec.groups["lips"]
+    width = float(np.nanmean(_dist(rec, "LIP_CORNER_L", "LIP_CORNER_R")))
+    n = min(rec.n_frames, pred.n_frames)
+    err = np.linalg.norm(rec.markers[:n, rec.index(lips)] - pred.markers[:n, pred.index(lips)], axis=-1)
+    corr = _pearson(_dist(rec, "LIP_UI_0", "LIP_LI_0")[:n], _dist(pred, "LIP_UI_0", "LIP_LI_0")[:n])
+    return float(np.nanmean(err) / width), corr
+
+
+def selection_groups(utts: list[str], n_groups: int) -> list[list[str]]:
+    """Clips dealt into ``n_groups`` groups (sorted by corpus and name, round robin)."""
+    order = sorted(utts, key=lambda u: (u.split("_")[0], u))
+    return [g for g in (order[i::n_groups] for i in range(n_groups)) if g]
+
+
+def _select(inner: Path, r: Path, cap: Path, utts: list[str], *, cfg: dict, sheet, speakers: dict,
+            emotion: dict, candidates: list[dict], n_groups: int) -> tuple[dict[str, int], dict]:
+    """Pick a synthesis setting for every clip by cross-validation among the other clips only.
+
+    The clips are dealt into groups. For each pair of groups (a, b) a database is built from
+    every clip outside both, and the clips of a and of b are synthesized from it with every
+    candidate. A clip of group g gets the candidate with the highest mean mouth-opening r over
+    the clips of all other groups h, each synthesized from the database without g and h: neither
+    the clip nor its group is ever in a database or a score its setting is chosen by.
+
+    Returns
+    -------
+    choice : dict clip -> candidate index
+    info : dict
+        groups, inner mean r and lip error of each candidate per group.
+    """
+    import itertools
+    import json
+
+    from ..align import load_phones
+    from ..audio import read_audio
+    from ..synthesize import Database, synthesize
+    from ..track import Track
+
+    groups = selection_groups(utts, n_groups)
+    key = json.dumps({"candidates": candidates, "synthesis": cfg["synthesis"], "graph": cfg["graph"],
+                      "recorded": _track_stamp(r, utts, recorded=True)}, sort_keys=True, default=str)
+    scores: dict[tuple[int, int], dict] = {}
+    for a, b in itertools.combinations(range(len(groups)), 2):
+        d = inner / f"g{a}-g{b}"
+        train = [u for u in utts if u not in groups[a] and u not in groups[b]]
+        _fold(r, d, train, None, cfg=cfg, sheet=sheet, speakers=speakers, baselines=False)
+        cache = d / "scores.json"
+        got = json.loads(cache.read_text()) if cache.exists() else {}
+        stamp = (d / "inputs.json").read_text()
+        if got.get("candidates") != key or got.get("db") != stamp:
+            db = Database.load(d, config=cfg, emotion_maps=False, classifier=False)
+            res = {}
+            for u in groups[a] + groups[b]:
+                rec = Track.load(_recorded(r, u))
+                seen = _seen(cap, u, rec.n_frames)
+                rec = rec.with_markers(np.where(seen[:, None, None], rec.markers, np.nan))
+                audio = read_audio(r / "audio" / f"{u}.wav")
+                phones = load_phones(r / "phones" / f"{u}.parquet")
+                emo = _emotion_in(db, emotion[u])
+                res[u] = [list(_lip_figures(rec, synthesize(audio, db=db, phones=phones, emotion=emo,
+                                                           config=_with_synthesis(cfg, c), name=u).track))
+                          for c in candidates]
+            got = {"candidates": key, "db": stamp, "scores": res}
+            cache.write_text(json.dumps(got, sort_keys=True))
+        scores[(a, b)] = got["scores"]
+    choice, per_group = {}, []
+    for g in range(len(groups)):
+        vals = [scores[tuple(sorted((g, h)))][u] for h in range(len(groups)) if h != g for u in groups[h]]
+        v = np.array(vals, dtype=np.float64)  # (clips, candidates, [err, corr])
+        corr, err = np.nanmean(v[:, :, 1], axis=0), np.nanmean(v[:, :, 0], axis=0)
+        best = int(np.argmax(corr))
+        per_group.append({"clips": groups[g], "chosen": best,
+                          "inner_mouth_open_corr": np.round(corr, 4).tolist(),
+                          "inner_lip_error_over_mouth_width": np.round(err, 4).tolist()})
+        choice.update({u: best for u in groups[g]})
+    return choice, {"candidates": candidates, "groups": per_group}
 
 
 def _loudness(audio, video_rate: float, n_video: int) -> np.ndarray:
@@ -148,6 +349,8 @@ def _loudness(audio, video_rate: float, n_video: int) -> np.ndarray:
 
 
 def run(args) -> dict:
+    import json
+
     import pandas as pd
 
     from ..align import load_phones
@@ -156,12 +359,15 @@ def run(args) -> dict:
     from ..config import load_config
     from ..errors import InputError
     from ..evaluate import heldout_predictions
-    from ..io.c3d import read_c3d
     from ..sheet import read_sheet
     from ..synthesize import Database, synthesize
     from ..videotrack import mediapipe_available
+    from ..videotrack.corpus import settings as video_settings
     from ..videotrack.landmarks import mouth_open_ratio
     from ._util import workdir
+
+    def json_key(c: dict) -> str:
+        return json.dumps(c, sort_keys=True)
 
     if not mediapipe_available():
         raise InputError(None, "bench video needs mediapipe 0.10.14: pip install -e '.[video]'")
@@ -184,43 +390,51 @@ def run(args) -> dict:
         utts = list(sheet["utterance"])
         emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
         facts = {row["utterance"]: row for row in pd.read_csv(cap / "video.tsv", sep="\t").to_dict("records")}
+        speakers = {u: str(f["speaker"]) for u, f in facts.items()}
+        vopts = video_settings(cfg)
+        candidates = [dict(c or {}) for c in (vopts["select"] or [{}])]
+        ts0 = time.perf_counter()
+        if len(candidates) > 1:
+            inner = wd / ("select_quick" if args.quick else "select")
+            choice, selection = _select(inner, r, cap, utts, cfg=cfg, sheet=sheet, speakers=speakers,
+                                        emotion=emotion, candidates=candidates,
+                                        n_groups=int(vopts["select_groups"]))
+        else:
+            choice, selection = {u: 0 for u in utts}, {"candidates": candidates}
+        t_select = time.perf_counter() - ts0
         per: dict[str, dict] = {}
         t_syn = 0.0
         for u in utts:
             fold = wd / ("folds_quick" if args.quick else "folds") / u
             train = [v for v in utts if v != u]
-            _fold(r, fold, train, cfg=cfg, sheet=sheet)
+            _fold(r, fold, train, u, cfg=cfg, sheet=sheet, speakers=speakers)
             db = Database.load(fold, config=cfg, emotion_maps=False, classifier=False)
             mp, rr = load_baselines(fold / "models" / "baselines.npz")
             audio = read_audio(r / "audio" / f"{u}.wav")
             ts = time.perf_counter()
             syn = synthesize(audio, db=db, phones=load_phones(r / "phones" / f"{u}.parquet"),
-                             emotion=emotion[u], config=cfg, name=u)
+                             emotion=_emotion_in(db, emotion[u]),
+                             config=_with_synthesis(cfg, candidates[choice[u]]), name=u)
             t_syn += time.perf_counter() - ts
             rec, preds = heldout_predictions(fold, [u], mean_pose=mp, ridge=rr, model=db.model,
                                              synthesized={u: syn.track})
             # the recording is only known where the face was tracked: the cleaning stage's fill of
             # frames without a face is no ground truth, so those frames are left out of the figures
             rec = rec[u]
-            raw = read_c3d(cap / f"{u}.c3d").track.markers
-            seen = np.zeros(rec.n_frames, dtype=bool)
-            seen[:min(len(raw), rec.n_frames)] = np.isfinite(raw[:rec.n_frames]).all(axis=(1, 2))
+            seen = _seen(cap, u, rec.n_frames)
             rec = rec.with_markers(np.where(seen[:, None, None], rec.markers, np.nan))
-            lips = rec.groups["lips"]
             width = float(np.nanmean(_dist(rec, "LIP_CORNER_L", "LIP_CORNER_R")))
-            gap_rec = _dist(rec, "LIP_UI_0", "LIP_LI_0")
             with np.load(wd / "landmarks" / f"{u}.npz") as z:
                 ratio_mp = mouth_open_ratio(z["landmarks"])
             vrate, nv = float(facts[u]["video_rate"]), len(ratio_mp)
             row = {"corpus": u.split("_")[0], "frames": rec.n_frames, "mouth_width_mm": width,
-                   "loudness_corr_video": _pearson(_loudness(audio, vrate, nv), ratio_mp)}
+                   "loudness_corr_video": _pearson(_loudness(audio, vrate, nv), ratio_mp),
+                   "synthesis_candidate": choice[u]}
             for method, key in METHODS:
                 p = preds[method][u]
-                n = min(rec.n_frames, p.n_frames)
-                err = np.linalg.norm(rec.markers[:n, rec.index(lips)] - p.markers[:n, p.index(lips)], axis=-1)
-                gap_p = _dist(p, "LIP_UI_0", "LIP_LI_0")[:n]
-                row[f"{key}lip_error_over_mouth_width"] = float(np.nanmean(err) / width)
-                row[f"{key}mouth_open_corr"] = _pearson(gap_rec[:n], gap_p)
+                err, corr = _lip_figures(rec, p)
+                row[f"{key}lip_error_over_mouth_width"] = err
+                row[f"{key}mouth_open_corr"] = corr
                 row[f"{key}mouth_open_corr_video"] = _pearson(ratio_mp, _video_ratio(p, vrate, nv))
             per[u] = row
             log.info("%s: %s", u, {k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()})
@@ -250,6 +464,10 @@ def run(args) -> dict:
             "goals": GOALS,
             "seconds_tracking_capture": round(t_track, 1),
             "seconds_clean_align": round(t_prep, 1),
+            "synthesis_selection": selection,
+            "synthesis_chosen": {json_key(c): sum(choice[u] == k for u in utts)
+                                 for k, c in enumerate(candidates)},
+            "seconds_selection": round(t_select, 1),
             "seconds_synthesis": round(t_syn, 2),
             "seconds_total": round(time.perf_counter() - t0, 1),
             "quick": bool(args.quick),

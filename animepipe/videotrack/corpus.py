@@ -48,6 +48,10 @@ DEFAULTS: dict[str, Any] = {
     "emotions": dict(EMOTION_CODES),
     "min_detection_confidence": 0.5,
     "min_tracking_confidence": 0.5,
+    "bridge_margin_s": 0.1,
+    "normalise_articulation": True,
+    "select": [{}],
+    "select_groups": 9,
 }
 
 

@@ -1,0 +1,126 @@
+"""Per-speaker articulation amplitude of a motion database from video.
+
+Speakers move their lips by different amounts (here: CREMA-D's actor 6-7 mm standard deviation
+of the inner-lip gap, most GRID and LRS2 speakers 1.5-5 mm), beyond what face size explains. A
+database mixing them puts an actor's wide opening next to a broadcaster's small one, so a
+synthesized phrase jumps between speaking styles. :class:`ArticulationNormaliser` learns, on
+the training clips only, each speaker's RMS lip-marker distance from their rest pose and scales
+their expression (every marker's offset from that rest, in head coordinates) to the median
+speaker's. A clip to be synthesized or evaluated is never scaled: the database's motion has the
+typical amplitude, the recording keeps its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..track import Track
+from .landmarks import rest_pose
+
+
+class ArticulationNormaliser:
+    """Scale each speaker's expression to the median speaker's articulation amplitude.
+
+    Parameters
+    ----------
+    rest_quantile : float
+        A speaker's rest pose: median of this share of their frames, mouth most closed
+        (:func:`animepipe.videotrack.landmarks.rest_pose`).
+    group : str
+        Motion group whose markers measure the amplitude.
+    mouth : (str, str)
+        Markers whose distance is the mouth opening that picks the rest frames.
+
+    Attributes
+    ----------
+    rests_ : dict speaker -> ndarray, shape (n_markers, 3)
+        Rest pose in head coordinates, mm.
+    amplitude_ : dict speaker -> float
+        RMS distance (mm) of the group's markers from the rest pose over the speaker's frames.
+    common_ : float
+        Median of ``amplitude_`` (mm): the amplitude every speaker is scaled to.
+    names_ : list of str
+        Marker labels the rests refer to.
+    """
+
+    def __init__(self, *, rest_quantile: float = 0.15, group: str = "lips",
+                 mouth: tuple[str, str] = ("LIP_UI_0", "LIP_LI_0")) -> None:
+        self.rest_quantile = float(rest_quantile)
+        self.group = group
+        self.mouth = tuple(mouth)
+
+    def fit(self, tracks: Mapping[str, Track], *, speakers: Mapping[str, str]) -> ArticulationNormaliser:
+        """Learn rests and amplitudes from cleaned tracks (head coordinates) of the training clips.
+
+        Parameters
+        ----------
+        tracks : mapping clip -> Track
+            Markers (n_frames, n_markers, 3) in head coordinates, mm, the same marker names.
+        speakers : mapping clip -> speaker id
+        """
+        if not tracks:
+            raise ValueError("no tracks to learn articulation amplitudes from")
+        first = next(iter(tracks.values()))
+        self.names_ = list(first.names)
+        iu, il = (self.names_.index(n) for n in self.mouth)
+        cols = first.index(first.groups[self.group])
+        by: dict[str, list[str]] = {}
+        for clip in tracks:
+            by.setdefault(str(speakers[clip]), []).append(clip)
+        self.rests_, self.amplitude_ = {}, {}
+        for spk in sorted(by):
+            stack = np.concatenate([tracks[c].markers[:, tracks[c].index(self.names_)] for c in by[spk]])
+            opening = np.linalg.norm(stack[:, iu] - stack[:, il], axis=-1)
+            rest = rest_pose(stack, opening=opening, quantile=self.rest_quantile)
+            d = stack[:, cols] - rest[cols]
+            self.rests_[spk] = rest
+            self.amplitude_[spk] = float(np.sqrt(np.nanmean(np.sum(d**2, axis=-1))))
+        self.common_ = float(np.median(list(self.amplitude_.values())))
+        return self
+
+    def gain(self, speaker: str) -> float:
+        """``common_ / amplitude_[speaker]``."""
+        return self.common_ / self.amplitude_[str(speaker)] if self.amplitude_[str(speaker)] > 0 else 1.0
+
+    def transform(self, track: Track, *, speaker: str) -> Track:
+        """The track with every marker's offset from the speaker's rest scaled by :meth:`gain`.
+
+        Returns
+        -------
+        Track
+            Same shape; ``head`` kept; ``meta["articulation_gain"]`` set.
+        """
+        if not hasattr(self, "common_"):
+            raise RuntimeError("ArticulationNormaliser is not fitted")
+        rest = self.rests_[str(speaker)]
+        g = self.gain(speaker)
+        m = track.markers[:, track.index(self.names_)]
+        out = track.markers.copy()
+        out[:, track.index(self.names_)] = rest + g * (m - rest)
+        return track.with_markers(out, meta={**track.meta, "articulation_gain": round(g, 6)})
+
+    def to_dict(self) -> dict:
+        return {"rest_quantile": self.rest_quantile, "group": self.group, "mouth": list(self.mouth),
+                "names": self.names_, "common_mm": self.common_,
+                "speakers": {s: {"amplitude_mm": self.amplitude_[s], "gain": self.gain(s),
+                                 "rest": np.round(self.rests_[s], 6).tolist()} for s in self.rests_}}
+
+    def save(self, path: str | os.PathLike) -> None:
+        """JSON (atomic)."""
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ArticulationNormaliser:
+        d = json.loads(open(path, encoding="utf-8").read())
+        self = cls(rest_quantile=d["rest_quantile"], group=d["group"], mouth=tuple(d["mouth"]))
+        self.names_ = list(d["names"])
+        self.common_ = float(d["common_mm"])
+        self.amplitude_ = {s: float(v["amplitude_mm"]) for s, v in d["speakers"].items()}
+        self.rests_ = {s: np.asarray(v["rest"], dtype=np.float64) for s, v in d["speakers"].items()}
+        return self
