@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
+from ..progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -255,7 +256,7 @@ def build_capture(
     opts = settings(config)
     markers, pose_points, videos, rows, facts = {}, {}, {}, [], {}
     names: list[str] = []
-    for c in clips:
+    for c in progress(clips, desc="video corpus", unit="clips"):
         cache = Path(cache_dir) / f"{c.utterance}.npz" if cache_dir else None
         lm, video = clip_landmarks(c.path, cache=cache, config=config)
         m, names, mm_per_px = landmarks_to_markers(lm, interocular_mm=float(opts["interocular_mm"]))

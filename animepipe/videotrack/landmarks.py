@@ -27,6 +27,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ..progress import progress
+
 log = logging.getLogger(__name__)
 
 #: virtual marker label -> MediaPipe face-mesh landmark index. The labels are the simulator's
@@ -142,7 +144,7 @@ def _track(frames: np.ndarray, *, min_detection_confidence: float, min_tracking_
     still = None
     with face_mesh.FaceMesh(static_image_mode=False, min_tracking_confidence=min_tracking_confidence,
                             **kw) as mesh:
-        for i in range(n):
+        for i in progress(range(n), desc="face mesh", unit="frames"):
             img = np.ascontiguousarray(frames[i], dtype=np.uint8)
             got = grab(mesh.process(img))
             if got is None and redetect:
