@@ -193,6 +193,19 @@ def _lip_rmse(a: Track, b: Track) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=-1))))
 
 
+def _neutral_synthesizer(db, utt: str):
+    """``syn(cfg)``: synthesize training take ``utt`` (neutral) with ``cfg`` as the synthesis section."""
+    from animepipe.synthesize import Database, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    audio, table, truth, _ = db["truth"][utt]
+
+    def syn(cfg):
+        return synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+
+    return syn, d, truth
+
+
 def test_database_load_learns_smoothing_when_missing(db):
     from animepipe.postprocess import LowPassSmoother
     from animepipe.synthesize import Database, fit_smoother
@@ -277,13 +290,7 @@ def test_postprocessing_steps_each_help(db):
 
 def test_search_and_blend_extensions_reach_the_search_and_the_stitching(db):
     """The config's extension settings arrive: silence position, marker jump cost, blend window."""
-    from animepipe.synthesize import Database, synthesize
-
-    d = Database.load(db["path"], config=CONFIG)
-    audio, table, truth, _ = db["truth"]["h01_t1"]
-
-    def syn(cfg):
-        return synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+    syn, d, truth = _neutral_synthesizer(db, "h01_t1")
 
     plain = syn({"smooth": False})
     ext = syn({"smooth": False, "search": {"silence_weight": 1e4, "jump_metric": "marker"}})
@@ -616,13 +623,8 @@ def test_spans_from_json_text_objects_or_a_file(tmp_path):
 def test_average_of_n_best_sequences(db):
     """average_n > 1: the curves are the mean of the n-best node sequences, each stitched alone."""
     from animepipe.postprocess import stitch
-    from animepipe.synthesize import Database, synthesize
 
-    d = Database.load(db["path"], config=CONFIG)
-    audio, table, truth, _ = db["truth"]["h00_t1"]
-
-    def syn(cfg):
-        return synthesize(audio, db=d, phones=table, emotion="neutral", config={"synthesis": cfg})
+    syn, d, truth = _neutral_synthesizer(db, "h00_t1")
 
     one = syn({"smooth": False})
     same = syn({"smooth": False, "average_n": 1})
