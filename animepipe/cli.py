@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synthesize": ("synthesize", "synthesize facial motion for new audio from a built database"),
     "evaluate": ("evaluate", "held-out regression: synthesized vs recorded motion, with baselines"),
     "smoother-fit": ("synthesize", "learn a database's smoothing cut-offs (paper 4.3)"),
+    "refine-fit": ("synthesize", "learn the lip refinement from leave-one-sentence-out synthesis"),
     "baselines-fit": ("evaluate", "fit the regression baselines (mean phoneme pose, ridge)"),
     "emotion-map": ("emotion_map", "learn the RBF maps between emotion spaces"),
     "classify-fit": ("classify", "train the SVM emotion classifier on audio"),

@@ -443,6 +443,30 @@ class AnimeGraph:
 
 
 # --------------------------------------------------------------------------- building
+def without_nodes(graph: AnimeGraph, drop: np.ndarray) -> AnimeGraph:
+    """The graph less the nodes where ``drop`` (N,) is True (edges renumbered; context kept).
+
+    How a leave-one-sentence-out database is made without rebuilding the graph.
+    """
+    keep = ~np.asarray(drop, dtype=bool)
+    new = np.cumsum(keep) - 1
+    nodes = graph.nodes.loc[keep].reset_index(drop=True).copy()
+    for col in ("prev", "next"):
+        x = nodes[col].to_numpy(dtype=np.int64)
+        nodes[col] = np.where(x >= 0, new[np.maximum(x, 0)], -1)
+    nodes["node_id"] = np.arange(len(nodes))
+    lengths = np.diff(graph.offsets)
+    rows = np.repeat(keep, lengths)
+    curves = {g: graph.curve(g)[rows] for g in (*graph.groups, "prosody")}
+    offsets = np.concatenate([[0], np.cumsum(lengths[keep])])
+    graph.load_context()
+    context = {g: np.concatenate([graph.utterance_curve(u, g) for u in graph.utterances])
+               for g in (*graph.groups, "prosody")}
+    return AnimeGraph(nodes=nodes, curves=curves, offsets=offsets, context=context,
+                      context_offsets=graph.context_offsets, utterances=graph.utterances, rate=graph.rate,
+                      model=graph.model, min_candidates=graph.min_candidates)
+
+
 def _meta(sheet: pd.DataFrame, utt: str) -> dict:
     rows = sheet.loc[sheet["utterance"] == utt]
     if rows.empty:

@@ -48,6 +48,7 @@ import pandas as pd
 from .audio import Audio
 from .errors import InputError
 from .postprocess import LowPassSmoother, Stitched, stitch
+from .refine import settings as refine_settings
 from .track import Track
 from .vocab import EMOTIONS, SILENCE, normalize_phone
 
@@ -105,6 +106,8 @@ class Database:
         ``R/models/emotion_maps.h5`` when present.
     classifier : EmotionClassifier or None
         ``R/models/svm.h5`` when present.
+    refiner : LipRefiner or None
+        ``R/models/refiner.npz`` when present (:mod:`animepipe.refine`).
     path : Path
         The folder.
     """
@@ -115,6 +118,7 @@ class Database:
     template: Track
     emotion_maps: Any = None
     classifier: Any = None
+    refiner: Any = None
     path: Path | None = None
     info: dict = field(default_factory=dict)
     _views: dict = field(default_factory=dict, repr=False)
@@ -135,6 +139,7 @@ class Database:
         config: dict | None = None,
         emotion_maps: bool = True,
         classifier: bool = True,
+        refiner_model: bool = True,
     ) -> Database:
         """Load ``db_dir/graph``, ``db_dir/models/pca_ica.npz`` and the optional models.
 
@@ -145,7 +150,7 @@ class Database:
         config : dict, optional
             The workflow config: its marker groups name the head markers of the template and
             its ``synthesis.smoothing`` settings are used when the smoother is fitted here.
-        emotion_maps, classifier : bool
+        emotion_maps, classifier, refiner_model : bool
             Load these optional models when their files exist.
         """
         from .decompose import MotionModel
@@ -181,12 +186,19 @@ class Database:
                 log.warning("%s exists but animepipe.classify is not available", clf_path)
             else:
                 clf = EmotionClassifier.load(clf_path)
+        refiner = None
+        ref_path = db / "models" / "refiner.npz"
+        if refiner_model and ref_path.exists():
+            from .refine import LipRefiner
+
+            refiner = LipRefiner.load(ref_path)
         template = _template(model, config)
         info = {
             "load_seconds": time.perf_counter() - t0,
             "nodes": len(graph),
             "emotion_maps": maps is not None,
             "classifier": clf is not None,
+            "refiner": refiner is not None,
         }
         return cls(
             graph=graph,
@@ -195,6 +207,7 @@ class Database:
             template=template,
             emotion_maps=maps,
             classifier=clf,
+            refiner=refiner,
             path=db,
             info=info,
         )
@@ -593,6 +606,17 @@ def synthesize(
         st_own = stitched(own_path, db.graph)
         raw = {g: (st_own.curves[g] if g in own else c) for g, c in raw.items()}
     curves = db.smoother.transform(raw) if opts["smooth"] else raw
+    refined = None
+    ropts = refine_settings(config)
+    if ropts["enabled"] and db.refiner is not None and ropts["group"] in curves:
+        from .refine import frame_labels
+
+        g = ropts["group"]
+        phone, viseme = frame_labels(table, len(curves[g]))
+        fine = {g: db.refiner.predict(curves[g], phone, viseme, search_emotion)}
+        # the regression's output keeps to the database's band like every other curve
+        curves = {**curves, g: (db.smoother.transform(fine) if opts["smooth"] else fine)[g]}
+        refined = {"group": g, "alpha": db.refiner.alpha_, "identity": db.refiner.identity_}
     t = tick("post-processing", t)
     # 6. markers (+ emotion mapping)
     template = db.template
@@ -663,6 +687,7 @@ def synthesize(
         "cross_emotion": cross,
         "expression_path": own_path,
         "average": {"n": n_avg, "temperature": opts["average_temperature"]} if n_avg > 1 else None,
+        "refine": refined,
         "smoothing": (
             {g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
             if opts["smooth"]
@@ -745,7 +770,7 @@ def _json_default(o: Any) -> Any:
 
 # --------------------------------------------------------------------------- workflow helpers
 def database_files(
-    db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False
+    db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False, refiner: bool = False
 ) -> dict[str, str]:
     """The files of a database that :meth:`Database.load` reads (the synthesis rules' inputs)."""
     r = Path(db)
@@ -759,6 +784,8 @@ def database_files(
         out["emotion_maps"] = r / "models" / "emotion_maps.h5"
     if classifier:
         out["svm"] = r / "models" / "svm.h5"
+    if refiner:
+        out["refiner"] = r / "models" / "refiner.npz"
     return {k: os.fspath(v) for k, v in out.items()}
 
 

@@ -103,6 +103,16 @@ synthesis:
     min_cutoff_hz: 1.0     # floor of the learned cut-offs
     passband_gain: 0.95    # filter gain at the cut-off (the cut-off is the top of the kept band)
   min_gap_s: 0.02          # a gap between phonemes longer than this becomes silence
+  refine:                  # extension (animepipe.refine): learned correction of the synthesized lips
+    enabled: true          # R/models/refiner.npz from leave-one-sentence-out synthesis of the training takes
+    synth_context_s: 0.1   # ridge inputs: synthesized lip components +-0.1 s (every 1/30 s),
+    synth_step_s: 0.0333
+    viseme_context_s: 0.2  # viseme labels +-0.2 s (every 25 ms), phone labels +-0.1 s (every 50 ms),
+    viseme_step_s: 0.025
+    phone_context_s: 0.1
+    phone_step_s: 0.05     # the emotion and viseme x emotion
+    alphas: [10, 100, 300, 1000, 3000]  # ridge penalty chosen by 5-fold CV over the training sentences
+    n_folds: 5
   baselines:
     ridge: {context: 24, stride: 4, alphas: [1, 10, 100, 1000], n_folds: 5}  # frames of context each side
   evaluate:

@@ -192,6 +192,22 @@ properties:
           min_cutoff_hz: {type: number, exclusiveMinimum: 0, default: 1.0, description: floor of the learned cut-offs (Hz)}
           passband_gain: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95, description: filter gain at the cut-off}
       min_gap_s: {type: number, minimum: 0, default: 0.02, description: a gap between phonemes longer than this (s) becomes silence}
+      refine:
+        type: object
+        default: {}
+        additionalProperties: false
+        description: "extension: ridge regression from the synthesized lip components in context, phones, visemes and emotion to the recorded ones, learned by leave-one-sentence-out synthesis of the training utterances (animepipe.refine)"
+        properties:
+          enabled: {type: boolean, default: true, description: "fit R/models/refiner.npz and apply it (false: the synthesized curves as they are, paper)"}
+          group: {type: string, enum: [lips], default: lips}
+          synth_context_s: {type: number, minimum: 0, default: 0.1, description: synthesized components this far each side (s)}
+          synth_step_s: {type: number, exclusiveMinimum: 0, default: 0.0333, description: step of those offsets (s)}
+          viseme_context_s: {type: number, minimum: 0, default: 0.2, description: viseme labels this far each side (s)}
+          viseme_step_s: {type: number, exclusiveMinimum: 0, default: 0.025}
+          phone_context_s: {type: number, minimum: 0, default: 0.1, description: phone labels this far each side (s)}
+          phone_step_s: {type: number, exclusiveMinimum: 0, default: 0.05}
+          alphas: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [10, 100, 300, 1000, 3000], description: ridge penalties tried by cross-validation}
+          n_folds: {type: integer, minimum: 2, default: 5, description: cross-validation folds (whole sentences)}
       baselines:
         type: object
         default: {}

@@ -8,7 +8,8 @@ sheet emotion exactly as the workflow's ``synthesize_heldout`` rule does, and co
 its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper_dyn_dev``
 and the two baselines' lip RMSE. Ablations on the same data (``lip_rmse_mm_<label>``):
 ``paper_settings`` (DTW warp, whole-segment blends, equation 2 without extensions, one
-path from the wanted emotion's nodes), ``no_average`` (the single searched path),
+path from the wanted emotion's nodes, no refinement), ``no_refine`` (the learned lip
+refinement off, :mod:`animepipe.refine`), ``no_average`` (the single searched path),
 ``no_cross_emotion`` (the wanted emotion's nodes only), ``single_emotion_average_3``,
 ``context_weight_30`` (the coarticulation context term, off in the config), ``dtw_warp``,
 ``whole_segment_blend``, ``no_silence_position``, ``marker_jump_cost``,
@@ -154,6 +155,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     from ..baselines import save_baselines
     from ..evaluate import fit_baselines, heldout_predictions, heldout_table, summary_metrics
     from ..graph import AnimeGraph
+    from ..refine import fit_refiner
+    from ..refine import settings as refine_settings
     from ..sheet import read_sheet
     from ..synthesize import Database, fit_smoother, synthesize, write_synthesis
 
@@ -163,6 +166,14 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     fit_smoother(AnimeGraph.load(r / "graph"), config=cfg).save(r / "models" / "smoother.json")
     mp, rr = fit_baselines(r, train, config=cfg)
     save_baselines(r / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+    refiner = None
+    if refine_settings(cfg)["enabled"]:
+        t_ref = time.perf_counter()
+        refiner = fit_refiner(r, sheet=sheet, config=cfg)
+        refiner.save(r / "models" / "refiner.npz")
+        t_ref = time.perf_counter() - t_ref
+    else:
+        (r / "models" / "refiner.npz").unlink(missing_ok=True)
     db = Database.load(r, config=cfg)
     emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
     seconds, n_jumps, n_phones = 0.0, 0, 0
@@ -200,7 +211,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
                     "context_weight": 0.0, "emotion_weight": 0.0}
     variants = {
         "paper_settings": {"warp": "dtw", "blend_window_s": None, "search": paper_search,
-                           "cross_emotion": False, "average_n": 1},
+                           "cross_emotion": False, "average_n": 1, "refine": False},
+        "no_refine": {"refine": False},
         "no_average": {"average_n": 1},
         "no_cross_emotion": {"cross_emotion": False, "search": {"emotion_weight": 0.0}},
         "single_emotion_average_3": {"cross_emotion": False, "average_n": 3,
@@ -263,6 +275,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
             "heldout_jumps_per_phone": round(n_jumps / max(n_phones, 1), 3),
             "heldout_synthesis_seconds": round(seconds, 2),
             "ridge_alpha": rr.alpha_,
+            **({"refine_alpha": refiner.alpha_, "refine_cv_rmse_mm": refiner.cv_rmse_,
+                "refine_fit_seconds": round(t_ref, 1)} if refiner is not None else {}),
             "mouth_pair": list(table.attrs.get("mouth", [])),
         }
     )
@@ -474,31 +488,6 @@ def run(args) -> dict:
 
 
 # ------------------------------------------------------------------ leave-one-sentence-out (model selection)
-def without_nodes(graph, drop):
-    """The graph less the nodes where ``drop`` (N,) is True (edges renumbered; context kept)."""
-    import numpy as np
-
-    from ..graph import AnimeGraph
-
-    keep = ~np.asarray(drop, dtype=bool)
-    new = np.cumsum(keep) - 1
-    nodes = graph.nodes.loc[keep].reset_index(drop=True).copy()
-    for col in ("prev", "next"):
-        x = nodes[col].to_numpy(dtype=np.int64)
-        nodes[col] = np.where(x >= 0, new[np.maximum(x, 0)], -1)
-    nodes["node_id"] = np.arange(len(nodes))
-    ids = np.flatnonzero(keep)
-    rows = np.concatenate([np.arange(graph.offsets[i], graph.offsets[i + 1]) for i in ids])
-    curves = {g: graph.curve(g)[rows] for g in (*graph.groups, "prosody")}
-    offsets = np.concatenate([[0], np.cumsum(graph.offsets[ids + 1] - graph.offsets[ids])])
-    graph.load_context()
-    context = {g: np.concatenate([graph.utterance_curve(u, g) for u in graph.utterances])
-               for g in (*graph.groups, "prosody")}
-    return AnimeGraph(nodes=nodes, curves=curves, offsets=offsets, context=context,
-                      context_offsets=graph.context_offsets, utterances=graph.utterances, rate=graph.rate,
-                      model=graph.model, min_candidates=graph.min_candidates)
-
-
 def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = True) -> dict:
     """Leave-one-sentence-out lip RMSE (mm) of synthesis settings on the TRAINING utterances of R.
 
@@ -514,6 +503,7 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     from ..audio import read_audio
     from ..baselines import MeanPoseBaseline
     from ..config import load_config
+    from ..graph import without_nodes
     from ..sheet import read_sheet
     from ..synthesize import Database, synthesize
     from ..track import Track
@@ -521,7 +511,8 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     cfg = load_config(r / "config.yaml")
     sheet = read_sheet(r / "capture" / "sessions.tsv")
     train = sheet[sheet["split"] == "train"]
-    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False)
+    # the refinement was learned from every training sentence: it would have seen the left-out one
+    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False)
     data = {u: (read_audio(r / "audio" / f"{u}.wav"), load_phones(r / "phones" / f"{u}.parquet"),
                 Track.load(r / "tracks" / f"{u}.h5")) for u in train["utterance"]}
     emotion = dict(zip(train["utterance"], train["emotion"]))

@@ -1,5 +1,6 @@
 """``animepipe synthesize``: facial motion for one clip of speech from a built database;
-``animepipe smoother-fit``: learn the smoothing cut-offs of a database."""
+``animepipe smoother-fit``: learn the smoothing cut-offs of a database;
+``animepipe refine-fit``: learn the lip refinement of a database (:mod:`animepipe.refine`)."""
 
 from __future__ import annotations
 
@@ -162,4 +163,25 @@ def run_smoother_fit(args: argparse.Namespace) -> int:
     sm.save(args.output)
     for g, c in sorted(sm.cutoffs_.items()):
         log.info("%s: cut-offs %s Hz", g, ", ".join(f"{v:.2f}" for v in c))
+    return 0
+
+
+def add_arguments_refine_fit(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--db", required=True, help="the built database (graph, models, and the training "
+                   "utterances' audio/, phones/, tracks/)")
+    p.add_argument("--sheet", required=True, help="session sheet (sentence, emotion and split per utterance)")
+    p.add_argument("--config", help="workflow config (synthesis and synthesis.refine settings)")
+    p.add_argument("-o", "--output", required=True, help="refinement model (e.g. DB/models/refiner.npz)")
+
+
+def run_refine_fit(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..refine import fit_refiner
+    from ..sheet import read_sheet
+
+    cfg = load_config(args.config) if args.config else None
+    ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg)
+    ref.save(args.output)
+    log.info("refinement: alpha %g chosen; cross-validated lip RMSE %s", ref.alpha_, ref.cv_rmse_)
+    print(json.dumps({"alpha": ref.alpha_, "cv_rmse": ref.cv_rmse_, "frames": ref.n_frames_}))
     return 0

@@ -3,6 +3,7 @@
 # utterance and per batch clip, and the regression table against the recorded motion.
 
 from animepipe.simulate.corpus import demo_clips as _demo_clips
+from animepipe.refine import settings as refine_settings
 from animepipe.synthesize import batch_table, database_files
 
 BATCH_SHEET = config["batch"].get("sheet") or f"{CAPTURE}/demo/clips.tsv"
@@ -18,8 +19,10 @@ BATCH = batch_table(
 CLIPS = list(BATCH["clip"])
 BATCH_AUDIO = dict(zip(BATCH["clip"], BATCH["audio"]))
 # What a synthesis job reads: the database, plus the optional models once their rules exist.
+# The learned lip refinement (animepipe.refine, synthesis.refine.enabled): fitted once per database.
+REFINE = bool(refine_settings(config)["enabled"]) and bool(TRAIN)
 SYNTH_DB = lambda wc: database_files(
-    R, emotion_maps=rules.has("emotion_map"), classifier=rules.has("classify_fit")
+    R, emotion_maps=rules.has("emotion_map"), classifier=rules.has("classify_fit"), refiner=REFINE
 )
 
 
@@ -46,6 +49,34 @@ rule smoother:
     shell:
         "animepipe smoother-fit --config {params.config:q} --db {params.db:q} "
         "-o {output.smoother:q} > {log:q} 2>&1"
+
+
+rule refine_fit:
+    input:
+        unpack(lambda wc: database_files(R)),
+        sheet=SHEET,
+        audio=expand(f"{R}/audio/{{utt}}.wav", utt=TRAIN),
+        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
+        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+    output:
+        refiner=f"{R}/models/refiner.npz",
+    params:
+        settings=settings("synthesis", "align", "prosody", "seed"),
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+    conda:
+        ENV
+    log:
+        f"{LOGS}/refine_fit.log",
+    benchmark:
+        f"{BENCH}/refine_fit.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    shell:
+        "OMP_NUM_THREADS={threads} animepipe refine-fit --config {params.config:q} --db {params.db:q} "
+        "--sheet {input.sheet:q} -o {output.refiner:q} > {log:q} 2>&1"
 
 
 rule baselines:
