@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("render", "map a motion onto a face mesh and render frames, video and contact sheet"),
     "track-video": ("track_video", "track face landmarks in a talking-face video into a capture"),
     "video-corpus": ("track_video", "a capture session (sheet, C3D, WAV) from a folder of face videos"),
+    "normalise-articulation": ("articulation", "scale each training speaker's lip motion to the median's"),
     "export": ("export", "export blendshape weights (ARKit CSV, glTF) and marker CSV"),
     "export-bind": ("export", "place the markers on the ICT-FaceKit rig, calibrated on training motion"),
     "report-figures": ("report", "the report's alignment example and graph-search path figures"),

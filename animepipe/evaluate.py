@@ -272,11 +272,13 @@ def baseline_settings(config: dict | None) -> dict:
     return {"ridge": ridge}
 
 
-def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict | None = None):
+def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict | None = None,
+                  tracks_dir: os.PathLike | str | None = None):
     """Fit both baselines on the training utterances of a built database.
 
-    Reads ``R/tracks/{utt}.h5``, ``R/phones/{utt}.parquet``, ``R/prosody/{utt}.h5`` and the motion
-    model ``R/models/pca_ica.npz``.
+    Reads ``R/tracks/{utt}.h5`` (or ``{tracks_dir}/{utt}.h5``: the tracks the database was
+    built from, e.g. speaker-normalised ``R/tracks_db``), ``R/phones/{utt}.parquet``,
+    ``R/prosody/{utt}.h5`` and the motion model ``R/models/pca_ica.npz``.
 
     Returns
     -------
@@ -298,7 +300,7 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
     tracks, phones, feats, coeffs = [], [], [], []
     for u in train:
         f = _utt_files(db, u)
-        t = Track.load(f["track"])
+        t = Track.load(Path(tracks_dir) / f"{u}.h5" if tracks_dir else f["track"])
         tracks.append(t)
         phones.append(load_phones(f["phones"]))
         x, rate = load_prosody(f["prosody"])

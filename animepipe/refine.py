@@ -395,7 +395,8 @@ def loso_samples(db, utterances: Sequence[dict], *, config: dict | None) -> list
 
 
 def fit_refiner(db_dir: str | os.PathLike, *, sheet: pd.DataFrame, config: dict | None,
-                utterances: Sequence[str] | None = None) -> LipRefiner:
+                utterances: Sequence[str] | None = None,
+                tracks_dir: str | os.PathLike | None = None) -> LipRefiner:
     """Fit a :class:`LipRefiner` for a built database from its training utterances.
 
     Parameters
@@ -408,6 +409,9 @@ def fit_refiner(db_dir: str | os.PathLike, *, sheet: pd.DataFrame, config: dict 
     config : dict
     utterances : sequence of str, optional
         Default: the sheet's ``train`` split.
+    tracks_dir : path-like, optional
+        Where the training tracks the database was built from are (default ``db_dir/tracks``;
+        a video corpus: ``R/tracks_db``, each speaker's articulation normalised).
     """
     from .align import load_phones
     from .audio import read_audio
@@ -415,6 +419,7 @@ def fit_refiner(db_dir: str | os.PathLike, *, sheet: pd.DataFrame, config: dict 
     from .track import Track
 
     r = Path(db_dir)
+    tdir = Path(tracks_dir) if tracks_dir is not None else r / "tracks"
     db = Database.load(r, config=config, emotion_maps=False, classifier=False)
     rows = sheet.set_index("utterance")
     if utterances is None:
@@ -428,7 +433,7 @@ def fit_refiner(db_dir: str | os.PathLike, *, sheet: pd.DataFrame, config: dict 
                       "emotion": str(rows.loc[u, "emotion"]),
                       "audio": read_audio(r / "audio" / f"{u}.wav"),
                       "phones": load_phones(r / "phones" / f"{u}.parquet"),
-                      "track": Track.load(r / "tracks" / f"{u}.h5")})
+                      "track": Track.load(tdir / f"{u}.h5")})
     samples = loso_samples(db, items, config=config)
     group = settings(config)["group"]
     basis = db.model.groups_[group].motion_basis_

@@ -195,6 +195,7 @@ video:
   min_tracking_confidence: 0.5
   bridge_margin_s: 0.1     # database: frames with no face (+ this margin, ~ the 12 Hz clean low-pass) bridged linearly
   normalise_articulation: true  # database: each training speaker's expression scaled to the median speaker's lip amplitude
+                                # (bench video; workflow: with a capture's video.tsv, R/tracks_db)
   # bench video: synthesis settings (overrides of `synthesis`) chosen per clip by cross-validation
   # among the other clips (9 groups; a database per pair of groups; best inner mouth-opening r)
   select: [{average_n: 1}, {average_n: 2}, {average_n: 4}, {average_n: 8}, {average_n: 16}]

@@ -92,7 +92,8 @@ def test_tiny_dag_builds_every_stage(tiny_run):
     tmp, _ = tiny_run
     res = tmp / "results"
     for rel in ["capture/sessions.tsv", "qc/qc.tsv", "models/pca_ica.npz", "graph/nodes.parquet",
-                "graph/curves.h5", "models/refiner.npz", "models/svm.h5", "classify/table1.tsv", "models/emotion_maps.h5",
+                "graph/curves.h5", "models/refiner.npz", "models/svm.h5", "classify/table1.tsv",
+                "models/emotion_maps.h5",
                 "regression/heldout.tsv", "regression/metrics.tsv"]:
         assert (res / rel).is_file(), rel
     videos = sorted(res.glob("clips/*/clip.mp4"))

@@ -134,7 +134,8 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     ``fold/tracks`` holds the held-out clip's recording (a link: it is never rescaled) and,
     while the fold is built, the training tracks the database is made of (with
     ``video.normalise_articulation`` each speaker scaled to the median articulation amplitude
-    of the training speakers, :class:`~animepipe.videotrack.articulation.ArticulationNormaliser`);
+    of the training speakers, :func:`~animepipe.videotrack.articulation.normalise_tracks`, as the
+    workflow's ``normalise_articulation`` rule does);
     graph, motion model, smoother and both baselines all learn from those same tracks.
     ``baselines=False`` (the inner databases of the settings selection): no baselines, no tracks.
     """
@@ -149,7 +150,7 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     from ..prosody import load_prosody
     from ..synthesize import fit_smoother
     from ..track import Track
-    from ..videotrack.articulation import ArticulationNormaliser
+    from ..videotrack.articulation import normalise_tracks
     from ..videotrack.corpus import settings
 
     vopts = settings(cfg)
@@ -176,10 +177,9 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     d = cfg["decompose"]
     tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
     (fold / "models").mkdir(exist_ok=True)
-    if normalise:
-        norm = ArticulationNormaliser(rest_quantile=float(vopts["rest_quantile"]))
-        norm.fit(tracks, speakers=speakers)
-        tracks = {u: norm.transform(t, speaker=speakers[u]) for u, t in tracks.items()}
+    if normalise:  # the workflow's normalise-articulation step, on this fold's training clips
+        norm, tracks = normalise_tracks(tracks, speakers=speakers,
+                                        rest_quantile=float(vopts["rest_quantile"]))
         norm.save(fold / "models" / "articulation.json")
     for u, t in tracks.items() if baselines else ():  # the baselines read their training tracks here
         if normalise:

@@ -30,6 +30,7 @@ def add_arguments_baselines_fit(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="workflow config (synthesis.baselines settings)")
     p.add_argument("--sheet", help="session sheet (its train split), unless --train is given")
     p.add_argument("--train", nargs="+", help="training utterances")
+    p.add_argument("--tracks-dir", help="folder of the training tracks (default: DB/tracks)")
     p.add_argument("-o", "--output", required=True, help="baselines .npz (e.g. DB/models/baselines.npz)")
 
 
@@ -40,7 +41,7 @@ def run_baselines_fit(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config) if args.config else None
     train = _split(args.sheet, args.train, "train")
-    mp, rr = fit_baselines(args.db, train, config=cfg)
+    mp, rr = fit_baselines(args.db, train, config=cfg, tracks_dir=args.tracks_dir)
     save_baselines(args.output, mean_pose=mp, ridge=rr)
     log.info(
         "baselines: %d phonemes, ridge alpha %g, from %d utterances -> %s",

@@ -171,6 +171,7 @@ def add_arguments_refine_fit(p: argparse.ArgumentParser) -> None:
                    "utterances' audio/, phones/, tracks/)")
     p.add_argument("--sheet", required=True, help="session sheet (sentence, emotion and split per utterance)")
     p.add_argument("--config", help="workflow config (synthesis and synthesis.refine settings)")
+    p.add_argument("--tracks-dir", help="the training tracks the database was built from (default DB/tracks)")
     p.add_argument("-o", "--output", required=True, help="refinement model (e.g. DB/models/refiner.npz)")
 
 
@@ -180,7 +181,7 @@ def run_refine_fit(args: argparse.Namespace) -> int:
     from ..sheet import read_sheet
 
     cfg = load_config(args.config) if args.config else None
-    ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg)
+    ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg, tracks_dir=args.tracks_dir)
     ref.save(args.output)
     log.info("refinement: alpha %g chosen; cross-validated lip RMSE %s", ref.alpha_, ref.cv_rmse_)
     print(json.dumps({"alpha": ref.alpha_, "cv_rmse": ref.cv_rmse_, "frames": ref.n_frames_}))

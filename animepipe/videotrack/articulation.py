@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -124,3 +124,126 @@ class ArticulationNormaliser:
         self.amplitude_ = {s: float(v["amplitude_mm"]) for s, v in d["speakers"].items()}
         self.rests_ = {s: np.asarray(v["rest"], dtype=np.float64) for s, v in d["speakers"].items()}
         return self
+
+
+def normalise_tracks(tracks: Mapping[str, Track], *, speakers: Mapping[str, str], rest_quantile: float = 0.15,
+                     ) -> tuple[ArticulationNormaliser, dict[str, Track]]:
+    """Fit the normaliser on a database's training tracks and scale each to the median speaker.
+
+    The one step the workflow (``animepipe normalise-articulation``) and ``animepipe bench video``
+    share, so that both build their databases from the same tracks.
+
+    Parameters
+    ----------
+    tracks : mapping clip -> Track
+        Training tracks (n_frames, n_markers, 3), head coordinates, mm, the same marker names.
+        Never a clip that is synthesized or evaluated: those keep their own amplitude.
+    speakers : mapping clip -> speaker id
+        Every clip of ``tracks``.
+    rest_quantile : float
+        Config ``video.rest_quantile``.
+
+    Returns
+    -------
+    (ArticulationNormaliser, dict clip -> Track)
+        The fitted normaliser and the scaled tracks (same keys, order and shapes).
+    """
+    norm = ArticulationNormaliser(rest_quantile=float(rest_quantile)).fit(tracks, speakers=speakers)
+    return norm, {u: norm.transform(t, speaker=speakers[u]) for u, t in tracks.items()}
+
+
+def read_speaker_table(path: str | os.PathLike) -> dict[str, str]:
+    """Utterance -> speaker from a TSV with columns ``utterance`` and ``speaker``.
+
+    A video corpus's capture writes one (``video.tsv``, :func:`~animepipe.videotrack.corpus.build_capture`).
+    """
+    import pandas as pd
+
+    from ..errors import InputError
+
+    try:
+        df = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputError(path, f"cannot read speaker table: {exc}") from None
+    missing = [c for c in ("utterance", "speaker") if c not in df.columns]
+    if missing:
+        raise InputError(path, f"speaker table lacks columns {missing}")
+    blank = df.loc[df["speaker"] == "", "utterance"]
+    if len(blank):
+        raise InputError(path, f"utterance {blank.iloc[0]!r} has no speaker")
+    dup = df["utterance"][df["utterance"].duplicated()]
+    if len(dup):
+        raise InputError(path, f"utterance {dup.iloc[0]!r} appears twice")
+    return dict(zip(df["utterance"], df["speaker"]))
+
+
+def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers: str | os.PathLike,
+                          out_dir: str | os.PathLike, model_out: str | os.PathLike,
+                          rest_quantile: float = 0.15, train: Sequence[str] | None = None,
+                          ) -> ArticulationNormaliser:
+    """:func:`normalise_tracks` from files: ``{out_dir}/{utt}.h5`` and the normaliser's JSON.
+
+    Parameters
+    ----------
+    track_paths : sequence of path-like
+        Training tracks ``R/tracks/{utt}.h5`` (the utterance is the file stem).
+    speakers : path-like
+        Speaker table (:func:`read_speaker_table`) naming every utterance.
+    out_dir : path-like
+        Folder of the scaled tracks (never the input tracks' folder).
+    model_out : path-like
+        Normaliser JSON (``R/models/articulation.json``).
+    rest_quantile : float
+        Config ``video.rest_quantile``.
+    train : sequence of str, optional
+        The session's training utterances; a track outside them is refused (a held-out
+        recording is never rescaled).
+
+    Raises
+    ------
+    InputError
+        Unreadable or inconsistent input; nothing is written then. All outputs are renamed
+        into place only once every one is complete.
+    """
+    import contextlib
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    paths = [Path(p) for p in track_paths]
+    if not paths:
+        raise InputError(None, "no training tracks")
+    out = Path(out_dir)
+    stems = [p.stem for p in paths]
+    if len(set(stems)) < len(stems):
+        raise InputError(paths[0].parent, "two tracks of the same utterance")
+    for p in paths:
+        if p.parent.resolve() == out.resolve():
+            raise InputError(p, "the output folder would overwrite the input tracks")
+        if train is not None and p.stem not in set(train):
+            raise InputError(p, f"utterance {p.stem!r} is not a training utterance")
+    who = read_speaker_table(speakers)
+    lost = [u for u in stems if u not in who]
+    if lost:
+        raise InputError(speakers, f"no speaker for utterance {lost[0]!r} ({len(lost)} missing)")
+    tracks = {p.stem: Track.load(p) for p in paths}
+    first = tracks[stems[0]]
+    for p in paths:
+        t = tracks[p.stem]
+        if list(t.names) != list(first.names):
+            raise InputError(p, f"marker names differ from {paths[0].name}'s")
+    need = ArticulationNormaliser()
+    if need.group not in first.groups or any(n not in first.names for n in need.mouth):
+        raise InputError(paths[0], f"needs motion group {need.group!r} and markers {list(need.mouth)}")
+    try:
+        norm, scaled = normalise_tracks(tracks, speakers=who, rest_quantile=rest_quantile)
+    except ValueError as exc:  # a speaker without a tracked frame
+        raise InputError(paths[0].parent, str(exc)) from None
+    # Every output goes to a temporary name first; renamed only when all are written (the
+    # normaliser last), so a failure leaves none of them.
+    with contextlib.ExitStack() as stack:
+        model_tmp = stack.enter_context(atomic_path(model_out))
+        for u, t in scaled.items():
+            t.save(stack.enter_context(atomic_path(out / f"{u}.h5")))
+        norm.save(model_tmp)
+    return norm

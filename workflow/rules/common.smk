@@ -83,3 +83,15 @@ def clip_audio(clip):
     if clip.startswith("heldout-"):
         return f"{R}/audio/{clip.removeprefix('heldout-')}.wav"
     return BATCH_AUDIO[clip]
+
+
+def database_tracks_dir():
+    """The folder of the training tracks the database stages (decompose, graph, baselines) learn
+    from: ``R/tracks_db``, each speaker's expression scaled to the median speaker's lip amplitude
+    (rule normalise_articulation, video.smk), when the capture has a speaker table
+    (``CAPTURE/video.tsv``: a video corpus) and ``video.normalise_articulation`` is on; else
+    ``R/tracks``. Held-out recordings are always read from ``R/tracks``: never rescaled."""
+    speakers = Path(CAPTURE) / "video.tsv"
+    if speakers.is_file() and config.get("video", {}).get("normalise_articulation", True):
+        return f"{R}/tracks_db"
+    return f"{R}/tracks"

@@ -1,5 +1,6 @@
 # Motion decomposition (PCA 95% + FastICA per group) and the Anime Graph (paper section 4.1),
-# both over the training utterances: clean tracks (clean stage), phones and prosody (align stage).
+# both over the training utterances: clean tracks (clean stage; speaker-normalised ones from
+# video.smk for a video corpus, see database_tracks_dir), phones and prosody (align stage).
 
 import json
 
@@ -7,7 +8,7 @@ import json
 rule decompose:
     input:
         sheet=SHEET,
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
     output:
         model=f"{R}/models/pca_ica.npz",
     params:
@@ -33,7 +34,7 @@ rule graph:
     input:
         sheet=SHEET,
         model=f"{R}/models/pca_ica.npz",
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
         phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
         prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
     output:

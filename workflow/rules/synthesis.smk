@@ -57,13 +57,14 @@ rule refine_fit:
         sheet=SHEET,
         audio=expand(f"{R}/audio/{{utt}}.wav", utt=TRAIN),
         phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
     output:
         refiner=f"{R}/models/refiner.npz",
     params:
         settings=settings("synthesis", "align", "prosody", "seed"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
+        tracks_dir=lambda wc, input: str(Path(input.tracks[0]).parent),
     conda:
         ENV
     log:
@@ -76,14 +77,14 @@ rule refine_fit:
         runtime=30,
     shell:
         "OMP_NUM_THREADS={threads} animepipe refine-fit --config {params.config:q} --db {params.db:q} "
-        "--sheet {input.sheet:q} -o {output.refiner:q} > {log:q} 2>&1"
+        "--sheet {input.sheet:q} --tracks-dir {params.tracks_dir:q} -o {output.refiner:q} > {log:q} 2>&1"
 
 
 rule baselines:
     input:
         sheet=SHEET,
         model=f"{R}/models/pca_ica.npz",
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
         phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
         prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
     output:
@@ -92,6 +93,7 @@ rule baselines:
         settings=settings("synthesis"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
+        tracks_dir=lambda wc, input: str(Path(input.tracks[0]).parent),
     conda:
         ENV
     log:
@@ -104,7 +106,7 @@ rule baselines:
         runtime=15,
     shell:
         "OMP_NUM_THREADS={threads} animepipe baselines-fit --config {params.config:q} --db {params.db:q} "
-        "--sheet {input.sheet:q} -o {output.baselines:q} > {log:q} 2>&1"
+        "--sheet {input.sheet:q} --tracks-dir {params.tracks_dir:q} -o {output.baselines:q} > {log:q} 2>&1"
 
 
 rule synthesize_heldout:

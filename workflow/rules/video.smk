@@ -3,6 +3,10 @@
 # session. Active when config video.clips names the folder. The session sheet must exist before
 # the DAG is planned, so a second run uses it: capture.source: folder, capture.folder:
 # {R}/video_capture. Needs the optional dependency group `video` (MediaPipe 0.10.14).
+# With that capture (its video.tsv names each utterance's speaker) and video.normalise_articulation,
+# normalise_articulation scales each training speaker's expression to the median speaker's lip
+# amplitude into {R}/tracks_db, which decompose, graph and baselines read (database_tracks_dir in
+# common.smk); held-out recordings stay as they are in {R}/tracks.
 
 if config.get("video", {}).get("clips"):
     from animepipe.videotrack.corpus import discover_clips as _discover_clips
@@ -36,6 +40,7 @@ if config.get("video", {}).get("clips"):
             landmarks=expand(f"{R}/video_landmarks/{{vclip}}.npz", vclip=list(VIDEO_CLIPS)),
         output:
             sheet=f"{R}/video_capture/sessions.tsv",
+            speakers=f"{R}/video_capture/video.tsv",
             c3d=expand(f"{R}/video_capture/{{vclip}}.c3d", vclip=list(VIDEO_CLIPS)),
             wav=expand(f"{R}/video_capture/{{vclip}}.wav", vclip=list(VIDEO_CLIPS)),
         params:
@@ -59,3 +64,37 @@ if config.get("video", {}).get("clips"):
             "--cache {params.cache:q} > {log:q} 2>&1"
 
     add_targets(f"{R}/video_capture/sessions.tsv")
+
+
+if database_tracks_dir() != f"{R}/tracks":
+
+    rule normalise_articulation:
+        input:
+            sheet=SHEET,
+            speakers=f"{CAPTURE}/video.tsv",
+            tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        output:
+            tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
+            model=f"{R}/models/articulation.json",
+        params:
+            # only what the normaliser reads, so other video settings refit nothing downstream
+            settings=json.dumps({k: config["video"].get(k) for k in ("normalise_articulation", "rest_quantile")},
+                                sort_keys=True),
+            config=CFG_PATH,
+            outdir=lambda wc, output: str(Path(output.tracks[0]).parent),
+        conda:
+            ENV
+        log:
+            f"{LOGS}/normalise_articulation.log",
+        benchmark:
+            f"{BENCH}/normalise_articulation.tsv"
+        threads: 1
+        resources:
+            mem_mb=3000,
+            runtime=10,
+        shell:
+            "animepipe normalise-articulation --config {params.config:q} --sheet {input.sheet:q} "
+            "--speakers {input.speakers:q} --tracks {input.tracks:q} --out-dir {params.outdir:q} "
+            "-o {output.model:q} > {log:q} 2>&1"
+
+    add_targets(f"{R}/models/articulation.json")
