@@ -25,6 +25,11 @@
    (default: upper face and head, the expression) come from the paper's search among the
    wanted emotion's own nodes (``meta["expression_path"]``). Both were chosen by leave-one-sentence-out
    synthesis of the training utterances (``python -m animepipe.bench.synth R VARIANTS``);
+   *extension* ``synthesis.refine``: when the database has ``models/refiner.npz``
+   (:mod:`animepipe.refine`), the smoothed lip curves go through a ridge regression learned
+   from leave-one-sentence-out synthesis of the training takes (the synthesized lips in a
+   window of frames, the phone and viseme labels around each frame, the emotion -> the
+   recorded lips), then through the smoother again;
 6. back to markers (head coordinates + the head transforms), then, when emotion maps exist
    and another emotion, an intensity below 1 or time spans are asked for, emotion mapping.
 

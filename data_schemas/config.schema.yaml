@@ -476,7 +476,7 @@ properties:
         additionalProperties: {enum: [neutral, happy, sad, angry, frustrated, null]}
       min_detection_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
       min_tracking_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
-      bridge_margin_s: {type: [number, "null"], minimum: 0, default: 0.1, description: "motion database (bench video): frames without a face are bridged linearly (animepipe.videotrack.repair), with this many seconds of tracked frames each side; null: keep the cleaning stage's fill"}
+      bridge_margin_s: {type: [number, "null"], minimum: 0, default: 0.1, description: "motion database (bench video; the workflow's rule normalise_articulation, before the normalisation): frames without a face are bridged linearly (animepipe.videotrack.repair), with this many seconds of tracked frames each side; null: keep the cleaning stage's fill"}
       normalise_articulation: {type: boolean, default: true, description: "motion database (bench video; the workflow when the capture has a speaker table video.tsv: rule normalise_articulation -> R/tracks_db): each training speaker's expression (offsets from their rest pose) scaled to the median training speaker's RMS lip amplitude (animepipe.videotrack.articulation); the clip synthesized is never scaled"}
       select:
         type: array

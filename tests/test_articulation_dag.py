@@ -2,9 +2,12 @@
 
 ``animepipe normalise-articulation`` on small synthetic tracks of two speakers (amplitudes
 equalised, the JSON reproduces the written tracks, bad input: one line, exit 2, nothing
-written), and the DAG: with a speaker-bearing capture (its ``video.tsv``) decompose and graph
-learn from ``R/tracks_db`` (the normalised training tracks), otherwise from ``R/tracks``
-(dry runs only, a few seconds each).
+written); with the raw C3D captures, frames without a face bridged first as ``bench video``
+does (a straight line across them plus the margin, every other frame only rescaled; a bad
+capture: one line, exit 2, nothing written); and the DAG: with a speaker-bearing capture (its
+``video.tsv``) decompose and graph learn from ``R/tracks_db`` (the bridged, normalised training
+tracks; the rule reads the training captures), otherwise from ``R/tracks`` (dry runs, a few
+seconds each, and one real run of the rule, which a new ``video.bridge_margin_s`` re-runs).
 """
 
 from __future__ import annotations
@@ -161,6 +164,125 @@ def test_failure_while_writing_leaves_no_output(two_speakers, monkeypatch):
     assert not list((tmp / "db").iterdir()) and not list((tmp / "models").iterdir())  # no temporaries left
 
 
+# ------------------------------------------------------ frames without a face, bridged first
+#: runs of frames where the raw capture has no marker at all (no face found): clip -> (first, end)
+UNTRACKED = {"a1": (100, 130), "b1": (0, 20)}
+MARGIN_S, MARGIN = 0.05, 6  # 0.05 s at 120 Hz
+
+
+@pytest.fixture()
+def with_captures(two_speakers):
+    """The two speakers' clips with raw C3D captures: a1 and b1 have a run without a face.
+
+    The cleaned tracks carry a fill 95 mm off the face there (what the cleaning stage can leave
+    in frames with nothing to regress from); a2's capture misses one marker for a while, an
+    ordinary gap, not a frame without a face.
+    """
+    from animepipe.io.c3d import write_c3d
+
+    tmp, train = two_speakers
+    cap = tmp / "capture"
+    for u in [*train, "b3"]:
+        t = Track.load(tmp / "tracks" / f"{u}.h5")
+        raw = t.markers.copy()
+        if u in UNTRACKED:
+            lo, hi = UNTRACKED[u]
+            raw[lo:hi] = np.nan
+            filled = t.markers.copy()
+            filled[lo:hi] += 95.0
+            t.with_markers(filled).save(tmp / "tracks" / f"{u}.h5")
+        if u == "a2":
+            raw[50:70, 2] = np.nan
+        write_c3d(cap / f"{u}.c3d", t.with_markers(raw))
+    return tmp, train
+
+
+def _captures(tmp: Path, utts: list[str]) -> list[str]:
+    return ["--captures", *[str(tmp / "capture" / f"{u}.c3d") for u in utts]]
+
+
+def _bridged_span(u: str) -> tuple[int, int]:
+    lo, hi = UNTRACKED[u]
+    return max(lo - MARGIN, 0), hi + MARGIN
+
+
+def test_cli_bridges_frames_without_a_face_then_normalises(with_captures):
+    from animepipe.io.c3d import read_c3d
+    from animepipe.videotrack.articulation import normalise_tracks
+    from animepipe.videotrack.repair import bridge_capture_gaps
+
+    tmp, train = with_captures
+    raw = {u: Track.load(tmp / "tracks" / f"{u}.h5") for u in train}
+    assert _cli(tmp, train, extra=[*_captures(tmp, train), "--bridge-margin-s", str(MARGIN_S)]) == 0
+    out = {u: Track.load(tmp / "db" / f"{u}.h5") for u in train}
+    d = json.loads((tmp / "models" / "articulation.json").read_text())
+    for u in train:
+        spk = u[0].upper()
+        rest, g = np.asarray(d["speakers"][spk]["rest"]), d["speakers"][spk]["gain"]
+        keep = np.ones(out[u].n_frames, dtype=bool)
+        if u in UNTRACKED:
+            a, b = _bridged_span(u)
+            keep[a:b] = False
+            assert out[u].meta["bridged_frames"] == b - a and out[u].meta["bridge_margin_s"] == MARGIN_S
+            x = out[u].markers
+            if a == 0:  # a run at the start holds the first kept frame
+                np.testing.assert_allclose(x[:b], np.repeat(x[b:b + 1], b, axis=0), atol=1e-9)
+            else:  # a straight line from the last kept frame before to the first after
+                w = (np.arange(a, b) - (a - 1)) / (b - (a - 1))
+                line = (1 - w)[:, None, None] * x[a - 1] + w[:, None, None] * x[b]
+                np.testing.assert_allclose(x[a:b], line, atol=1e-9)
+        else:  # a2's one-marker gap is the cleaning stage's business: nothing bridged
+            assert "bridged_frames" not in out[u].meta and "bridge_margin_s" not in out[u].meta
+        # every other frame only rescaled about the speaker's rest
+        np.testing.assert_allclose(out[u].markers[keep], rest + g * (raw[u].markers[keep] - rest), atol=1e-5)
+        assert np.abs(out[u].markers).max() < 61  # the 95 mm fill is gone (head marker at 60 mm)
+    # the bench's database step (bridge_capture_gaps, then normalise_tracks) gives the same tracks
+    bench = {u: bridge_capture_gaps(raw[u], read_c3d(tmp / "capture" / f"{u}.c3d").track.markers,
+                                    margin_s=MARGIN_S) for u in train}
+    norm, ref = normalise_tracks(bench, speakers={u: u[0].upper() for u in train}, rest_quantile=0.1)
+    for u in train:
+        np.testing.assert_allclose(out[u].markers, ref[u].markers, atol=1e-9)
+    assert d["common_mm"] == pytest.approx(norm.common_, rel=1e-9)
+    # the input tracks are never rewritten
+    for u in UNTRACKED:
+        np.testing.assert_array_equal(Track.load(tmp / "tracks" / f"{u}.h5").markers, raw[u].markers)
+    # without bridging (video.bridge_margin_s: null) the fill stays and inflates speaker A's amplitude
+    assert _cli(tmp, train, out="db_none", extra=[*_captures(tmp, train), "--bridge-margin-s", "none"]) == 0
+    plain = json.loads((tmp / "models" / "articulation.json").read_text())
+    assert plain["speakers"]["A"]["amplitude_mm"] > 3 * d["speakers"]["A"]["amplitude_mm"]
+    a1 = Track.load(tmp / "db_none" / "a1.h5")
+    assert "bridged_frames" not in a1.meta and np.abs(a1.markers).max() > 100
+
+
+def test_cli_margin_from_the_config(with_captures):
+    tmp, train = with_captures
+    cfg = yaml.safe_load((tmp / "config.yaml").read_text())
+    cfg["video"]["bridge_margin_s"] = 0.1  # 12 frames
+    (tmp / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert _cli(tmp, train, extra=_captures(tmp, train)) == 0
+    out = Track.load(tmp / "db" / "a1.h5")
+    assert out.meta["bridge_margin_s"] == 0.1 and out.meta["bridged_frames"] == 30 + 2 * 12
+
+
+def test_cli_bad_capture_one_line_exit_2_nothing_written(with_captures, capsys):
+    tmp, train = with_captures
+    bridge = ["--bridge-margin-s", str(MARGIN_S)]
+    (tmp / "capture" / "b2.c3d").write_bytes(b"not a c3d file at all" * 40)
+    _fails_cleanly(tmp, capsys, _cli(tmp, train, extra=[*_captures(tmp, train), *bridge]), match="b2.c3d")
+    _fails_cleanly(tmp, capsys, _cli(tmp, train, extra=[*_captures(tmp, train[:-1]), *bridge]),
+                   match="4 captures for 5 tracks")
+    _fails_cleanly(tmp, capsys, _cli(tmp, train, extra=bridge), match="--bridge-margin-s needs --captures")
+    from animepipe.io.c3d import write_c3d
+
+    t = Track.load(tmp / "tracks" / "b2.h5")
+    write_c3d(tmp / "capture" / "b2.c3d", t.with_markers(np.full_like(t.markers, np.nan)))
+    _fails_cleanly(tmp, capsys, _cli(tmp, train, extra=[*_captures(tmp, train), *bridge]),
+                   match="no tracked frame")
+    write_c3d(tmp / "capture" / "b2.c3d", Track(t.markers, 60.0, t.names, t.groups))
+    _fails_cleanly(tmp, capsys, _cli(tmp, train, extra=[*_captures(tmp, train), *bridge]),
+                   match="capture at 60 Hz, its track b2.h5 at 120 Hz")
+
+
 # ------------------------------------------------------------------------------ the workflow
 def _session(tmp: Path, *, speakers: bool, normalise: bool = True) -> Path:
     """A folder capture of four clips of three speakers (one held out) and a config for it.
@@ -183,6 +305,7 @@ def _session(tmp: Path, *, speakers: bool, normalise: bool = True) -> Path:
     cfg["capture"].update(source="folder", folder=str(cap))
     cfg["results"], cfg["logs"], cfg["benchmarks"] = str(tmp / "R"), str(tmp / "logs"), str(tmp / "bench")
     cfg["video"]["normalise_articulation"] = normalise
+    cfg["video"]["bridge_margin_s"] = 0.1
     p = tmp / "config.yaml"
     p.write_text(yaml.safe_dump(cfg))
     return p
@@ -218,9 +341,49 @@ def test_dag_reads_normalised_training_tracks_with_speakers(tmp_path):
     # the normaliser learns from the training recordings only; the held-out one is never read
     assert [p for p in norm["input"] if "/tracks" in p] == [str(r / "tracks" / f"{u}.h5") for u in train]
     assert str(tmp_path / "capture" / "video.tsv") in norm["input"]
+    # ... and the raw captures of those recordings (to bridge their frames without a face)
+    assert [p for p in norm["input"] if p.endswith(".c3d")] == [str(tmp_path / "capture" / f"{u}.c3d")
+                                                                for u in train]
     assert sorted(norm["output"]) == sorted([*db, str(r / "models" / "articulation.json")])
     assert not any("cremad_d" in p for j in (graph, decompose, norm) for p in j["input"])
     assert len(jobs["clean"]) == 3 and "evaluate" not in jobs
+
+
+def test_rule_runs_and_a_new_margin_reruns_it(tmp_path):
+    """The rule's job for real on synthetic tracks and captures, then dry runs after a change."""
+    from animepipe.io.c3d import write_c3d
+
+    cfg = _session(tmp_path, speakers=True)
+    r, cap = tmp_path / "R", tmp_path / "capture"
+    train = ["grid_a", "grid_b", "cremad_c"]
+    for k, u in enumerate([*train, "cremad_d"]):
+        t = _track(2.0 + k, seed=k)
+        raw = t.markers.copy()
+        raw[200:230] = np.nan
+        write_c3d(cap / f"{u}.c3d", t.with_markers(raw))
+    for k, u in enumerate([*train, "cremad_d"]):  # the clean jobs' outputs, newer than the capture
+        _track(2.0 + k, seed=k).save(r / "tracks" / f"{u}.h5")
+        for out in (r / "audio" / f"{u}.wav", r / "qc" / f"{u}.tsv", r / "qc" / f"{u}.png"):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.touch()
+    target = str(r / "models" / "articulation.json")
+    run = subprocess.run([SNAKEMAKE, target, "--cores", "1", "--configfile", str(cfg)], cwd=ROOT,
+                         capture_output=True, text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    log = (tmp_path / "logs" / "normalise_articulation.log").read_text()
+    assert "bridged (margin 0.1 s): grid_a 54, grid_b 54, cremad_c 54" in log, log
+    for u in train:
+        t = Track.load(r / "tracks_db" / f"{u}.h5")
+        assert t.meta["bridged_frames"] == 30 + 2 * 12 and t.meta["bridge_margin_s"] == 0.1
+    assert not (r / "tracks_db" / "cremad_d.h5").exists()  # the held-out recording is not touched
+    assert "normalise_articulation" not in _dry_run(cfg, target)  # up to date
+    c = yaml.safe_load(cfg.read_text())
+    c["video"]["bridge_margin_s"] = None  # no bridging: this job again, without reading any capture
+    cfg.write_text(yaml.safe_dump(c))
+    jobs = _dry_run(cfg, target)
+    assert list(jobs) == ["normalise_articulation"]
+    (norm,) = jobs["normalise_articulation"]
+    assert not [p for p in norm["input"] if p.endswith(".c3d")] and len(norm["input"]) == 2 + len(train)
 
 
 @pytest.mark.parametrize("speakers,normalise", [(False, True), (True, False)])

@@ -88,7 +88,7 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
     from ..sheet import read_sheet
     from ..track import Track
     from ..videotrack.corpus import settings
-    from ..videotrack.repair import bridge_untracked, untracked_mask
+    from ..videotrack.repair import bridge_capture_gaps
 
     margin_s = settings(cfg)["bridge_margin_s"]  # None: keep the cleaning stage's fill
     margin_s = None if margin_s is None else float(margin_s)
@@ -108,13 +108,13 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
         # A frame with no face has no marker to fill from: the cleaning stage's fill there is no
         # measurement, so the database gets a straight line across it (videotrack.repair). The
         # figures compare with the cleaning stage's track as it was (R/recorded).
-        bad = untracked_mask(read_c3d(cap / f"{u}.c3d").track.markers, tr.n_frames)
-        if margin_s is not None and bad.any() and "bridge_margin_s" not in tr.meta:
-            (r / "recorded").mkdir(exist_ok=True)
-            tr.save(r / "recorded" / f"{u}.h5")
-            bridged = bridge_untracked(tr, bad, margin_frames=int(round(margin_s * tr.rate)))
-            bridged.meta["bridge_margin_s"] = margin_s
-            bridged.save(tp)
+        # (bridge_capture_gaps: the workflow's normalise-articulation step bridges the same way)
+        if margin_s is not None and "bridge_margin_s" not in tr.meta:
+            bridged = bridge_capture_gaps(tr, read_c3d(cap / f"{u}.c3d").track.markers, margin_s=margin_s)
+            if bridged is not tr:
+                (r / "recorded").mkdir(exist_ok=True)
+                tr.save(r / "recorded" / f"{u}.h5")
+                bridged.save(tp)
         if not (r / "prosody" / f"{u}.h5").exists():
             align_file(ap, transcript=row.transcript, utterance=u, config=cfg,
                        phones=r / "phones" / f"{u}.parquet", prosody=r / "prosody" / f"{u}.h5",

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -180,8 +181,15 @@ def read_speaker_table(path: str | os.PathLike) -> dict[str, str]:
 def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers: str | os.PathLike,
                           out_dir: str | os.PathLike, model_out: str | os.PathLike,
                           rest_quantile: float = 0.15, train: Sequence[str] | None = None,
+                          captures: Sequence[str | os.PathLike] | None = None,
+                          bridge_margin_s: float | None = None,
                           ) -> ArticulationNormaliser:
     """:func:`normalise_tracks` from files: ``{out_dir}/{utt}.h5`` and the normaliser's JSON.
+
+    With ``captures`` and ``bridge_margin_s``, each track's frames without a face (no marker
+    at all in its raw capture) are first bridged linearly, as ``animepipe bench video`` does
+    (:func:`animepipe.videotrack.repair.bridge_capture_gaps`), and the normaliser learns from
+    and scales the bridged tracks.
 
     Parameters
     ----------
@@ -198,6 +206,12 @@ def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers:
     train : sequence of str, optional
         The session's training utterances; a track outside them is refused (a held-out
         recording is never rescaled).
+    captures : sequence of path-like, optional
+        The raw capture C3D of each track, in the order of ``track_paths`` (``CAPTURE/{utt}.c3d``,
+        the one the cleaning stage read); read only when ``bridge_margin_s`` is set.
+    bridge_margin_s : float or None
+        Config ``video.bridge_margin_s``: tracked seconds bridged too each side of a run of
+        frames without a face (needs ``captures``); None: no bridging.
 
     Raises
     ------
@@ -206,13 +220,17 @@ def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers:
         into place only once every one is complete.
     """
     import contextlib
-    from pathlib import Path
 
     from ..errors import InputError
 
     paths = [Path(p) for p in track_paths]
     if not paths:
         raise InputError(None, "no training tracks")
+    if bridge_margin_s is not None and captures is None:
+        raise ValueError("bridge_margin_s needs the raw captures")
+    if captures is not None and len(captures) != len(paths):
+        raise InputError(Path(captures[0]).parent if captures else None,
+                         f"{len(captures)} captures for {len(paths)} tracks: give one per track, in order")
     out = Path(out_dir)
     stems = [p.stem for p in paths]
     if len(set(stems)) < len(stems):
@@ -235,6 +253,8 @@ def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers:
     need = ArticulationNormaliser()
     if need.group not in first.groups or any(n not in first.names for n in need.mouth):
         raise InputError(paths[0], f"needs motion group {need.group!r} and markers {list(need.mouth)}")
+    if bridge_margin_s is not None:  # as the bench's database: bridged first, then scaled
+        tracks = _bridged(tracks, paths, [Path(c) for c in captures], margin_s=float(bridge_margin_s))
     try:
         norm, scaled = normalise_tracks(tracks, speakers=who, rest_quantile=rest_quantile)
     except ValueError as exc:  # a speaker without a tracked frame
@@ -247,3 +267,23 @@ def normalise_track_files(track_paths: Sequence[str | os.PathLike], *, speakers:
             t.save(stack.enter_context(atomic_path(out / f"{u}.h5")))
         norm.save(model_tmp)
     return norm
+
+
+def _bridged(tracks: dict[str, Track], paths: Sequence[Path], captures: Sequence[Path], *,
+             margin_s: float) -> dict[str, Track]:
+    """Each track with its frames without a face bridged from its raw capture (nothing written)."""
+    from ..errors import InputError
+    from ..io.c3d import read_c3d
+    from .repair import bridge_capture_gaps
+
+    out = {}
+    for p, c in zip(paths, captures):
+        t = tracks[p.stem]
+        raw = read_c3d(c).track  # InputError naming the file when it is no C3D
+        if not np.isclose(raw.rate, t.rate):
+            raise InputError(c, f"capture at {raw.rate:g} Hz, its track {p.name} at {t.rate:g} Hz")
+        try:
+            out[p.stem] = bridge_capture_gaps(t, raw.markers, margin_s=margin_s)
+        except ValueError as exc:  # no frame with a face at all
+            raise InputError(c, f"{exc} (no frame of the capture has a marker)") from None
+    return out

@@ -101,3 +101,41 @@ def _bridge_poses(head: np.ndarray, bad: np.ndarray) -> np.ndarray:
     for j in range(3):
         out[t, j, 3] = np.interp(t, keep, head[keep, j, 3])
     return out
+
+
+def bridge_capture_gaps(track: Track, raw_markers: np.ndarray, *, margin_s: float | None) -> Track:
+    """The motion database's version of a cleaned video take: frames with no face bridged.
+
+    The one step ``animepipe bench video`` and the workflow's ``normalise-articulation`` share:
+    :func:`untracked_mask` of the raw capture, then :func:`bridge_untracked` with a margin of
+    ``round(margin_s * track.rate)`` frames.
+
+    Parameters
+    ----------
+    track : Track
+        Cleaned take (markers in head coordinates, mm, no NaN), shape (n_frames, n_markers, 3).
+    raw_markers : ndarray, shape (n_raw_frames, n_raw_markers, 3)
+        The capture's markers before cleaning (the C3D's, NaN where missing), same frame rate.
+    margin_s : float or None
+        Config ``video.bridge_margin_s``; None: no bridging (the cleaning stage's fill is kept).
+
+    Returns
+    -------
+    Track
+        ``track`` itself when ``margin_s`` is None, no frame is untracked, or the track is
+        bridged already (``meta["bridge_margin_s"]`` set); else the bridged copy, with
+        ``meta["bridge_margin_s"] = margin_s`` and ``meta["bridged_frames"]``.
+
+    Raises
+    ------
+    ValueError
+        When no frame of the take is tracked.
+    """
+    if margin_s is None or "bridge_margin_s" in track.meta:
+        return track
+    bad = untracked_mask(raw_markers, track.n_frames)
+    if not bad.any():
+        return track
+    out = bridge_untracked(track, bad, margin_frames=int(round(float(margin_s) * track.rate)))
+    out.meta["bridge_margin_s"] = float(margin_s)
+    return out

@@ -4,9 +4,10 @@
 # the DAG is planned, so a second run uses it: capture.source: folder, capture.folder:
 # {R}/video_capture. Needs the optional dependency group `video` (MediaPipe 0.10.14).
 # With that capture (its video.tsv names each utterance's speaker) and video.normalise_articulation,
-# normalise_articulation scales each training speaker's expression to the median speaker's lip
-# amplitude into {R}/tracks_db, which decompose, graph and baselines read (database_tracks_dir in
-# common.smk); held-out recordings stay as they are in {R}/tracks.
+# normalise_articulation bridges each training track's frames without a face (video.bridge_margin_s)
+# and scales each training speaker's expression to the median speaker's lip amplitude into
+# {R}/tracks_db, which decompose, graph and baselines read (database_tracks_dir in common.smk);
+# held-out recordings stay as they are in {R}/tracks.
 
 if config.get("video", {}).get("clips"):
     from animepipe.videotrack.corpus import discover_clips as _discover_clips
@@ -67,19 +68,36 @@ if config.get("video", {}).get("clips"):
 
 
 if database_tracks_dir() != f"{R}/tracks":
+    # As bench video's database: each training track's frames without a face (no marker at all in
+    # its raw capture, the C3D the clean job read) bridged linearly first, with
+    # video.bridge_margin_s (null: no bridging, no capture read). A capture file that is missing
+    # is left out, as in rule clean: that clean job fails on its own, so this one never runs.
+    _BRIDGE_MARGIN_S = config["video"].get("bridge_margin_s")
+    _DB_CAPTURES = [
+        c
+        for c in (_CAPTURE_PATH["c3d"][u] for u in TRAIN)
+        if _BRIDGE_MARGIN_S is not None and (_CAPTURE_MADE_HERE or Path(c).is_file())
+    ]
+    _BRIDGE_ARGS = " ".join(
+        ["--bridge-margin-s", "none"]
+        if _BRIDGE_MARGIN_S is None
+        else ["--bridge-margin-s", str(_BRIDGE_MARGIN_S), "--captures", *map(shlex.quote, _DB_CAPTURES)]
+    )
+    # only what the bridging and the normaliser read: other video settings refit nothing downstream
+    _DB_SETTINGS = ("normalise_articulation", "rest_quantile", "bridge_margin_s")
 
     rule normalise_articulation:
         input:
             sheet=SHEET,
             speakers=f"{CAPTURE}/video.tsv",
             tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+            captures=_DB_CAPTURES,
         output:
             tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
             model=f"{R}/models/articulation.json",
         params:
-            # only what the normaliser reads, so other video settings refit nothing downstream
-            settings=json.dumps({k: config["video"].get(k) for k in ("normalise_articulation", "rest_quantile")},
-                                sort_keys=True),
+            settings=json.dumps({k: config["video"].get(k) for k in _DB_SETTINGS}, sort_keys=True),
+            bridge=_BRIDGE_ARGS,
             config=CFG_PATH,
             outdir=lambda wc, output: str(Path(output.tracks[0]).parent),
         conda:
@@ -95,6 +113,6 @@ if database_tracks_dir() != f"{R}/tracks":
         shell:
             "animepipe normalise-articulation --config {params.config:q} --sheet {input.sheet:q} "
             "--speakers {input.speakers:q} --tracks {input.tracks:q} --out-dir {params.outdir:q} "
-            "-o {output.model:q} > {log:q} 2>&1"
+            "-o {output.model:q} {params.bridge} > {log:q} 2>&1"
 
     add_targets(f"{R}/models/articulation.json")
