@@ -678,3 +678,40 @@ def test_cross_emotion_view_and_its_fallback(db, caplog):
     with caplog.at_level(logging.WARNING, logger="animepipe.synthesize"):
         missing = syn({"cross_emotion": True}, emotion="happy")
     assert not missing.meta["cross_emotion"] and "cross_emotion off" in caplog.text
+
+
+def test_lip_refinement_is_learned_leave_one_sentence_out_and_applied(db):
+    import dataclasses
+
+    from animepipe.refine import LipRefiner, frame_labels, loso_samples
+    from animepipe.synthesize import Database, segment, synthesize
+
+    d = Database.load(db["path"], config=CONFIG)
+    sheet = db["sheet"]
+    train = sheet[sheet["split"] == "train"]
+    items = [{"utterance": u, "sentence": s, "emotion": "neutral", "audio": db["truth"][u][0],
+              "phones": db["truth"][u][1], "track": db["truth"][u][2]}
+             for u, s in zip(train["utterance"], train["sentence"])]
+    samples = loso_samples(d, items, config=CONFIG)
+    assert [s.group for s in samples] == sorted(train["sentence"])  # one sample per take, by sentence
+    # a take synthesized without its sentence jumps: it is not a copy of its own recording
+    own = items[0]
+    recorded = d.model.transform(own["track"])["lips"][: len(samples[0].synthesized)]
+    assert np.abs(samples[0].synthesized - recorded).max() > 0.1
+
+    ref = LipRefiner(rate=RATE, alphas=[1.0, 100.0]).fit(samples)
+    assert set(ref.cv_rmse_) == {"unrefined", "1", "100"}
+    ref.identity_ = False  # whatever the small corpus says, check that synthesis applies it
+    audio, table, _, _ = db["truth"]["h00_t1"]
+    plain = synthesize(audio, db=d, phones=table, emotion="neutral", name="h00_t1")
+    fine = synthesize(audio, db=dataclasses.replace(d, refiner=ref), phones=table, emotion="neutral",
+                      name="h00_t1")
+    assert plain.meta["refine"] is None and fine.meta["refine"]["alpha"] == ref.alpha_
+    n = plain.curves["lips"].shape[0]
+    seg = segment(table, n_frames=n, rate=RATE)
+    want = d.smoother.transform({"lips": ref.predict(plain.curves["lips"], *frame_labels(seg, n), "neutral")})
+    np.testing.assert_allclose(fine.curves["lips"], want["lips"], atol=1e-9)
+    np.testing.assert_allclose(fine.curves["upper"], plain.curves["upper"])  # lips only
+    off = synthesize(audio, db=dataclasses.replace(d, refiner=ref), phones=table, emotion="neutral",
+                     config={**CONFIG, "synthesis": {"refine": {"enabled": False}}}, name="h00_t1")
+    np.testing.assert_array_equal(off.curves["lips"], plain.curves["lips"])
