@@ -18,7 +18,11 @@ Features of frame t (rate-independent, the offsets are given in seconds):
   synth_context_s``;
 - the viseme class one-hot at ``t + j * viseme_step_s`` within ``viseme_context_s``;
 - the phone one-hot at ``t + j * phone_step_s`` within ``phone_context_s``;
-- the emotion one-hot and its product with the viseme at t.
+- the emotion one-hot and its product with the viseme at t;
+- optionally the audio's RASTA-PLP trajectories (the graph search's prosody features) at
+  ``t + j * audio_step_s`` within ``audio_context_s``: real speech carries how wide the mouth
+  opens, which phone labels alone do not. ``audio_context_s`` is a list of candidates (``None``:
+  no audio features), chosen by the same cross-validation as the penalty.
 
 Columns are standardised (a column that never varies keeps scale 1); the ridge penalty is
 chosen from ``alphas`` by k-fold cross-validation with whole sentences per fold, scored as lip
@@ -56,6 +60,8 @@ DEFAULTS = {
     "viseme_step_s": 0.025,
     "phone_context_s": 0.1,
     "phone_step_s": 0.05,
+    "audio_context_s": [None],
+    "audio_step_s": 1.0 / 30.0,
     "alphas": [10.0, 100.0, 300.0, 1000.0, 3000.0],
     "n_folds": 5,
 }
@@ -130,6 +136,8 @@ class Sample:
     emotion : str or None
     group : str
         Cross-validation group (the sentence).
+    prosody : ndarray (T, n_coeffs), optional
+        The audio's prosody features at the motion rate (needed for audio features).
     """
 
     synthesized: np.ndarray
@@ -138,6 +146,7 @@ class Sample:
     viseme: np.ndarray
     emotion: str | None
     group: str
+    prosody: np.ndarray | None = None
 
 
 class LipRefiner:
@@ -149,6 +158,9 @@ class LipRefiner:
         Motion frame rate (Hz) the offsets are turned into frames at.
     synth_context_s, synth_step_s, viseme_context_s, viseme_step_s, phone_context_s, phone_step_s : float
         Feature windows (module docstring), seconds.
+    audio_context_s : sequence of (float or None)
+        Audio feature windows tried (seconds each side; None: no audio features).
+    audio_step_s : float
     alphas : sequence of float
         Ridge penalties tried (on standardised columns).
     n_folds : int
@@ -158,12 +170,15 @@ class LipRefiner:
     ----------
     alpha_ : float
         The penalty chosen by cross-validation.
+    audio_context_s_ : float or None
+        The audio window chosen with it.
     identity_ : bool
         True when no penalty beat the synthesized curves themselves in the cross-validation:
         :meth:`predict` then returns them unchanged.
     cv_rmse_ : dict str -> float
-        Cross-validated lip RMSE (mm, with a basis; else coefficient units) per penalty, and
-        ``"unrefined"``: the synthesized curves themselves.
+        Cross-validated lip RMSE (mm, with a basis; else coefficient units) per penalty (keys
+        ``"{alpha}"``, or ``"{alpha}/audio {s}"`` with audio features), and ``"unrefined"``:
+        the synthesized curves themselves.
     mean_, scale_ : ndarray (n_features,)
         Standardisation of the features.
     coef_ : ndarray (n_features, k)
@@ -175,7 +190,8 @@ class LipRefiner:
 
     def __init__(self, *, rate: float, synth_context_s: float = 0.1, synth_step_s: float = 1 / 30,
                  viseme_context_s: float = 0.2, viseme_step_s: float = 0.025, phone_context_s: float = 0.1,
-                 phone_step_s: float = 0.05, alphas: Sequence[float] = (10.0, 100.0, 300.0, 1000.0, 3000.0),
+                 phone_step_s: float = 0.05, audio_context_s: Sequence[float | None] = (None,),
+                 audio_step_s: float = 1 / 30, alphas: Sequence[float] = (10.0, 100.0, 300.0, 1000.0, 3000.0),
                  n_folds: int = 5) -> None:
         self.rate = float(rate)
         self.synth_context_s = float(synth_context_s)
@@ -184,6 +200,13 @@ class LipRefiner:
         self.viseme_step_s = float(viseme_step_s)
         self.phone_context_s = float(phone_context_s)
         self.phone_step_s = float(phone_step_s)
+        if audio_context_s is None or isinstance(audio_context_s, (int, float)):
+            audio_context_s = [audio_context_s]
+        self.audio_context_s = [None if a is None else float(a) for a in audio_context_s]
+        if not self.audio_context_s:
+            raise ValueError("audio_context_s needs at least one candidate (None: no audio features)")
+        self.audio_step_s = float(audio_step_s)
+        self.audio_context_s_ = self.audio_context_s[0]
         self.alphas = [float(a) for a in alphas]
         self.n_folds = int(n_folds)
 
@@ -192,17 +215,22 @@ class LipRefiner:
         s = settings(config)
         return cls(rate=rate, **{k: s[k] for k in ("synth_context_s", "synth_step_s", "viseme_context_s",
                                                    "viseme_step_s", "phone_context_s", "phone_step_s",
-                                                   "alphas", "n_folds")})
+                                                   "audio_context_s", "audio_step_s", "alphas", "n_folds")})
 
     def _params(self) -> dict:
         return {k: getattr(self, k) for k in ("rate", "synth_context_s", "synth_step_s", "viseme_context_s",
-                                              "viseme_step_s", "phone_context_s", "phone_step_s", "alphas",
-                                              "n_folds")}
+                                              "viseme_step_s", "phone_context_s", "phone_step_s",
+                                              "audio_context_s", "audio_step_s", "alphas", "n_folds")}
 
     # ------------------------------------------------------------------ features
     def features(self, synthesized: np.ndarray, phone: np.ndarray, viseme: np.ndarray,
-                 emotion: str | None) -> np.ndarray:
-        """Feature matrix (T, n_features) of one utterance (module docstring)."""
+                 emotion: str | None, prosody: np.ndarray | None = None, *,
+                 audio_context_s: float | None | str = "fitted") -> np.ndarray:
+        """Feature matrix (T, n_features) of one utterance (module docstring).
+
+        ``audio_context_s``: the audio window (default: the fitted ``audio_context_s_``).
+        """
+        audio = self.audio_context_s_ if audio_context_s == "fitted" else audio_context_s
         s = np.asarray(synthesized, dtype=np.float64)
         n = len(s)
         if len(phone) != n or len(viseme) != n:
@@ -215,13 +243,19 @@ class LipRefiner:
                 raise InputError(None, f"unknown emotion {emotion!r}")
             emo[:, EMOTIONS.index(emotion)] = 1.0
         r = self.rate
-        return np.hstack([
+        parts = [
             _lagged(s, _offsets(self.synth_context_s, self.synth_step_s, r)),
             _lagged(vis, _offsets(self.viseme_context_s, self.viseme_step_s, r)),
             _lagged(ph, _offsets(self.phone_context_s, self.phone_step_s, r)),
             emo,
             (vis[:, :, None] * emo[:, None, :]).reshape(n, -1),
-        ])
+        ]
+        if audio is not None:
+            if prosody is None or len(prosody) != n:
+                raise ValueError(f"audio features need the prosody of all {n} frames")
+            pros = np.asarray(prosody, dtype=np.float64)
+            parts.append(_lagged(pros, _offsets(audio, self.audio_step_s, r)))
+        return np.hstack(parts)
 
     # ------------------------------------------------------------------ fit / predict
     def fit(self, samples: Sequence[Sample], *, basis: np.ndarray | None = None) -> LipRefiner:
@@ -237,16 +271,21 @@ class LipRefiner:
         if not samples:
             raise InputError(None, "no training utterances to learn the lip refinement from")
         k = samples[0].synthesized.shape[1]
-        xs, ys, gs = [], [], []
+        keep, ys, gs = [], [], []
         for smp in samples:
             if smp.synthesized.shape[1] != k or smp.recorded.shape != smp.synthesized.shape:
                 raise ValueError("synthesized and recorded components must have the same shape")
             ok = np.isfinite(smp.recorded).all(axis=1) & np.isfinite(smp.synthesized).all(axis=1)
-            xs.append(self.features(smp.synthesized, smp.phone, smp.viseme, smp.emotion)[ok])
+            keep.append(ok)
             ys.append(smp.recorded[ok])
             gs.append(np.full(int(ok.sum()), smp.group, dtype=object))
-        x, y, g = np.vstack(xs), np.vstack(ys), np.concatenate(gs)
-        s0 = np.vstack([smp.synthesized[np.isfinite(smp.recorded).all(axis=1)] for smp in samples])
+        y, g = np.vstack(ys), np.concatenate(gs)
+        s0 = np.vstack([smp.synthesized[ok] for smp, ok in zip(samples, keep)])
+
+        def design(audio):
+            return np.vstack([self.features(smp.synthesized, smp.phone, smp.viseme, smp.emotion, smp.prosody,
+                                            audio_context_s=audio)[ok] for smp, ok in zip(samples, keep)])
+
         metric = np.eye(k) if basis is None else basis.T @ basis  # coefficient error -> squared mm
 
         def score(err: np.ndarray) -> float:
@@ -256,38 +295,48 @@ class LipRefiner:
         groups = sorted(set(g))
         n_folds = min(self.n_folds, len(groups))
         cv: dict[str, float] = {"unrefined": round(score(y - s0), 4)}
-        if n_folds >= 2 and len(self.alphas) > 1:
+
+        def key(a, audio):
+            return f"{a:g}" if audio is None else f"{a:g}/audio {audio:g}"
+
+        grid = [(a, audio) for audio in self.audio_context_s for a in self.alphas]
+        if n_folds >= 2 and len(grid) > 1:
             fold_of = {grp: i % n_folds for i, grp in enumerate(groups)}
             fold = np.array([fold_of[v] for v in g])
-            err = {a: np.zeros_like(y) for a in self.alphas}
-            for f in range(n_folds):
-                tr, te = fold != f, fold == f
-                mean, scale, xtx, xty, ym = _normal_equations(x[tr], y[tr])
-                xte = (x[te] - mean) / scale
+            for audio in self.audio_context_s:
+                x = design(audio)
+                err = {a: np.zeros_like(y) for a in self.alphas}
+                for f in range(n_folds):
+                    tr, te = fold != f, fold == f
+                    mean, scale, xtx, xty, ym = _normal_equations(x[tr], y[tr])
+                    xte = (x[te] - mean) / scale
+                    for a in self.alphas:
+                        w = np.linalg.solve(xtx + a * np.eye(len(xtx)), xty)
+                        err[a][te] = y[te] - (xte @ w + ym)
                 for a in self.alphas:
-                    w = np.linalg.solve(xtx + a * np.eye(len(xtx)), xty)
-                    err[a][te] = y[te] - (xte @ w + ym)
-            for a in self.alphas:
-                cv[f"{a:g}"] = round(score(err[a]), 4)
-            self.alpha_ = min(self.alphas, key=lambda a: cv[f"{a:g}"])
+                    cv[key(a, audio)] = round(score(err[a]), 4)
+            self.alpha_, self.audio_context_s_ = min(grid, key=lambda c: cv[key(*c)])
             # a database too small or too varied to learn from: the synthesis is kept as it is
-            self.identity_ = bool(cv[f"{self.alpha_:g}"] >= cv["unrefined"])
+            self.identity_ = bool(cv[key(self.alpha_, self.audio_context_s_)] >= cv["unrefined"])
         else:
-            self.alpha_ = self.alphas[len(self.alphas) // 2]
+            self.alpha_, self.audio_context_s_ = grid[len(grid) // 2]
             self.identity_ = False
+        x = design(self.audio_context_s_)
         self.mean_, self.scale_, xtx, xty, self.intercept_ = _normal_equations(x, y)
         self.coef_ = np.linalg.solve(xtx + self.alpha_ * np.eye(len(xtx)), xty)
         self.cv_rmse_ = cv
         self.n_components_ = int(k)
         self.n_frames_ = int(len(x))
-        log.info("lip refinement: %d frames of %d utterances, %d features; CV RMSE %s; alpha %g%s",
-                 len(x), len(samples), x.shape[1], cv, self.alpha_,
+        log.info("lip refinement: %d frames of %d utterances, %d features; CV RMSE %s; alpha %g, "
+                 "audio %s%s",
+                 len(x), len(samples), x.shape[1], cv, self.alpha_, self.audio_context_s_,
                  " (no better than the synthesis itself: off)" if self.identity_ else "")
         return self
 
     def predict(self, synthesized: np.ndarray, phone: np.ndarray, viseme: np.ndarray,
-                emotion: str | None) -> np.ndarray:
-        """Refined lip components (T, k) of one synthesized utterance."""
+                emotion: str | None, prosody: np.ndarray | None = None) -> np.ndarray:
+        """Refined lip components (T, k) of one synthesized utterance (``prosody`` (T, n_coeffs):
+        the audio's prosody features at the motion rate, needed when audio features were chosen)."""
         if not hasattr(self, "coef_"):
             raise RuntimeError("LipRefiner is not fitted")
         s = np.asarray(synthesized, dtype=np.float64)
@@ -295,12 +344,13 @@ class LipRefiner:
             raise ValueError(f"synthesized components must be (T, {self.n_components_}), got {s.shape}")
         if self.identity_:
             return s.copy()
-        x = (self.features(s, phone, viseme, emotion) - self.mean_) / self.scale_
+        x = (self.features(s, phone, viseme, emotion, prosody) - self.mean_) / self.scale_
         return x @ self.coef_ + self.intercept_
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:
-        meta = {"params": self._params(), "alpha": self.alpha_, "identity": self.identity_,
+        meta = {"params": self._params(), "alpha": self.alpha_, "audio_context_s": self.audio_context_s_,
+                "identity": self.identity_,
                 "cv_rmse": self.cv_rmse_,
                 "n_components": self.n_components_, "n_frames": self.n_frames_,
                 "phones": list(PHONES), "visemes": list(_VISEMES), "emotions": list(EMOTIONS)}
@@ -326,6 +376,7 @@ class LipRefiner:
                                                                                    "intercept"))
         self.alpha_, self.cv_rmse_ = float(meta["alpha"]), dict(meta["cv_rmse"])
         self.identity_ = bool(meta.get("identity", False))
+        self.audio_context_s_ = meta.get("audio_context_s")
         self.n_components_, self.n_frames_ = int(meta["n_components"]), int(meta["n_frames"])
         if self.coef_.shape != (len(self.mean_), self.n_components_):
             raise InputError(path, f"coefficients of shape {self.coef_.shape} do not match the features")
@@ -362,12 +413,16 @@ def loso_samples(db, utterances: Sequence[dict], *, config: dict | None) -> list
     """
     from .graph import without_nodes
     from .progress import progress
+    from .prosody import prosody_features
     from .synthesize import Database, segment, synthesize
     from .synthesize import settings as synth_settings
 
     cfg = dict(config or {})
     cfg["synthesis"] = {**synth_settings(cfg), "refine": False}
-    group = settings(config)["group"]
+    opts = settings(config)
+    group = opts["group"]
+    rate = float(db.graph.rate)
+    audio_features = any(a is not None for a in opts["audio_context_s"])
     sentence = db.graph.nodes["sentence"].astype(str).to_numpy()
     by_sentence: dict[str, list[dict]] = {}
     for u in utterances:
@@ -386,11 +441,16 @@ def loso_samples(db, utterances: Sequence[dict], *, config: dict | None) -> list
                              name=str(u["utterance"]))
             rec = db.model.transform(u["track"])[group]
             n = min(len(rec), len(syn.curves[group]))
-            table = segment(u["phones"], n_frames=n, rate=float(db.graph.rate),
+            table = segment(u["phones"], n_frames=n, rate=rate,
                             min_gap_s=float(cfg["synthesis"]["min_gap_s"]))
             phone, viseme = frame_labels(table, n)
+            pros = None
+            if audio_features:  # as synthesize computes them: the whole clip at the motion rate
+                mono = u["audio"].mono()
+                pros = prosody_features(mono, frame_rate=rate, n_frames=int(round(mono.duration * rate)),
+                                        config=cfg)[:n]
             out.append(Sample(synthesized=syn.curves[group][:n], recorded=rec[:n], phone=phone, viseme=viseme,
-                              emotion=emotion, group=s))
+                              emotion=emotion, group=s, prosody=pros))
     return out
 
 

@@ -618,10 +618,11 @@ def synthesize(
 
         g = ropts["group"]
         phone, viseme = frame_labels(table, len(curves[g]))
-        fine = {g: db.refiner.predict(curves[g], phone, viseme, search_emotion)}
+        fine = {g: db.refiner.predict(curves[g], phone, viseme, search_emotion, feats[: len(curves[g])])}
         # the regression's output keeps to the database's band like every other curve
         curves = {**curves, g: (db.smoother.transform(fine) if opts["smooth"] else fine)[g]}
-        refined = {"group": g, "alpha": db.refiner.alpha_, "identity": db.refiner.identity_}
+        refined = {"group": g, "alpha": db.refiner.alpha_, "audio_context_s": db.refiner.audio_context_s_,
+                   "identity": db.refiner.identity_}
     t = tick("post-processing", t)
     # 6. markers (+ emotion mapping)
     template = db.template

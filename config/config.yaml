@@ -111,6 +111,8 @@ synthesis:
     viseme_step_s: 0.025
     phone_context_s: 0.1
     phone_step_s: 0.05     # the emotion and viseme x emotion
+    audio_context_s: [null]  # candidate windows of RASTA-PLP audio features (null: none), chosen by the CV
+    audio_step_s: 0.0333
     alphas: [10, 100, 300, 1000, 3000]  # ridge penalty chosen by 5-fold CV over the training sentences
     n_folds: 5
   baselines:

@@ -87,6 +87,28 @@ def test_nothing_to_learn_leaves_the_synthesis_as_it_is():
     np.testing.assert_array_equal(ref.predict(s.synthesized, s.phone, s.viseme, s.emotion), s.synthesized)
 
 
+def test_audio_features_are_chosen_when_the_recording_follows_the_audio():
+    rng = np.random.default_rng(5)
+    samples = []
+    for s in _samples(16):
+        pros = rng.normal(size=(len(s.synthesized), 3))
+        pros = np.cumsum(pros, axis=0) / 10  # slow, like RASTA-PLP trajectories
+        rec = s.recorded + np.stack([pros[:, 0], -pros[:, 1]], axis=1)  # what the labels cannot know
+        samples.append(Sample(synthesized=s.synthesized, recorded=rec, phone=s.phone, viseme=s.viseme,
+                              emotion=s.emotion, group=s.group, prosody=pros))
+    ref = LipRefiner(rate=RATE, audio_context_s=[None, 0.05], alphas=[1.0]).fit(samples)
+    assert ref.audio_context_s_ == 0.05
+    assert ref.cv_rmse_["1/audio 0.05"] < 0.7 * ref.cv_rmse_["1"]
+    s = samples[0]
+    assert ref.predict(s.synthesized, s.phone, s.viseme, s.emotion, s.prosody).shape == s.synthesized.shape
+    with pytest.raises(ValueError, match="prosody"):
+        ref.predict(s.synthesized, s.phone, s.viseme, s.emotion)
+    plain = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0]).fit(_samples(16))
+    assert plain.audio_context_s_ is None  # the default: no audio features, none needed to predict
+    s = _samples(1)[0]
+    assert plain.predict(s.synthesized, s.phone, s.viseme, s.emotion).shape == s.synthesized.shape
+
+
 def test_basis_scores_the_cross_validation_in_marker_units():
     train = _samples(12)
     basis = np.vstack([np.eye(2) * 3.0, np.zeros((1, 2))])  # 3 coordinates = one marker, 3 mm per unit
@@ -106,6 +128,7 @@ def test_save_load_round_trip_predicts_the_same(tmp_path):
     np.testing.assert_array_equal(back.predict(s.synthesized, s.phone, s.viseme, s.emotion),
                                   ref.predict(s.synthesized, s.phone, s.viseme, s.emotion))
     assert back.alpha_ == ref.alpha_ and back.cv_rmse_ == ref.cv_rmse_ and back.identity_ == ref.identity_
+    assert back.audio_context_s_ == ref.audio_context_s_
     assert not list(tmp_path.glob("*.tmp*"))
 
 
