@@ -60,9 +60,9 @@ DEFAULTS = {
     "viseme_step_s": 0.025,
     "phone_context_s": 0.1,
     "phone_step_s": 0.05,
-    "audio_context_s": [None],
+    "audio_context_s": [None, 0.2],
     "audio_step_s": 1.0 / 30.0,
-    "alphas": [10.0, 100.0, 300.0, 1000.0, 3000.0],
+    "alphas": [10.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0, 30000.0, 100000.0],
     "n_folds": 5,
 }
 

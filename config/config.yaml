@@ -111,9 +111,9 @@ synthesis:
     viseme_step_s: 0.025
     phone_context_s: 0.1
     phone_step_s: 0.05     # the emotion and viseme x emotion
-    audio_context_s: [null]  # candidate windows of RASTA-PLP audio features (null: none), chosen by the CV
+    audio_context_s: [null, 0.2]  # RASTA-PLP audio features: none, or +-0.2 s (every 1/30 s); the CV picks
     audio_step_s: 0.0333
-    alphas: [10, 100, 300, 1000, 3000]  # ridge penalty chosen by 5-fold CV over the training sentences
+    alphas: [10, 100, 300, 1000, 3000, 10000, 30000, 100000]  # ridge penalty: 5-fold CV over the training sentences
     n_folds: 5
   baselines:
     ridge: {context: 24, stride: 4, alphas: [1, 10, 100, 1000], n_folds: 5}  # frames of context each side

@@ -206,9 +206,9 @@ properties:
           viseme_step_s: {type: number, exclusiveMinimum: 0, default: 0.025}
           phone_context_s: {type: number, minimum: 0, default: 0.1, description: phone labels this far each side (s)}
           phone_step_s: {type: number, exclusiveMinimum: 0, default: 0.05}
-          audio_context_s: {type: array, items: {type: [number, "null"], minimum: 0}, minItems: 1, default: [null], description: "candidate windows (s each side) of the audio's RASTA-PLP features as inputs; null: no audio features; chosen with the penalty by the cross-validation"}
+          audio_context_s: {type: array, items: {type: [number, "null"], minimum: 0}, minItems: 1, default: [null, 0.2], description: "candidate windows (s each side) of the audio's RASTA-PLP features as inputs; null: no audio features; chosen with the penalty by the cross-validation"}
           audio_step_s: {type: number, exclusiveMinimum: 0, default: 0.0333}
-          alphas: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [10, 100, 300, 1000, 3000], description: ridge penalties tried by cross-validation}
+          alphas: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [10, 100, 300, 1000, 3000, 10000, 30000, 100000], description: ridge penalties tried by cross-validation}
           n_folds: {type: integer, minimum: 2, default: 5, description: cross-validation folds (whole sentences)}
       baselines:
         type: object

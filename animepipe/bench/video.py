@@ -17,6 +17,9 @@ one clip per emotion). Two database steps beyond the capture (``video`` config s
   training speaker's lip amplitude (``videotrack.articulation``); the clip synthesized and its
   recording are never scaled. The graph and both baselines learn from the same tracks.
 
+Each fold's database has the learned lip refinement of the workflow (``synthesis.refine``,
+:mod:`animepipe.refine`: leave-one-sentence-out synthesis of the fold's training clips, its
+penalty and audio window chosen by cross-validation among them).
 Synthesis settings for this tiny database (``video.select``: overrides of ``synthesis``) are
 chosen per clip by cross-validation among the other clips only (:func:`_select`: the clips
 dealt into ``select_groups`` groups, a database per pair of groups, the candidate with the
@@ -128,7 +131,7 @@ def _recorded(r: Path, u: str) -> Path:
 
 
 def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict, sheet,
-          speakers: dict[str, str], baselines: bool = True) -> None:
+          speakers: dict[str, str], baselines: bool = True, refine_config: dict | None = None) -> None:
     """Motion model, graph, smoother and baselines from ``train`` into ``fold`` (cached).
 
     ``fold/tracks`` holds the held-out clip's recording (a link: it is never rescaled) and,
@@ -138,6 +141,10 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     workflow's ``normalise_articulation`` rule does);
     graph, motion model, smoother and both baselines all learn from those same tracks.
     ``baselines=False`` (the inner databases of the settings selection): no baselines, no tracks.
+    With ``synthesis.refine`` on, an outer fold also gets the learned lip refinement
+    (``models/refiner.npz``, :func:`animepipe.refine.fit_refiner` on the same training tracks, leave
+    one sentence out among them), its synthesis settings those of ``refine_config`` (the clip's
+    chosen candidate), as the workflow's refine_fit rule would learn it for that database.
     """
     import json
     import shutil
@@ -148,6 +155,8 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     from ..evaluate import fit_baselines
     from ..graph import build_graph
     from ..prosody import load_prosody
+    from ..refine import fit_refiner
+    from ..refine import settings as refine_settings
     from ..synthesize import fit_smoother
     from ..track import Track
     from ..videotrack.articulation import normalise_tracks
@@ -155,10 +164,13 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
 
     vopts = settings(cfg)
     normalise = bool(vopts["normalise_articulation"])
+    rcfg = refine_config or cfg
+    refine = baselines and bool(refine_settings(rcfg)["enabled"])
     stamp = json.dumps({"train": sorted(train), "held": held, "tracks": _track_stamp(r, train),
                         "recorded": _track_stamp(r, [held], recorded=True) if held else None,
-                        "normalise_articulation": normalise, "rest_quantile": vopts["rest_quantile"]},
-                       sort_keys=True)
+                        "normalise_articulation": normalise, "rest_quantile": vopts["rest_quantile"],
+                        "refine": {"synthesis": rcfg["synthesis"]} if refine else None},
+                       sort_keys=True, default=str)
     if (fold / "inputs.json").exists() and (fold / "inputs.json").read_text() == stamp:
         return
     fold.mkdir(parents=True, exist_ok=True)
@@ -198,9 +210,13 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
                         min_candidates=cfg["graph"]["min_candidates"])
     graph.save(fold / "graph")
     fit_smoother(graph, config=cfg).save(fold / "models" / "smoother.json")
+    (fold / "models" / "refiner.npz").unlink(missing_ok=True)
     if baselines:
         mp, rr = fit_baselines(fold, train, config=cfg)
         save_baselines(fold / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+        if refine:
+            fit_refiner(fold, sheet=sheet, config=rcfg, utterances=train, tracks_dir=tdir).save(
+                fold / "models" / "refiner.npz")
         for u in train:  # learned into the models now; 27 folds x 26 tracks would fill the disk
             (tdir / f"{u}.h5").unlink()
     (fold / "inputs.json").write_text(stamp)
@@ -407,7 +423,8 @@ def run(args) -> dict:
         for u in utts:
             fold = wd / ("folds_quick" if args.quick else "folds") / u
             train = [v for v in utts if v != u]
-            _fold(r, fold, train, u, cfg=cfg, sheet=sheet, speakers=speakers)
+            _fold(r, fold, train, u, cfg=cfg, sheet=sheet, speakers=speakers,
+                  refine_config=_with_synthesis(cfg, candidates[choice[u]]))
             db = Database.load(fold, config=cfg, emotion_maps=False, classifier=False)
             mp, rr = load_baselines(fold / "models" / "baselines.npz")
             audio = read_audio(r / "audio" / f"{u}.wav")
