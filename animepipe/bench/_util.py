@@ -11,8 +11,18 @@ from pathlib import Path
 
 
 def peak_rss_mb() -> float:
-    """Peak resident set size of this process (and waited-for children) in MiB."""
+    """Peak resident set size of this process (and waited-for children) in MiB.
+
+    Linux keeps a process's ``ru_maxrss`` across ``exec`` from the image it was forked from, so
+    a benchmark subprocess started by a large parent would report the parent's size; the
+    process's own high-water mark (``VmHWM``) is read where /proc has it.
+    """
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    try:
+        with open("/proc/self/status") as fh:
+            own = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+    except (OSError, StopIteration, ValueError):
+        pass
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(own, kids) / 1024.0
 
