@@ -191,7 +191,7 @@ class LipRefiner:
     def __init__(self, *, rate: float, synth_context_s: float = 0.1, synth_step_s: float = 1 / 30,
                  viseme_context_s: float = 0.2, viseme_step_s: float = 0.025, phone_context_s: float = 0.1,
                  phone_step_s: float = 0.05, audio_context_s: Sequence[float | None] = (None,),
-                 audio_step_s: float = 1 / 30, alphas: Sequence[float] = (10.0, 100.0, 300.0, 1000.0, 3000.0),
+                 audio_step_s: float = 1 / 30, alphas: Sequence[float] = tuple(DEFAULTS["alphas"]),
                  n_folds: int = 5) -> None:
         self.rate = float(rate)
         self.synth_context_s = float(synth_context_s)
