@@ -1,6 +1,6 @@
 import sys
 
-from .cli import main
+from animepipe.cli import main
 
 # Guarded: multiprocessing workers re-import the main module.
 if __name__ == "__main__":

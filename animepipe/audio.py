@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
+from animepipe.atomic import atomic_path
+from animepipe.errors import InputError
 
 
 @dataclass

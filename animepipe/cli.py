@@ -12,7 +12,7 @@ import importlib
 import logging
 import sys
 
-from .errors import InputError
+from animepipe.errors import InputError
 
 #: subcommand -> (module in animepipe.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    from .progress import use_bars
+    from animepipe.progress import use_bars
 
     use_bars(sys.stderr.isatty())  # a bar on a terminal, a few log lines in a rule's log
     try:

@@ -10,7 +10,7 @@ from typing import Any
 
 import yaml
 
-from .errors import InputError
+from animepipe.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMAS = ROOT / "data_schemas"

@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
-from .progress import progress
-from .render.mesh import Mesh
+from animepipe.atomic import atomic_path
+from animepipe.errors import InputError
+from animepipe.progress import progress
+from animepipe.render.mesh import Mesh
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +132,7 @@ def load_ict_rig(folder: str | os.PathLike, *, hide: list[str] | None = None) ->
     """
     import fnmatch
 
-    from .render.mesh import read_obj
+    from animepipe.render.mesh import read_obj
 
     folder = Path(folder)
     mesh = read_obj(folder / "generic_neutral_mesh.obj")
@@ -184,7 +184,7 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
 
     Parameters
     ----------
-    model : animepipe.decompose.MotionModel
+    model : animepipe.database.decompose.MotionModel
     face : animepipe.render.Face
         The demo face with its binding and rest pose (mm).
     n_modes : int
@@ -192,8 +192,8 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
     cfg : dict
         The config's ``render`` section (RBF settings).
     """
-    from .render import make_rbf
-    from .track import rigid_fit
+    from animepipe.render import make_rbf
+    from animepipe.track import rigid_fit
 
     rbf = make_rbf(face, cfg)
     pos = {n: i for i, n in enumerate(face.binding.names)}
@@ -291,7 +291,7 @@ class RigBinding:
 
     def save(self, path: str | os.PathLike, *, meta: dict | None = None) -> None:
         """Write as JSON (atomically)."""
-        from .atomic import write_text
+        from animepipe.atomic import write_text
 
         doc = {
             "names": list(self.names),
@@ -369,7 +369,7 @@ def bind_to_rig(
     rigid : list of str, optional
         Labels of markers fixed to the skull (see :attr:`RigBinding.rigid`).
     """
-    from .render.bind import closest_points_on_mesh
+    from animepipe.render.bind import closest_points_on_mesh
 
     rest = np.asarray(rest, dtype=np.float64)
     mm = rig.mm_per_unit
@@ -725,7 +725,7 @@ def write_glb(
     import pygltflib as g
     from scipy.spatial.transform import Rotation
 
-    from .render.mesh import vertex_normals
+    from animepipe.render.mesh import vertex_normals
 
     scale = _M[rig.units]
     blob = bytearray()
@@ -903,7 +903,7 @@ def solve_clip(
         Fitted; ``residual_mm_`` per output frame and ``marker_error_mm_`` per frame and marker
         are in motion millimetres.
     """
-    from .render.deform import fill_gaps, resample
+    from animepipe.render.deform import fill_gaps, resample
 
     pos = {n: i for i, n in enumerate(motion.names)}
     missing = [n for n in binding.names if n not in pos]
@@ -930,7 +930,7 @@ def rig_summary(rig: Rig) -> dict:
 
 
 def write_stats(path: str | os.PathLike, stats: dict) -> None:
-    from .atomic import write_text
+    from animepipe.atomic import write_text
 
     write_text(path, json.dumps(stats, indent=1, sort_keys=True) + "\n")
 
@@ -968,7 +968,7 @@ def training_displacements(
     -------
     ndarray, shape (n_frames, n_markers, 3), mm
     """
-    from .render.deform import fill_gaps, resample
+    from animepipe.render.deform import fill_gaps, resample
 
     parts = []
     for track in tracks:
@@ -1015,10 +1015,10 @@ def load_rig(
     rest : ndarray, shape (n_markers, 3)
         Rest positions of ``binding.names``, mm.
     """
-    from .track import Track
+    from animepipe.track import Track
 
     kind = cfg["rig"]
-    from .config import ROOT
+    from animepipe.config import ROOT
 
     rig_dir = Path(cfg["rig_dir"]) if cfg.get("rig_dir") else None
     if rig_dir is not None and not rig_dir.is_absolute():
@@ -1060,8 +1060,8 @@ def load_rig(
             rigid=rigid,
         )
         return rig, binding, rest
-    from .decompose import MotionModel
-    from .render import load_face
+    from animepipe.database.decompose import MotionModel
+    from animepipe.render import load_face
 
     if not (mesh_path and binding_path and pca_path):
         raise InputError(None, "the PCA rig needs the face mesh, its binding and the PCA model")
@@ -1095,7 +1095,7 @@ def in_rest_frame(motion, rest_path):
     rest_path : path-like
         One-frame track of the rest positions.
     """
-    from .track import Track
+    from animepipe.track import Track
 
     if not motion.groups.get("head"):
         return motion

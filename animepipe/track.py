@@ -15,8 +15,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import InputError
+from animepipe.atomic import atomic_path
+from animepipe.errors import InputError
 
 #: The paper's three motion groups (section 3.2).
 GROUPS = ("head", "upper", "lips")

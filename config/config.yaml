@@ -74,7 +74,7 @@ synthesis:
     method: exact          # exact: dynamic programming (global optimum); windowed: the paper's
     lookahead: 4           # phones per window of the windowed search (paper: 3-6)
     weights: [100, 1, 0.01]  # jump count, jump cost, audio cost
-    # Extensions beyond equation 2 (animepipe.search docstring); chosen by leave-one-sentence-out
+    # Extensions beyond equation 2 (animepipe.synthesis.search docstring); chosen by leave-one-sentence-out
     # synthesis of the training utterances, never on the held-out ones:
     jump_metric: ica       # ica (paper) | marker (RMS lip-marker mm): marker was worse in that test
     duration_weight: 0.0   # + w |log(node/phone frames)|: worse in that test (better on held-out), off
@@ -84,7 +84,7 @@ synthesis:
     context_width: 1       # neighbours each side compared by the context term
     context_viseme_cost: 0.5  # a neighbour of the same viseme class costs this share of a mismatch
     rank: marginal         # order of the averaged alternatives: marginal (best path through) | unary | disjoint
-  # post-processing (paper 4.3) and the held-out regression (animepipe.synthesize / evaluate)
+  # post-processing (paper 4.3) and the held-out regression (animepipe.synthesis.synthesize / evaluate)
   warp: linear             # dtw (paper 4.3: DTW on prosody curves) or linear (uniform): linear was better
   blend: true              # join jump matches (transition example, else extension + cross-blend)
   blend_window_s: 0.075    # cross-blend 75 ms each side of a joint; null = both whole segments (paper)
@@ -103,7 +103,7 @@ synthesis:
     min_cutoff_hz: 1.0     # floor of the learned cut-offs
     passband_gain: 0.95    # filter gain at the cut-off (the cut-off is the top of the kept band)
   min_gap_s: 0.02          # a gap between phonemes longer than this becomes silence
-  refine:                  # extension (animepipe.refine): learned correction of the synthesized lips
+  refine:                  # extension (animepipe.synthesis.refine): learned correction of the synthesized lips
     enabled: true          # R/models/refiner.npz from leave-one-sentence-out synthesis of the training takes
     synth_context_s: 0.1   # ridge inputs: synthesized lip components +-0.1 s (every 1/30 s),
     synth_step_s: 0.0333

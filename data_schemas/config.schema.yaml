@@ -49,7 +49,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: ingest checks and cleaning of raw captures (animepipe.ingest, animepipe.clean)
+    description: ingest checks and cleaning of raw captures (animepipe.capture.ingest, animepipe.capture.clean)
     properties:
       frame_rate: {type: [number, "null"], exclusiveMinimum: 0, default: 120, description: "the session's marker rate, Hz; null accepts any"}
       max_av_mismatch_s: {type: number, minimum: 0, default: 0.1, description: audio vs motion duration tolerance, s}
@@ -85,7 +85,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: phoneme alignment (animepipe.align)
+    description: phoneme alignment (animepipe.speech.align)
     properties:
       source: {type: string, enum: [pocketsphinx, textgrid], default: pocketsphinx}
       textgrid_dir: {type: [string, "null"], default: null, description: "folder of {utt}.TextGrid (source textgrid)"}
@@ -109,7 +109,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: RASTA-PLP prosody features (animepipe.prosody)
+    description: RASTA-PLP prosody features (animepipe.speech.prosody)
     properties:
       n_coeffs: {type: integer, minimum: 1, maximum: 13, default: 9}
       model_order: {type: integer, minimum: 2, maximum: 20, default: 12}
@@ -124,7 +124,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: motion decomposition, PCA + FastICA per group (animepipe.decompose, paper 4.1)
+    description: motion decomposition, PCA + FastICA per group (animepipe.database.decompose, paper 4.1)
     properties:
       variance: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.95, description: PCA share of each group's variance kept}
       max_ica_iter: {type: integer, minimum: 1, default: 1000, description: FastICA iteration limit}
@@ -135,20 +135,20 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: the Anime Graph (animepipe.graph, paper 4.1)
+    description: the Anime Graph (animepipe.database.graph, paper 4.1)
     properties:
       min_candidates: {type: integer, minimum: 1, default: 10, description: "candidates of the wanted emotion are used only if at least this many exist, else all of the phone"}
   synthesis:
     type: object
     default: {}
     additionalProperties: false
-    description: lip-sync synthesis and the held-out regression (animepipe.synthesize, postprocess, evaluate; paper 4.2-4.3)
+    description: lip-sync synthesis and the held-out regression (animepipe.synthesis.synthesize, postprocess, evaluate; paper 4.2-4.3)
     properties:
       search:
         type: object
         default: {}
         additionalProperties: false
-        description: graph search (animepipe.search, paper 4.2), passed to animepipe.search.search
+        description: graph search (animepipe.synthesis.search, paper 4.2), passed to animepipe.synthesis.search.search
         properties:
           method: {type: string, enum: [exact, windowed], default: exact, description: "exact: DP global optimum; windowed: the paper's branch and bound"}
           lookahead: {type: integer, minimum: 1, maximum: 64, default: 4, description: phones per window of the windowed method (paper 3-6)}
@@ -175,7 +175,7 @@ properties:
       blend: {type: boolean, default: true, description: "join jump matches (paper 4.3): transition example, else extension + cross-blend"}
       examples: {type: boolean, default: true, description: use a connected graph pair with the same two phones as the transition example}
       blend_window_s: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "cross-blend a jump only this long (s) on each side of the joint; null: over both whole segments (paper 4.3)"}
-      cross_emotion: {type: boolean, default: false, description: "extension: candidates of every emotion, each node moved to the wanted emotion's per-coefficient mean and spread (animepipe.synthesize.emotion_view); false: the wanted emotion's nodes (paper)"}
+      cross_emotion: {type: boolean, default: false, description: "extension: candidates of every emotion, each node moved to the wanted emotion's per-coefficient mean and spread (animepipe.synthesis.synthesize.emotion_view); false: the wanted emotion's nodes (paper)"}
       cross_emotion_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups taken from the cross-emotion search; the others come from the wanted emotion's own nodes (the paper's search)"}
       average_n: {type: integer, minimum: 1, maximum: 32, default: 1, description: "extension: mean of the n node sequences of lowest min-marginal cost per phoneme (1: the single searched path, paper)"}
       average_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups averaged by average_n; the others keep the searched path's curves"}
@@ -185,7 +185,7 @@ properties:
         type: object
         default: {}
         additionalProperties: false
-        description: the learned low-pass filter (animepipe.postprocess.LowPassSmoother)
+        description: the learned low-pass filter (animepipe.synthesis.postprocess.LowPassSmoother)
         properties:
           energy: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.99, description: share of each component's energy below its cut-off}
           order: {type: integer, minimum: 1, maximum: 10, default: 4, description: Butterworth order (applied forwards and backwards)}
@@ -196,7 +196,7 @@ properties:
         type: object
         default: {}
         additionalProperties: false
-        description: "extension: ridge regression from the synthesized lip components in context, phones, visemes and emotion to the recorded ones, learned by leave-one-sentence-out synthesis of the training utterances (animepipe.refine)"
+        description: "extension: ridge regression from the synthesized lip components in context, phones, visemes and emotion to the recorded ones, learned by leave-one-sentence-out synthesis of the training utterances (animepipe.synthesis.refine)"
         properties:
           enabled: {type: boolean, default: true, description: "fit R/models/refiner.npz and apply it (false: the synthesized curves as they are, paper)"}
           group: {type: string, enum: [lips], default: lips}
@@ -214,7 +214,7 @@ properties:
         type: object
         default: {}
         additionalProperties: false
-        description: the held-out regression's baselines (animepipe.baselines)
+        description: the held-out regression's baselines (animepipe.evaluation.baselines)
         properties:
           ridge:
             type: object
@@ -259,7 +259,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: SVM emotion classifier from speech (animepipe.classify, paper section 6 and Table I)
+    description: SVM emotion classifier from speech (animepipe.emotion.classify, paper section 6 and Table I)
     properties:
       kernel: {type: string, enum: [linear, rbf], default: linear}
       features: {type: string, enum: [paper, best], default: paper}
@@ -461,7 +461,7 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: motion capture from talking-face video (animepipe.videotrack)
+    description: motion capture from talking-face video (animepipe.capture.video)
     properties:
       clips: {type: [string, "null"], default: null, description: "folder of talking-face clips with transcripts (workflow/rules/video.smk); null: off"}
       rate: {type: [number, "null"], exclusiveMinimum: 0, default: 120, description: "marker rate of the written capture, Hz; null: the video's"}
@@ -478,8 +478,8 @@ properties:
         additionalProperties: {enum: [neutral, happy, sad, angry, frustrated, null]}
       min_detection_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
       min_tracking_confidence: {type: number, minimum: 0, maximum: 1, default: 0.5}
-      bridge_margin_s: {type: [number, "null"], minimum: 0, default: 0.1, description: "motion database (bench video; the workflow's rule normalise_articulation, before the normalisation): frames without a face are bridged linearly (animepipe.videotrack.repair), with this many seconds of tracked frames each side; null: keep the cleaning stage's fill"}
-      normalise_articulation: {type: boolean, default: true, description: "motion database (bench video; the workflow when the capture has a speaker table video.tsv: rule normalise_articulation -> R/tracks_db): each training speaker's expression (offsets from their rest pose) scaled to the median training speaker's RMS lip amplitude (animepipe.videotrack.articulation); the clip synthesized is never scaled"}
+      bridge_margin_s: {type: [number, "null"], minimum: 0, default: 0.1, description: "motion database (bench video; the workflow's rule normalise_articulation, before the normalisation): frames without a face are bridged linearly (animepipe.capture.video.repair), with this many seconds of tracked frames each side; null: keep the cleaning stage's fill"}
+      normalise_articulation: {type: boolean, default: true, description: "motion database (bench video; the workflow when the capture has a speaker table video.tsv: rule normalise_articulation -> R/tracks_db): each training speaker's expression (offsets from their rest pose) scaled to the median training speaker's RMS lip amplitude (animepipe.capture.video.articulation); the clip synthesized is never scaled"}
       select:
         type: array
         minItems: 1
@@ -501,7 +501,7 @@ properties:
     type: object
     default: {}
     additionalProperties: false
-    description: regression runs over the held-out sentences (animepipe.regress)
+    description: regression runs over the held-out sentences (animepipe.evaluation.regress)
     properties:
       reference:
         type: [string, "null"]

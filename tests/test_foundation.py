@@ -11,9 +11,9 @@ import yaml
 
 from animepipe.atomic import atomic_dir, atomic_path
 from animepipe.audio import Audio, read_audio, write_wav
+from animepipe.capture.sheet import read_sheet
 from animepipe.config import load_config, marker_groups
 from animepipe.errors import InputError
-from animepipe.sheet import read_sheet
 from animepipe.track import Track
 from animepipe.vocab import normalize_phone, viseme_of
 

@@ -2,7 +2,7 @@
 
 Two references:
 
-- the demo corpus (simulated, ``animepipe.simulate``): the TTS engine's own phoneme times,
+- the demo corpus (simulated, ``animepipe.capture.simulate``): the TTS engine's own phoneme times,
   ``truth/{utt}.phones.tsv``; its 48 kHz WAVs are resampled to 16 kHz as the clean stage does;
 - real English recordings with hand-checked phone TextGrids (praatio's bobby and mary in
   ``../shared/data/alignment/praatio``), IPA labels mapped to ARPAbet.
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._util import shared_data, workdir
+from animepipe.bench._util import shared_data, workdir
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +102,8 @@ def _figures(errs: list[np.ndarray], n_ref: int, prefix: str) -> dict:
 
 def _read_truth(path: Path, utterance: str, duration: float) -> pd.DataFrame:
     """The simulator's ``{utt}.phones.tsv`` (columns phone, start, end, ...) as a phoneme table."""
-    from ..align import _finish
-    from ..vocab import normalize_phone
+    from animepipe.speech.align import _finish
+    from animepipe.vocab import normalize_phone
 
     df = pd.read_csv(path, sep="\t")
     cols = {c.lower(): c for c in df.columns}
@@ -116,14 +116,14 @@ def _read_truth(path: Path, utterance: str, duration: float) -> pd.DataFrame:
 
 
 def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix: str = "") -> dict:
-    from ..align import align
-    from ..audio import read_audio
-    from ..sheet import read_sheet
+    from animepipe.audio import read_audio
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.speech.align import align
 
     cap = wd / "capture"
     preset = "tiny" if args.quick else "demo"
     if not (cap / "sessions.tsv").exists():
-        from ..simulate import simulate_session
+        from animepipe.capture.simulate import simulate_session
 
         log.info("simulating the %s corpus into %s", preset, cap)
         simulate_session(cap, preset=preset, seed=int(cfg.get("seed", 2005)))
@@ -152,8 +152,8 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
 
 
 def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
-    from ..align import align, table_from_textgrid
-    from ..audio import read_audio
+    from animepipe.audio import read_audio
+    from animepipe.speech.align import align, table_from_textgrid
 
     data = shared_data()
     folder = data / "alignment" / "praatio" if data else None
@@ -178,8 +178,8 @@ def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..align import decoder
-    from ..config import load_config
+    from animepipe.config import load_config
+    from animepipe.speech.align import decoder
 
     cfg = load_config(args.config)
     load0 = _load_average()

@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._util import shared_data, timer, workdir
+from animepipe.bench._util import shared_data, timer, workdir
 
 log = logging.getLogger(__name__)
 
 
 def _descriptors(cache: Path, name: str, audios_fn, features: str, n_cepstrum: int):
-    from ..classify import Descriptors, describe
-    from ..errors import InputError
+    from animepipe.emotion.classify import Descriptors, describe
+    from animepipe.errors import InputError
 
     path = cache / f"{name}_{features}{'_' + str(n_cepstrum) if features == 'paper' else ''}.npz"
     if path.exists():
@@ -58,11 +58,11 @@ def _demo_corpus(root: Path, *, preset: str, seed: int) -> Path | None:
 
 
 def run(args) -> dict:
-    from ..audio import read_audio
-    from ..classify import EmotionClassifier
-    from ..config import load_config
-    from ..sheet import read_sheet
-    from ..table1 import (
+    from animepipe.audio import read_audio
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.emotion.classify import EmotionClassifier
+    from animepipe.emotion.table1 import (
         RAVDESS_PAPER4,
         evaluate_split,
         half_split,

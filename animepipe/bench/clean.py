@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._util import timer, workdir
+from animepipe.bench._util import timer, workdir
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ LONG_S = 1.0
 
 def _session(root: Path, preset: str, seed: int) -> Path:
     """The simulated session of a preset under ``root`` (made once)."""
-    from ..simulate import simulate_session
+    from animepipe.capture.simulate import simulate_session
 
     out = root / preset
     if not (out / "sessions.tsv").exists():
@@ -49,11 +49,11 @@ def _session(root: Path, preset: str, seed: int) -> Path:
 
 
 def _accuracy(session: Path, cfg: dict) -> dict:
-    from ..clean import CleanParams, clean_track, rigid
-    from ..errors import InputError
-    from ..ingest import ingest
-    from ..sheet import read_sheet
-    from ..track import Track
+    from animepipe.capture.clean import CleanParams, clean_track, rigid
+    from animepipe.capture.ingest import ingest
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.errors import InputError
+    from animepipe.track import Track
 
     sheet = session / "sessions.tsv"
     utts = list(read_sheet(sheet)["utterance"])
@@ -133,7 +133,7 @@ def _accuracy(session: Path, cfg: dict) -> dict:
 
 def swaps_undone(rep) -> np.ndarray:
     """The spike mask of a clean report in the file's labelling (spikes are found before swaps are undone)."""
-    from ..clean.swaps import apply_swaps
+    from animepipe.capture.clean.swaps import apply_swaps
 
     return apply_swaps(rep.spikes, rep.swaps[::-1])
 
@@ -162,8 +162,8 @@ def _clean_one(job: tuple) -> tuple[float, float, str]:
     """
     from threadpoolctl import threadpool_limits
 
-    from ..clean.job import clean_utterance
-    from ..errors import InputError
+    from animepipe.capture.clean.job import clean_utterance
+    from animepipe.errors import InputError
 
     session, out, cfg, utt = job
     t0, c0 = time.perf_counter(), _cpu_seconds()
@@ -190,7 +190,7 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
     import multiprocessing as mp
     import shutil
 
-    from ..sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
 
     utts = list(read_sheet(session / "sessions.tsv")["utterance"])
     shutil.rmtree(out, ignore_errors=True)
@@ -226,8 +226,8 @@ def _duration(session: Path, utt: str) -> float:
 
 
 def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
-    from ..clean.job import clean_utterance
-    from ..sheet import read_sheet
+    from animepipe.capture.clean.job import clean_utterance
+    from animepipe.capture.sheet import read_sheet
 
     utts = list(read_sheet(session / "sessions.tsv")["utterance"])[:n]
     per = []
@@ -249,7 +249,7 @@ def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
 
 
 def run(args) -> dict:
-    from ..config import load_config
+    from animepipe.config import load_config
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cfg = load_config(args.config)

@@ -7,7 +7,7 @@ compared with the recorded motion of j after DTW alignment (``mapped_error_mm``)
 face-marker distance (upper + lips, head coordinates, mm) along the path, averaged over all
 take pairs; ratios are mean mapped / mean unmapped error. The path comes from the two
 recordings (DTW on their mean-removed face markers), not from the model, so every model is
-scored on the same correspondences (:func:`animepipe.emotion_map.evaluate_maps`).
+scored on the same correspondences (:func:`animepipe.emotion.maps.evaluate_maps`).
 
 Headline figures: the cleaned tracks (the simulated C3D files through ``ingest`` and the
 clean stage with the config's settings), i.e. what the workflow's ``emotion_map`` rule learns
@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._util import peak_rss_mb, workdir
+from animepipe.bench._util import peak_rss_mb, workdir
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ def _truth_path(capture: Path, utt: str) -> Path:
 
 
 def _capture(wd: Path, *, preset: str, seed: int) -> Path:
-    from ..simulate import simulate_session
+    from animepipe.capture.simulate import simulate_session
 
     capture = wd / f"capture-{preset}-{seed}"
     if not (capture / "sessions.tsv").exists():
@@ -85,10 +85,10 @@ def _capture(wd: Path, *, preset: str, seed: int) -> Path:
 
 def _cleaned(capture: Path, sheet_path: Path, utts: list[str], *, cfg: dict, out: Path) -> dict:
     """Cleaned track of each utterance (ingest + clean stage), cached under ``out``."""
-    from ..atomic import atomic_path
-    from ..clean import CleanParams, clean_track
-    from ..ingest import ingest
-    from ..track import Track
+    from animepipe.atomic import atomic_path
+    from animepipe.capture.clean import CleanParams, clean_track
+    from animepipe.capture.ingest import ingest
+    from animepipe.track import Track
 
     params = CleanParams.from_config(cfg)
     tracks = {}
@@ -106,8 +106,8 @@ def _cleaned(capture: Path, sheet_path: Path, utts: list[str], *, cfg: dict, out
 
 def _second_takes(capture: Path, wd: Path, rows: list[dict], *, seed: int) -> tuple[Path, Path]:
     """Simulate take 2 of the given take-1 sheet rows into a folder of their own; (folder, sheet)."""
-    from ..atomic import write_text
-    from ..simulate.session import write_utterance
+    from animepipe.atomic import write_text
+    from animepipe.capture.simulate.session import write_utterance
 
     out = wd / f"{capture.name}-take2"
     sheet = out / "sessions.tsv"
@@ -142,7 +142,7 @@ def rigid_error(truth, cleaned, names) -> float:
 
 def take_to_take(first: dict, second: dict, names) -> float | None:
     """Mean error (mm) between take 1 and take 2 of each sentence and emotion, after DTW."""
-    from ..emotion_map import aligned_error, face_matrix, recorded_alignment
+    from animepipe.emotion.maps import aligned_error, face_matrix, recorded_alignment
 
     errs = []
     for s, by_emotion in first.items():
@@ -159,7 +159,7 @@ class _OracleShift:
     """Upper bound of constant-offset maps: the offset of each test pair fitted on that pair."""
 
     def __init__(self, names, emotions, sets, paths):
-        from ..emotion_map import face_matrix
+        from animepipe.emotion.maps import face_matrix
 
         self.names_, self.emotions, self._sets, self._paths = names, emotions, sets, paths
         self._x = face_matrix
@@ -177,7 +177,7 @@ class _OracleShift:
 
 def rbf_share(mapper, sets: dict) -> float:
     """RMS of the maps' RBF term over RMS of their whole change on the test sources (0..)."""
-    from ..emotion_map import face_matrix
+    from animepipe.emotion.maps import face_matrix
 
     lin, rbf = [], []
     for by_emotion in sets.values():
@@ -193,7 +193,7 @@ def rbf_share(mapper, sets: dict) -> float:
 
 def _figures(cfg: dict, train: dict, test: dict) -> dict:
     """The configured maps, the baselines and the per-pair table on one kind of track."""
-    from ..emotion_map import MeanShift, evaluate_maps, mapper_from_config
+    from animepipe.emotion.maps import MeanShift, evaluate_maps, mapper_from_config
 
     paths: dict = {}
     t0 = time.perf_counter()
@@ -237,7 +237,7 @@ def _figures(cfg: dict, train: dict, test: dict) -> dict:
 
 
 def _cross_validation(cfg: dict, train: dict) -> dict:
-    from ..emotion_map import MeanShift, cross_validate, mapper_from_config
+    from animepipe.emotion.maps import MeanShift, cross_validate, mapper_from_config
 
     def make(settings):
         if settings.get("model") == "mean_shift":
@@ -253,10 +253,10 @@ def _cross_validation(cfg: dict, train: dict) -> dict:
 
 
 def run(args) -> dict:
-    from ..config import load_config
-    from ..emotion_map import annotate, training_sets
-    from ..sheet import read_sheet
-    from ..track import Track
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.emotion.maps import annotate, training_sets
+    from animepipe.track import Track
 
     cfg = load_config(args.config)
     preset = "tiny" if args.quick else "demo"
@@ -341,8 +341,8 @@ def run(args) -> dict:
 
 
 def evaluate(mapper, sets: dict) -> dict:
-    """Mapped and unmapped errors per ordered pair (see :func:`animepipe.emotion_map.evaluate_maps`)."""
-    from ..emotion_map import evaluate_maps
+    """Mapped and unmapped errors per ordered pair (see :func:`animepipe.emotion.maps.evaluate_maps`)."""
+    from animepipe.emotion.maps import evaluate_maps
 
     res = evaluate_maps(mapper, sets)
     res.pop("rows")

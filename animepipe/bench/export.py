@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._util import shared_data, workdir
+from animepipe.bench._util import shared_data, workdir
 
 
 def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], Path, str, list[Path]]:
     """Held-out clips, the rest pose, a description, and the training motions (for calibration)."""
     import pandas as pd
 
-    from ..config import ROOT
+    from animepipe.config import ROOT
 
     results = Path(cfg["results"])
     results = results if results.is_absolute() else ROOT / results
@@ -39,7 +39,7 @@ def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], P
         train = [p for p in train if p.is_file()]
         clips = [(p.parent.name, p) for p in synth[: 2 if quick else None]]
         return clips, rest, "synthesized held-out clips", train[: 20 if quick else None]
-    from ..simulate import plan, simulate_session
+    from animepipe.capture.simulate import plan, simulate_session
 
     df = plan(preset="tiny", seed=cfg["seed"])
     held = list(df.loc[df["split"] == "heldout", "utterance"])
@@ -52,9 +52,9 @@ def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], P
 
 
 def run(args) -> dict:
-    from ..config import load_config
-    from ..export import calibrated_rig, export_clip, in_rest_frame, read_glb
-    from ..track import Track
+    from animepipe.config import load_config
+    from animepipe.export import calibrated_rig, export_clip, in_rest_frame, read_glb
+    from animepipe.track import Track
 
     full = json.loads(json.dumps(load_config(args.config)))
     cfg = full["export"]

@@ -9,7 +9,7 @@ Inputs: producing clean tracks and alignments for the paper's 1326 utterances th
 and align stages takes long, so this benchmark uses the simulator's truth instead:
 ``truth/{utt}.head.h5`` (clean markers in head coordinates with the head transforms) and
 ``truth/{utt}.phones.tsv`` (the synthesiser's phone times), plus RASTA-PLP prosody of each
-``{utt}.wav`` from :mod:`animepipe.prosody` at the motion rate. The ``source`` field says so.
+``{utt}.wav`` from :mod:`animepipe.speech.prosody` at the motion rate. The ``source`` field says so.
 The simulated corpus and the prosody are cached in ``--workdir`` (``paper/`` there); only
 the training utterances (``split == train``) go into the model and the graph. ``--quick``:
 the first 120 utterances of the paper plan.
@@ -30,13 +30,14 @@ from pathlib import Path
 
 GOALS = {"build_seconds": 120.0, "load_seconds": 1.0, "peak_rss_mb": 4096.0}
 SOURCE = ("simulator truth: truth/{utt}.head.h5 (clean head-coordinate markers + head transforms) "
-          "and truth/{utt}.phones.tsv (phone times), prosody = animepipe.prosody RASTA-PLP of {utt}.wav; "
+          "and truth/{utt}.phones.tsv (phone times), "
+          "prosody = animepipe.speech.prosody RASTA-PLP of {utt}.wav; "
           "not the clean/align stages")
 
 
 def _corpus(root: Path, *, seed: int, quick: bool) -> Path:
     """The simulated paper session with prosody, cached under ``root``."""
-    from ..simulate import simulate_session
+    from animepipe.capture.simulate import simulate_session
 
     sim = root / ("paper_quick" if quick else "paper")
     if not (sim / "sessions.tsv").exists():
@@ -50,10 +51,10 @@ def _corpus(root: Path, *, seed: int, quick: bool) -> Path:
 
 
 def _prosody(sim: Path, out: Path) -> None:
-    from ..audio import read_audio
-    from ..prosody import prosody_features, save_prosody
-    from ..sheet import read_sheet
-    from ..track import Track
+    from animepipe.audio import read_audio
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.speech.prosody import prosody_features, save_prosody
+    from animepipe.track import Track
 
     sheet = read_sheet(sim / "sessions.tsv")
     for utt in sheet.loc[sheet["split"] == "train", "utterance"]:
@@ -71,13 +72,13 @@ def measure(sim: Path, pros: Path, out: Path, *, seed: int, config: str | None) 
     import numpy as np
     import pandas as pd
 
-    from ..config import load_config
-    from ..decompose import MotionModel
-    from ..graph import AnimeGraph, build_graph
-    from ..prosody import load_prosody
-    from ..sheet import read_sheet
-    from ..track import Track
-    from ._util import peak_rss_mb
+    from animepipe.bench._util import peak_rss_mb
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.database.decompose import MotionModel
+    from animepipe.database.graph import AnimeGraph, build_graph
+    from animepipe.speech.prosody import load_prosody
+    from animepipe.track import Track
 
     cfg = load_config(config) if config else load_config()
     dopts = cfg["decompose"]
@@ -138,10 +139,10 @@ def _search_timing(graph, sim: Path, sheet) -> dict:
 
     import pandas as pd
 
-    from ..audio import read_audio
-    from ..graph import phone_curves
-    from ..prosody import prosody_features
-    from ..search import search
+    from animepipe.audio import read_audio
+    from animepipe.database.graph import phone_curves
+    from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.search import search
 
     held = list(sheet.loc[sheet["split"] == "heldout", "utterance"])
     phones, curves, seconds = [], [], 0.0
@@ -155,7 +156,7 @@ def _search_timing(graph, sim: Path, sheet) -> dict:
             break
     if not phones:
         return {}
-    logging.getLogger("animepipe.graph").setLevel(logging.ERROR)  # viseme fallbacks are expected
+    logging.getLogger("animepipe.database.graph").setLevel(logging.ERROR)  # viseme fallbacks are expected
     search(graph, phones=phones[:3], prosody=curves[:3], emotion="neutral")  # compile / warm up
     out = {"search_input_seconds": round(seconds, 2), "search_input_phones": len(phones)}
     results = {}
@@ -171,8 +172,8 @@ def _search_timing(graph, sim: Path, sheet) -> dict:
 
 
 def run(args) -> dict:
-    from ..config import load_config
-    from ._util import workdir
+    from animepipe.bench._util import workdir
+    from animepipe.config import load_config
 
     cfg = load_config(args.config)
     with workdir(args.workdir) as root:

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ._util import shared_data, workdir
+from animepipe.bench._util import shared_data, workdir
 
 #: Landmark groups of the 68-point (Multi-PIE) layout driving each region.
 _REGIONS = {
@@ -33,9 +33,9 @@ _REGIONS = {
 
 
 def _ict_face(root, cfg):
-    from ..render import Face
-    from ..render.bind import make_binding
-    from ..render.mesh import read_obj
+    from animepipe.render import Face
+    from animepipe.render.bind import make_binding
+    from animepipe.render.mesh import read_obj
 
     ict = root / "meshes" / "ict_facekit"
     m = read_obj(ict / "generic_neutral_mesh.obj")
@@ -73,9 +73,9 @@ def _ict_face(root, cfg):
 
 
 def _demo_face(tmp, cfg):
-    from ..render import load_face
-    from ..simulate.face import build_face
-    from ..simulate.session import write_face
+    from animepipe.capture.simulate.face import build_face
+    from animepipe.capture.simulate.session import write_face
+    from animepipe.render import load_face
 
     model = build_face()
     write_face(tmp, model)
@@ -99,7 +99,7 @@ def _motion(face, shapes, *, seconds: float):
     """Expression weights over time (speech-like jaw, blinks, slow smile) and head motion."""
     from scipy.spatial.transform import Rotation
 
-    from ..track import Track
+    from animepipe.track import Track
 
     rate = 120.0
     t = np.arange(int(seconds * rate)) / rate
@@ -127,9 +127,9 @@ def _motion(face, shapes, *, seconds: float):
 
 
 def run(args) -> dict:
-    from ..audio import Audio
-    from ..config import load_config
-    from ..render import make_rbf, render_clip
+    from animepipe.audio import Audio
+    from animepipe.config import load_config
+    from animepipe.render import make_rbf, render_clip
 
     cfg = json.loads(json.dumps(load_config(args.config)["render"]))
     cfg.update(width=640, height=480)

@@ -11,9 +11,9 @@ import os
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ..config import load_config
-    from ..simulate import simulate_session
-    from ._util import peak_rss_mb, workdir
+    from animepipe.bench._util import peak_rss_mb, workdir
+    from animepipe.capture.simulate import simulate_session
+    from animepipe.config import load_config
 
     cfg = load_config(args.config)
     threads = max(1, min(2, os.cpu_count() or 1))

@@ -9,7 +9,7 @@ its cleaned recording: ``lip_rmse_mm``, ``lve_mm``, ``mouth_open_corr``, ``upper
 and the two baselines' lip RMSE. Ablations on the same data (``lip_rmse_mm_<label>``):
 ``paper_settings`` (DTW warp, whole-segment blends, equation 2 without extensions, one
 path from the wanted emotion's nodes, no refinement), ``no_refine`` (the learned lip
-refinement off, :mod:`animepipe.refine`), ``no_average`` (the single searched path),
+refinement off, :mod:`animepipe.synthesis.refine`), ``no_average`` (the single searched path),
 ``no_cross_emotion`` (the wanted emotion's nodes only), ``single_emotion_average_3``,
 ``context_weight_30`` (the coarticulation context term, off in the config), ``dtw_warp``,
 ``whole_segment_blend``, ``no_silence_position``, ``marker_jump_cost``,
@@ -55,13 +55,13 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     """Simulate a session and run it through clean, align, decompose, graph (cached in ``root``)."""
     import pandas as pd
 
-    from ..align import align_file
-    from ..decompose import MotionModel
-    from ..graph import build_graph
-    from ..prosody import load_prosody
-    from ..sheet import read_sheet
-    from ..simulate import simulate_session
-    from ..track import Track
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.capture.simulate import simulate_session
+    from animepipe.database.decompose import MotionModel
+    from animepipe.database.graph import build_graph
+    from animepipe.speech.align import align_file
+    from animepipe.speech.prosody import load_prosody
+    from animepipe.track import Track
 
     seed = int(cfg["seed"])
     capture = root / f"{preset}-{seed}" / "capture"
@@ -71,11 +71,11 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
         simulate_session(capture, preset=preset, seed=seed, threads=2)
     sheet = read_sheet(capture / "sessions.tsv")
     try:
-        from ..clean.job import clean_utterance
+        from animepipe.capture.clean.job import clean_utterance
     except ImportError:  # pragma: no cover - the clean stage is part of the package
         clean_utterance = None
     source = {
-        "capture": f"animepipe.simulate preset {preset}, seed {seed}",
+        "capture": f"animepipe.capture.simulate preset {preset}, seed {seed}",
         "tracks": "clean stage (clean_utterance)"
         if clean_utterance
         else "simulator truth (head coordinates)",
@@ -98,7 +98,7 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
                     qc_out=r / "qc" / f"{u}.tsv",
                 )
             else:  # pragma: no cover
-                from ..audio import read_audio, write_wav
+                from animepipe.audio import read_audio, write_wav
 
                 Track.load(capture / "truth" / f"{u}.head.h5").save(track_p)
                 write_wav(audio_p, read_audio(capture / f"{u}.wav").mono().resample(16000))
@@ -117,7 +117,7 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
             )
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
     if not (r / "graph" / "curves.h5").exists():
-        from ..align import load_phones
+        from animepipe.speech.align import load_phones
 
         d = cfg["decompose"]
         tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
@@ -150,15 +150,20 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
 
 def heldout_figures(r: Path, *, cfg: dict) -> dict:
     """Smoother, baselines, held-out synthesis and the regression table (the workflow's rules)."""
-    from ..align import load_phones
-    from ..audio import read_audio
-    from ..baselines import save_baselines
-    from ..evaluate import fit_baselines, heldout_predictions, heldout_table, summary_metrics
-    from ..graph import AnimeGraph
-    from ..refine import fit_refiner
-    from ..refine import settings as refine_settings
-    from ..sheet import read_sheet
-    from ..synthesize import Database, fit_smoother, synthesize, write_synthesis
+    from animepipe.audio import read_audio
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.database.graph import AnimeGraph
+    from animepipe.evaluation.baselines import save_baselines
+    from animepipe.evaluation.heldout import (
+        fit_baselines,
+        heldout_predictions,
+        heldout_table,
+        summary_metrics,
+    )
+    from animepipe.speech.align import load_phones
+    from animepipe.synthesis.refine import fit_refiner
+    from animepipe.synthesis.refine import settings as refine_settings
+    from animepipe.synthesis.synthesize import Database, fit_smoother, synthesize, write_synthesis
 
     sheet = read_sheet(r.parent / "capture" / "sessions.tsv")
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
@@ -294,10 +299,10 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
     """
     import numpy as np
 
-    from ..decompose import fill_gaps
-    from ..postprocess import apply_warp, linear_path, stitch
-    from ..prosody import prosody_features
-    from ..synthesize import segment, settings
+    from animepipe.database.decompose import fill_gaps
+    from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.postprocess import apply_warp, linear_path, stitch
+    from animepipe.synthesis.synthesize import segment, settings
 
     g = db.graph
     n_frames = int(round(audio.duration * g.rate))
@@ -335,7 +340,7 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
 # ------------------------------------------------------------------ the paper graph
 def paper_graph(root: Path, *, cfg: dict, config_path: str, quick: bool) -> tuple[Path, Path]:
     """The paper preset's graph (simulator truth), as ``bench graph`` builds it, cached in ``root``."""
-    from .graph import _corpus, measure
+    from animepipe.bench.graph import _corpus, measure
 
     sim = _corpus(root, seed=int(cfg["seed"]), quick=quick)
     out = root / ("out_quick" if quick else "out")
@@ -351,7 +356,7 @@ def _long_input(sim: Path, heldout: list[str], *, seconds: float):
     import numpy as np
     import pandas as pd
 
-    from ..audio import Audio, read_audio
+    from animepipe.audio import Audio, read_audio
 
     chunks, tables, t = [], [], 0.0
     for u in heldout:
@@ -370,12 +375,12 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
     """Speed and cost figures in this process (run it in a fresh one for its peak memory)."""
     import numpy as np
 
-    from ..config import load_config
-    from ..decompose import MotionModel
-    from ..graph import AnimeGraph
-    from ..sheet import read_sheet
-    from ..synthesize import Database, _template, fit_smoother, synthesize
-    from ._util import peak_rss_mb
+    from animepipe.bench._util import peak_rss_mb
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.database.decompose import MotionModel
+    from animepipe.database.graph import AnimeGraph
+    from animepipe.synthesis.synthesize import Database, _template, fit_smoother, synthesize
 
     cfg = load_config(config_path)
     t0 = time.perf_counter()
@@ -412,9 +417,9 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
     exact_s, prosody_s, exact_meta = run("exact")
     win_s, _, win_meta = run("windowed")
     ratios = []
-    from ..graph import phone_curves
-    from ..prosody import prosody_features
-    from ..search import search
+    from animepipe.database.graph import phone_curves
+    from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.search import search
 
     sopts = cfg["synthesis"]["search"]
     for u, emo in list(zip(held["utterance"], held["emotion"]))[:n_cost]:
@@ -445,8 +450,8 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
 
 
 def run(args) -> dict:
-    from ..config import load_config
-    from ._util import workdir
+    from animepipe.bench._util import workdir
+    from animepipe.config import load_config
 
     logging.getLogger("animepipe").setLevel(logging.WARNING)
     cfg = load_config(args.config)
@@ -499,14 +504,14 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     """
     import numpy as np
 
-    from ..align import load_phones
-    from ..audio import read_audio
-    from ..baselines import MeanPoseBaseline
-    from ..config import load_config
-    from ..graph import without_nodes
-    from ..sheet import read_sheet
-    from ..synthesize import Database, synthesize
-    from ..track import Track
+    from animepipe.audio import read_audio
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.database.graph import without_nodes
+    from animepipe.evaluation.baselines import MeanPoseBaseline
+    from animepipe.speech.align import load_phones
+    from animepipe.synthesis.synthesize import Database, synthesize
+    from animepipe.track import Track
 
     cfg = load_config(r / "config.yaml")
     sheet = read_sheet(r / "capture" / "sessions.tsv")

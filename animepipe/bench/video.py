@@ -18,7 +18,7 @@ one clip per emotion). Two database steps beyond the capture (``video`` config s
   recording are never scaled. The graph and both baselines learn from the same tracks.
 
 Each fold's database has the learned lip refinement of the workflow (``synthesis.refine``,
-:mod:`animepipe.refine`: leave-one-sentence-out synthesis of the fold's training clips, its
+:mod:`animepipe.synthesis.refine`: leave-one-sentence-out synthesis of the fold's training clips, its
 penalty and audio window chosen by cross-validation among them).
 Synthesis settings for this tiny database (``video.select``: overrides of ``synthesis``) are
 chosen per clip by cross-validation among the other clips only (:func:`_select`: the clips
@@ -71,7 +71,7 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _capture(wd: Path, *, cfg: dict, quick: bool) -> tuple[Path, list]:
-    from ..videotrack.corpus import build_capture, discover_clips
+    from animepipe.capture.video.corpus import build_capture, discover_clips
 
     clips = [c for c in discover_clips(REAL, config=cfg) if c.utterance.split("_")[0] in CORPORA]
     if quick:
@@ -85,13 +85,13 @@ def _capture(wd: Path, *, cfg: dict, quick: bool) -> tuple[Path, list]:
 
 def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
     """Clean and align every utterance of the capture (cached); bridge frames without a face."""
-    from ..align import align_file
-    from ..clean.job import clean_utterance
-    from ..io.c3d import read_c3d
-    from ..sheet import read_sheet
-    from ..track import Track
-    from ..videotrack.corpus import settings
-    from ..videotrack.repair import bridge_capture_gaps
+    from animepipe.capture.clean.job import clean_utterance
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.capture.video.corpus import settings
+    from animepipe.capture.video.repair import bridge_capture_gaps
+    from animepipe.io.c3d import read_c3d
+    from animepipe.speech.align import align_file
+    from animepipe.track import Track
 
     margin_s = settings(cfg)["bridge_margin_s"]  # None: keep the cleaning stage's fill
     margin_s = None if margin_s is None else float(margin_s)
@@ -137,30 +137,30 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     ``fold/tracks`` holds the held-out clip's recording (a link: it is never rescaled) and,
     while the fold is built, the training tracks the database is made of (with
     ``video.normalise_articulation`` each speaker scaled to the median articulation amplitude
-    of the training speakers, :func:`~animepipe.videotrack.articulation.normalise_tracks`, as the
+    of the training speakers, :func:`~animepipe.capture.video.articulation.normalise_tracks`, as the
     workflow's ``normalise_articulation`` rule does);
     graph, motion model, smoother and both baselines all learn from those same tracks.
     ``baselines=False`` (the inner databases of the settings selection): no baselines, no tracks.
     With ``synthesis.refine`` on, an outer fold also gets the learned lip refinement
-    (``models/refiner.npz``, :func:`animepipe.refine.fit_refiner` on the same training tracks, leave
+    (``models/refiner.npz``, :func:`animepipe.synthesis.refine.fit_refiner` on the same training tracks, leave
     one sentence out among them), its synthesis settings those of ``refine_config`` (the clip's
     chosen candidate), as the workflow's refine_fit rule would learn it for that database.
     """
     import json
     import shutil
 
-    from ..align import load_phones
-    from ..baselines import save_baselines
-    from ..decompose import MotionModel
-    from ..evaluate import fit_baselines
-    from ..graph import build_graph
-    from ..prosody import load_prosody
-    from ..refine import fit_refiner
-    from ..refine import settings as refine_settings
-    from ..synthesize import fit_smoother
-    from ..track import Track
-    from ..videotrack.articulation import normalise_tracks
-    from ..videotrack.corpus import settings
+    from animepipe.capture.video.articulation import normalise_tracks
+    from animepipe.capture.video.corpus import settings
+    from animepipe.database.decompose import MotionModel
+    from animepipe.database.graph import build_graph
+    from animepipe.evaluation.baselines import save_baselines
+    from animepipe.evaluation.heldout import fit_baselines
+    from animepipe.speech.align import load_phones
+    from animepipe.speech.prosody import load_prosody
+    from animepipe.synthesis.refine import fit_refiner
+    from animepipe.synthesis.refine import settings as refine_settings
+    from animepipe.synthesis.synthesize import fit_smoother
+    from animepipe.track import Track
 
     vopts = settings(cfg)
     normalise = bool(vopts["normalise_articulation"])
@@ -263,7 +263,7 @@ def _emotion_in(db, emotion: str) -> str | None:
 
 def _seen(cap: Path, u: str, n_frames: int) -> np.ndarray:
     """Frames (n_frames,) of the capture where the face was tracked (the only ground truth)."""
-    from ..io.c3d import read_c3d
+    from animepipe.io.c3d import read_c3d
 
     raw = read_c3d(cap / f"{u}.c3d").track.markers
     seen = np.zeros(n_frames, dtype=bool)
@@ -306,10 +306,10 @@ def _select(inner: Path, r: Path, cap: Path, utts: list[str], *, cfg: dict, shee
     import itertools
     import json
 
-    from ..align import load_phones
-    from ..audio import read_audio
-    from ..synthesize import Database, synthesize
-    from ..track import Track
+    from animepipe.audio import read_audio
+    from animepipe.speech.align import load_phones
+    from animepipe.synthesis.synthesize import Database, synthesize
+    from animepipe.track import Track
 
     groups = selection_groups(utts, n_groups)
     key = json.dumps({"candidates": candidates, "synthesis": cfg["synthesis"], "graph": cfg["graph"],
@@ -369,18 +369,18 @@ def run(args) -> dict:
 
     import pandas as pd
 
-    from ..align import load_phones
-    from ..audio import read_audio
-    from ..baselines import load_baselines
-    from ..config import load_config
-    from ..errors import InputError
-    from ..evaluate import heldout_predictions
-    from ..sheet import read_sheet
-    from ..synthesize import Database, synthesize
-    from ..videotrack import mediapipe_available
-    from ..videotrack.corpus import settings as video_settings
-    from ..videotrack.landmarks import mouth_open_ratio
-    from ._util import workdir
+    from animepipe.audio import read_audio
+    from animepipe.bench._util import workdir
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.capture.video import mediapipe_available
+    from animepipe.capture.video.corpus import settings as video_settings
+    from animepipe.capture.video.landmarks import mouth_open_ratio
+    from animepipe.config import load_config
+    from animepipe.errors import InputError
+    from animepipe.evaluation.baselines import load_baselines
+    from animepipe.evaluation.heldout import heldout_predictions
+    from animepipe.speech.align import load_phones
+    from animepipe.synthesis.synthesize import Database, synthesize
 
     def json_key(c: dict) -> str:
         return json.dumps(c, sort_keys=True)

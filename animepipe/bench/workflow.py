@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._util import workdir
+from animepipe.bench._util import workdir
 
 ROOT = Path(__file__).resolve().parents[2]
 

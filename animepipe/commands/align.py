@@ -28,9 +28,9 @@ def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
 
-    from ..align import align_file, settings
-    from ..config import load_config
-    from ..errors import InputError
+    from animepipe.config import load_config
+    from animepipe.errors import InputError
+    from animepipe.speech.align import align_file, settings
 
     cfg = load_config(args.config)
     s = settings(cfg)
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.config, "align.source is 'textgrid' but no --textgrid-in was given")
     rate, n_frames = args.rate, args.n_frames
     if args.track:
-        from ..track import Track
+        from animepipe.track import Track
 
         track = Track.load(args.track)
         rate, n_frames = track.rate, (n_frames if n_frames is not None else track.n_frames)
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
                        utterance=args.utterance or Path(args.audio).stem, config=cfg,
                        textgrid_in=args.textgrid_in, phones=args.phones, textgrid=args.textgrid,
                        prosody=args.prosody, rate=rate, n_frames=n_frames)
-    logging.getLogger("animepipe.align").info(
+    logging.getLogger("animepipe.speech.align").info(
         "%s: %d phones, %d words (%s) -> %s", args.audio, len(table), len(table.attrs.get("words", [])),
         f"imported from {args.textgrid_in}" if args.textgrid_in else "aligned", args.phones)
     return 0

@@ -34,15 +34,15 @@ def seconds_or_none(text: str) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..errors import InputError
-    from ..videotrack.articulation import normalise_track_files
-    from ..videotrack.corpus import settings
+    from animepipe.capture.video.articulation import normalise_track_files
+    from animepipe.capture.video.corpus import settings
+    from animepipe.config import load_config
+    from animepipe.errors import InputError
 
     cfg = load_config(args.config) if args.config else None
     train = None
     if args.sheet:
-        from ..sheet import read_sheet
+        from animepipe.capture.sheet import read_sheet
 
         df = read_sheet(args.sheet)
         train = list(df.loc[df["split"] == "train", "utterance"])
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     else:  # the counts are in each written track's meta (bridged_frames)
         from pathlib import Path
 
-        from ..track import Track
+        from animepipe.track import Track
 
         counts = {Path(t).stem: Track.load(Path(args.out_dir) / Path(t).name).meta.get("bridged_frames", 0)
                   for t in args.tracks}

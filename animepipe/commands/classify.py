@@ -15,9 +15,9 @@ def add_arguments_classify_fit(p: argparse.ArgumentParser) -> None:
 def run_classify_fit(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..classify import EmotionClassifier
-    from ..config import load_config
-    from ..table1 import load_sheet_audio
+    from animepipe.config import load_config
+    from animepipe.emotion.classify import EmotionClassifier
+    from animepipe.emotion.table1 import load_sheet_audio
 
     cfg = load_config(args.config)
     utts, audios, labels = load_sheet_audio(args.sheet, args.audio_dir, split="train")
@@ -43,10 +43,10 @@ def run_classify(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
-    from ..audio import read_audio
-    from ..classify import EmotionClassifier
-    from ..errors import InputError
-    from ..table1 import write_table
+    from animepipe.audio import read_audio
+    from animepipe.emotion.classify import EmotionClassifier
+    from animepipe.emotion.table1 import write_table
+    from animepipe.errors import InputError
 
     model = EmotionClassifier.load(args.model)
     rows = []
@@ -77,8 +77,8 @@ def add_arguments_table1(p: argparse.ArgumentParser) -> None:
 
 
 def run_table1(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..table1 import (
+    from animepipe.config import load_config
+    from animepipe.emotion.table1 import (
         confusion_png_path,
         load_sheet_audio,
         plot_confusion,

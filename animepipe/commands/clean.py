@@ -20,8 +20,8 @@ def add_arguments_clean(p: argparse.ArgumentParser) -> None:
 
 
 def run_clean(args: argparse.Namespace) -> int:
-    from ..clean.job import clean_utterance
-    from ..config import load_config
+    from animepipe.capture.clean.job import clean_utterance
+    from animepipe.config import load_config
 
     cfg = load_config(args.config)
     clean_utterance(
@@ -44,7 +44,7 @@ def add_arguments_qc_table(p: argparse.ArgumentParser) -> None:
 
 
 def run_qc_table(args: argparse.Namespace) -> int:
-    from ..clean.job import qc_table
+    from animepipe.capture.clean.job import qc_table
 
     n = qc_table(args.qc, args.output)
     print(f"{n} QC rows -> {args.output}")

@@ -15,10 +15,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from ..config import load_config
-    from ..decompose import MotionModel
-    from ..sheet import read_sheet
-    from .graph import load_tracks
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.commands.graph import load_tracks
+    from animepipe.config import load_config
+    from animepipe.database.decompose import MotionModel
 
     cfg = load_config(args.config)
     sheet = read_sheet(args.sheet)

@@ -16,12 +16,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..atomic import write_text
-    from ..config import load_config
-    from ..emotion_map import annotate, mapper_from_config, split_report, training_sets
-    from ..errors import InputError
-    from ..sheet import read_sheet
-    from ..track import Track
+    from animepipe.atomic import write_text
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.emotion.maps import annotate, mapper_from_config, split_report, training_sets
+    from animepipe.errors import InputError
+    from animepipe.track import Track
 
     cfg = load_config(args.config)
     sheet = read_sheet(args.sheet)

@@ -14,10 +14,10 @@ def _split(sheet: str | None, utts: list[str] | None, split: str) -> list[str]:
     if utts:
         return list(utts)
     if not sheet:
-        from ..errors import InputError
+        from animepipe.errors import InputError
 
         raise InputError(None, f"give the {split} utterances or a session sheet")
-    from ..sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
 
     df = read_sheet(sheet)
     return list(df.loc[df["split"] == split, "utterance"])
@@ -35,9 +35,9 @@ def add_arguments_baselines_fit(p: argparse.ArgumentParser) -> None:
 
 
 def run_baselines_fit(args: argparse.Namespace) -> int:
-    from ..baselines import save_baselines
-    from ..config import load_config
-    from ..evaluate import fit_baselines
+    from animepipe.config import load_config
+    from animepipe.evaluation.baselines import save_baselines
+    from animepipe.evaluation.heldout import fit_baselines
 
     cfg = load_config(args.config) if args.config else None
     train = _split(args.sheet, args.train, "train")
@@ -68,10 +68,10 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import pandas as pd
 
-    from ..atomic import write_text
-    from ..baselines import load_baselines
-    from ..config import load_config
-    from ..evaluate import (
+    from animepipe.atomic import write_text
+    from animepipe.config import load_config
+    from animepipe.evaluation.baselines import load_baselines
+    from animepipe.evaluation.heldout import (
         OVERALL,
         heldout_predictions,
         heldout_table,
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config) if args.config else None
     heldout = _split(args.sheet, args.heldout, "heldout")
     if not heldout:
-        from ..errors import InputError
+        from animepipe.errors import InputError
 
         raise InputError(args.sheet, "no held-out utterances")
     mp, rr = load_baselines(args.baselines or Path(args.db) / "models" / "baselines.npz")

@@ -24,11 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..atomic import write_text
-    from ..config import load_config
-    from ..errors import InputError
-    from ..export import export_clip, in_rest_frame, load_rig
-    from ..track import Track
+    from animepipe.atomic import write_text
+    from animepipe.config import load_config
+    from animepipe.errors import InputError
+    from animepipe.export import export_clip, in_rest_frame, load_rig
+    from animepipe.track import Track
 
     full = load_config(args.config)
     cfg = full["export"]
@@ -75,9 +75,9 @@ def add_arguments_export_bind(p: argparse.ArgumentParser) -> None:
 
 
 def run_export_bind(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..export import calibrated_rig
-    from ..track import Track
+    from animepipe.config import load_config
+    from animepipe.export import calibrated_rig
+    from animepipe.track import Track
 
     full = load_config(args.config)
     cfg = full["export"]

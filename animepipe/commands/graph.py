@@ -27,11 +27,11 @@ def _utt(path: str | os.PathLike) -> str:
 
 def load_tracks(paths, *, sheet, sheet_path=None) -> dict:
     """Tracks by utterance (file stem); every one must be a training utterance of the sheet."""
-    from ..errors import InputError
-    from ..track import Track
+    from animepipe.errors import InputError
+    from animepipe.track import Track
 
     split = dict(zip(sheet["utterance"], sheet["split"]))
-    from ..progress import progress
+    from animepipe.progress import progress
 
     out = {}
     for p in progress(list(paths), desc="load tracks", unit="tracks"):
@@ -48,7 +48,7 @@ def read_phones(path):
     """A phone table from Parquet (columns index, phone, start, end; word optional)."""
     import pandas as pd
 
-    from ..errors import InputError
+    from animepipe.errors import InputError
 
     try:
         df = pd.read_parquet(path)
@@ -61,8 +61,8 @@ def read_phones(path):
 
 
 def read_prosody(path):
-    """``(features (n, 9), rate)`` via :func:`animepipe.prosody.load_prosody`."""
-    from ..prosody import load_prosody
+    """``(features (n, 9), rate)`` via :func:`animepipe.speech.prosody.load_prosody`."""
+    from animepipe.speech.prosody import load_prosody
 
     return load_prosody(path)
 
@@ -70,11 +70,11 @@ def read_prosody(path):
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from ..config import load_config
-    from ..decompose import MotionModel
-    from ..errors import InputError
-    from ..graph import build_graph
-    from ..sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.database.decompose import MotionModel
+    from animepipe.database.graph import build_graph
+    from animepipe.errors import InputError
 
     cfg = load_config(args.config)
     sheet = read_sheet(args.sheet)

@@ -14,8 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..atomic import atomic_path
-    from ..regress import compare, failures, gather, read_reference
+    from animepipe.atomic import atomic_path
+    from animepipe.evaluation.regress import compare, failures, gather, read_reference
 
     judged = compare(gather(args.sources), read_reference(args.reference))
     with atomic_path(args.output) as tmp:

@@ -30,13 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..atomic import write_text
-    from ..audio import read_audio
-    from ..config import load_config
-    from ..errors import InputError
-    from ..render import load_face, render_clip
-    from ..render.gl import GLUnavailable
-    from ..track import Track
+    from animepipe.atomic import write_text
+    from animepipe.audio import read_audio
+    from animepipe.config import load_config
+    from animepipe.errors import InputError
+    from animepipe.render import load_face, render_clip
+    from animepipe.render.gl import GLUnavailable
+    from animepipe.track import Track
 
     cfg = load_config(args.config)["render"]
     mesh = args.mesh or cfg["mesh"]

@@ -18,8 +18,8 @@ def run(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
-    from ..audio import read_audio
-    from ..report import plot_alignment, plot_search_path
+    from animepipe.audio import read_audio
+    from animepipe.evaluation.report import plot_alignment, plot_search_path
 
     phones = pd.read_parquet(args.phones)
     utt = str(phones["utterance"].iloc[0]) if len(phones) else ""

@@ -16,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..simulate import simulate_session
+    from animepipe.capture.simulate import simulate_session
 
     summary = simulate_session(args.output, preset=args.preset, seed=args.seed,
                                threads=max(1, args.threads), limit=args.limit)

@@ -1,6 +1,6 @@
 """``animepipe synthesize``: facial motion for one clip of speech from a built database;
 ``animepipe smoother-fit``: learn the smoothing cut-offs of a database;
-``animepipe refine-fit``: learn the lip refinement of a database (:mod:`animepipe.refine`)."""
+``animepipe refine-fit``: learn the lip refinement of a database (:mod:`animepipe.synthesis.refine`)."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
 
 
 def _spans(text: str | None):
-    from ..errors import InputError
+    from animepipe.errors import InputError
 
     if text is None:
         return None
@@ -69,7 +69,7 @@ def batch_row(sheet: str, clip: str) -> dict:
     """One row of a batch sheet as {transcript, emotion, intensity, spans} (None where empty)."""
     import pandas as pd
 
-    from ..errors import InputError
+    from animepipe.errors import InputError
 
     try:
         df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
@@ -91,13 +91,13 @@ def batch_row(sheet: str, clip: str) -> dict:
 
 
 def run_synthesize(args: argparse.Namespace) -> int:
-    from ..audio import read_audio
-    from ..config import load_config
-    from ..synthesize import Database, synthesize, write_synthesis
+    from animepipe.audio import read_audio
+    from animepipe.config import load_config
+    from animepipe.synthesis.synthesize import Database, synthesize, write_synthesis
 
     cfg = load_config(args.config) if args.config else None
     if args.sheet or args.clip:
-        from ..errors import InputError
+        from animepipe.errors import InputError
 
         if not (args.sheet and args.clip):
             raise InputError(args.sheet, "--sheet and --clip go together")
@@ -113,7 +113,7 @@ def run_synthesize(args: argparse.Namespace) -> int:
     audio = read_audio(args.audio)
     phones = None
     if args.phones:
-        from ..align import load_phones
+        from animepipe.speech.align import load_phones
 
         phones = load_phones(args.phones)
     db = Database.load(args.db, config=cfg)
@@ -153,9 +153,9 @@ def add_arguments_smoother_fit(p: argparse.ArgumentParser) -> None:
 
 
 def run_smoother_fit(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..graph import AnimeGraph
-    from ..synthesize import fit_smoother
+    from animepipe.config import load_config
+    from animepipe.database.graph import AnimeGraph
+    from animepipe.synthesis.synthesize import fit_smoother
 
     cfg = load_config(args.config) if args.config else None
     graph = AnimeGraph.load(Path(args.db) / "graph")
@@ -176,9 +176,9 @@ def add_arguments_refine_fit(p: argparse.ArgumentParser) -> None:
 
 
 def run_refine_fit(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..refine import fit_refiner
-    from ..sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
+    from animepipe.synthesis.refine import fit_refiner
 
     cfg = load_config(args.config) if args.config else None
     ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg, tracks_dir=args.tracks_dir)

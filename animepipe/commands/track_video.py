@@ -18,9 +18,9 @@ def run_track_video(args: argparse.Namespace) -> int:
     import shutil
     import tempfile
 
-    from ..atomic import atomic_path
-    from ..errors import InputError
-    from ..videotrack.corpus import Clip, build_capture, clip_landmarks
+    from animepipe.atomic import atomic_path
+    from animepipe.capture.video.corpus import Clip, build_capture, clip_landmarks
+    from animepipe.errors import InputError
 
     cfg = _config(args.config)
     if not (args.c3d or args.wav or args.landmarks):
@@ -58,7 +58,7 @@ def add_arguments_video_corpus(p: argparse.ArgumentParser) -> None:
 
 
 def run_video_corpus(args: argparse.Namespace) -> int:
-    from ..videotrack.corpus import build_capture, discover_clips
+    from animepipe.capture.video.corpus import build_capture, discover_clips
 
     cfg = _config(args.config)
     clips = discover_clips(args.folder, config=cfg)
@@ -70,6 +70,6 @@ def run_video_corpus(args: argparse.Namespace) -> int:
 def _config(path: str | None) -> dict | None:
     if not path:
         return None
-    from ..config import load_config
+    from animepipe.config import load_config
 
     return load_config(path)

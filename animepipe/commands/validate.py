@@ -12,8 +12,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..config import load_config
-    from ..sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
+    from animepipe.config import load_config
 
     load_config(args.config)
     n = 0

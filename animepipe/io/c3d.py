@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..audio import Audio
-from ..errors import InputError
-from ..track import Track
+from animepipe.atomic import atomic_path
+from animepipe.audio import Audio
+from animepipe.errors import InputError
+from animepipe.track import Track
 
 log = logging.getLogger(__name__)
 

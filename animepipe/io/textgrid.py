@@ -11,8 +11,8 @@ from __future__ import annotations
 import os
 import re
 
-from ..atomic import atomic_path
-from ..errors import InputError
+from animepipe.atomic import atomic_path
+from animepipe.errors import InputError
 
 
 def write_textgrid(path: str | os.PathLike, phones, words, *, duration: float) -> None:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ..audio import Audio
-from ..errors import InputError
+from animepipe.audio import Audio
+from animepipe.errors import InputError
 
 log = logging.getLogger(__name__)
 

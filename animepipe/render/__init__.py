@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..progress import progress
+from animepipe.errors import InputError
+from animepipe.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -70,9 +70,9 @@ def load_face(
     cfg : dict
         The config's ``render`` section.
     """
-    from ..track import Track
-    from .bind import read_binding
-    from .mesh import read_obj
+    from animepipe.render.bind import read_binding
+    from animepipe.render.mesh import read_obj
+    from animepipe.track import Track
 
     mesh = read_obj(mesh_path)
     rest_all = None
@@ -131,7 +131,7 @@ def prepare_motion(
     """
     from scipy.spatial.transform import Rotation
 
-    from .deform import fill_gaps, resample
+    from animepipe.render.deform import fill_gaps, resample
 
     names = face.binding.names
     pos = {n: i for i, n in enumerate(motion.names)}
@@ -159,7 +159,7 @@ def _camera(face: Face, model: np.ndarray, cfg: dict):
     """A fixed camera in front of the face's mean pose over the clip."""
     from scipy.spatial.transform import Rotation
 
-    from .gl import frame_camera
+    from animepipe.render.gl import frame_camera
 
     cam = cfg["camera"]
     rot = Rotation.from_matrix(model[:, :3, :3]).mean().as_matrix()
@@ -188,7 +188,7 @@ def _camera(face: Face, model: np.ndarray, cfg: dict):
 
 def make_rbf(face: Face, cfg: dict):
     """The fitted :class:`~animepipe.render.deform.RegionRBF` of a face, from the ``render.rbf`` config."""
-    from .deform import RegionRBF
+    from animepipe.render.deform import RegionRBF
 
     r = cfg["rbf"]
     fo = r.get("falloff_mm")
@@ -206,8 +206,8 @@ def make_rbf(face: Face, cfg: dict):
 
 def make_renderer(face: Face, model: np.ndarray, cfg: dict, *, linear: bool, ctx=None):
     """A :class:`~animepipe.render.gl.Renderer` set up from the config's ``render`` section."""
-    from .frames import read_image
-    from .gl import Renderer
+    from animepipe.render.frames import read_image
+    from animepipe.render.gl import Renderer
 
     texture = None
     if cfg.get("texture"):
@@ -286,8 +286,8 @@ def render_clip(
 
 
 def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, contact) -> dict:
-    from ..atomic import atomic_dir
-    from .video import VideoWriter, contact_indices, contact_sheet, thumbnail
+    from animepipe.atomic import atomic_dir
+    from animepipe.render.video import VideoWriter, contact_indices, contact_sheet, thumbnail
 
     t0 = time.perf_counter()
     fps = float(cfg["fps"])
@@ -388,7 +388,7 @@ def _wait(p) -> None:
 
 
 def _writer(folder: Path | None, cfg: dict, *, png: bool, exr: bool):
-    from .frames import FrameWriter
+    from animepipe.render.frames import FrameWriter
 
     if folder is None or not (png or exr):
         return None

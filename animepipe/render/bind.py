@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .mesh import Mesh
+from animepipe.errors import InputError
+from animepipe.render.mesh import Mesh
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,8 @@ import os
 
 import numpy as np
 
-from ..errors import InputError
-from .bind import Binding
+from animepipe.errors import InputError
+from animepipe.render.bind import Binding
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +192,7 @@ class RegionRBF:
     # ------------------------------------------------------------------ I/O
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted mapping to npz (atomically)."""
-        from ..atomic import atomic_path
+        from animepipe.atomic import atomic_path
 
         with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
             np.savez(

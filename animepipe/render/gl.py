@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import Mesh, NormalCalculator
+from animepipe.render.mesh import Mesh, NormalCalculator
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..errors import InputError
+from animepipe.atomic import atomic_path
+from animepipe.errors import InputError
 
 
 @dataclass

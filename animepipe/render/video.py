@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..audio import Audio
+from animepipe.atomic import atomic_path
+from animepipe.audio import Audio
 
 
 class VideoWriter:
@@ -219,7 +219,7 @@ def contact_sheet(
     """
     import OpenImageIO as oiio
 
-    from .frames import write_png
+    from animepipe.render.frames import write_png
 
     if not thumbs:
         raise ValueError("no frames for the contact sheet")

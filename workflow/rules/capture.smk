@@ -2,7 +2,7 @@
 
 
 if config["capture"]["source"] == "simulate":
-    from animepipe.simulate.corpus import demo_clips as _demo_clips
+    from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
 
     DEMO_CLIPS = [c for c, _, _ in _demo_clips(config["capture"]["preset"])]
 

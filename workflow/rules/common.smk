@@ -13,10 +13,10 @@ def _session_table():
     """The session sheet as a DataFrame, known before any job runs."""
     cap = config["capture"]
     if cap["source"] == "simulate":
-        from animepipe.simulate import plan
+        from animepipe.capture.simulate import plan
 
         return plan(preset=cap["preset"], seed=config["seed"])
-    from animepipe.sheet import read_sheet
+    from animepipe.capture.sheet import read_sheet
 
     sheet = Path(cap["folder"]) / "sessions.tsv"
     df = read_sheet(sheet)

@@ -2,9 +2,9 @@
 # smoothing cut-offs and baselines learned from the database, one synthesis job per held-out
 # utterance and per batch clip, and the regression table against the recorded motion.
 
-from animepipe.simulate.corpus import demo_clips as _demo_clips
-from animepipe.refine import settings as refine_settings
-from animepipe.synthesize import batch_table, database_files
+from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
+from animepipe.synthesis.refine import settings as refine_settings
+from animepipe.synthesis.synthesize import batch_table, database_files
 
 BATCH_SHEET = config["batch"].get("sheet") or f"{CAPTURE}/demo/clips.tsv"
 BATCH = batch_table(
@@ -19,7 +19,7 @@ BATCH = batch_table(
 CLIPS = list(BATCH["clip"])
 BATCH_AUDIO = dict(zip(BATCH["clip"], BATCH["audio"]))
 # What a synthesis job reads: the database, plus the optional models once their rules exist.
-# The learned lip refinement (animepipe.refine, synthesis.refine.enabled): fitted once per database.
+# The learned lip refinement (animepipe.synthesis.refine, synthesis.refine.enabled): fitted once per database.
 REFINE = bool(refine_settings(config)["enabled"]) and bool(TRAIN)
 SYNTH_DB = lambda wc: database_files(
     R, emotion_maps=rules.has("emotion_map"), classifier=rules.has("classify_fit"), refiner=REFINE

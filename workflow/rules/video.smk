@@ -10,7 +10,7 @@
 # held-out recordings stay as they are in {R}/tracks.
 
 if config.get("video", {}).get("clips"):
-    from animepipe.videotrack.corpus import discover_clips as _discover_clips
+    from animepipe.capture.video.corpus import discover_clips as _discover_clips
 
     VIDEO_CLIPS = {c.utterance: str(c.path) for c in _discover_clips(config["video"]["clips"], config=config)}
 

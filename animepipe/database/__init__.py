@@ -1,0 +1,1 @@
+"""The motion database: PCA + FastICA per motion group, the Anime Graph."""

@@ -1,0 +1,1 @@
+"""Emotion: the RBF maps between emotion spaces and the SVM classifier on audio."""

@@ -1,0 +1,1 @@
+"""Evaluation: held-out regression, baselines, the reference comparison, report figures."""

@@ -1,0 +1,1 @@
+"""Speech: phoneme alignment and recognition, prosody (RASTA-PLP), text normalisation, espeak-ng."""

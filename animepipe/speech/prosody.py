@@ -1,0 +1,264 @@
+"""Prosody features: RASTA-PLP cepstral trajectories at the motion frame rate (paper section 4.1).
+
+Each phoneme's prosody curve C is cut out of these trajectories with the phoneme table's
+start/end times. The analysis follows Hermansky & Morgan (1994) as implemented in Dan Ellis's
+``rastaplp.m``: power spectrum, Bark filter bank, RASTA band-pass filtering of the log
+critical-band trajectories, equal-loudness weighting, cube-root compression, all-pole model
+(order 12), cepstra (c0 = log gain, c1, ...), cepstral lifter.
+
+spafe supplies the Bark filter bank, framing, windowing and the RASTA filter. Its own
+``rplp`` is not used: in spafe 0.3.3 it filters across bands instead of over time, applies the
+equal-loudness curve to spectral *values* instead of band frequencies, and its LPC-to-cepstrum
+recursion multiplies by the wrong term, which leaves c1..c12 almost constant (std ~0.003).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from animepipe.atomic import atomic_path
+from animepipe.audio import Audio
+from animepipe.errors import InputError
+
+#: Defaults of the ``prosody:`` config section.
+DEFAULTS = {
+    "n_coeffs": 9,  # the paper: the first nine RASTA-PLP parameters
+    "model_order": 12,  # all-pole model order (rastaplp.m default)
+    "n_filters": 21,  # Bark bands over 0-8 kHz (1 + ceil(bark(8000)))
+    "win_s": 0.025,
+    "hop_s": 0.010,
+    "nfft": 512,
+    "rasta": True,
+    "lifter": 0.6,  # cepstral lifter exponent (rastaplp.m)
+    "sample_rate": 16000,  # analysis rate; other audio is resampled first
+}
+
+
+def settings(config: dict | None) -> dict:
+    """The ``prosody`` settings: defaults updated by ``config["prosody"]`` (or a bare section)."""
+    config = config or {}
+    section = config.get("prosody", config) or {}
+    return {**DEFAULTS, **{k: v for k, v in section.items() if k in DEFAULTS}}
+
+
+def _bark_to_hz(bark: np.ndarray) -> np.ndarray:
+    # inverse of spafe's "Wang" conversion: bark = 6 asinh(f / 600)
+    return 600.0 * np.sinh(np.asarray(bark) / 6.0)
+
+
+def rasta_plp(samples: np.ndarray, *, rate: int, n_ceps: int = 13, model_order: int = 12,
+              n_filters: int = 21, win_s: float = 0.025, hop_s: float = 0.010, nfft: int = 512,
+              rasta: bool = True, lifter: float = 0.6) -> tuple[np.ndarray, float]:
+    """RASTA-PLP cepstra of a mono signal, one row per analysis frame.
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n_samples,)
+        Mono float samples.
+    rate : int
+        Sampling rate in Hz.
+    n_ceps : int
+        Number of cepstral coefficients returned (c0 .. c{n_ceps-1}).
+
+    Returns
+    -------
+    cepstra : ndarray, shape (n_frames, n_ceps)
+        Frame ``i`` is centred at ``i * hop`` seconds (the signal is padded by half a window).
+    hop : float
+        Frame step in seconds.
+    """
+    from spafe.fbanks.bark_fbanks import bark_filter_banks
+    from spafe.utils.filters import rasta_filter
+    from spafe.utils.preprocessing import framing, windowing
+
+    x = np.asarray(samples, dtype=np.float64)
+    win = int(round(win_s * rate))
+    hop = int(round(hop_s * rate))
+    # Deterministic -100 dB noise floor: exact digital silence would put log(0) into RASTA.
+    x = x + 1e-5 * np.random.default_rng(0).standard_normal(x.shape[0])
+    half = win // 2
+    x = np.pad(x, (half, win - half), mode="reflect" if x.shape[0] > win else "constant")
+    frames, flen = framing(sig=x, fs=rate, win_len=win / rate, win_hop=hop / rate)
+    frames = np.asarray(frames, dtype=np.float64)
+    spec = np.abs(np.fft.rfft(windowing(frames=frames, frame_len=flen, win_type="hanning"), nfft)) ** 2
+
+    fbank, centres_bark = bark_filter_banks(nfilts=n_filters, nfft=nfft, fs=rate, low_freq=0,
+                                           high_freq=rate / 2, scale="constant",
+                                           conversion_approach="Wang")
+    aud = spec @ np.asarray(fbank).T  # (n_frames, n_filters)
+    aud = np.maximum(aud, 1e-12)
+    if rasta:
+        # spafe's filter runs along each row: pass (bands, frames) so it filters over time.
+        aud = np.exp(rasta_filter(np.log(aud).T).T)
+
+    # Equal-loudness pre-emphasis at the band centres, intensity-loudness power law.
+    fsq = _bark_to_hz(centres_bark) ** 2
+    eql = (fsq / (fsq + 1.6e5)) ** 2 * (fsq + 1.44e6) / (fsq + 9.61e6)
+    post = (aud * eql) ** 0.33
+    post[:, 0] = post[:, 1]  # edge bands are unreliable (rastaplp.m copies the neighbours)
+    post[:, -1] = post[:, -2]
+
+    # All-pole model from the autocorrelation (inverse DFT of the symmetric power spectrum).
+    full = np.concatenate([post, post[:, -2:0:-1]], axis=1)
+    r = np.real(np.fft.ifft(full, axis=1))[:, : model_order + 1]
+    a, err = _levinson(r, model_order)
+    ceps = _lpc_to_cepstrum(a / err[:, None], n_ceps)
+    if lifter:
+        ceps = ceps * np.concatenate([[1.0], np.arange(1, n_ceps) ** float(lifter)])
+    return ceps, hop / rate
+
+
+def _levinson(r: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Levinson-Durbin on many frames at once.
+
+    Parameters
+    ----------
+    r : ndarray, shape (n_frames, >= order + 1)
+        Autocorrelation lags 0..order per frame.
+
+    Returns
+    -------
+    a : ndarray, shape (n_frames, order + 1)
+        Predictor polynomial, ``a[:, 0] == 1``.
+    err : ndarray, shape (n_frames,)
+        Prediction error power (floored to stay positive).
+    """
+    n = r.shape[0]
+    a = np.zeros((n, order + 1))
+    a[:, 0] = 1.0
+    err = np.maximum(r[:, 0].copy(), 1e-12)
+    for i in range(1, order + 1):
+        acc = r[:, i] + np.einsum("fj,fj->f", a[:, 1:i], r[:, i - 1:0:-1]) if i > 1 else r[:, 1].copy()
+        k = -acc / err
+        prev = a[:, 1:i].copy()
+        a[:, 1:i] = prev + k[:, None] * prev[:, ::-1]
+        a[:, i] = k
+        err = np.maximum(err * (1.0 - k * k), 1e-12)
+    return a, err
+
+
+def _lpc_to_cepstrum(a: np.ndarray, n_ceps: int) -> np.ndarray:
+    """Cepstra of all-pole models ``1 / A(z)`` (lpc2cep.m), ``a`` (n_frames, p + 1) gain-normalised."""
+    c = np.zeros((a.shape[0], n_ceps))
+    c[:, 0] = -np.log(a[:, 0])
+    a = a / a[:, :1]
+    p = a.shape[1] - 1
+    for n in range(1, n_ceps):
+        acc = np.zeros(a.shape[0])
+        for m in range(1, min(n, p + 1)):
+            acc += (n - m) * a[:, m] * c[:, n - m]
+        c[:, n] = -((a[:, n] if n <= p else 0.0) + acc / n)
+    return c
+
+
+def prosody_features(audio: Audio, *, frame_rate: float = 120.0, n_frames: int | None = None,
+                     n_coeffs: int = 9, config: dict | None = None) -> np.ndarray:
+    """RASTA-PLP trajectories sampled at the motion frame rate.
+
+    Parameters
+    ----------
+    audio : Audio
+        Speech; stereo is averaged, other rates are resampled to the analysis rate (16 kHz).
+    frame_rate : float
+        Output rate in Hz (the motion capture rate, 120 Hz by default).
+    n_frames : int, optional
+        Number of output frames; default ``int(round(duration * frame_rate))``.
+    n_coeffs : int
+        Number of coefficients kept (c0 .. c{n_coeffs-1}); the paper keeps nine.
+    config : dict, optional
+        The workflow config (its ``prosody`` section) or that section itself.
+
+    Returns
+    -------
+    ndarray, shape (n_frames, n_coeffs), float64
+        Row ``i`` is the linearly interpolated RASTA-PLP vector at ``i / frame_rate`` seconds;
+        deterministic for the same audio.
+    """
+    s = settings(config)
+    a = audio.mono().resample(int(s["sample_rate"]))
+    if a.samples.shape[0] == 0:
+        raise InputError(None, "cannot compute prosody of empty audio")
+    if n_frames is None:
+        n_frames = int(round(audio.duration * frame_rate))
+    n_ceps = max(int(n_coeffs), 2)
+    ceps, hop = rasta_plp(a.samples, rate=a.rate, n_ceps=n_ceps, model_order=int(s["model_order"]),
+                          n_filters=int(s["n_filters"]), win_s=float(s["win_s"]),
+                          hop_s=float(s["hop_s"]), nfft=int(s["nfft"]), rasta=bool(s["rasta"]),
+                          lifter=float(s["lifter"]))
+    ceps = ceps[:, :n_coeffs]
+    t_in = np.arange(ceps.shape[0]) * hop
+    t_out = np.arange(int(n_frames)) / float(frame_rate)
+    out = np.empty((int(n_frames), n_coeffs))
+    for k in range(n_coeffs):
+        out[:, k] = np.interp(t_out, t_in, ceps[:, k])
+    return out
+
+
+def phone_curves(features: np.ndarray, rate: float, table) -> list[np.ndarray]:
+    """Each phoneme's prosody curve C: the frames whose times fall inside the phone.
+
+    Parameters
+    ----------
+    features : ndarray, shape (n_frames, n_coeffs)
+        Trajectories from :func:`prosody_features` (frame ``i`` at ``i / rate`` s).
+    rate : float
+        Their frame rate in Hz.
+    table : DataFrame
+        A phoneme table (``start``/``end`` in seconds).
+
+    Returns
+    -------
+    list of ndarray, each (n_i, n_coeffs)
+        Frames ``i`` with ``start <= i / rate < end``; a phone shorter than a frame step gets
+        the frame nearest its middle, so no curve is empty.
+    """
+    feats = np.asarray(features)
+    n = feats.shape[0]
+    out = []
+    for start, end in zip(table["start"].to_numpy(), table["end"].to_numpy()):
+        i0, i1 = int(np.ceil(start * rate - 1e-9)), int(np.ceil(end * rate - 1e-9))
+        i0, i1 = min(max(i0, 0), n), min(max(i1, 0), n)
+        if i1 <= i0:
+            mid = min(max(int(round(0.5 * (start + end) * rate)), 0), n - 1)
+            i0, i1 = mid, mid + 1
+        out.append(feats[i0:i1])
+    return out
+
+
+def save_prosody(path: str | os.PathLike, features: np.ndarray, rate: float, *,
+                 attrs: dict | None = None) -> None:
+    """Write prosody trajectories to HDF5 atomically.
+
+    Parameters
+    ----------
+    features : ndarray, shape (n_frames, n_coeffs)
+    rate : float
+        Frame rate in Hz (frame ``i`` at ``i / rate`` seconds).
+    """
+    import h5py
+
+    feats = np.asarray(features, dtype=np.float64)
+    if feats.ndim != 2:
+        raise ValueError(f"prosody features must be 2-D, got shape {feats.shape}")
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            d = f.create_dataset("features", data=feats)
+            d.attrs["rate"] = float(rate)
+            d.attrs["method"] = "rasta-plp"
+            d.attrs["columns"] = ",".join(f"c{i}" for i in range(feats.shape[1]))
+            for k, v in (attrs or {}).items():
+                f.attrs[k] = v
+
+
+def load_prosody(path: str | os.PathLike) -> tuple[np.ndarray, float]:
+    """Read prosody written by :func:`save_prosody`: ``(features (n_frames, n_coeffs), rate Hz)``."""
+    import h5py
+
+    try:
+        with h5py.File(os.fspath(path), "r") as f:
+            d = f["features"]
+            return np.asarray(d[()], dtype=np.float64), float(d.attrs["rate"])
+    except (OSError, KeyError) as exc:
+        raise InputError(path, f"not a prosody file: {exc}") from None

@@ -1,0 +1,1 @@
+"""Synthesis from new speech: graph search, time-warping, blending, smoothing, lip refinement."""
