@@ -1,0 +1,126 @@
+"""The results folder's layout: the one place that spells where each stage writes.
+
+The rules and the code ask a :class:`Layout` for paths instead of spelling them, so a folder
+is renamed in one line. Per-item paths take the item's name and default to a Snakemake
+wildcard (``Layout("results").track()`` is ``"results/tracks/{utt}.h5"``), so a rule file and
+a stage's code use the same call.
+
+Stages, in the order data flows::
+
+    capture/        the capture session (simulate), or a folder of the user's captures
+    tracks/ audio/ qc/        clean (per utterance)
+    phones/ prosody/          align (per utterance)
+    tracks_db/                normalise-articulation (video corpora with several speakers)
+    models/ graph/            the database: decompose, graph, smoother, refiner, classifier, maps
+    clips/{clip}/             synthesize, render, export (per clip)
+    regression/ classify/ report/   evaluation
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+#: a built database's model files, relative to its folder: key -> path
+DATABASE_FILES: dict[str, str] = {
+    "nodes": "graph/nodes.parquet",
+    "curves": "graph/curves.h5",
+    "model": "models/pca_ica.npz",
+    "smoother": "models/smoother.json",
+    "refiner": "models/refiner.npz",
+    "emotion_maps": "models/emotion_maps.h5",
+    "classifier": "models/svm.h5",
+    "baselines": "models/baselines.npz",
+    "articulation": "models/articulation.json",
+    "rig_binding": "models/rig_binding.json",
+}
+
+#: the manifest a built database describes itself with
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Paths inside one results folder (``root``), as strings.
+
+    Parameters
+    ----------
+    root : str or os.PathLike
+        The results folder (the config's ``results``), relative or absolute.
+    """
+
+    root: str | os.PathLike
+
+    def _p(self, *parts: str) -> str:
+        return str(Path(self.root, *parts)) if str(self.root) not in ("", ".") else str(Path(*parts))
+
+    # ------------------------------------------------------------------ whole-run files
+    @property
+    def config(self) -> str:
+        """The effective config of the last run (``config.yaml``)."""
+        return self._p("config.yaml")
+
+    @property
+    def manifest(self) -> str:
+        """The database's manifest (:mod:`animepipe.database.manifest`)."""
+        return self._p(MANIFEST)
+
+    # ------------------------------------------------------------------ capture
+    @property
+    def capture(self) -> str:
+        """The simulated capture session's folder."""
+        return self._p("capture")
+
+    def capture_c3d(self, utt: str = "{utt}", *, capture: str | None = None) -> str:
+        return str(Path(capture or self.capture, f"{utt}.c3d"))
+
+    def capture_wav(self, utt: str = "{utt}", *, capture: str | None = None) -> str:
+        return str(Path(capture or self.capture, f"{utt}.wav"))
+
+    # ------------------------------------------------------------------ clean, align
+    def track(self, utt: str = "{utt}") -> str:
+        """A cleaned track (head coordinates), HDF5."""
+        return self._p("tracks", f"{utt}.h5")
+
+    def track_db(self, utt: str = "{utt}") -> str:
+        """A training track with its speaker's articulation normalised (video corpora)."""
+        return self._p("tracks_db", f"{utt}.h5")
+
+    def audio(self, utt: str = "{utt}") -> str:
+        """An utterance's audio, 16 kHz mono WAV."""
+        return self._p("audio", f"{utt}.wav")
+
+    def qc(self, utt: str = "{utt}", ext: str = "tsv") -> str:
+        return self._p("qc", f"{utt}.{ext}")
+
+    def phones(self, utt: str = "{utt}", ext: str = "parquet") -> str:
+        """An utterance's phoneme table (``parquet``) or its ``TextGrid``."""
+        return self._p("phones", f"{utt}.{ext}")
+
+    def prosody(self, utt: str = "{utt}") -> str:
+        """An utterance's RASTA-PLP prosody features, HDF5."""
+        return self._p("prosody", f"{utt}.h5")
+
+    # ------------------------------------------------------------------ the database
+    def db(self, key: str) -> str:
+        """A model file of the database by key (:data:`DATABASE_FILES`)."""
+        return self._p(DATABASE_FILES[key])
+
+    # ------------------------------------------------------------------ clips
+    def clip_dir(self, clip: str = "{clip}") -> str:
+        return self._p("clips", clip)
+
+    def clip(self, name: str, clip: str = "{clip}") -> str:
+        """A file of a synthesized clip: ``motion.h5``, ``meta.json``, ``clip.mp4``, ..."""
+        return self._p("clips", clip, name)
+
+    # ------------------------------------------------------------------ evaluation
+    def regression(self, name: str) -> str:
+        return self._p("regression", name)
+
+    def classify(self, name: str) -> str:
+        return self._p("classify", name)
+
+    def report(self, name: str) -> str:
+        return self._p("report", name)
