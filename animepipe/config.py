@@ -1,10 +1,15 @@
-"""Loading and validating the workflow config and the session sheet against ``data_schemas/``."""
+"""Loading and validating the workflow config and the session sheet against the package's schemas.
+
+The schemas are package data (``animepipe/schemas/``, also reachable as the checkout's top-level
+``data_schemas/``), read through :mod:`importlib.resources` so an installed wheel finds them.
+"""
 
 from __future__ import annotations
 
 import fnmatch
 import json
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -12,17 +17,18 @@ import yaml
 
 from animepipe.errors import InputError
 
-ROOT = Path(__file__).resolve().parents[1]
-SCHEMAS = ROOT / "data_schemas"
+#: the package's schema folder (``animepipe/schemas``), a Traversable
+SCHEMAS = resources.files("animepipe") / "schemas"
 
 
 def load_schema(name: str) -> dict:
-    """A JSON schema from ``data_schemas/`` (``.json`` or ``.yaml``)."""
+    """A JSON schema of the package's ``schemas/`` (``{name}.schema.json`` or ``.yaml``)."""
     for ext in (".json", ".yaml"):
         p = SCHEMAS / f"{name}.schema{ext}"
-        if p.exists():
-            return json.loads(p.read_text()) if ext == ".json" else yaml.safe_load(p.read_text())
-    raise FileNotFoundError(f"no schema {name!r} in {SCHEMAS}")
+        if p.is_file():
+            text = p.read_text(encoding="utf-8")
+            return json.loads(text) if ext == ".json" else yaml.safe_load(text)
+    raise FileNotFoundError(f"no schema {name!r} in the package's schemas")
 
 
 def validate(data: Any, schema_name: str, *, source: str | os.PathLike, set_defaults: bool = True) -> Any:
@@ -56,8 +62,14 @@ def _with_defaults(cls):
     return jsonschema.validators.extend(cls, {"properties": set_defaults})
 
 
-def load_config(path: str | os.PathLike = ROOT / "config" / "config.yaml") -> dict:
-    """Read and validate a config YAML file (defaults filled in)."""
+def load_config(path: str | os.PathLike | None = None) -> dict:
+    """Read and validate a config YAML file (defaults filled in).
+
+    Without a path, the package's default config: every key at its schema default (the
+    workflow's ``config/config.yaml`` spells the same stages for users to edit).
+    """
+    if path is None:
+        return validate({}, "config", source="(default config)")
     try:
         cfg = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:

@@ -1018,11 +1018,8 @@ def load_rig(
     from animepipe.track import Track
 
     kind = cfg["rig"]
-    from animepipe.config import ROOT
-
+    # relative to the working directory, like the rest of the config's paths
     rig_dir = Path(cfg["rig_dir"]) if cfg.get("rig_dir") else None
-    if rig_dir is not None and not rig_dir.is_absolute():
-        rig_dir = ROOT / rig_dir  # relative to the project, like the rest of the config
     if kind == "auto":
         kind = "ict" if rig_dir is not None and (rig_dir / "expression_deltas.npz").is_file() else "pca"
     if rest_path is None:

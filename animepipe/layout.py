@@ -72,11 +72,41 @@ class Layout:
         """The simulated capture session's folder."""
         return self._p("capture")
 
-    def capture_c3d(self, utt: str = "{utt}", *, capture: str | None = None) -> str:
+    def capture_sheet(self, *, capture: str | os.PathLike | None = None) -> str:
+        """A capture folder's session sheet (``sessions.tsv``); default the simulated one."""
+        return str(Path(capture or self.capture, "sessions.tsv"))
+
+    def capture_c3d(self, utt: str = "{utt}", *, capture: str | os.PathLike | None = None) -> str:
         return str(Path(capture or self.capture, f"{utt}.c3d"))
 
-    def capture_wav(self, utt: str = "{utt}", *, capture: str | None = None) -> str:
+    def capture_wav(self, utt: str = "{utt}", *, capture: str | os.PathLike | None = None) -> str:
         return str(Path(capture or self.capture, f"{utt}.wav"))
+
+    def truth(self, utt: str = "{utt}", ext: str = "h5", *, capture: str | os.PathLike | None = None) -> str:
+        """A simulated take's ground truth: ``h5`` (world), ``head.h5`` or ``phones.tsv``."""
+        return str(Path(capture or self.capture, "truth", f"{utt}.{ext}"))
+
+    def face(self, name: str, *, capture: str | os.PathLike | None = None) -> str:
+        """The demo face: ``face.obj``, ``face_markers.json`` or ``rest.h5``."""
+        return str(Path(capture or self.capture, "face", name))
+
+    def demo(self, name: str, *, capture: str | os.PathLike | None = None) -> str:
+        """The demo sentences: the batch sheet ``clips.tsv`` and ``{clip}.wav``."""
+        return str(Path(capture or self.capture, "demo", name))
+
+    # ------------------------------------------------------------------ video capture
+    def video_landmarks(self, vclip: str = "{vclip}") -> str:
+        """A video clip's tracked face landmarks (``track-video``), npz."""
+        return self._p("video_landmarks", f"{vclip}.npz")
+
+    @property
+    def video_landmarks_dir(self) -> str:
+        return self._p("video_landmarks")
+
+    @property
+    def video_capture(self) -> str:
+        """The capture folder ``video-corpus`` makes from the clips (read like a C3D session)."""
+        return self._p("video_capture")
 
     # ------------------------------------------------------------------ clean, align
     def track(self, utt: str = "{utt}") -> str:
@@ -87,12 +117,26 @@ class Layout:
         """A training track with its speaker's articulation normalised (video corpora)."""
         return self._p("tracks_db", f"{utt}.h5")
 
+    @property
+    def tracks_dir(self) -> str:
+        return self._p("tracks")
+
+    @property
+    def tracks_db_dir(self) -> str:
+        return self._p("tracks_db")
+
     def audio(self, utt: str = "{utt}") -> str:
         """An utterance's audio, 16 kHz mono WAV."""
         return self._p("audio", f"{utt}.wav")
 
     def qc(self, utt: str = "{utt}", ext: str = "tsv") -> str:
+        """An utterance's QC row (``tsv``) or plot (``png``)."""
         return self._p("qc", f"{utt}.{ext}")
+
+    @property
+    def qc_table(self) -> str:
+        """All utterances' QC rows in one table."""
+        return self._p("qc", "qc.tsv")
 
     def phones(self, utt: str = "{utt}", ext: str = "parquet") -> str:
         """An utterance's phoneme table (``parquet``) or its ``TextGrid``."""
@@ -116,6 +160,10 @@ class Layout:
         return self._p("clips", clip, name)
 
     # ------------------------------------------------------------------ evaluation
+    def emotion_map(self, name: str) -> str:
+        """The emotion mapping's report files (``split.tsv``)."""
+        return self._p("emotion_map", name)
+
     def regression(self, name: str) -> str:
         return self._p("regression", name)
 

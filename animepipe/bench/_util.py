@@ -1,8 +1,9 @@
-"""Helpers shared by benchmarks: timing, peak memory, scratch folders."""
+"""Helpers shared by benchmarks: timing, peak memory, scratch folders, the shared data."""
 
 from __future__ import annotations
 
 import contextlib
+import os
 import resource
 import tempfile
 import time
@@ -50,8 +51,17 @@ def workdir(path: str | None) -> Iterator[Path]:
             yield Path(tmp)
 
 
-def shared_data() -> Path | None:
-    """``../shared/data`` beside the project root, or None when absent."""
-    root = Path(__file__).resolve().parents[2]
-    p = root.parent / "shared" / "data"
-    return p if p.is_dir() else None
+#: where ``animepipe bench --shared`` looks by default: beside the checkout one works in
+SHARED_DEFAULT = "../shared/data"
+
+
+def shared_data(path: str | os.PathLike | None = SHARED_DEFAULT) -> Path | None:
+    """The shared reference data folder (``bench --shared``), or None when absent.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        The folder; relative to the working directory. Default ``../shared/data``.
+    """
+    p = Path(path) if path else None
+    return p if p is not None and p.is_dir() else None

@@ -5,7 +5,7 @@ Two references:
 - the demo corpus (simulated, ``animepipe.capture.simulate``): the TTS engine's own phoneme times,
   ``truth/{utt}.phones.tsv``; its 48 kHz WAVs are resampled to 16 kHz as the clean stage does;
 - real English recordings with hand-checked phone TextGrids (praatio's bobby and mary in
-  ``../shared/data/alignment/praatio``), IPA labels mapped to ARPAbet.
+  ``SHARED/alignment/praatio``, ``--shared``), IPA labels mapped to ARPAbet.
 
 A boundary is the start of a reference segment after the first (pauses merged). Reference and
 aligned phone sequences are matched by edit distance on their labels; the error of a boundary is
@@ -151,11 +151,11 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
     return out
 
 
-def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
+def _real(cfg: dict, timing: dict, *, shared: str | None, prefix: str = "real_") -> dict:
     from animepipe.audio import read_audio
     from animepipe.speech.align import align, table_from_textgrid
 
-    data = shared_data()
+    data = shared_data(shared)
     folder = data / "alignment" / "praatio" if data else None
     if folder is None or not (folder / "mary.wav").exists():
         return {"real_note": "praatio recordings not found"}
@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> dict:
             log.warning("demo corpus unavailable: %s", exc)
             out.update({"median_boundary_error_ms": None, "within_20ms": None,
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
-        out.update(_real(cfg, timing))
+        out.update(_real(cfg, timing, shared=args.shared))
         # baseline in the same run: the decoder's own frame times, no sub-frame refinement
         base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False,
                                  "refine_landmarks": False, "min_hidden_pause_ms": 0.0}}
@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> dict:
             out.update({k: v for k, v in b.items() if k.endswith(("_ms", "within_20ms"))})
         except Exception as exc:  # as above
             log.warning("demo corpus unavailable for the baseline: %s", exc)
-        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_").items()
+        out.update({k: v for k, v in _real(base, spare, shared=args.shared, prefix="baseline_real_").items()
                     if k.endswith(("_ms", "within_20ms", "misses"))})
         out["baseline_realtime_factor_cpu"] = (round(spare["audio"] / spare["cpu"], 2)
                                                if spare["cpu"] else None)

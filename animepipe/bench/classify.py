@@ -112,10 +112,10 @@ def run(args) -> dict:
             out["demo_clips"] = len(labels)
 
         # --- RAVDESS
-        data = shared_data()
+        data = shared_data(args.shared)
         root = None if data is None else data / "real" / "ravdess16k"
         if root is None or not root.is_dir():
-            out["ravdess_error"] = "RAVDESS not found in ../shared/data/real/ravdess16k"
+            out["ravdess_error"] = f"RAVDESS not found in {args.shared}/real/ravdess16k"
             return out
         actors = list(range(1, 5)) if args.quick else list(range(1, 13))
         tab = ravdess_table(root, actors=actors)

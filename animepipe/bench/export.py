@@ -13,6 +13,7 @@ weights and names), with per-clip rows.
 
 from __future__ import annotations
 
+import glob
 import json
 import time
 from pathlib import Path
@@ -26,16 +27,16 @@ def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], P
     """Held-out clips, the rest pose, a description, and the training motions (for calibration)."""
     import pandas as pd
 
-    from animepipe.config import ROOT
+    from animepipe.layout import Layout
 
-    results = Path(cfg["results"])
-    results = results if results.is_absolute() else ROOT / results
-    synth = sorted(results.glob("clips/heldout-*/motion.h5"))
-    rest = results / "capture" / "face" / "rest.h5"
-    sheet = results / "capture" / "sessions.tsv"
+    # the config's results folder, relative to the working directory (a checkout's results/)
+    layout = Layout(cfg["results"])
+    synth = sorted(Path(p) for p in glob.glob(layout.clip("motion.h5", "heldout-*")))
+    rest = Path(layout.face("rest.h5"))
+    sheet = Path(layout.capture_sheet())
     if synth and rest.is_file() and sheet.is_file():
         df = pd.read_csv(sheet, sep="\t")
-        train = [results / "tracks" / f"{u}.h5" for u in df.loc[df["split"] == "train", "utterance"]]
+        train = [Path(layout.track(u)) for u in df.loc[df["split"] == "train", "utterance"]]
         train = [p for p in train if p.is_file()]
         clips = [(p.parent.name, p) for p in synth[: 2 if quick else None]]
         return clips, rest, "synthesized held-out clips", train[: 20 if quick else None]
@@ -58,9 +59,9 @@ def run(args) -> dict:
 
     full = json.loads(json.dumps(load_config(args.config)))
     cfg = full["export"]
-    root = shared_data()
+    root = shared_data(args.shared)
     if root is None or not (root / "meshes" / "ict_facekit" / "expression_deltas.npz").is_file():
-        return {"error": "ICT-FaceKit rig not found in ../shared/data/meshes/ict_facekit"}
+        return {"error": f"ICT-FaceKit rig not found in {args.shared}/meshes/ict_facekit"}
     cfg["rig"], cfg["rig_dir"] = "ict", str(root / "meshes" / "ict_facekit")
     rows = []
     with workdir(args.workdir) as tmp:

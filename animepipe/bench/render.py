@@ -1,7 +1,7 @@
 """``animepipe bench render``: mapping and rendering speed at 640x480 with a ~20k-triangle face.
 
 The mesh is the ICT-FaceKit head (face, head and neck: 22,288 triangles) from
-``../shared/data/meshes``, its 68 landmark vertices acting as markers; without the shared
+``SHARED/meshes`` (``--shared``), its 68 landmark vertices acting as markers; without the shared
 data, the demo corpus's procedural face (17,706 triangles). The motion is 10 s of the ICT
 rig's own expressions (jawOpen at a syllable rate, blinks, smiles) with head motion, sampled
 at 120 Hz and rendered at 30 fps.
@@ -134,7 +134,7 @@ def run(args) -> dict:
     cfg = json.loads(json.dumps(load_config(args.config)["render"]))
     cfg.update(width=640, height=480)
     seconds = 2.0 if args.quick else 10.0
-    root = shared_data()
+    root = shared_data(args.shared)
     with workdir(args.workdir) as tmp:
         if root is not None and (root / "meshes" / "ict_facekit" / "generic_neutral_mesh.obj").is_file():
             face, shapes, mesh_name = _ict_face(root, cfg)

@@ -1,9 +1,10 @@
 """``animepipe bench video``: a motion database from real talking-face video, leave one clip out (issue 11).
 
-The real clips of ``../shared/data/real`` (GRID 11, LRS2 10, CREMA-D 6) are tracked with
-MediaPipe's face mesh and turned into a capture session (``video-corpus``: 97 virtual markers,
-speakers normalised, 120 Hz C3D + WAV); every utterance then goes through the real stages
-(``clean_utterance``; ``align_file`` with its transcript: pocketsphinx alignment and RASTA-PLP).
+The real clips of ``SHARED/real`` (``--shared``, default ``../shared/data``: GRID 11, LRS2 10,
+CREMA-D 6) are tracked with MediaPipe's face mesh and turned into a capture session
+(``video-corpus``: 97 virtual markers, speakers normalised, 120 Hz C3D + WAV); every utterance
+then goes through the real stages (``clean_utterance``; ``align_file`` with its transcript:
+pocketsphinx alignment and RASTA-PLP).
 For each clip in turn, a database is built from the other 26 (``MotionModel``, ``build_graph``,
 the smoother and both baselines fitted on them) and the clip is synthesized from its audio, its
 aligned phonemes and its sheet emotion (none when the database has no node of it: CREMA-D's
@@ -54,7 +55,6 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
 CORPORA = ("grid", "lrs2", "cremad")
 GOALS = {"tracked_frames_share": 0.98, "mouth_open_corr": 0.6, "mouth_open_corr_grid_lrs2": 0.6}
 #: (method in heldout_predictions, figure prefix)
@@ -70,10 +70,10 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
-def _capture(wd: Path, *, cfg: dict, quick: bool) -> tuple[Path, list]:
+def _capture(wd: Path, *, real: Path, cfg: dict, quick: bool) -> tuple[Path, list]:
     from animepipe.capture.video.corpus import build_capture, discover_clips
 
-    clips = [c for c in discover_clips(REAL, config=cfg) if c.utterance.split("_")[0] in CORPORA]
+    clips = [c for c in discover_clips(real, config=cfg) if c.utterance.split("_")[0] in CORPORA]
     if quick:
         clips = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k)][:2]]
     cap = wd / ("capture_quick" if quick else "capture")
@@ -387,9 +387,10 @@ def run(args) -> dict:
 
     if not mediapipe_available():
         raise InputError(None, "bench video needs mediapipe 0.10.14: pip install -e '.[video]'")
-    missing = [c for c in CORPORA if not (REAL / c).is_dir()]
+    real = Path(args.shared) / "real"
+    missing = [c for c in CORPORA if not (real / c).is_dir()]
     if missing:
-        raise InputError(REAL, f"real clips missing: {', '.join(missing)}")
+        raise InputError(real, f"real clips missing: {', '.join(missing)}")
     cfg = load_config(args.config)
     # Broadcast and webcam audio clips more than a studio microphone (GRID brbk7n: 0.3% of the
     # samples at full scale); the ingest check would reject the clip, so it is relaxed here.
@@ -397,7 +398,7 @@ def run(args) -> dict:
     with workdir(args.workdir) as root:
         wd = root / "video"
         t0 = time.perf_counter()
-        cap, clips = _capture(wd, cfg=cfg, quick=args.quick)
+        cap, clips = _capture(wd, real=real, cfg=cfg, quick=args.quick)
         t_track = time.perf_counter() - t0
         r = wd / ("R_quick" if args.quick else "R")
         _prepare(cap, r, cfg=cfg)

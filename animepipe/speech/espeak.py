@@ -58,9 +58,10 @@ class _Zygote:
 
     def __init__(self) -> None:
         self.pid = os.getpid()
+        # the helper imports the same animepipe as this process: its sys.path, not the cwd's
         self.proc = subprocess.Popen([sys.executable, "-m", "animepipe.speech._espeak_zygote"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0,
-                                     cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                                     env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
         self.rate = int(self._read()[0]["rate"])
 
     def _read(self) -> tuple[dict, bytes]:

@@ -19,11 +19,11 @@ import yaml
 from animepipe.audio import Audio, read_audio
 from animepipe.capture.ingest import IngestParams, audio_offset, check_audio, sheet_row
 from animepipe.cli import main
-from animepipe.config import ROOT
 from animepipe.errors import InputError
 from animepipe.io.c3d import write_c3d
 from animepipe.track import Track
 
+ROOT = Path(__file__).resolve().parents[2]
 RATE = 120.0
 SR = 48000
 N = 240  # 2 s

@@ -5,7 +5,6 @@ description: >
   defaults given here fill keys the file leaves out.
 type: object
 additionalProperties: false
-required: [markers]
 properties:
   seed:
     type: integer
@@ -34,12 +33,17 @@ properties:
       folder: {type: [string, "null"], default: null}
   markers:
     type: object
-    required: [groups]
+    default: {}
     properties:
       groups:
         type: object
         required: [head, upper, lips]
         additionalProperties: false
+        # the simulator's and the video tracker's labels (config/config.yaml spells the same)
+        default:
+          head: ["HEAD_*"]
+          upper: ["BROW_*", "FORE_*", "LID_*", "CHEEK_*", "NOSE_*"]
+          lips: ["LIP_*", "JAW_*", "MOUTH_*", "CHIN_*"]
         properties:
           head: {type: array, items: {type: string}, minItems: 1}
           upper: {type: array, items: {type: string}, minItems: 1}
