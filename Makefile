@@ -11,7 +11,7 @@ DEBIAN_PKGS := libegl1 libegl-mesa0 libgl1-mesa-dri
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --upgrade pip 'setuptools>=70.1'
 	$(BIN)/python -m pip install -q -e '.[dev,video]'
 	$(BIN)/python -m pip install -q --no-deps mediapipe==0.10.14
 	touch $@
