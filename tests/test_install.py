@@ -7,7 +7,8 @@ editable install comes after ``PYTHONPATH``, so the wheel's copy is the one impo
 be read from the checkout: the schemas are package data, the default config is the schema's.
 A small database is built here (with the checkout's code, as the workflow would) from the shared
 synthetic corpus; the installed package validates a config and a sheet, synthesizes a clip from
-it and classifies speech with a fitted SVM.
+it, exports and renders the clip on a face bound to the markers, and classifies speech with a
+fitted SVM.
 """
 
 from __future__ import annotations
@@ -81,7 +82,31 @@ def database(tmp_path_factory) -> Path:
     sheet.to_csv(r / "sessions.tsv", sep="\t", index=False)
     # the effective config a run writes: here the package's default one
     Path(layout.config).write_text(yaml.safe_dump(load_config()))
+    _face(layout, next(iter(tracks.values())))
     return r
+
+
+def _face(layout, track) -> None:
+    """A face for render and export: a mesh through the markers' mean positions, bound to them."""
+    from scipy.spatial import Delaunay
+
+    from animepipe.track import Track
+
+    rest = np.nanmean(track.markers, axis=0)  # (n_markers, 3) mm, head coordinates
+    lo, hi = rest.min(axis=0) - 20, rest.max(axis=0) + 20
+    corners = np.array([[lo[0], lo[1], rest[:, 2].mean()], [hi[0], lo[1], rest[:, 2].mean()],
+                        [lo[0], hi[1], rest[:, 2].mean()], [hi[0], hi[1], rest[:, 2].mean()]])
+    verts = np.vstack([rest, corners])
+    tris = Delaunay(verts[:, :2]).simplices
+    obj = "".join(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in verts)
+    obj += "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)
+    Path(layout.face("face.obj")).parent.mkdir(parents=True)
+    Path(layout.face("face.obj")).write_text(obj)
+    g = track.groups
+    binding = {"units": "mm", "markers": {n: i for i, n in enumerate(track.names)}, "groups": g,
+               "marker_regions": {"lower_jaw": g["lips"], "upper_face": g["upper"] + g["head"]}}
+    Path(layout.face("face_markers.json")).write_text(json.dumps(binding))
+    Track(rest[None], track.rate, track.names, groups=track.groups).save(layout.face("rest.h5"))
 
 
 def _speech(seconds: float, *, pitch: float, seed: int):
@@ -142,6 +167,25 @@ def test_installed_package_runs_outside_the_checkout(site, database, tmp_path):
     assert np.isfinite(motion.markers).all()
     meta = json.loads((work / "clip" / "meta.json").read_text())
     assert meta["emotion"] == "neutral" and len(meta["path"]) == len(table)
+
+    # render it onto the face, and export it on the PCA rig (the package's default config)
+    face = Layout(database)
+    mesh = ["--mesh", face.face("face.obj"), "--binding", face.face("face_markers.json"),
+            "--rest", face.face("rest.h5")]
+    r = _installed(site, work, "-m", "animepipe", "export", "clip/motion.h5", "--rig", "pca", *mesh,
+                   "--pca", face.db("model"), "--arkit-csv", "arkit.csv", "--glb", "clip.glb",
+                   "--markers-csv", "markers.csv")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    arkit = (work / "arkit.csv").read_text().splitlines()
+    assert len(arkit) > 10 and arkit[0].startswith("Timecode,") and "lips_pc01_pos" in arkit[0]
+    assert (work / "clip.glb").stat().st_size > 0
+    r = _installed(site, work, "-m", "animepipe", "render", "clip/motion.h5", *mesh,
+                   "--contact", "contact.png")
+    if r.returncode == 3:  # no OpenGL here: the renderer says so in one line (tests/render skips too)
+        assert r.stderr.strip().splitlines()[-1].startswith("error:")
+    else:
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+        assert (work / "contact.png").stat().st_size > 0
 
     # classify: an SVM fitted here, applied by the installed package
     from animepipe.config import load_config

@@ -7,7 +7,7 @@ import argparse
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("audio", help="the utterance's audio (16 kHz mono WAV from the clean stage)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (default: %(default)s)")
+    p.add_argument("--config", help="workflow config (default: the package's defaults)")
     p.add_argument("--transcript", default=None,
                    help="what is said (free text); without it (or empty) phones are recognised, "
                         "with a warning")

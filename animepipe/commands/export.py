@@ -9,7 +9,7 @@ import json
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--config", help="workflow config (its export section; default: the package's defaults)")
     p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
     p.add_argument("--rig", choices=["auto", "ict", "pca"], help="override config export.rig")
     p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_arguments_export_bind(p: argparse.ArgumentParser) -> None:
     p.add_argument("tracks", nargs="+", help="training motions (cleaned tracks, HDF5)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--config", help="workflow config (its export section; default: the package's defaults)")
     p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
     p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
     p.add_argument("--out", required=True, help="binding JSON to write")

@@ -9,7 +9,7 @@ import sys
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its render section)")
+    p.add_argument("--config", help="workflow config (its render section; default: the package's defaults)")
     p.add_argument("--audio", help="the clip's audio, muxed into the video")
     p.add_argument("--mesh", help="face mesh OBJ (default: config render.mesh)")
     p.add_argument("--binding", help="marker binding JSON of the mesh (default: config render.binding)")
