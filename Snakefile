@@ -10,6 +10,7 @@ import yaml
 from snakemake.utils import min_version, validate
 
 from animepipe.atomic import write_text
+from animepipe.layout import Layout
 
 min_version("9.0")
 
@@ -23,13 +24,15 @@ validate(config, "data_schemas/config.schema.yaml")
 shell.prefix(f'export PATH="{Path(sys.executable).parent}":"$PATH"; ')
 
 R = config["results"]
+#: the results folder's paths (animepipe.layout): the rules ask it instead of spelling them
+L = Layout(R)
 LOGS = config["logs"]
 BENCH = config["benchmarks"]
 
 # The effective config (config file + --config overrides, defaults filled), which the stages
 # read. Rewritten only when it changes, so its mtime triggers nothing; reruns after a change
 # come from each rule's own config section in its params.
-CFG_PATH = f"{R}/config.yaml"
+CFG_PATH = L.config
 _cfg_yaml = yaml.safe_dump(json.loads(json.dumps(config)), sort_keys=True)
 _cfg_text = f"# effective config of the last run: written by the Snakefile\n{_cfg_yaml}"
 if not Path(CFG_PATH).exists() or Path(CFG_PATH).read_text() != _cfg_text:
@@ -53,8 +56,8 @@ include: "workflow/rules/video.smk"
 # Rendered and exported: every batch clip (the demo sentences) and the first held-out takes.
 SHOWCASE = CLIPS + [f"heldout-{u}" for u in HELDOUT[: config["render"].get("heldout_clips", 2)]]
 add_targets(
-    *expand(f"{R}/clips/{{clip}}/clip.mp4", clip=SHOWCASE),
-    *expand(f"{R}/clips/{{clip}}/arkit.csv", clip=SHOWCASE),
+    *expand(L.clip("clip.mp4"), clip=SHOWCASE),
+    *expand(L.clip("arkit.csv"), clip=SHOWCASE),
 )
 
 

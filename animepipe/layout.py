@@ -8,12 +8,16 @@ a stage's code use the same call.
 Stages, in the order data flows::
 
     capture/        the capture session (simulate), or a folder of the user's captures
+    video_landmarks/ video_capture/   track-video, video-corpus (a capture folder from video)
     tracks/ audio/ qc/        clean (per utterance)
     phones/ prosody/          align (per utterance)
     tracks_db/                normalise-articulation (video corpora with several speakers)
     models/ graph/            the database: decompose, graph, smoother, refiner, classifier, maps
     clips/{clip}/             synthesize, render, export (per clip)
-    regression/ classify/ report/   evaluation
+    regression/ classify/ emotion_map/ report/   evaluation
+
+Paths inside a capture folder (the sheet, C3D/WAV, truth, face, demo clips) take ``capture=``
+for a folder other than the simulated ``capture/`` (config ``capture.folder``).
 """
 
 from __future__ import annotations
@@ -81,6 +85,10 @@ class Layout:
 
     def capture_wav(self, utt: str = "{utt}", *, capture: str | os.PathLike | None = None) -> str:
         return str(Path(capture or self.capture, f"{utt}.wav"))
+
+    def speakers(self, *, capture: str | os.PathLike | None = None) -> str:
+        """A video corpus's speaker table (``video.tsv``, written by ``video-corpus``)."""
+        return str(Path(capture or self.capture, "video.tsv"))
 
     def truth(self, utt: str = "{utt}", ext: str = "h5", *, capture: str | os.PathLike | None = None) -> str:
         """A simulated take's ground truth: ``h5`` (world), ``head.h5`` or ``phones.tsv``."""

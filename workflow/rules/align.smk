@@ -15,9 +15,9 @@ rule align:
     input:
         unpack(align_inputs),
     output:
-        phones=f"{R}/phones/{{utt}}.parquet",
-        textgrid=f"{R}/phones/{{utt}}.TextGrid",
-        prosody=f"{R}/prosody/{{utt}}.h5",
+        phones=L.phones(),
+        textgrid=L.phones(ext="TextGrid"),
+        prosody=L.prosody(),
     params:
         config=CFG_PATH,
         # the stage's own settings, so that changing them reruns the alignments
@@ -45,6 +45,6 @@ rule align:
 
 
 add_targets(
-    *expand(f"{R}/phones/{{utt}}.parquet", utt=UTTS),
-    *expand(f"{R}/prosody/{{utt}}.h5", utt=UTTS),
+    *expand(L.phones(), utt=UTTS),
+    *expand(L.prosody(), utt=UTTS),
 )

@@ -8,17 +8,17 @@ if config["capture"]["source"] == "simulate":
 
     rule simulate:
         output:
-            sheet=f"{R}/capture/sessions.tsv",
-            c3d=expand(f"{R}/capture/{{utt}}.c3d", utt=UTTS),
-            wav=expand(f"{R}/capture/{{utt}}.wav", utt=UTTS),
-            truth=expand(f"{R}/capture/truth/{{utt}}.h5", utt=UTTS),
-            truth_head=expand(f"{R}/capture/truth/{{utt}}.head.h5", utt=UTTS),
-            phones=expand(f"{R}/capture/truth/{{utt}}.phones.tsv", utt=UTTS),
-            face=f"{R}/capture/face/face.obj",
-            binding=f"{R}/capture/face/face_markers.json",
-            rest=f"{R}/capture/face/rest.h5",
-            demo=f"{R}/capture/demo/clips.tsv",
-            demo_wav=expand(f"{R}/capture/demo/{{clip}}.wav", clip=DEMO_CLIPS),
+            sheet=L.capture_sheet(),
+            c3d=expand(L.capture_c3d(), utt=UTTS),
+            wav=expand(L.capture_wav(), utt=UTTS),
+            truth=expand(L.truth(), utt=UTTS),
+            truth_head=expand(L.truth(ext="head.h5"), utt=UTTS),
+            phones=expand(L.truth(ext="phones.tsv"), utt=UTTS),
+            face=L.face("face.obj"),
+            binding=L.face("face_markers.json"),
+            rest=L.face("rest.h5"),
+            demo=L.demo("clips.tsv"),
+            demo_wav=expand(L.demo("{clip}.wav"), clip=DEMO_CLIPS),
         params:
             preset=config["capture"]["preset"],
             seed=config["seed"],
@@ -37,4 +37,4 @@ if config["capture"]["source"] == "simulate":
             "animepipe simulate --preset {params.preset} --seed {params.seed} "
             "--threads {threads} -o {params.outdir:q} > {log:q} 2>&1"
 
-    add_targets(f"{R}/capture/sessions.tsv")
+    add_targets(L.capture_sheet())

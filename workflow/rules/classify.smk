@@ -5,9 +5,9 @@
 rule classify_fit:
     input:
         sheet=SHEET,
-        audio=expand(f"{R}/audio/{{utt}}.wav", utt=TRAIN),
+        audio=expand(L.audio(), utt=TRAIN),
     output:
-        model=f"{R}/models/svm.h5",
+        model=L.db("classifier"),
     params:
         settings=settings("classify", "seed"),
         config=CFG_PATH,
@@ -30,12 +30,12 @@ rule classify_fit:
 rule table1:
     input:
         sheet=SHEET,
-        audio=expand(f"{R}/audio/{{utt}}.wav", utt=UTTS),
+        audio=expand(L.audio(), utt=UTTS),
     output:
-        table=f"{R}/classify/table1.tsv",
-        plot=report(f"{R}/classify/table1.png", caption="../report/table1.rst", category="Emotion classifier"),
-        confusion=f"{R}/classify/confusion.tsv",
-        confusion_plot=report(f"{R}/classify/confusion.png", caption="../report/confusion.rst",
+        table=L.classify("table1.tsv"),
+        plot=report(L.classify("table1.png"), caption="../report/table1.rst", category="Emotion classifier"),
+        confusion=L.classify("confusion.tsv"),
+        confusion_plot=report(L.classify("confusion.png"), caption="../report/confusion.rst",
                               category="Emotion classifier"),
     params:
         settings=settings("classify", "seed"),
@@ -58,9 +58,9 @@ rule table1:
 
 
 add_targets(
-    f"{R}/models/svm.h5",
-    f"{R}/classify/table1.tsv",
-    f"{R}/classify/table1.png",
-    f"{R}/classify/confusion.tsv",
-    f"{R}/classify/confusion.png",
+    L.db("classifier"),
+    L.classify("table1.tsv"),
+    L.classify("table1.png"),
+    L.classify("confusion.tsv"),
+    L.classify("confusion.png"),
 )

@@ -8,7 +8,12 @@
 # DAG before any job runs).
 _CAPTURE_NAME = {kind: dict(zip(UTTS, SESSION[kind])) if kind in SESSION else {} for kind in ("c3d", "wav")}
 _CAPTURE_PATH = {
-    kind: {u: f"{CAPTURE}/{_CAPTURE_NAME[kind].get(u) or f'{u}.{kind}'}" for u in UTTS} for kind in ("c3d", "wav")
+    kind: {
+        u: f"{CAPTURE}/{_CAPTURE_NAME[kind][u]}" if _CAPTURE_NAME[kind].get(u)
+        else getattr(L, f"capture_{kind}")(u, capture=CAPTURE)
+        for u in UTTS
+    }
+    for kind in ("c3d", "wav")
 }
 _CAPTURE_MADE_HERE = config["capture"]["source"] == "simulate"
 
@@ -27,10 +32,10 @@ rule clean:
         ),
         sheet=SHEET,
     output:
-        track=f"{R}/tracks/{{utt}}.h5",
-        audio=f"{R}/audio/{{utt}}.wav",
-        qc=f"{R}/qc/{{utt}}.tsv",
-        plot=f"{R}/qc/{{utt}}.png",
+        track=L.track(),
+        audio=L.audio(),
+        qc=L.qc(),
+        plot=L.qc(ext="png"),
     params:
         config=CFG_PATH,
         c3d=lambda w: _CAPTURE_PATH["c3d"][w.utt],
@@ -54,9 +59,9 @@ rule clean:
 
 rule qc_table:
     input:
-        expand(f"{R}/qc/{{utt}}.tsv", utt=UTTS),
+        expand(L.qc(), utt=UTTS),
     output:
-        report(f"{R}/qc/qc.tsv", caption="../report/qc.rst", category="Cleaning"),
+        report(L.qc_table, caption="../report/qc.rst", category="Cleaning"),
     conda:
         ENV
     log:
@@ -71,4 +76,4 @@ rule qc_table:
         "animepipe qc-table {input:q} -o {output:q} > {log:q} 2>&1"
 
 
-add_targets(f"{R}/qc/qc.tsv")
+add_targets(L.qc_table)

@@ -1,5 +1,5 @@
 # Shared definitions: the capture session (utterances, splits) and the final targets.
-# Rule files use: R (results folder), CFG_PATH, CAPTURE (folder with sessions.tsv, C3D, WAV),
+# Rule files use: R (results folder) and L (its Layout: the paths), CFG_PATH, CAPTURE (folder with sessions.tsv, C3D, WAV),
 # SHEET, UTTS (all utterances), TRAIN, HELDOUT, and the helpers below.
 
 import json
@@ -18,15 +18,15 @@ def _session_table():
         return plan(preset=cap["preset"], seed=config["seed"])
     from animepipe.capture.sheet import read_sheet
 
-    sheet = Path(cap["folder"]) / "sessions.tsv"
+    sheet = L.capture_sheet(capture=cap["folder"])
     df = read_sheet(sheet)
     validate(df, "../../data_schemas/sessions.schema.yaml")
     return df
 
 
 SESSION = _session_table()
-CAPTURE = f"{R}/capture" if config["capture"]["source"] == "simulate" else config["capture"]["folder"]
-SHEET = f"{CAPTURE}/sessions.tsv"
+CAPTURE = L.capture if config["capture"]["source"] == "simulate" else config["capture"]["folder"]
+SHEET = L.capture_sheet(capture=CAPTURE)
 UTTS = list(SESSION["utterance"])
 TRAIN = list(SESSION.loc[SESSION["split"] == "train", "utterance"])
 HELDOUT = list(SESSION.loc[SESSION["split"] == "heldout", "utterance"])
@@ -70,8 +70,8 @@ def option_args(input, keys):
 def align_inputs(wildcards):
     """The alignment job's inputs: the utterance's audio and track, and an external TextGrid."""
     inputs = {
-        "audio": f"{R}/audio/{wildcards.utt}.wav",
-        "track": f"{R}/tracks/{wildcards.utt}.h5",
+        "audio": L.audio(wildcards.utt),
+        "track": L.track(wildcards.utt),
     }
     if config["align"].get("source", "pocketsphinx") == "textgrid":
         inputs["textgrid"] = f"{config['align']['textgrid_dir']}/{wildcards.utt}.TextGrid"
@@ -81,7 +81,7 @@ def align_inputs(wildcards):
 def clip_audio(clip):
     """The audio a clip was synthesized from: a held-out utterance's or a batch row's."""
     if clip.startswith("heldout-"):
-        return f"{R}/audio/{clip.removeprefix('heldout-')}.wav"
+        return L.audio(clip.removeprefix("heldout-"))
     return BATCH_AUDIO[clip]
 
 
@@ -91,7 +91,12 @@ def database_tracks_dir():
     (rule normalise_articulation, video.smk), when the capture has a speaker table
     (``CAPTURE/video.tsv``: a video corpus) and ``video.normalise_articulation`` is on; else
     ``R/tracks``. Held-out recordings are always read from ``R/tracks``: never rescaled."""
-    speakers = Path(CAPTURE) / "video.tsv"
+    speakers = Path(L.speakers(capture=CAPTURE))
     if speakers.is_file() and config.get("video", {}).get("normalise_articulation", True):
-        return f"{R}/tracks_db"
-    return f"{R}/tracks"
+        return L.tracks_db_dir
+    return L.tracks_dir
+
+
+def database_track(utt="{utt}"):
+    """A training track as the database stages read it (in :func:`database_tracks_dir`)."""
+    return L.track_db(utt) if database_tracks_dir() == L.tracks_db_dir else L.track(utt)

@@ -5,10 +5,10 @@
 rule emotion_map:
     input:
         sheet=SHEET,
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(L.track(), utt=TRAIN),
     output:
-        model=f"{R}/models/emotion_maps.h5",
-        report=report(f"{R}/emotion_map/split.tsv", caption="../report/emotion_map.rst", category="Emotion mapping"),
+        model=L.db("emotion_maps"),
+        report=report(L.emotion_map("split.tsv"), caption="../report/emotion_map.rst", category="Emotion mapping"),
     params:
         settings=settings("emotion_map", "seed"),
         config=CFG_PATH,
@@ -27,4 +27,4 @@ rule emotion_map:
         "--tracks {input.tracks:q} -o {output.model:q} --report {output.report:q} > {log:q} 2>&1"
 
 
-add_targets(f"{R}/models/emotion_maps.h5", f"{R}/emotion_map/split.tsv")
+add_targets(L.db("emotion_maps"), L.emotion_map("split.tsv"))

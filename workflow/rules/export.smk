@@ -13,23 +13,23 @@ if _XRIG == "auto":
     _rig_dir = Path(_XCFG["rig_dir"] or "")
     _XRIG = "ict" if _XCFG["rig_dir"] and (_rig_dir / "expression_deltas.npz").is_file() else "pca"
 
-EXPORT_INPUTS = {"rest": f"{CAPTURE}/face/rest.h5"}
+EXPORT_INPUTS = {"rest": L.face("rest.h5", capture=CAPTURE)}
 if _XRIG == "ict":
-    EXPORT_INPUTS["rig-binding"] = f"{R}/models/rig_binding.json"
+    EXPORT_INPUTS["rig-binding"] = L.db("rig_binding")
 if _XRIG == "pca":
     EXPORT_INPUTS.update(
-        mesh=f"{CAPTURE}/face/face.obj",
-        binding=f"{CAPTURE}/face/face_markers.json",
-        pca=f"{R}/models/pca_ica.npz",
+        mesh=L.face("face.obj", capture=CAPTURE),
+        binding=L.face("face_markers.json", capture=CAPTURE),
+        pca=L.db("model"),
     )
 
 
 rule export_bind:
     input:
-        rest=f"{CAPTURE}/face/rest.h5",
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+        rest=L.face("rest.h5", capture=CAPTURE),
+        tracks=expand(L.track(), utt=TRAIN),
     output:
-        f"{R}/models/rig_binding.json",
+        L.db("rig_binding"),
     params:
         settings=settings("export"),  # the ict rig only: no render settings
         config=CFG_PATH,
@@ -51,12 +51,12 @@ rule export_bind:
 rule export:
     input:
         unpack(lambda wc: EXPORT_INPUTS),
-        motion=f"{R}/clips/{{clip}}/motion.h5",
+        motion=L.clip("motion.h5"),
     output:
-        csv=f"{R}/clips/{{clip}}/arkit.csv",
-        glb=f"{R}/clips/{{clip}}/{{clip}}.glb",
-        markers=f"{R}/clips/{{clip}}/markers.csv",
-        stats=f"{R}/clips/{{clip}}/export.json",
+        csv=L.clip("arkit.csv"),
+        glb=L.clip("{clip}.glb"),
+        markers=L.clip("markers.csv"),
+        stats=L.clip("export.json"),
     params:
         settings=settings("export", "render"),
         config=CFG_PATH,

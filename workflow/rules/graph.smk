@@ -8,9 +8,9 @@ import json
 rule decompose:
     input:
         sheet=SHEET,
-        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
+        tracks=expand(database_track(), utt=TRAIN),
     output:
-        model=f"{R}/models/pca_ica.npz",
+        model=L.db("model"),
     params:
         config=CFG_PATH,
         # the stage's own settings, so that changing them refits the model
@@ -33,13 +33,13 @@ rule decompose:
 rule graph:
     input:
         sheet=SHEET,
-        model=f"{R}/models/pca_ica.npz",
-        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
-        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
-        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
+        model=L.db("model"),
+        tracks=expand(database_track(), utt=TRAIN),
+        phones=expand(L.phones(), utt=TRAIN),
+        prosody=expand(L.prosody(), utt=TRAIN),
     output:
-        nodes=f"{R}/graph/nodes.parquet",
-        curves=f"{R}/graph/curves.h5",
+        nodes=L.db("nodes"),
+        curves=L.db("curves"),
     params:
         config=CFG_PATH,
         settings=json.dumps({"graph": config["graph"]}, sort_keys=True),
@@ -60,4 +60,4 @@ rule graph:
         "--prosody {input.prosody:q} -o {params.outdir:q} > {log:q} 2>&1"
 
 
-add_targets(f"{R}/models/pca_ica.npz", f"{R}/graph/nodes.parquet", f"{R}/graph/curves.h5")
+add_targets(L.db("model"), L.db("nodes"), L.db("curves"))

@@ -8,8 +8,8 @@ REGRESSION_REFERENCE = config["regression"].get("reference") or (
     else None
 )
 REGRESSION_SOURCES = {
-    "synthesis": f"{R}/regression/heldout_metrics.tsv",
-    "classifier": f"{R}/classify/table1.tsv",
+    "synthesis": L.regression("heldout_metrics.tsv"),
+    "classifier": L.classify("table1.tsv"),
 }
 
 
@@ -20,7 +20,7 @@ if REGRESSION_REFERENCE:
             unpack(lambda wc: REGRESSION_SOURCES),
             reference=REGRESSION_REFERENCE,
         output:
-            table=report(f"{R}/regression/metrics.tsv", caption="../report/metrics.rst", category="Regression"),
+            table=report(L.regression("metrics.tsv"), caption="../report/metrics.rst", category="Regression"),
         params:
             sources=lambda wc, input: [input[k] for k in REGRESSION_SOURCES],
         conda:
@@ -39,4 +39,4 @@ if REGRESSION_REFERENCE:
 
 
 if REGRESSION_REFERENCE and HELDOUT:
-    add_targets(f"{R}/regression/metrics.tsv")
+    add_targets(L.regression("metrics.tsv"))

@@ -14,24 +14,24 @@ if _RCFG.get("mesh"):
         RENDER_FACE["regions"] = _RCFG["regions"]
 else:
     RENDER_FACE = {
-        "mesh": f"{CAPTURE}/face/face.obj",
-        "binding": f"{CAPTURE}/face/face_markers.json",
-        "rest": f"{CAPTURE}/face/rest.h5",
+        "mesh": L.face("face.obj", capture=CAPTURE),
+        "binding": L.face("face_markers.json", capture=CAPTURE),
+        "rest": L.face("rest.h5", capture=CAPTURE),
     }
 
 
 rule render:
     input:
         unpack(lambda wc: RENDER_FACE),
-        motion=f"{R}/clips/{{clip}}/motion.h5",
+        motion=L.clip("motion.h5"),
         audio=lambda wc: clip_audio(wc.clip),
     output:
-        frames=directory(f"{R}/clips/{{clip}}/frames"),
-        video=report(f"{R}/clips/{{clip}}/clip.mp4", caption="../report/video.rst", category="Clips",
+        frames=directory(L.clip("frames")),
+        video=report(L.clip("clip.mp4"), caption="../report/video.rst", category="Clips",
                      subcategory="{clip}"),
-        contact=report(f"{R}/clips/{{clip}}/contact.png", caption="../report/contact.rst",
+        contact=report(L.clip("contact.png"), caption="../report/contact.rst",
                        category="Clips", subcategory="{clip}"),
-        stats=f"{R}/clips/{{clip}}/render.json",
+        stats=L.clip("render.json"),
     params:
         settings=settings("render"),
         config=CFG_PATH,

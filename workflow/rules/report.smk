@@ -3,12 +3,12 @@
 
 rule report_figures:
     input:
-        audio=f"{R}/audio/{TRAIN[0]}.wav",
-        phones=f"{R}/phones/{TRAIN[0]}.parquet",
-        meta=f"{R}/clips/{SHOWCASE[0]}/meta.json",
+        audio=L.audio(TRAIN[0]),
+        phones=L.phones(TRAIN[0]),
+        meta=L.clip("meta.json", SHOWCASE[0]),
     output:
-        alignment=report(f"{R}/report/alignment.png", caption="../report/alignment.rst", category="Alignment"),
-        search=report(f"{R}/report/search_path.png", caption="../report/search.rst", category="Synthesis"),
+        alignment=report(L.report("alignment.png"), caption="../report/alignment.rst", category="Alignment"),
+        search=report(L.report("search_path.png"), caption="../report/search.rst", category="Synthesis"),
     conda:
         ENV
     log:
@@ -25,4 +25,4 @@ rule report_figures:
         "--search-png {output.search:q} > {log:q} 2>&1"
 
 
-add_targets(f"{R}/report/alignment.png", f"{R}/report/search_path.png")
+add_targets(L.report("alignment.png"), L.report("search_path.png"))

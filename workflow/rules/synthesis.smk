@@ -6,7 +6,7 @@ from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
 from animepipe.synthesis.refine import settings as refine_settings
 from animepipe.synthesis.synthesize import batch_table, database_files
 
-BATCH_SHEET = config["batch"].get("sheet") or f"{CAPTURE}/demo/clips.tsv"
+BATCH_SHEET = config["batch"].get("sheet") or L.demo("clips.tsv", capture=CAPTURE)
 BATCH = batch_table(
     sheet=config["batch"].get("sheet"),
     default_sheet=BATCH_SHEET,
@@ -28,10 +28,10 @@ SYNTH_DB = lambda wc: database_files(
 
 rule smoother:
     input:
-        nodes=f"{R}/graph/nodes.parquet",
-        curves=f"{R}/graph/curves.h5",
+        nodes=L.db("nodes"),
+        curves=L.db("curves"),
     output:
-        smoother=f"{R}/models/smoother.json",
+        smoother=L.db("smoother"),
     params:
         settings=settings("synthesis"),
         config=CFG_PATH,
@@ -55,11 +55,11 @@ rule refine_fit:
     input:
         unpack(lambda wc: database_files(R)),
         sheet=SHEET,
-        audio=expand(f"{R}/audio/{{utt}}.wav", utt=TRAIN),
-        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
-        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
+        audio=expand(L.audio(), utt=TRAIN),
+        phones=expand(L.phones(), utt=TRAIN),
+        tracks=expand(database_track(), utt=TRAIN),
     output:
-        refiner=f"{R}/models/refiner.npz",
+        refiner=L.db("refiner"),
     params:
         settings=settings("synthesis", "align", "prosody", "seed"),
         config=CFG_PATH,
@@ -83,12 +83,12 @@ rule refine_fit:
 rule baselines:
     input:
         sheet=SHEET,
-        model=f"{R}/models/pca_ica.npz",
-        tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
-        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=TRAIN),
-        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=TRAIN),
+        model=L.db("model"),
+        tracks=expand(database_track(), utt=TRAIN),
+        phones=expand(L.phones(), utt=TRAIN),
+        prosody=expand(L.prosody(), utt=TRAIN),
     output:
-        baselines=f"{R}/models/baselines.npz",
+        baselines=L.db("baselines"),
     params:
         settings=settings("synthesis"),
         config=CFG_PATH,
@@ -112,17 +112,17 @@ rule baselines:
 rule synthesize_heldout:
     input:
         unpack(SYNTH_DB),
-        audio=f"{R}/audio/{{utt}}.wav",
-        phones=f"{R}/phones/{{utt}}.parquet",
+        audio=L.audio(),
+        phones=L.phones(),
     output:
-        motion=f"{R}/clips/heldout-{{utt}}/motion.h5",
-        c3d=f"{R}/clips/heldout-{{utt}}/motion.c3d",
-        meta=f"{R}/clips/heldout-{{utt}}/meta.json",
+        motion=L.clip("motion.h5", "heldout-{utt}"),
+        c3d=L.clip("motion.c3d", "heldout-{utt}"),
+        meta=L.clip("meta.json", "heldout-{utt}"),
     params:
         settings=settings("synthesis", "seed"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
-        outdir=f"{R}/clips/heldout-{{utt}}",
+        outdir=L.clip_dir("heldout-{utt}"),
         emotion=lambda wc: EMOTION[wc.utt],
     conda:
         ENV
@@ -146,16 +146,16 @@ rule synthesize_batch:
         sheet=BATCH_SHEET,
         audio=lambda wc: BATCH_AUDIO[wc.clip],
     output:
-        motion=f"{R}/clips/{{clip}}/motion.h5",
-        c3d=f"{R}/clips/{{clip}}/motion.c3d",
-        meta=f"{R}/clips/{{clip}}/meta.json",
+        motion=L.clip("motion.h5"),
+        c3d=L.clip("motion.c3d"),
+        meta=L.clip("meta.json"),
     wildcard_constraints:
         clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
     params:
         settings=settings("synthesis", "seed"),
         config=CFG_PATH,
         db=lambda wc, input: str(Path(input.model).parents[1]),
-        outdir=f"{R}/clips/{{clip}}",
+        outdir=L.clip_dir(),
     conda:
         ENV
     log:
@@ -175,16 +175,16 @@ rule synthesize_batch:
 rule evaluate:
     input:
         sheet=SHEET,
-        model=f"{R}/models/pca_ica.npz",
-        baselines=f"{R}/models/baselines.npz",
-        tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=HELDOUT),
-        phones=expand(f"{R}/phones/{{utt}}.parquet", utt=HELDOUT),
-        prosody=expand(f"{R}/prosody/{{utt}}.h5", utt=HELDOUT),
-        clips=expand(f"{R}/clips/heldout-{{utt}}/motion.h5", utt=HELDOUT),
+        model=L.db("model"),
+        baselines=L.db("baselines"),
+        tracks=expand(L.track(), utt=HELDOUT),
+        phones=expand(L.phones(), utt=HELDOUT),
+        prosody=expand(L.prosody(), utt=HELDOUT),
+        clips=expand(L.clip("motion.h5", "heldout-{utt}"), utt=HELDOUT),
     output:
-        table=f"{R}/regression/heldout.tsv",
-        plot=report(f"{R}/regression/heldout.png", caption="../report/heldout.rst", category="Regression"),
-        metrics=f"{R}/regression/heldout_metrics.tsv",
+        table=L.regression("heldout.tsv"),
+        plot=report(L.regression("heldout.png"), caption="../report/heldout.rst", category="Regression"),
+        metrics=L.regression("heldout_metrics.tsv"),
     params:
         settings=settings("synthesis"),
         config=CFG_PATH,
@@ -207,6 +207,5 @@ rule evaluate:
 
 
 if HELDOUT:
-    add_targets(f"{R}/regression/heldout.tsv", f"{R}/regression/heldout.png",
-                f"{R}/regression/heldout_metrics.tsv")
-add_targets(*expand(f"{R}/clips/{{clip}}/motion.h5", clip=CLIPS))
+    add_targets(L.regression("heldout.tsv"), L.regression("heldout.png"), L.regression("heldout_metrics.tsv"))
+add_targets(*expand(L.clip("motion.h5"), clip=CLIPS))

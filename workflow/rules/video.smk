@@ -18,7 +18,7 @@ if config.get("video", {}).get("clips"):
         input:
             video=lambda wc: VIDEO_CLIPS[wc.vclip],
         output:
-            landmarks=f"{R}/video_landmarks/{{vclip}}.npz",
+            landmarks=L.video_landmarks(),
         params:
             settings=settings("video"),
             config=CFG_PATH,
@@ -38,18 +38,18 @@ if config.get("video", {}).get("clips"):
 
     rule video_corpus:
         input:
-            landmarks=expand(f"{R}/video_landmarks/{{vclip}}.npz", vclip=list(VIDEO_CLIPS)),
+            landmarks=expand(L.video_landmarks(), vclip=list(VIDEO_CLIPS)),
         output:
-            sheet=f"{R}/video_capture/sessions.tsv",
-            speakers=f"{R}/video_capture/video.tsv",
-            c3d=expand(f"{R}/video_capture/{{vclip}}.c3d", vclip=list(VIDEO_CLIPS)),
-            wav=expand(f"{R}/video_capture/{{vclip}}.wav", vclip=list(VIDEO_CLIPS)),
+            sheet=L.capture_sheet(capture=L.video_capture),
+            speakers=L.speakers(capture=L.video_capture),
+            c3d=expand(L.capture_c3d("{vclip}", capture=L.video_capture), vclip=list(VIDEO_CLIPS)),
+            wav=expand(L.capture_wav("{vclip}", capture=L.video_capture), vclip=list(VIDEO_CLIPS)),
         params:
             settings=settings("video"),
             clips=config["video"]["clips"],
             config=CFG_PATH,
-            outdir=f"{R}/video_capture",
-            cache=f"{R}/video_landmarks",
+            outdir=L.video_capture,
+            cache=L.video_landmarks_dir,
         conda:
             ENV
         log:
@@ -64,10 +64,10 @@ if config.get("video", {}).get("clips"):
             "animepipe video-corpus {params.clips:q} -o {params.outdir:q} --config {params.config:q} "
             "--cache {params.cache:q} > {log:q} 2>&1"
 
-    add_targets(f"{R}/video_capture/sessions.tsv")
+    add_targets(L.capture_sheet(capture=L.video_capture))
 
 
-if database_tracks_dir() != f"{R}/tracks":
+if database_tracks_dir() != L.tracks_dir:
     # As bench video's database: each training track's frames without a face (no marker at all in
     # its raw capture, the C3D the clean job read) bridged linearly first, with
     # video.bridge_margin_s (null: no bridging, no capture read). A capture file that is missing
@@ -89,12 +89,12 @@ if database_tracks_dir() != f"{R}/tracks":
     rule normalise_articulation:
         input:
             sheet=SHEET,
-            speakers=f"{CAPTURE}/video.tsv",
-            tracks=expand(f"{R}/tracks/{{utt}}.h5", utt=TRAIN),
+            speakers=L.speakers(capture=CAPTURE),
+            tracks=expand(L.track(), utt=TRAIN),
             captures=_DB_CAPTURES,
         output:
-            tracks=expand(f"{database_tracks_dir()}/{{utt}}.h5", utt=TRAIN),
-            model=f"{R}/models/articulation.json",
+            tracks=expand(database_track(), utt=TRAIN),
+            model=L.db("articulation"),
         params:
             settings=json.dumps({k: config["video"].get(k) for k in _DB_SETTINGS}, sort_keys=True),
             bridge=_BRIDGE_ARGS,
@@ -115,4 +115,4 @@ if database_tracks_dir() != f"{R}/tracks":
             "--speakers {input.speakers:q} --tracks {input.tracks:q} --out-dir {params.outdir:q} "
             "-o {output.model:q} {params.bridge} > {log:q} 2>&1"
 
-    add_targets(f"{R}/models/articulation.json")
+    add_targets(L.db("articulation"))
