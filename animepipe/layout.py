@@ -52,9 +52,13 @@ class Layout:
     ----------
     root : str or os.PathLike
         The results folder (the config's ``results``), relative or absolute.
+    capture_folder : str or os.PathLike, optional
+        A capture folder elsewhere (config ``capture.folder``, or one a stage writes); default
+        ``root/capture``, the simulated session.
     """
 
     root: str | os.PathLike
+    capture_folder: str | os.PathLike | None = None
 
     def _p(self, *parts: str) -> str:
         return str(Path(self.root, *parts)) if str(self.root) not in ("", ".") else str(Path(*parts))
@@ -73,8 +77,8 @@ class Layout:
     # ------------------------------------------------------------------ capture
     @property
     def capture(self) -> str:
-        """The simulated capture session's folder."""
-        return self._p("capture")
+        """The capture folder: ``capture_folder``, else the simulated session's ``root/capture``."""
+        return str(self.capture_folder) if self.capture_folder is not None else self._p("capture")
 
     def capture_sheet(self, *, capture: str | os.PathLike | None = None) -> str:
         """A capture folder's session sheet (``sessions.tsv``); default the simulated one."""
@@ -158,6 +162,11 @@ class Layout:
     def db(self, key: str) -> str:
         """A model file of the database by key (:data:`DATABASE_FILES`)."""
         return self._p(DATABASE_FILES[key])
+
+    @property
+    def graph_dir(self) -> str:
+        """The Anime Graph's folder (its nodes and curves, :class:`AnimeGraph.save`)."""
+        return str(Path(self.db("nodes")).parent)
 
     # ------------------------------------------------------------------ clips
     def clip_dir(self, clip: str = "{clip}") -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         summary_metrics,
         traces_for,
     )
+    from animepipe.layout import Layout
 
     cfg = load_config(args.config) if args.config else None
     heldout = _split(args.sheet, args.heldout, "heldout")
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         from animepipe.errors import InputError
 
         raise InputError(args.sheet, "no held-out utterances")
-    mp, rr = load_baselines(args.baselines or Path(args.db) / "models" / "baselines.npz")
+    mp, rr = load_baselines(args.baselines or Layout(args.db).db("baselines"))
     recorded, preds = heldout_predictions(args.db, heldout, mean_pose=mp, ridge=rr)
     first = recorded[heldout[0]]
     mouth = ((cfg or {}).get("synthesis") or {}).get("evaluate", {}).get("mouth") if cfg else None

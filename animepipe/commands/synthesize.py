@@ -155,10 +155,11 @@ def add_arguments_smoother_fit(p: argparse.ArgumentParser) -> None:
 def run_smoother_fit(args: argparse.Namespace) -> int:
     from animepipe.config import load_config
     from animepipe.database.graph import AnimeGraph
+    from animepipe.layout import Layout
     from animepipe.synthesis.synthesize import fit_smoother
 
     cfg = load_config(args.config) if args.config else None
-    graph = AnimeGraph.load(Path(args.db) / "graph")
+    graph = AnimeGraph.load(Layout(args.db).graph_dir)
     sm = fit_smoother(graph, config=cfg)
     sm.save(args.output)
     for g, c in sorted(sm.cutoffs_.items()):

@@ -21,6 +21,7 @@ def run_track_video(args: argparse.Namespace) -> int:
     from animepipe.atomic import atomic_path
     from animepipe.capture.video.corpus import Clip, build_capture, clip_landmarks
     from animepipe.errors import InputError
+    from animepipe.layout import Layout
 
     cfg = _config(args.config)
     if not (args.c3d or args.wav or args.landmarks):
@@ -37,16 +38,18 @@ def run_track_video(args: argparse.Namespace) -> int:
         cache.parent.mkdir()
         if args.landmarks and Path(args.landmarks).exists():
             shutil.copyfile(args.landmarks, cache)
-        build_capture([clip], Path(tmp) / "capture", config=cfg, cache_dir=cache.parent)
-        outputs = [(args.c3d, ".c3d"), (args.wav, ".wav")]
-        for arg, ext in outputs:
+        scratch = Layout(tmp)
+        build_capture([clip], scratch.capture, config=cfg, cache_dir=cache.parent)
+        outputs = [(args.c3d, ".c3d", scratch.capture_c3d(stem)),
+                   (args.wav, ".wav", scratch.capture_wav(stem))]
+        for arg, ext, made in outputs:
             if arg:
                 with atomic_path(arg, suffix=ext) as dst:
-                    shutil.copyfile(Path(tmp) / "capture" / f"{stem}{ext}", dst)
+                    shutil.copyfile(made, dst)
         if args.landmarks and not Path(args.landmarks).exists():
             with atomic_path(args.landmarks, suffix=".npz") as dst:
                 shutil.copyfile(cache, dst)
-    print(f"tracked {args.video} -> {', '.join(a for a, _ in outputs if a)}")
+    print(f"tracked {args.video} -> {', '.join(a for a, _, _ in outputs if a)}")
     return 0
 
 
@@ -59,11 +62,12 @@ def add_arguments_video_corpus(p: argparse.ArgumentParser) -> None:
 
 def run_video_corpus(args: argparse.Namespace) -> int:
     from animepipe.capture.video.corpus import build_capture, discover_clips
+    from animepipe.layout import Layout
 
     cfg = _config(args.config)
     clips = discover_clips(args.folder, config=cfg)
     sheet = build_capture(clips, args.output, config=cfg, cache_dir=args.cache)
-    print(f"{len(sheet)} clips -> {args.output}/sessions.tsv")
+    print(f"{len(sheet)} clips -> {Layout('', capture_folder=args.output).capture_sheet()}")
     return 0
 
 

@@ -247,15 +247,15 @@ def plot_heldout(
 
 
 # --------------------------------------------------------------- database-level helpers
-def _utt_files(db: os.PathLike | str, utt: str) -> dict[str, os.PathLike]:
-    from pathlib import Path
+def _utt_files(db: os.PathLike | str, utt: str) -> dict[str, str]:
+    from animepipe.layout import Layout
 
-    r = Path(db)
+    r = Layout(db)
     return {
-        "track": r / "tracks" / f"{utt}.h5",
-        "phones": r / "phones" / f"{utt}.parquet",
-        "prosody": r / "prosody" / f"{utt}.h5",
-        "clip": r / "clips" / f"heldout-{utt}" / "motion.h5",
+        "track": r.track(utt),
+        "phones": r.phones(utt),
+        "prosody": r.prosody(utt),
+        "clip": r.clip("motion.h5", f"heldout-{utt}"),
     }
 
 
@@ -289,6 +289,7 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
     from animepipe.database.decompose import MotionModel, fill_gaps
     from animepipe.database.graph import resample_curve
     from animepipe.evaluation.baselines import MeanPoseBaseline, RidgeBaseline
+    from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
     from animepipe.speech.prosody import load_prosody
 
@@ -296,7 +297,7 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
         from animepipe.errors import InputError
 
         raise InputError(None, "no training utterances for the baselines")
-    model = MotionModel.load(Path(db) / "models" / "pca_ica.npz")
+    model = MotionModel.load(Layout(db).db("model"))
     tracks, phones, feats, coeffs = [], [], [], []
     for u in train:
         f = _utt_files(db, u)
@@ -334,14 +335,13 @@ def heldout_predictions(
         ``anime`` (``R/clips/heldout-{utt}/motion.h5`` unless given in ``synthesized``),
         ``mean_pose`` and ``ridge``.
     """
-    from pathlib import Path
-
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import resample_curve
+    from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
     from animepipe.speech.prosody import load_prosody
 
-    model = model or MotionModel.load(Path(db) / "models" / "pca_ica.npz")
+    model = model or MotionModel.load(Layout(db).db("model"))
     recorded, preds = {}, {"anime": {}, "mean_pose": {}, "ridge": {}}
     for u in heldout:
         f = _utt_files(db, u)

@@ -30,6 +30,7 @@ from animepipe.capture.simulate import articulation as art
 from animepipe.capture.simulate import defects, tts
 from animepipe.capture.simulate.corpus import demo_clips, plan_rows
 from animepipe.capture.simulate.face import FaceModel, build_face, obj_text
+from animepipe.layout import Layout
 from animepipe.progress import progress
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS
@@ -142,15 +143,16 @@ def write_utterance(row: dict, *, seed: int, outdir: str | os.PathLike) -> tuple
     names, groups = face.marker_names, face.groups
     audio = Audio(sim["pcm"].astype(np.float32) / 32768.0, AUDIO_RATE)
     observed = Track(sim["observed"], RATE, names, groups=groups, meta={"utterance": utt})
-    write_c3d(out / f"{utt}.c3d", observed, audio=audio)
-    write_pcm16(out / f"{utt}.wav", sim["pcm"], AUDIO_RATE)
+    at = Layout(out, capture_folder=out)
+    write_c3d(at.capture_c3d(utt), observed, audio=audio)
+    write_pcm16(at.capture_wav(utt), sim["pcm"], AUDIO_RATE)
     meta = dict(sim["meta"])
     Track(sim["world"], RATE, names, groups=groups, head=sim["head"],
-          meta={**meta, "coordinates": "world"}).save(out / "truth" / f"{utt}.h5")
+          meta={**meta, "coordinates": "world"}).save(at.truth(utt))
     Track(sim["head_markers"], RATE, names, groups=groups, head=sim["head"],
           meta={"utterance": utt, "coordinates": "head", "emotion": row["emotion"]}).save(
-        out / "truth" / f"{utt}.head.h5")
-    write_text(out / "truth" / f"{utt}.phones.tsv", phones_tsv(utt, sim["phones"]))
+        at.truth(utt, "head.h5"))
+    write_text(at.truth(utt, "phones.tsv"), phones_tsv(utt, sim["phones"]))
     return utt, sim["n_frames"] / RATE
 
 
@@ -162,20 +164,20 @@ def _worker(args: tuple) -> tuple[str, float]:
 
 def write_face(outdir: str | os.PathLike, face: FaceModel) -> None:
     """face/face.obj, face/face_markers.json and face/rest.h5."""
-    out = Path(outdir) / "face"
-    write_text(out / "face.obj", obj_text(face))
+    at = Layout(outdir, capture_folder=outdir)
+    write_text(at.face("face.obj"), obj_text(face))
     binding = {"units": "mm", "coordinates": "head (x subject's left, y up, z forward)",
                "markers": {n: int(v) for n, v in zip(face.marker_names, face.marker_vertex)},
                "groups": face.groups,
                "vertex_regions": {k: [int(i) for i in v] for k, v in face.regions.items()}}
-    write_text(out / "face_markers.json", json.dumps(binding, indent=1) + "\n")
+    write_text(at.face("face_markers.json"), json.dumps(binding, indent=1) + "\n")
     Track(face.marker_rest[None], RATE, face.marker_names, groups=face.groups,
-          meta={"what": "marker rest positions (neutral face), head coordinates"}).save(out / "rest.h5")
+          meta={"what": "marker rest positions (neutral face), head coordinates"}).save(at.face("rest.h5"))
 
 
 def write_demo_clips(outdir: str | os.PathLike, *, preset: str, seed: int) -> None:
     """demo/clips.tsv + demo/{clip}.wav (16 kHz): novel sentences in chosen emotions."""
-    out = Path(outdir) / "demo"
+    at = Layout(outdir, capture_folder=outdir)
     lines = ["clip\taudio\ttranscript\temotion\tintensity"]
     for clip, emotion, text in demo_clips(preset):
         rng = np.random.default_rng(stable_seed(seed, "clip", clip))
@@ -183,9 +185,9 @@ def write_demo_clips(outdir: str | os.PathLike, *, preset: str, seed: int) -> No
         pad = np.zeros(int(0.3 * CLIP_RATE))
         x = np.concatenate([pad, tts.voice_quality(audio.samples, CLIP_RATE, emotion, rng), pad])
         x = x + rng.normal(size=x.shape[0]) * 10 ** (NOISE_FLOOR_DB / 20)
-        write_pcm16(out / f"{clip}.wav", _pcm16(x), CLIP_RATE)
+        write_pcm16(at.demo(f"{clip}.wav"), _pcm16(x), CLIP_RATE)
         lines.append(f"{clip}\t{clip}.wav\t{text}\t{emotion}\t1.0")
-    write_text(out / "clips.tsv", "\n".join(lines) + "\n")
+    write_text(at.demo("clips.tsv"), "\n".join(lines) + "\n")
 
 
 def sheet_tsv(rows: list[dict]) -> str:
@@ -234,7 +236,7 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         seconds = sum(d for _, d in done)
         write_face(tmp, face)
         write_demo_clips(tmp, preset=preset, seed=seed)
-        write_text(Path(tmp) / "sessions.tsv", sheet_tsv(rows))
+        write_text(Layout(tmp, capture_folder=tmp).capture_sheet(), sheet_tsv(rows))
     summary = {"utterances": len(rows), "minutes": round(seconds / 60.0, 3),
                "markers": len(face.marker_names), "seconds": round(time.perf_counter() - t0, 3)}
     log.info("simulated %s", summary)

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from animepipe.errors import InputError
+from animepipe.layout import Layout
 from animepipe.progress import progress
 
 log = logging.getLogger(__name__)
@@ -276,6 +277,7 @@ def build_capture(
     groups = marker_groups(names)
     every = int(opts["heldout_every"] or 0)
     with atomic_dir(out_dir) as tmp:
+        at = Layout(tmp, capture_folder=tmp)
         for k, c in enumerate(clips):
             video = videos[c.utterance]
             rate = float(opts["rate"]) if opts["rate"] else video.rate
@@ -287,8 +289,8 @@ def build_capture(
             if audio is None:
                 raise InputError(c.path, "the clip has no audio track")
             audio = Audio(audio.samples, audio.rate)
-            write_c3d(tmp / f"{c.utterance}.c3d", track, audio=audio)
-            write_wav(tmp / f"{c.utterance}.wav", audio)
+            write_c3d(at.capture_c3d(c.utterance), track, audio=audio)
+            write_wav(at.capture_wav(c.utterance), audio)
             split = "heldout" if every and (k % every) == every - 1 else "train"
             rows.append({"utterance": c.utterance, "sentence": c.sentence, "transcript": c.transcript,
                          "emotion": c.emotion, "take": 1, "split": split})
@@ -298,9 +300,9 @@ def build_capture(
         sheet = pd.DataFrame(rows, columns=COLUMNS)
         # takes: repeated (sentence, emotion) pairs are takes 1, 2, ...
         sheet["take"] = sheet.groupby(["sentence", "emotion"]).cumcount() + 1
-        sheet.to_csv(tmp / "sessions.tsv", sep="\t", index=False)
+        sheet.to_csv(at.capture_sheet(), sep="\t", index=False)
         pd.DataFrame([{"utterance": u, **f} for u, f in facts.items()]).to_csv(
-            tmp / "video.tsv", sep="\t", index=False, float_format="%.6g")
+            at.speakers(), sep="\t", index=False, float_format="%.6g")
         (tmp / "video.json").write_text(json.dumps(
             {"settings": {k: v for k, v in opts.items()}, "normalisation": norm_info,
              "markers": len(names)}, indent=1, sort_keys=True, default=str) + "\n")
