@@ -44,6 +44,11 @@ DATABASE_FILES: dict[str, str] = {
 MANIFEST = "manifest.json"
 
 
+def capture_layout(folder: str | os.PathLike) -> Layout:
+    """The paths inside one capture folder (sheet, C3D/WAV, truth, face, demo clips) alone."""
+    return Layout(folder, capture_folder=folder)
+
+
 @dataclass(frozen=True)
 class Layout:
     """Paths inside one results folder (``root``), as strings.

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from animepipe.bench._util import shared_data, workdir
+from animepipe.layout import capture_layout
 
 log = logging.getLogger(__name__)
 
@@ -122,16 +123,16 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
 
     cap = wd / "capture"
     preset = "tiny" if args.quick else "demo"
-    if not (cap / "sessions.tsv").exists():
+    if not Path(capture_layout(cap).capture_sheet()).exists():
         from animepipe.capture.simulate import simulate_session
 
         log.info("simulating the %s corpus into %s", preset, cap)
         simulate_session(cap, preset=preset, seed=int(cfg.get("seed", 2005)))
-    sheet = read_sheet(cap / "sessions.tsv")
+    sheet = read_sheet(capture_layout(cap).capture_sheet())
     errs, n_ref, failed = [], 0, []
     for row in sheet.itertuples(index=False):
         utt = row.utterance
-        audio = read_audio(cap / f"{utt}.wav").mono().resample(16000)
+        audio = read_audio(capture_layout(cap).capture_wav(utt)).mono().resample(16000)
         t0, c0 = time.perf_counter(), time.process_time()
         try:
             hyp = align(audio, row.transcript, utterance=utt, config=cfg)
@@ -141,7 +142,7 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
         timing["wall"] += time.perf_counter() - t0
         timing["cpu"] += time.process_time() - c0
         timing["audio"] += audio.duration
-        ref = _read_truth(cap / "truth" / f"{utt}.phones.tsv", utt, audio.duration)
+        ref = _read_truth(capture_layout(cap).truth(utt, "phones.tsv"), utt, audio.duration)
         e, n = boundary_errors(ref, hyp)
         errs.append(e)
         n_ref += n

@@ -46,7 +46,9 @@ def _descriptors(cache: Path, name: str, audios_fn, features: str, n_cepstrum: i
 
 def _demo_corpus(root: Path, *, preset: str, seed: int) -> Path | None:
     """The simulated demo session (made once in the workdir); None when the simulator fails."""
-    sheet = root / "sessions.tsv"
+    from animepipe.layout import capture_layout
+
+    sheet = Path(capture_layout(root).capture_sheet())
     if not sheet.exists():
         cmd = [sys.executable, "-m", "animepipe", "simulate", "--preset", preset, "--seed", str(seed),
                "-o", str(root)]

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from animepipe.bench._util import timer, workdir
+from animepipe.layout import Layout, capture_layout
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ def _session(root: Path, preset: str, seed: int) -> Path:
     from animepipe.capture.simulate import simulate_session
 
     out = root / preset
-    if not (out / "sessions.tsv").exists():
+    if not Path(capture_layout(out).capture_sheet()).exists():
         log.info("simulating the %s preset into %s", preset, out)
         simulate_session(out, preset=preset, seed=seed, threads=2)
     return out
@@ -55,7 +56,7 @@ def _accuracy(session: Path, cfg: dict) -> dict:
     from animepipe.errors import InputError
     from animepipe.track import Track
 
-    sheet = session / "sessions.tsv"
+    sheet = capture_layout(session).capture_sheet()
     utts = list(read_sheet(sheet)["utterance"])
     params = CleanParams.from_config(cfg)
     sq = {"short": [], "long": []}
@@ -65,14 +66,15 @@ def _accuracy(session: Path, cfg: dict) -> dict:
     rejected = 0
     for utt in utts:
         try:
-            cap = ingest(session / f"{utt}.c3d", session / f"{utt}.wav", cfg=cfg, sheet=sheet, utterance=utt)
+            c = capture_layout(session)
+            cap = ingest(c.capture_c3d(utt), c.capture_wav(utt), cfg=cfg, sheet=sheet, utterance=utt)
         except InputError as exc:
             log.warning("rejected: %s", exc)
             rejected += 1
             continue
         cleaned, rep = clean_track(cap.track, params=params)
-        truth = Track.load(session / "truth" / f"{utt}.h5")
-        truth_head = Track.load(session / "truth" / f"{utt}.head.h5")
+        truth = Track.load(capture_layout(session).truth(utt))
+        truth_head = Track.load(capture_layout(session).truth(utt, "head.h5"))
         idx = {n: i for i, n in enumerate(cleaned.names)}
         tidx = {n: i for i, n in enumerate(truth.names)}
         w = cleaned.world()
@@ -171,14 +173,14 @@ def _clean_one(job: tuple) -> tuple[float, float, str]:
     with threadpool_limits(1):
         try:
             clean_utterance(
-                session / f"{utt}.c3d",
-                session / f"{utt}.wav",
+                capture_layout(session).capture_c3d(utt),
+                capture_layout(session).capture_wav(utt),
                 cfg=cfg,
-                sheet=session / "sessions.tsv",
+                sheet=capture_layout(session).capture_sheet(),
                 utterance=utt,
-                track_out=out / "tracks" / f"{utt}.h5",
-                audio_out=out / "audio" / f"{utt}.wav",
-                qc_out=out / "qc" / f"{utt}.tsv",
+                track_out=Layout(out).track(utt),
+                audio_out=Layout(out).audio(utt),
+                qc_out=Layout(out).qc(utt),
                 plot_out=None,
             )
         except InputError as exc:  # sent back as text: InputError does not pickle
@@ -192,7 +194,7 @@ def _speed(session: Path, out: Path, cfg: dict, *, workers: int = 2) -> dict:
 
     from animepipe.capture.sheet import read_sheet
 
-    utts = list(read_sheet(session / "sessions.tsv")["utterance"])
+    utts = list(read_sheet(capture_layout(session).capture_sheet())["utterance"])
     shutil.rmtree(out, ignore_errors=True)
     jobs = [(session, out, cfg, u) for u in utts]
     ctx = mp.get_context("fork")
@@ -222,28 +224,29 @@ def _quiet() -> None:
 def _duration(session: Path, utt: str) -> float:
     import soundfile as sf
 
-    return sf.info(str(session / f"{utt}.wav")).duration
+    return sf.info(capture_layout(session).capture_wav(utt)).duration
 
 
 def _plot_seconds(session: Path, out: Path, cfg: dict, n: int = 5) -> float:
     from animepipe.capture.clean.job import clean_utterance
     from animepipe.capture.sheet import read_sheet
 
-    utts = list(read_sheet(session / "sessions.tsv")["utterance"])[:n]
+    utts = list(read_sheet(capture_layout(session).capture_sheet())["utterance"])[:n]
     per = []
     for u in utts:
         args = dict(
             cfg=cfg,
-            sheet=session / "sessions.tsv",
+            sheet=capture_layout(session).capture_sheet(),
             utterance=u,
             track_out=out / "t.h5",
             audio_out=out / "a.wav",
             qc_out=out / "q.tsv",
         )
         t0 = time.perf_counter()
-        clean_utterance(session / f"{u}.c3d", session / f"{u}.wav", plot_out=None, **args)
+        c = capture_layout(session)
+        clean_utterance(c.capture_c3d(u), c.capture_wav(u), plot_out=None, **args)
         t1 = time.perf_counter()
-        clean_utterance(session / f"{u}.c3d", session / f"{u}.wav", plot_out=out / "p.png", **args)
+        clean_utterance(c.capture_c3d(u), c.capture_wav(u), plot_out=out / "p.png", **args)
         per.append(time.perf_counter() - t1 - (t1 - t0))
     return round(float(np.median(per)), 4)
 

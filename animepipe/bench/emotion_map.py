@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from animepipe.bench._util import peak_rss_mb, workdir
+from animepipe.layout import capture_layout
 
 log = logging.getLogger(__name__)
 
@@ -67,18 +68,18 @@ CV_FOLDS = 3
 
 
 def _truth_path(capture: Path, utt: str) -> Path:
-    for name in (f"{utt}.head.h5", f"{utt}.h5"):
-        p = capture / "truth" / name
+    for ext in ("head.h5", "h5"):
+        p = Path(capture_layout(capture).truth(utt, ext))
         if p.exists():
             return p
-    raise FileNotFoundError(f"no truth track for {utt} in {capture / 'truth'}")
+    raise FileNotFoundError(f"no truth track for {utt} in {p.parent}")
 
 
 def _capture(wd: Path, *, preset: str, seed: int) -> Path:
     from animepipe.capture.simulate import simulate_session
 
     capture = wd / f"capture-{preset}-{seed}"
-    if not (capture / "sessions.tsv").exists():
+    if not Path(capture_layout(capture).capture_sheet()).exists():
         simulate_session(capture, preset=preset, seed=seed, threads=1)
     return capture
 
@@ -95,8 +96,8 @@ def _cleaned(capture: Path, sheet_path: Path, utts: list[str], *, cfg: dict, out
     for utt in utts:
         path = out / f"{utt}.h5"
         if not path.exists():
-            cap = ingest(capture / f"{utt}.c3d", capture / f"{utt}.wav", cfg=cfg, sheet=sheet_path,
-                         utterance=utt)
+            c = capture_layout(capture)
+            cap = ingest(c.capture_c3d(utt), c.capture_wav(utt), cfg=cfg, sheet=sheet_path, utterance=utt)
             cleaned, _ = clean_track(cap.track, params=params)
             with atomic_path(path) as tmp:
                 cleaned.save(tmp)
@@ -110,7 +111,7 @@ def _second_takes(capture: Path, wd: Path, rows: list[dict], *, seed: int) -> tu
     from animepipe.capture.simulate.session import write_utterance
 
     out = wd / f"{capture.name}-take2"
-    sheet = out / "sessions.tsv"
+    sheet = Path(capture_layout(out).capture_sheet())
     if not sheet.exists():
         cols = ["utterance", "sentence", "transcript", "emotion", "take", "split"]
         lines = ["\t".join(cols)]
@@ -265,12 +266,12 @@ def run(args) -> dict:
         t0 = time.perf_counter()
         capture = _capture(wd, preset=preset, seed=seed)
         sim_s = time.perf_counter() - t0
-        sheet = read_sheet(capture / "sessions.tsv")
+        sheet = read_sheet(capture_layout(capture).capture_sheet())
         multi = sheet.groupby("sentence")["emotion"].transform("nunique") >= 2
         sheet = sheet[multi]
         utts = list(sheet["utterance"])
         t0 = time.perf_counter()
-        cleaned = _cleaned(capture, capture / "sessions.tsv", utts, cfg=cfg,
+        cleaned = _cleaned(capture, capture_layout(capture).capture_sheet(), utts, cfg=cfg,
                            out=wd / f"{capture.name}-tracks")
         clean_s = time.perf_counter() - t0
         truth = {u: Track.load(_truth_path(capture, u)) for u in utts}

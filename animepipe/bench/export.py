@@ -21,13 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from animepipe.bench._util import shared_data, workdir
+from animepipe.layout import Layout
 
 
 def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], Path, str, list[Path]]:
     """Held-out clips, the rest pose, a description, and the training motions (for calibration)."""
     import pandas as pd
-
-    from animepipe.layout import Layout
 
     # the config's results folder, relative to the working directory (a checkout's results/)
     layout = Layout(cfg["results"])
@@ -44,11 +43,11 @@ def _clips(cfg: dict, tmp: Path, quick: bool) -> tuple[list[tuple[str, Path]], P
 
     df = plan(preset="tiny", seed=cfg["seed"])
     held = list(df.loc[df["split"] == "heldout", "utterance"])
-    simulate_session(tmp / "capture", preset="tiny", seed=cfg["seed"], threads=2)
-    truth = tmp / "capture" / "truth"
-    clips = [(u, truth / f"{u}.head.h5") for u in held[: 1 if quick else None]]
-    train = [truth / f"{u}.head.h5" for u in df.loc[df["split"] == "train", "utterance"]]
-    rest = tmp / "capture" / "face" / "rest.h5"
+    scratch = Layout(tmp)
+    simulate_session(scratch.capture, preset="tiny", seed=cfg["seed"], threads=2)
+    clips = [(u, Path(scratch.truth(u, "head.h5"))) for u in held[: 1 if quick else None]]
+    train = [Path(scratch.truth(u, "head.h5")) for u in df.loc[df["split"] == "train", "utterance"]]
+    rest = Path(scratch.face("rest.h5"))
     return clips, rest, "recorded held-out utterances (tiny simulated corpus)", train
 
 

@@ -38,9 +38,10 @@ SOURCE = ("simulator truth: truth/{utt}.head.h5 (clean head-coordinate markers +
 def _corpus(root: Path, *, seed: int, quick: bool) -> Path:
     """The simulated paper session with prosody, cached under ``root``."""
     from animepipe.capture.simulate import simulate_session
+    from animepipe.layout import capture_layout
 
     sim = root / ("paper_quick" if quick else "paper")
-    if not (sim / "sessions.tsv").exists():
+    if not Path(capture_layout(sim).capture_sheet()).exists():
         simulate_session(sim, preset="paper", seed=seed, threads=2, limit=120 if quick else None)
     pros = root / ("prosody_quick" if quick else "prosody")
     done = pros / "done.json"
@@ -53,16 +54,18 @@ def _corpus(root: Path, *, seed: int, quick: bool) -> Path:
 def _prosody(sim: Path, out: Path) -> None:
     from animepipe.audio import read_audio
     from animepipe.capture.sheet import read_sheet
+    from animepipe.layout import capture_layout
     from animepipe.speech.prosody import prosody_features, save_prosody
     from animepipe.track import Track
 
-    sheet = read_sheet(sim / "sessions.tsv")
+    cap = capture_layout(sim)
+    sheet = read_sheet(cap.capture_sheet())
     for utt in sheet.loc[sheet["split"] == "train", "utterance"]:
         p = out / f"{utt}.h5"
         if p.exists():
             continue
-        track = Track.load(sim / "truth" / f"{utt}.head.h5")
-        feats = prosody_features(read_audio(sim / f"{utt}.wav"), frame_rate=track.rate,
+        track = Track.load(cap.truth(utt, "head.h5"))
+        feats = prosody_features(read_audio(cap.capture_wav(utt)), frame_rate=track.rate,
                                  n_frames=track.n_frames)
         save_prosody(p, feats, track.rate)
 
@@ -77,16 +80,18 @@ def measure(sim: Path, pros: Path, out: Path, *, seed: int, config: str | None) 
     from animepipe.config import load_config
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import AnimeGraph, build_graph
+    from animepipe.layout import capture_layout
     from animepipe.speech.prosody import load_prosody
     from animepipe.track import Track
 
     cfg = load_config(config) if config else load_config()
     dopts = cfg["decompose"]
     t0 = time.perf_counter()
-    sheet = read_sheet(sim / "sessions.tsv")
+    cap = capture_layout(sim)
+    sheet = read_sheet(cap.capture_sheet())
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
-    tracks = {u: Track.load(sim / "truth" / f"{u}.head.h5") for u in train}
-    phones = {u: pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
+    tracks = {u: Track.load(cap.truth(u, "head.h5")) for u in train}
+    phones = {u: pd.read_csv(cap.truth(u, "phones.tsv"), sep="\t", keep_default_na=False)
               for u in train}
     prosody, rates = {}, {}
     for u in train:
@@ -141,14 +146,16 @@ def _search_timing(graph, sim: Path, sheet) -> dict:
 
     from animepipe.audio import read_audio
     from animepipe.database.graph import phone_curves
+    from animepipe.layout import capture_layout
     from animepipe.speech.prosody import prosody_features
     from animepipe.synthesis.search import search
 
+    cap = capture_layout(sim)
     held = list(sheet.loc[sheet["split"] == "heldout", "utterance"])
     phones, curves, seconds = [], [], 0.0
     for u in held:
-        ph = pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
-        feats = prosody_features(read_audio(sim / f"{u}.wav"), frame_rate=graph.rate)
+        ph = pd.read_csv(cap.truth(u, "phones.tsv"), sep="\t", keep_default_na=False)
+        feats = prosody_features(read_audio(cap.capture_wav(u)), frame_rate=graph.rate)
         phones += list(ph["phone"])
         curves += phone_curves(ph, feats, rate=graph.rate)
         seconds += float(ph["end"].max())

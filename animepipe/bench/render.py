@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from animepipe.bench._util import shared_data, workdir
+from animepipe.layout import capture_layout
 
 #: Landmark groups of the 68-point (Multi-PIE) layout driving each region.
 _REGIONS = {
@@ -79,10 +80,11 @@ def _demo_face(tmp, cfg):
 
     model = build_face()
     write_face(tmp, model)
+    made = capture_layout(tmp)  # write_face lays the face out as in a capture folder
     face = load_face(
-        mesh_path=tmp / "face" / "face.obj",
-        binding_path=tmp / "face" / "face_markers.json",
-        rest_path=tmp / "face" / "rest.h5",
+        mesh_path=made.face("face.obj"),
+        binding_path=made.face("face_markers.json"),
+        rest_path=made.face("rest.h5"),
         names=model.marker_names,
         cfg=cfg,
     )

@@ -59,6 +59,7 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     from animepipe.capture.simulate import simulate_session
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import build_graph
+    from animepipe.layout import Layout
     from animepipe.speech.align import align_file
     from animepipe.speech.prosody import load_prosody
     from animepipe.track import Track
@@ -66,10 +67,11 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     seed = int(cfg["seed"])
     capture = root / f"{preset}-{seed}" / "capture"
     r = root / f"{preset}-{seed}" / "R"
+    lay = Layout(r, capture_folder=capture)
     t0 = time.perf_counter()
-    if not (capture / "sessions.tsv").exists():
+    if not Path(lay.capture_sheet()).exists():
         simulate_session(capture, preset=preset, seed=seed, threads=2)
-    sheet = read_sheet(capture / "sessions.tsv")
+    sheet = read_sheet(lay.capture_sheet())
     try:
         from animepipe.capture.clean.job import clean_utterance
     except ImportError:  # pragma: no cover - the clean stage is part of the package
@@ -84,43 +86,43 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     }
     for row in sheet.itertuples(index=False):
         u = row.utterance
-        track_p, audio_p = r / "tracks" / f"{u}.h5", r / "audio" / f"{u}.wav"
+        track_p, audio_p = Path(lay.track(u)), Path(lay.audio(u))
         if not track_p.exists():
             if clean_utterance is not None:
                 clean_utterance(
-                    capture / f"{u}.c3d",
-                    capture / f"{u}.wav",
+                    lay.capture_c3d(u),
+                    lay.capture_wav(u),
                     cfg=cfg,
-                    sheet=capture / "sessions.tsv",
+                    sheet=lay.capture_sheet(),
                     utterance=u,
                     track_out=track_p,
                     audio_out=audio_p,
-                    qc_out=r / "qc" / f"{u}.tsv",
+                    qc_out=lay.qc(u),
                 )
             else:  # pragma: no cover
                 from animepipe.audio import read_audio, write_wav
 
-                Track.load(capture / "truth" / f"{u}.head.h5").save(track_p)
-                write_wav(audio_p, read_audio(capture / f"{u}.wav").mono().resample(16000))
-        if not (r / "prosody" / f"{u}.h5").exists():
+                Track.load(lay.truth(u, "head.h5")).save(track_p)
+                write_wav(audio_p, read_audio(lay.capture_wav(u)).mono().resample(16000))
+        if not Path(lay.prosody(u)).exists():
             tr = Track.load(track_p)
             align_file(
                 audio_p,
                 transcript=row.transcript,
                 utterance=u,
                 config=cfg,
-                phones=r / "phones" / f"{u}.parquet",
-                textgrid=r / "phones" / f"{u}.TextGrid",
-                prosody=r / "prosody" / f"{u}.h5",
+                phones=lay.phones(u),
+                textgrid=lay.phones(u, "TextGrid"),
+                prosody=lay.prosody(u),
                 rate=tr.rate,
                 n_frames=tr.n_frames,
             )
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
-    if not (r / "graph" / "curves.h5").exists():
+    if not Path(lay.db("curves")).exists():
         from animepipe.speech.align import load_phones
 
         d = cfg["decompose"]
-        tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
+        tracks = {u: Track.load(lay.track(u)) for u in train}
         model = MotionModel(
             variance=d["variance"],
             seed=seed,
@@ -129,11 +131,11 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
             max_ica_frames=d["max_ica_frames"],
             head_ica=d["head_ica"],
         ).fit(list(tracks.values()))
-        model.save(r / "models" / "pca_ica.npz")
-        phones = {u: load_phones(r / "phones" / f"{u}.parquet") for u in train}
+        model.save(lay.db("model"))
+        phones = {u: load_phones(lay.phones(u)) for u in train}
         pros, rates = {}, {}
         for u in train:
-            pros[u], rates[u] = load_prosody(r / "prosody" / f"{u}.h5")
+            pros[u], rates[u] = load_prosody(lay.prosody(u))
         build_graph(
             tracks=tracks,
             phones=phones,
@@ -142,7 +144,7 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
             model=model,
             prosody_rate=rates,
             min_candidates=cfg["graph"]["min_candidates"],
-        ).save(r / "graph")
+        ).save(lay.graph_dir)
     source["build_seconds"] = round(time.perf_counter() - t0, 1)
     del pd
     return r, source
@@ -160,35 +162,37 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         heldout_table,
         summary_metrics,
     )
+    from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
     from animepipe.synthesis.refine import fit_refiner
     from animepipe.synthesis.refine import settings as refine_settings
     from animepipe.synthesis.synthesize import Database, fit_smoother, synthesize, write_synthesis
 
-    sheet = read_sheet(r.parent / "capture" / "sessions.tsv")
+    lay = Layout(r, capture_folder=r.parent / "capture")  # as database() lays them out
+    sheet = read_sheet(lay.capture_sheet())
     train = list(sheet.loc[sheet["split"] == "train", "utterance"])
     heldout = list(sheet.loc[sheet["split"] == "heldout", "utterance"])
-    fit_smoother(AnimeGraph.load(r / "graph"), config=cfg).save(r / "models" / "smoother.json")
+    fit_smoother(AnimeGraph.load(lay.graph_dir), config=cfg).save(lay.db("smoother"))
     mp, rr = fit_baselines(r, train, config=cfg)
-    save_baselines(r / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+    save_baselines(lay.db("baselines"), mean_pose=mp, ridge=rr)
     refiner = None
     if refine_settings(cfg)["enabled"]:
         t_ref = time.perf_counter()
         refiner = fit_refiner(r, sheet=sheet, config=cfg)
-        refiner.save(r / "models" / "refiner.npz")
+        refiner.save(lay.db("refiner"))
         t_ref = time.perf_counter() - t_ref
     else:
-        (r / "models" / "refiner.npz").unlink(missing_ok=True)
+        Path(lay.db("refiner")).unlink(missing_ok=True)
     db = Database.load(r, config=cfg)
     emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
     seconds, n_jumps, n_phones = 0.0, 0, 0
     for u in heldout:
-        audio = read_audio(r / "audio" / f"{u}.wav")
+        audio = read_audio(lay.audio(u))
         t0 = time.perf_counter()
         syn = synthesize(
             audio,
             db=db,
-            phones=load_phones(r / "phones" / f"{u}.parquet"),
+            phones=load_phones(lay.phones(u)),
             emotion=emotion[u],
             config=cfg,
             name=u,
@@ -196,7 +200,7 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         seconds += time.perf_counter() - t0
         n_jumps += int(syn.meta["cost"]["n_jumps"])
         n_phones += len(syn.meta["path"])
-        write_synthesis(r / "clips" / f"heldout-{u}", syn, audio=audio)
+        write_synthesis(lay.clip_dir(f"heldout-{u}"), syn, audio=audio)
     recorded, preds = heldout_predictions(r, heldout, mean_pose=mp, ridge=rr, model=db.model)
     first = recorded[heldout[0]]
     mouth = cfg["synthesis"].get("evaluate", {}).get("mouth")
@@ -207,8 +211,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         upper=first.groups["upper"],
         mouth=tuple(mouth) if mouth else None,
     )
-    (r / "regression").mkdir(exist_ok=True)
-    table.to_csv(r / "regression" / "heldout.tsv", sep="\t", index=False, float_format="%.4f")
+    Path(lay.regression("heldout.tsv")).parent.mkdir(exist_ok=True)
+    table.to_csv(lay.regression("heldout.tsv"), sep="\t", index=False, float_format="%.4f")
     m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
     out = {k: round(v, 4) for k, v in m.items()}
     # Ablations on the same data: what each step and each extension is worth.
@@ -237,8 +241,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         c = {**cfg, "synthesis": syn_cfg}
         alt = {}
         for u in heldout:
-            audio = read_audio(r / "audio" / f"{u}.wav")
-            ph = load_phones(r / "phones" / f"{u}.parquet")
+            audio = read_audio(lay.audio(u))
+            ph = load_phones(lay.phones(u))
             alt[u] = synthesize(audio, db=db, phones=ph, emotion=emotion[u], config=c, name=u).track
         t = heldout_table(
             recorded,
@@ -255,8 +259,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     no_blend = {**cfg, "synthesis": {**cfg["synthesis"], "blend": False}}
     floors = {
         key: {
-            u: oracle_track(db, read_audio(r / "audio" / f"{u}.wav"),
-                            load_phones(r / "phones" / f"{u}.parquet"), recorded[u],
+            u: oracle_track(db, read_audio(lay.audio(u)),
+                            load_phones(lay.phones(u)), recorded[u],
                             emotion=emotion[u], config=conf)
             for u in heldout
         }
@@ -357,11 +361,13 @@ def _long_input(sim: Path, heldout: list[str], *, seconds: float):
     import pandas as pd
 
     from animepipe.audio import Audio, read_audio
+    from animepipe.layout import capture_layout
 
+    cap = capture_layout(sim)
     chunks, tables, t = [], [], 0.0
     for u in heldout:
-        a = read_audio(sim / f"{u}.wav").mono().resample(16000)
-        ph = pd.read_csv(sim / "truth" / f"{u}.phones.tsv", sep="\t", keep_default_na=False)
+        a = read_audio(cap.capture_wav(u)).mono().resample(16000)
+        ph = pd.read_csv(cap.truth(u, "phones.tsv"), sep="\t", keep_default_na=False)
         ph = ph.assign(start=ph["start"] + t, end=ph["end"] + t)
         chunks.append(a.samples)
         tables.append(ph)
@@ -380,6 +386,7 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
     from animepipe.config import load_config
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import AnimeGraph
+    from animepipe.layout import capture_layout
     from animepipe.synthesis.synthesize import Database, _template, fit_smoother, synthesize
 
     cfg = load_config(config_path)
@@ -391,7 +398,7 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
     smoother = fit_smoother(graph, config=cfg)
     smoother_s = time.perf_counter() - t0
     db = Database(graph=graph, model=model, smoother=smoother, template=_template(model, cfg))
-    sheet = read_sheet(sim / "sessions.tsv")
+    sheet = read_sheet(capture_layout(sim).capture_sheet())
     held = sheet.loc[sheet["split"] == "heldout"]
     if held.empty:  # a --quick subset may hold no held-out utterance: use the last ones
         held = sheet.iloc[::-1]
@@ -509,17 +516,19 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     from animepipe.config import load_config
     from animepipe.database.graph import without_nodes
     from animepipe.evaluation.baselines import MeanPoseBaseline
+    from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
     from animepipe.synthesis.synthesize import Database, synthesize
     from animepipe.track import Track
 
-    cfg = load_config(r / "config.yaml")
-    sheet = read_sheet(r / "capture" / "sessions.tsv")
+    lay = Layout(r)  # a workflow's results folder
+    cfg = load_config(lay.config)
+    sheet = read_sheet(lay.capture_sheet())
     train = sheet[sheet["split"] == "train"]
     # the refinement was learned from every training sentence: it would have seen the left-out one
     db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False)
-    data = {u: (read_audio(r / "audio" / f"{u}.wav"), load_phones(r / "phones" / f"{u}.parquet"),
-                Track.load(r / "tracks" / f"{u}.h5")) for u in train["utterance"]}
+    data = {u: (read_audio(lay.audio(u)), load_phones(lay.phones(u)), Track.load(lay.track(u)))
+            for u in train["utterance"]}
     emotion = dict(zip(train["utterance"], train["emotion"]))
     lips = db.template.groups["lips"]
     acc = {k: [0.0, 0] for k in [*variants, *(["mean_pose"] if baseline else [])]}

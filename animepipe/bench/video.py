@@ -53,6 +53,8 @@ from pathlib import Path
 
 import numpy as np
 
+from animepipe.layout import Layout, capture_layout
+
 log = logging.getLogger(__name__)
 
 CORPORA = ("grid", "lrs2", "cremad")
@@ -77,7 +79,7 @@ def _capture(wd: Path, *, real: Path, cfg: dict, quick: bool) -> tuple[Path, lis
     if quick:
         clips = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k)][:2]]
     cap = wd / ("capture_quick" if quick else "capture")
-    if not (cap / "sessions.tsv").exists():
+    if not Path(capture_layout(cap).capture_sheet()).exists():
         vcfg = {**cfg, "video": {**cfg.get("video", {}), "heldout_every": 0}}
         build_capture(clips, cap, config=vcfg, cache_dir=wd / "landmarks")
     return cap, clips
@@ -95,39 +97,40 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
 
     margin_s = settings(cfg)["bridge_margin_s"]  # None: keep the cleaning stage's fill
     margin_s = None if margin_s is None else float(margin_s)
-    sheet = read_sheet(cap / "sessions.tsv")
+    lc, lr = capture_layout(cap), Layout(r)
+    sheet = read_sheet(lc.capture_sheet())
     for row in sheet.itertuples(index=False):
         u = row.utterance
-        tp, ap = r / "tracks" / f"{u}.h5", r / "audio" / f"{u}.wav"
+        tp, ap = Path(lr.track(u)), Path(lr.audio(u))
         done = Track.load(tp).meta if tp.exists() else None
         # bridged with another margin (or bridged, now not wanted, or without the recording kept):
         # clean again from the capture
         if done is None or done.get("bridge_margin_s", margin_s) != margin_s or (
                 "bridge_margin_s" in done and not (r / "recorded" / f"{u}.h5").exists()):
             (r / "recorded" / f"{u}.h5").unlink(missing_ok=True)
-            clean_utterance(cap / f"{u}.c3d", cap / f"{u}.wav", cfg=cfg, sheet=cap / "sessions.tsv",
-                            utterance=u, track_out=tp, audio_out=ap, qc_out=r / "qc" / f"{u}.tsv")
+            clean_utterance(lc.capture_c3d(u), lc.capture_wav(u), cfg=cfg, sheet=lc.capture_sheet(),
+                            utterance=u, track_out=tp, audio_out=ap, qc_out=lr.qc(u))
         tr = Track.load(tp)
         # A frame with no face has no marker to fill from: the cleaning stage's fill there is no
         # measurement, so the database gets a straight line across it (videotrack.repair). The
         # figures compare with the cleaning stage's track as it was (R/recorded).
         # (bridge_capture_gaps: the workflow's normalise-articulation step bridges the same way)
         if margin_s is not None and "bridge_margin_s" not in tr.meta:
-            bridged = bridge_capture_gaps(tr, read_c3d(cap / f"{u}.c3d").track.markers, margin_s=margin_s)
+            bridged = bridge_capture_gaps(tr, read_c3d(lc.capture_c3d(u)).track.markers, margin_s=margin_s)
             if bridged is not tr:
                 (r / "recorded").mkdir(exist_ok=True)
                 tr.save(r / "recorded" / f"{u}.h5")
                 bridged.save(tp)
-        if not (r / "prosody" / f"{u}.h5").exists():
+        if not Path(lr.prosody(u)).exists():
             align_file(ap, transcript=row.transcript, utterance=u, config=cfg,
-                       phones=r / "phones" / f"{u}.parquet", prosody=r / "prosody" / f"{u}.h5",
+                       phones=lr.phones(u), prosody=lr.prosody(u),
                        rate=tr.rate, n_frames=tr.n_frames)
 
 
 def _recorded(r: Path, u: str) -> Path:
     """The cleaned recording of ``u`` (the cleaning stage's output, before any bridging)."""
     p = r / "recorded" / f"{u}.h5"
-    return p if p.exists() else r / "tracks" / f"{u}.h5"
+    return p if p.exists() else Path(Layout(r).track(u))
 
 
 def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict, sheet,
@@ -178,7 +181,7 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
         link = fold / sub
         if not link.exists():
             os.symlink(os.path.relpath(r / sub, fold), link)
-    tdir = fold / "tracks"
+    tdir = Path(Layout(fold).tracks_dir)
     if tdir.is_symlink() or tdir.is_file():
         tdir.unlink()
     elif tdir.exists():
@@ -187,36 +190,37 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     if held:  # heldout_predictions reads the recording from here
         os.symlink(os.path.relpath(_recorded(r, held), tdir), tdir / f"{held}.h5")
     d = cfg["decompose"]
-    tracks = {u: Track.load(r / "tracks" / f"{u}.h5") for u in train}
-    (fold / "models").mkdir(exist_ok=True)
+    lr, lf = Layout(r), Layout(fold)
+    tracks = {u: Track.load(lr.track(u)) for u in train}
+    Path(lf.db("model")).parent.mkdir(exist_ok=True)
     if normalise:  # the workflow's normalise-articulation step, on this fold's training clips
         norm, tracks = normalise_tracks(tracks, speakers=speakers,
                                         rest_quantile=float(vopts["rest_quantile"]))
-        norm.save(fold / "models" / "articulation.json")
+        norm.save(lf.db("articulation"))
     for u, t in tracks.items() if baselines else ():  # the baselines read their training tracks here
         if normalise:
             t.save(tdir / f"{u}.h5")
         else:
-            os.symlink(os.path.relpath(r / "tracks" / f"{u}.h5", tdir), tdir / f"{u}.h5")
+            os.symlink(os.path.relpath(lr.track(u), tdir), tdir / f"{u}.h5")
     model = MotionModel(variance=d["variance"], seed=int(cfg["seed"]), max_ica_iter=d["max_ica_iter"],
                         ica_tol=d["ica_tol"], max_ica_frames=d["max_ica_frames"],
                         head_ica=d["head_ica"]).fit(list(tracks.values()))
-    model.save(fold / "models" / "pca_ica.npz")
+    model.save(lf.db("model"))
     pros, rates = {}, {}
     for u in train:
-        pros[u], rates[u] = load_prosody(r / "prosody" / f"{u}.h5")
-    graph = build_graph(tracks=tracks, phones={u: load_phones(r / "phones" / f"{u}.parquet") for u in train},
+        pros[u], rates[u] = load_prosody(lr.prosody(u))
+    graph = build_graph(tracks=tracks, phones={u: load_phones(lr.phones(u)) for u in train},
                         prosody=pros, sheet=sheet, model=model, prosody_rate=rates,
                         min_candidates=cfg["graph"]["min_candidates"])
-    graph.save(fold / "graph")
-    fit_smoother(graph, config=cfg).save(fold / "models" / "smoother.json")
-    (fold / "models" / "refiner.npz").unlink(missing_ok=True)
+    graph.save(lf.graph_dir)
+    fit_smoother(graph, config=cfg).save(lf.db("smoother"))
+    Path(lf.db("refiner")).unlink(missing_ok=True)
     if baselines:
         mp, rr = fit_baselines(fold, train, config=cfg)
-        save_baselines(fold / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
+        save_baselines(lf.db("baselines"), mean_pose=mp, ridge=rr)
         if refine:
             fit_refiner(fold, sheet=sheet, config=rcfg, utterances=train, tracks_dir=tdir).save(
-                fold / "models" / "refiner.npz")
+                lf.db("refiner"))
         for u in train:  # learned into the models now; 27 folds x 26 tracks would fill the disk
             (tdir / f"{u}.h5").unlink()
     (fold / "inputs.json").write_text(stamp)
@@ -226,7 +230,7 @@ def _track_stamp(r: Path, utts: list[str], *, recorded: bool = False) -> dict[st
     """Size and modification time of each track: a fold built from other tracks is stale."""
     out = {}
     for u in sorted(utts):
-        st = (_recorded(r, u) if recorded else r / "tracks" / f"{u}.h5").stat()
+        st = (_recorded(r, u) if recorded else Path(Layout(r).track(u))).stat()
         out[u] = [st.st_size, st.st_mtime_ns]
     return out
 
@@ -329,8 +333,8 @@ def _select(inner: Path, r: Path, cap: Path, utts: list[str], *, cfg: dict, shee
                 rec = Track.load(_recorded(r, u))
                 seen = _seen(cap, u, rec.n_frames)
                 rec = rec.with_markers(np.where(seen[:, None, None], rec.markers, np.nan))
-                audio = read_audio(r / "audio" / f"{u}.wav")
-                phones = load_phones(r / "phones" / f"{u}.parquet")
+                audio = read_audio(Layout(r).audio(u))
+                phones = load_phones(Layout(r).phones(u))
                 emo = _emotion_in(db, emotion[u])
                 res[u] = [list(_lip_figures(rec, synthesize(audio, db=db, phones=phones, emotion=emo,
                                                            config=_with_synthesis(cfg, c), name=u).track))
@@ -403,10 +407,11 @@ def run(args) -> dict:
         r = wd / ("R_quick" if args.quick else "R")
         _prepare(cap, r, cfg=cfg)
         t_prep = time.perf_counter() - t0 - t_track
-        sheet = read_sheet(cap / "sessions.tsv")
+        lc, lr = capture_layout(cap), Layout(r)
+        sheet = read_sheet(lc.capture_sheet())
         utts = list(sheet["utterance"])
         emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
-        facts = {row["utterance"]: row for row in pd.read_csv(cap / "video.tsv", sep="\t").to_dict("records")}
+        facts = {row["utterance"]: row for row in pd.read_csv(lc.speakers(), sep="\t").to_dict("records")}
         speakers = {u: str(f["speaker"]) for u, f in facts.items()}
         vopts = video_settings(cfg)
         candidates = [dict(c or {}) for c in (vopts["select"] or [{}])]
@@ -427,10 +432,10 @@ def run(args) -> dict:
             _fold(r, fold, train, u, cfg=cfg, sheet=sheet, speakers=speakers,
                   refine_config=_with_synthesis(cfg, candidates[choice[u]]))
             db = Database.load(fold, config=cfg, emotion_maps=False, classifier=False)
-            mp, rr = load_baselines(fold / "models" / "baselines.npz")
-            audio = read_audio(r / "audio" / f"{u}.wav")
+            mp, rr = load_baselines(Layout(fold).db("baselines"))
+            audio = read_audio(lr.audio(u))
             ts = time.perf_counter()
-            syn = synthesize(audio, db=db, phones=load_phones(r / "phones" / f"{u}.parquet"),
+            syn = synthesize(audio, db=db, phones=load_phones(lr.phones(u)),
                              emotion=_emotion_in(db, emotion[u]),
                              config=_with_synthesis(cfg, candidates[choice[u]]), name=u)
             t_syn += time.perf_counter() - ts
