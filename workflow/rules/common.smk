@@ -1,6 +1,7 @@
 # Shared definitions: the capture session (utterances, splits) and the final targets.
-# Rule files use: R (results folder) and L (its Layout: the paths), CFG_PATH, CAPTURE (folder with sessions.tsv, C3D, WAV),
-# SHEET, UTTS (all utterances), TRAIN, HELDOUT, and the helpers below.
+# Rule files use: R (results folder) and L (its Layout, animepipe.layout: every results path),
+# CFG_PATH, CAPTURE (folder with sessions.tsv, C3D, WAV), SHEET, UTTS (all utterances), TRAIN,
+# HELDOUT, and the helpers below.
 
 import json
 import re
