@@ -45,6 +45,7 @@ from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
 from animepipe.progress import progress
 from animepipe.render.mesh import Mesh
+from animepipe.track import kabsch
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +194,6 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
         The config's ``render`` section (RBF settings).
     """
     from animepipe.render import make_rbf
-    from animepipe.track import rigid_fit
 
     rbf = make_rbf(face, cfg)
     pos = {n: i for i, n in enumerate(face.binding.names)}
@@ -208,7 +208,7 @@ def pca_rig(*, model, face, n_modes: int, sigma: float, cfg: dict) -> Rig:
                 if n in pos:
                     src.append(g.mean_.reshape(-1, 3)[j])
                     dst.append(face.rest[pos[n]])
-    rot, trans = rigid_fit(np.array(src), np.array(dst)) if len(src) >= 3 else (np.eye(3), np.zeros(3))
+    rot, trans, _ = kabsch(np.array(src), np.array(dst)) if len(src) >= 3 else (np.eye(3), np.zeros(3), 1.0)
     for group in ("lips", "upper"):
         g = model.groups_.get(group)
         if g is None or g.n_components_ == 0:
@@ -324,19 +324,6 @@ class RigBinding:
         return b
 
 
-def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares similarity dst ~ s R src + t (Umeyama 1991), points (n, 3); returns s, R, t."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    u, sv, vt = np.linalg.svd(b.T @ a / len(src))
-    e = np.eye(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        e[2, 2] = -1.0
-    r = u @ e @ vt
-    s = float(np.trace(np.diag(sv) @ e) / (a**2).sum(1).mean())
-    return s, r, mu_d - s * r @ mu_s
-
-
 def bind_to_rig(
     *,
     rig: Rig,
@@ -385,7 +372,7 @@ def bind_to_rig(
             raise InputError(None, "a landmark names a vertex outside the rig mesh")
         src = rest[[i for i, _ in pairs]]
         dst = rig.mesh.vertices[[v for _, v in pairs]] * mm
-        s, r, t = similarity(src, dst)
+        r, t, s = kabsch(src, dst, scale=True)
         err = float(np.sqrt(((s * src @ r.T + t - dst) ** 2).sum(1).mean()))
         log.info("markers carried onto the rig: scale %.3f, landmark RMS error %.2f mm", s, err)
     placed = s * rest @ r.T + t

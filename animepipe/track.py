@@ -24,24 +24,91 @@ GROUPS = ("head", "upper", "lips")
 FORMAT = "animepipe.track/1"
 
 
-def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rotation and translation with ``dst ~ src @ rot.T + trans`` (Kabsch).
+def proper_rotation(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation nearest to a cross-covariance, with a reflection turned into a rotation.
+
+    Parameters
+    ----------
+    cov : ndarray, shape (..., 3, 3)
+        ``sum_k w_k dst_k src_k^T`` of centred point sets (one per leading index).
+
+    Returns
+    -------
+    rot : ndarray, shape (..., 3, 3)
+        Proper rotations (det +1) maximising ``trace(rot^T cov)``.
+    sv : ndarray, shape (..., 3)
+        The singular values of ``cov``.
+    d : ndarray, shape (...)
+        +1, or -1 where the last singular direction was flipped.
+    """
+    u, sv, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    u = u.copy()
+    u[..., :, 2] *= d[..., None]
+    return u @ vt, sv, d
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray, *, scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rotation ``r``, translation ``t`` (and scale ``s``) with ``s * r @ src + t`` closest to ``dst``.
+
+    The project's one least-squares fit of one point set onto another (Kabsch; Umeyama 1991
+    with ``scale``); the weighted per-frame fit of the cleaning stage
+    (:func:`animepipe.capture.clean.rigid.kabsch`) shares :func:`proper_rotation`.
 
     Parameters
     ----------
     src, dst : ndarray, shape (n_points, 3)
+        Corresponding points (finite), any one unit (mm).
+    scale : bool
+        Also fit a uniform scale; else ``s`` is 1.
 
     Returns
     -------
-    rot : ndarray, shape (3, 3)
+    r : ndarray, shape (3, 3)
         A proper rotation (det +1).
-    trans : ndarray, shape (3,)
+    t : ndarray, shape (3,)
+    s : float
     """
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return rot, cd - rot @ cs
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - mu_s, dst - mu_d
+    r, sv, d = proper_rotation(b.T @ a)
+    s = float((sv[0] + sv[1] + d * sv[2]) / np.sum(a**2)) if scale else 1.0
+    return r, mu_d - s * r @ mu_s, s
+
+
+def interp_gaps(x: np.ndarray, bad: np.ndarray | None = None, *, empty: float = 0.0) -> np.ndarray:
+    """Entries of ``x`` replaced by linear interpolation along time (axis 0), ends held.
+
+    The project's one linear gap fill: each column (every index but the first) is interpolated
+    from its own good entries; before the first or after the last good one the nearest good
+    value is held.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_frames, ...)
+        Per-frame values (markers in mm, coefficients, features).
+    bad : ndarray of bool, shape (n_frames,) or like ``x``, optional
+        Entries to replace: whole frames, or single entries; default the non-finite ones.
+    empty : float
+        The value of a column with no good entry.
+
+    Returns
+    -------
+    ndarray, float64, the shape of ``x`` (a copy).
+    """
+    x = np.array(x, dtype=np.float64)
+    flat = x.reshape(len(x), -1)
+    if bad is None:
+        bad = ~np.isfinite(flat)
+    else:
+        bad = np.asarray(bad, dtype=bool)
+        bad = np.broadcast_to(bad[:, None], flat.shape) if bad.ndim == 1 else bad.reshape(flat.shape)
+    t = np.arange(len(flat))
+    for j in np.flatnonzero(bad.any(axis=0)):
+        ok = ~bad[:, j]
+        flat[~ok, j] = np.interp(t[~ok], t[ok], flat[ok, j]) if ok.any() else empty
+    return x
 
 
 @dataclass
@@ -168,7 +235,7 @@ class Track:
         ok = np.isfinite(src).all(axis=1) & np.isfinite(dst).all(axis=1)
         if ok.sum() < 3:
             raise ValueError(f"fewer than three {group!r} markers are seen in both tracks")
-        rot, trans = rigid_fit(src[ok], dst[ok])
+        rot, trans, _ = kabsch(src[ok], dst[ok])
         markers = self.markers @ rot.T + trans
         head = None
         if self.head is not None:

@@ -163,3 +163,34 @@ def test_input_error_survives_pickling():
 
     e = pickle.loads(pickle.dumps(InputError("a.c3d", "truncated")))
     assert (e.path, e.message, str(e)) == ("a.c3d", "truncated", "a.c3d: truncated")
+
+
+def test_interp_gaps_fills_entries_frames_and_empty_columns():
+    from animepipe.track import interp_gaps
+
+    x = np.array([[np.nan, 1.0, np.nan], [2.0, np.inf, np.nan], [np.nan, 5.0, np.nan], [8.0, 7.0, np.nan]])
+    y = interp_gaps(x, empty=-1.0)
+    assert np.array_equal(y, [[2.0, 1, -1], [2.0, 3, -1], [5.0, 5, -1], [8.0, 7, -1]])
+    assert np.isnan(x[0, 0])  # a copy
+    frames = np.arange(12.0).reshape(4, 3)  # whole frames: a (n_frames,) mask
+    z = interp_gaps(frames, np.array([False, True, True, False]))
+    assert np.allclose(z, [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11]])
+    m = np.arange(24.0).reshape(4, 2, 3)  # markers: the shape comes back
+    m[2, 1] = np.nan
+    assert np.array_equal(interp_gaps(m), np.arange(24.0).reshape(4, 2, 3))
+
+
+def test_the_batched_weighted_fit_agrees_with_the_single_fit():
+    from animepipe.capture.clean.rigid import kabsch as batched
+    from animepipe.track import kabsch
+
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(5, 3)) * 40
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot = q * np.sign(np.linalg.det(q))
+    dst = src @ rot.T + [1.0, 2.0, 3.0] + rng.normal(scale=0.3, size=src.shape)
+    r1, t1, s1 = kabsch(src, dst)
+    r2, t2 = batched(src, dst[None], np.ones((1, 5)))
+    assert s1 == 1.0 and np.allclose(r1, r2[0], atol=1e-12) and np.allclose(t1, t2[0], atol=1e-9)
+    mirrored, _, _ = kabsch(src, src * [1.0, 1.0, -1.0])  # a reflection: still a proper rotation
+    assert np.isclose(np.linalg.det(mirrored), 1.0)

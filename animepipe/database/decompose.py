@@ -47,7 +47,7 @@ import numpy as np
 
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
 log = logging.getLogger(__name__)
 
@@ -282,15 +282,7 @@ def _fit_group(blocks, lengths: list[int], names: list[str], *, variance: float,
 
 def fill_gaps(x: np.ndarray) -> np.ndarray:
     """Fill NaN rows/values of a (T, D) array by linear interpolation along time (edges held)."""
-    x = np.array(x, dtype=np.float64)
-    bad = ~np.isfinite(x)
-    if not bad.any():
-        return x
-    t = np.arange(len(x))
-    for j in np.flatnonzero(bad.any(axis=0)):
-        ok = ~bad[:, j]
-        x[:, j] = np.interp(t, t[ok], x[ok, j]) if ok.any() else 0.0
-    return x
+    return interp_gaps(x)
 
 
 # --------------------------------------------------------------------------- the model

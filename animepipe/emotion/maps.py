@@ -45,7 +45,7 @@ import numpy as np
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
 from animepipe.progress import progress
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 from animepipe.vocab import EMOTIONS
 
 log = logging.getLogger(__name__)
@@ -74,17 +74,11 @@ def fill_gaps(x: np.ndarray, *, source: str | None = None) -> np.ndarray:
 
     Only used to project a motion onto the components; the gaps themselves are kept in outputs.
     """
-    x = np.array(x, dtype=np.float64)
     bad = np.isnan(x)
-    if not bad.any():
-        return x
-    t = np.arange(x.shape[0])
-    for c in np.flatnonzero(bad.any(axis=0)):
-        ok = ~bad[:, c]
-        if not ok.any():
-            raise InputError(source, f"feature column {c} has no valid frame")
-        x[~ok, c] = np.interp(t[~ok], t[ok], x[ok, c])
-    return x
+    empty = np.flatnonzero(bad.all(axis=0))
+    if len(empty):
+        raise InputError(source, f"feature column {empty[0]} has no valid frame")
+    return interp_gaps(x, bad)
 
 
 def face_matrix(track: Track, names: Sequence[str]) -> np.ndarray:

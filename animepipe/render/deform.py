@@ -20,6 +20,7 @@ import numpy as np
 
 from animepipe.errors import InputError
 from animepipe.render.bind import Binding
+from animepipe.track import interp_gaps
 
 log = logging.getLogger(__name__)
 
@@ -232,16 +233,7 @@ def _check_distinct(pts: np.ndarray, names: list[str], region: str) -> None:
 def fill_gaps(markers: np.ndarray) -> np.ndarray:
     """Linear interpolation over NaN gaps, per marker and axis (held at the ends); a marker
     never seen becomes 0 (no displacement). Shape (n_frames, n_markers, 3) in and out."""
-    m = np.array(markers, dtype=np.float64)
-    t = np.arange(len(m))
-    flat = m.reshape(len(m), -1)
-    for j in range(flat.shape[1]):
-        col = flat[:, j]
-        ok = np.isfinite(col)
-        if ok.all():
-            continue
-        flat[:, j] = np.interp(t, t[ok], col[ok]) if ok.any() else 0.0
-    return flat.reshape(m.shape)
+    return interp_gaps(markers)
 
 
 def resample(

@@ -11,6 +11,7 @@ import pytest
 from animepipe.capture.video import landmarks as vl
 from animepipe.capture.video.corpus import discover_clips, read_transcript_txt, settings
 from animepipe.errors import InputError
+from animepipe.track import kabsch
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 REAL = SHARED / "real"
@@ -65,9 +66,9 @@ def test_kabsch_recovers_a_similarity():
     src = rng.normal(size=(8, 3)) * 30
     r = _rotation(0.3, -0.5, 0.2)
     dst = 1.7 * src @ r.T + [5, -3, 40]
-    r2, t2, s2 = vl.kabsch(src, dst, scale=True)
+    r2, t2, s2 = kabsch(src, dst, scale=True)
     assert np.allclose(r2, r, atol=1e-9) and np.isclose(s2, 1.7) and np.allclose(t2, [5, -3, 40])
-    r3, _, s3 = vl.kabsch(src, src @ r.T)
+    r3, _, s3 = kabsch(src, src @ r.T)
     assert s3 == 1.0 and np.allclose(r3, r)
 
 
@@ -105,7 +106,7 @@ def test_normalise_speakers_common_rest_face_scaled_motion_rigid_head():
     for clip in ("a", "b"):
         m = out[clip]
         for f in (0, 30, 60):
-            r, t, _ = vl.kabsch(m[0, hi], m[f, hi])
+            r, t, _ = kabsch(m[0, hi], m[f, hi])
             assert np.abs(m[0, hi] @ r.T + t - m[f, hi]).max() < 1e-6
     # mouth opening deltas now agree: B's (1.3x larger) motion was scaled down by its face size
     gap_a = np.linalg.norm(out["a"][:, iu] - out["a"][:, il], axis=-1)
@@ -135,7 +136,7 @@ def test_normalise_speakers_pose_from_pose_points_makes_head_markers_rigid():
     out, _ = vl.normalise_speakers({"a": noisy}, speakers={"a": "A"}, names=names, pose_points={"a": pts})
     m = out["a"]
     for f in (10, 35, 59):
-        r, t, _ = vl.kabsch(m[0, hi], m[f, hi])
+        r, t, _ = kabsch(m[0, hi], m[f, hi])
         assert np.abs(m[0, hi] @ r.T + t - m[f, hi]).max() < 1e-6  # noise gone: exactly rigid
     # the lips keep their motion relative to the (rigid) head: the gap curve is unchanged
     iu = names.index("LIP_UI_0")
@@ -343,7 +344,7 @@ def test_build_capture_is_a_session_the_clean_stage_reads(real_capture, root):
     assert speakers["grid_bbaf2n"]["clips"] == ["grid_bbaf2n"]
     # head markers are exactly rigid in the capture (the fitted pose carries them)
     head = c.track.index([n for n in c.track.names if n.startswith("HEAD_")])
-    r, t, _ = vl.kabsch(c.track.markers[0, head], c.track.markers[200, head])
+    r, t, _ = kabsch(c.track.markers[0, head], c.track.markers[200, head])
     assert np.abs(c.track.markers[0, head] @ r.T + t - c.track.markers[200, head]).max() < 0.01
 
 

@@ -29,7 +29,6 @@ from animepipe.export import (
     load_rig,
     read_glb,
     read_livelink_csv,
-    similarity,
     timecode,
     training_displacements,
     write_markers_csv,
@@ -79,17 +78,6 @@ def test_arkit_names_and_the_ict_rig(rig):
     assert rig.deltas.shape == (len(rig.names), rig.mesh.n_vertices, 3)
     assert np.abs(rig.deltas[i]).max() >= np.abs(z["browInnerUp_L"]).max() * 0.99
     assert rig.mm_per_unit == 10.0
-
-
-def test_similarity_recovers_a_known_transform():
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(1)
-    src = rng.normal(size=(9, 3)) * 30
-    r = Rotation.from_euler("xyz", [10, -20, 5], degrees=True).as_matrix()
-    dst = 1.3 * src @ r.T + [5, -2, 40]
-    s, rr, t = similarity(src, dst)
-    assert s == pytest.approx(1.3) and np.allclose(rr, r) and np.allclose(t, [5, -2, 40])
 
 
 def test_solver_recovers_known_weights_and_respects_bounds():

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from animepipe.track import interp_gaps
+
 
 @dataclass(frozen=True)
 class Gap:
@@ -52,12 +54,7 @@ def find_gaps(visible: np.ndarray) -> list[Gap]:
 
 def _interp_init(x: np.ndarray, obs: np.ndarray) -> np.ndarray:
     """Linear interpolation in time per column (edges held): the starting point of the EM rounds."""
-    out = x.copy()
-    t = np.arange(x.shape[0])
-    for j in np.flatnonzero(~obs.all(axis=0)):
-        o = obs[:, j]
-        out[~o, j] = np.interp(t[~o], t[o], x[o, j])
-    return out
+    return interp_gaps(x, ~obs)
 
 
 @dataclass

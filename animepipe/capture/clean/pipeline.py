@@ -19,7 +19,7 @@ import numpy as np
 
 from animepipe.capture.clean import filter as flt
 from animepipe.capture.clean import gaps, rigid, swaps
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
 log = logging.getLogger(__name__)
 
@@ -234,14 +234,9 @@ def bridge_frames(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
     ndarray, same shape as ``x`` (a copy).
     """
     bad = np.asarray(bad, dtype=bool)
-    keep = np.flatnonzero(~bad)
-    if not len(keep):
+    if bad.all():
         raise ValueError("no good frame to bridge from")
-    flat = np.array(x, dtype=np.float64).reshape(len(bad), -1)
-    t = np.flatnonzero(bad)
-    for j in range(flat.shape[1]):
-        flat[t, j] = np.interp(t, keep, flat[keep, j])
-    return flat.reshape(np.shape(x))
+    return interp_gaps(x, bad)
 
 
 def _spline_penalty(rate: float, cutoff_hz: float) -> float | None:

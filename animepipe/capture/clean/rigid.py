@@ -16,6 +16,7 @@ from itertools import permutations, product
 import numpy as np
 
 from animepipe.capture.clean.filter import nanmedian, norm3
+from animepipe.track import proper_rotation
 
 
 def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,11 +48,7 @@ def kabsch(ref: np.ndarray, obs: np.ndarray, weights: np.ndarray) -> tuple[np.nd
     rc = (ref if per_frame else ref[None]) - mu_r[:, None]  # (F, K, 3)
     oc = obs - mu_o[:, None]
     cov = np.matmul((oc * wn[..., None]).transpose(0, 2, 1), rc)  # sum_k w o r^T, (F, 3, 3)
-    u, _, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u @ vt))
-    d[d == 0] = 1.0
-    u[:, :, 2] *= d[:, None]
-    rot = u @ vt
+    rot, _, _ = proper_rotation(cov)
     trans = mu_o - np.einsum("fij,fj->fi", rot, mu_r)
     return rot, trans
 

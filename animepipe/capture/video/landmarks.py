@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from animepipe.progress import progress
+from animepipe.track import kabsch
 
 log = logging.getLogger(__name__)
 
@@ -210,26 +211,6 @@ def landmarks_to_markers(
 
 
 # ----------------------------------------------------------------------- rigid alignment
-def kabsch(src: np.ndarray, dst: np.ndarray, *, scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
-    """Rotation ``r``, translation ``t`` (and scale ``s``) with ``s * r @ src + t`` closest to ``dst``.
-
-    Parameters
-    ----------
-    src, dst : ndarray, shape (n_points, 3)
-        Corresponding points (finite).
-    scale : bool
-        Also fit a uniform scale (Umeyama); else ``s`` is 1.
-    """
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - mu_s, dst - mu_d
-    u, sv, vt = np.linalg.svd(b.T @ a)
-    d = np.sign(np.linalg.det(u @ vt)) or 1.0
-    fix = np.diag([1.0, 1.0, d])
-    r = u @ fix @ vt
-    s = float(np.trace(np.diag(sv) @ fix) / np.sum(a**2)) if scale else 1.0
-    return r, mu_d - s * r @ mu_s, s
-
-
 def head_poses(markers: np.ndarray, head: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Per-frame rigid transform (4, 4) taking ``reference`` head points onto the frame's.
 

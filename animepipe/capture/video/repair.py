@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
 
 def untracked_mask(raw_markers: np.ndarray, n_frames: int) -> np.ndarray:
@@ -74,16 +74,9 @@ def bridge_untracked(track: Track, untracked: np.ndarray, *, margin_frames: int 
         widened = np.cumsum(cover[:-1]) > 0
         if not widened.all():
             bad = widened
-    keep = np.flatnonzero(~bad)
-    t = np.arange(track.n_frames)
-    flat = track.markers.reshape(track.n_frames, -1)
-    out = flat.copy()
-    # np.interp holds the end values outside the kept range: the nearest tracked frame
-    for j in range(flat.shape[1]):
-        out[bad, j] = np.interp(t[bad], keep, flat[keep, j])
     meta = {**track.meta, "bridged_frames": int(bad.sum())}
     head = None if track.head is None else _bridge_poses(track.head, bad)
-    return track.with_markers(out.reshape(track.markers.shape), head=head, meta=meta)
+    return track.with_markers(interp_gaps(track.markers, bad), head=head, meta=meta)
 
 
 def _bridge_poses(head: np.ndarray, bad: np.ndarray) -> np.ndarray:
