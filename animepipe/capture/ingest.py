@@ -17,7 +17,6 @@ raised as :class:`~animepipe.errors.InputError` naming the file and the problem:
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 from dataclasses import dataclass, field
@@ -27,11 +26,10 @@ from typing import Any
 import numpy as np
 
 from animepipe.audio import Audio, read_audio
-from animepipe.capture.sheet import COLUMNS, capture_file
-from animepipe.config import load_schema, marker_groups
+from animepipe.capture.sheet import sheet_row
+from animepipe.config import marker_groups
 from animepipe.errors import InputError
 from animepipe.track import Track
-from animepipe.vocab import EMOTIONS
 
 log = logging.getLogger(__name__)
 
@@ -82,63 +80,6 @@ class Capture:
 
 
 # ------------------------------------------------------------------------------ sheet
-def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:
-    """The validated sheet row of one utterance, with its files resolved.
-
-    Only this row is checked, so a bad row elsewhere fails only its own utterance.
-
-    Returns
-    -------
-    dict
-        The row's fields (``take`` as int) plus ``c3d_path`` and ``wav_path`` (absolute).
-    """
-    import pandas as pd
-
-    sheet = Path(sheet)
-    try:
-        df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise InputError(sheet, f"cannot read session sheet: {exc}") from None
-    missing = [c for c in COLUMNS if c not in df.columns]
-    if missing:
-        raise InputError(sheet, f"missing columns {missing}")
-    hits = np.flatnonzero(df["utterance"].to_numpy() == utterance)
-    if len(hits) == 0:
-        raise InputError(sheet, f"no row for utterance {utterance!r}")
-    if len(hits) > 1:
-        raise InputError(sheet, f"utterance {utterance!r} appears {len(hits)} times")
-    i = int(hits[0])
-    rec = {k: v for k, v in df.iloc[i].to_dict().items() if v != "" or k in COLUMNS}
-    where = f"row {i + 1} ({utterance})"
-    if rec["emotion"] not in EMOTIONS:
-        raise InputError(sheet, f"{where}: unknown emotion {rec['emotion']!r} (known: {', '.join(EMOTIONS)})")
-    try:
-        rec["take"] = int(rec["take"])
-    except ValueError:
-        raise InputError(sheet, f"{where}: take {rec['take']!r} is not an integer") from None
-    errors = sorted(_row_validator().iter_errors(rec), key=lambda e: list(e.absolute_path))
-    if errors:
-        field_ = "/".join(str(p) for p in errors[0].absolute_path) or "(row)"
-        raise InputError(sheet, f"{where}: {field_}: {errors[0].message}")
-    for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
-        name = rec.get(col) or utterance + ext
-        rec[col] = name
-        try:
-            rec[col + "_path"] = capture_file(sheet, name)
-        except InputError as exc:
-            raise InputError(sheet, f"{where}: {exc.message}") from None
-    return rec
-
-
-@functools.lru_cache(maxsize=1)
-def _row_validator():
-    """The session-sheet row schema's validator, built once per process (the YAML parse is slow)."""
-    import jsonschema
-
-    schema = load_schema("sessions")
-    return jsonschema.validators.validator_for(schema)(schema)
-
-
 def _same_file(given: str | os.PathLike, expected: Path, sheet: Path, what: str) -> None:
     if Path(given).resolve() != expected:
         raise InputError(

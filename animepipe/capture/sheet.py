@@ -1,14 +1,23 @@
-"""The session sheet: one row per recorded utterance (``data_schemas/sessions.schema.yaml``)."""
+"""The session sheet: one row per recorded utterance (``data_schemas/sessions.schema.yaml``).
+
+The one reader of the sheet: :func:`read_sheet` checks every row (``animepipe validate`` and
+every stage that needs the whole session), :func:`sheet_row` only one utterance's row (the
+clean stage, so that one bad row fails only its own utterance). Both give the same checks and
+messages for a row.
+"""
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
-from animepipe.config import validate
+from animepipe.config import load_schema
 from animepipe.errors import InputError
+from animepipe.vocab import EMOTIONS
 
 COLUMNS = ["utterance", "sentence", "transcript", "emotion", "take", "split"]
 
@@ -19,27 +28,16 @@ def read_sheet(path: str | os.PathLike, *, check_files: bool = False) -> pd.Data
     Every row is checked against the schema; the first bad row raises :class:`InputError`
     naming the sheet, the row number (1 = first data row) and the field. With
     ``check_files`` the capture and audio files must exist inside the sheet's folder.
+
+    Returns
+    -------
+    DataFrame
+        One row per utterance, sheet order: :data:`COLUMNS` (``take`` as int), any optional
+        columns, and ``c3d`` / ``wav`` (file names; ``{utterance}.c3d`` / ``.wav`` by default).
     """
     path = Path(path)
-    try:
-        df = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise InputError(path, f"cannot read session sheet: {exc}") from None
-    missing = [c for c in COLUMNS if c not in df.columns]
-    if missing:
-        raise InputError(path, f"missing columns {missing}")
-    rows = []
-    for i, rec in enumerate(df.to_dict("records"), start=1):
-        rec = {k: v for k, v in rec.items() if v != "" or k in COLUMNS}
-        try:
-            rec["take"] = int(rec["take"])
-        except ValueError:
-            raise InputError(path, f"row {i}: take {rec['take']!r} is not an integer") from None
-        try:
-            validate(rec, "sessions", source=path, set_defaults=False)
-        except InputError as exc:
-            raise InputError(path, f"row {i} ({rec.get('utterance', '?')}): {exc.message}") from None
-        rows.append(rec)
+    df = _read_table(path)
+    rows = [_check_row(path, rec, i) for i, rec in enumerate(df.to_dict("records"), start=1)]
     out = pd.DataFrame(rows)
     if out.empty:
         raise InputError(path, "session sheet has no rows")
@@ -57,6 +55,35 @@ def read_sheet(path: str | os.PathLike, *, check_files: bool = False) -> pd.Data
     return out
 
 
+def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:
+    """The validated sheet row of one utterance, with its files resolved.
+
+    Only this row is checked, so a bad row elsewhere fails only its own utterance.
+
+    Returns
+    -------
+    dict
+        The row's fields (``take`` as int) plus ``c3d_path`` and ``wav_path`` (absolute).
+    """
+    sheet = Path(sheet)
+    df = _read_table(sheet)
+    hits = (df["utterance"] == utterance).to_numpy().nonzero()[0]
+    if len(hits) == 0:
+        raise InputError(sheet, f"no row for utterance {utterance!r}")
+    if len(hits) > 1:
+        raise InputError(sheet, f"utterance {utterance!r} appears {len(hits)} times")
+    i = int(hits[0])
+    rec = _check_row(sheet, df.iloc[i].to_dict(), i + 1)
+    for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
+        name = rec.get(col) or utterance + ext
+        rec[col] = name
+        try:
+            rec[col + "_path"] = capture_file(sheet, name)
+        except InputError as exc:
+            raise InputError(sheet, f"row {i + 1} ({utterance}): {exc.message}") from None
+    return rec
+
+
 def capture_file(sheet: str | os.PathLike, name: str) -> Path:
     """Resolve a file named by the sheet: it must exist and lie inside the sheet's folder."""
     base = Path(sheet).resolve().parent
@@ -66,3 +93,41 @@ def capture_file(sheet: str | os.PathLike, name: str) -> Path:
     if not p.exists():
         raise InputError(sheet, f"file {name!r} does not exist")
     return p
+
+
+def _read_table(path: Path) -> pd.DataFrame:
+    """The sheet's cells as strings (empty cells ``""``), its fixed columns present."""
+    try:
+        df = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputError(path, f"cannot read session sheet: {exc}") from None
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise InputError(path, f"missing columns {missing}")
+    return df
+
+
+def _check_row(path: Path, rec: dict[str, str], number: int) -> dict[str, Any]:
+    """One row validated (``number``: 1 = first data row); empty optional cells dropped."""
+    rec = {k: v for k, v in rec.items() if v != "" or k in COLUMNS}
+    where = f"row {number} ({rec.get('utterance') or '?'})"
+    if rec["emotion"] not in EMOTIONS:
+        raise InputError(path, f"{where}: unknown emotion {rec['emotion']!r} (known: {', '.join(EMOTIONS)})")
+    try:
+        rec["take"] = int(rec["take"])
+    except ValueError:
+        raise InputError(path, f"{where}: take {rec['take']!r} is not an integer") from None
+    errors = sorted(_row_validator().iter_errors(rec), key=lambda e: list(e.absolute_path))
+    if errors:
+        field = "/".join(str(p) for p in errors[0].absolute_path) or "(row)"
+        raise InputError(path, f"{where}: {field}: {errors[0].message}")
+    return rec
+
+
+@functools.lru_cache(maxsize=1)
+def _row_validator():
+    """The session-sheet row schema's validator, built once per process (the YAML parse is slow)."""
+    import jsonschema
+
+    schema = load_schema("sessions")
+    return jsonschema.validators.validator_for(schema)(schema)

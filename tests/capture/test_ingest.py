@@ -17,7 +17,8 @@ import soundfile as sf
 import yaml
 
 from animepipe.audio import Audio, read_audio
-from animepipe.capture.ingest import IngestParams, audio_offset, check_audio, sheet_row
+from animepipe.capture.ingest import IngestParams, audio_offset, check_audio
+from animepipe.capture.sheet import sheet_row
 from animepipe.cli import main
 from animepipe.config import ROOT
 from animepipe.errors import InputError
