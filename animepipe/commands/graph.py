@@ -1,7 +1,8 @@
 """``animepipe graph``: build the Anime Graph (node table + curves) from tracks, alignments and prosody.
 
-Also holds the readers of the per-utterance inputs (shared with ``animepipe decompose`` and the
-graph benchmark): files are matched to utterances by their stem (``{utt}.h5``, ``{utt}.parquet``).
+Also holds :func:`load_tracks` (shared with ``animepipe decompose``): files are matched to
+utterances by their stem (``{utt}.h5``, ``{utt}.parquet``). Phone tables and prosody are read by
+their stages' own readers.
 """
 
 from __future__ import annotations
@@ -44,29 +45,6 @@ def load_tracks(paths, *, sheet, sheet_path=None) -> dict:
     return out
 
 
-def read_phones(path):
-    """A phone table from Parquet (columns index, phone, start, end; word optional)."""
-    import pandas as pd
-
-    from animepipe.errors import InputError
-
-    try:
-        df = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for broken files
-        raise InputError(path, f"cannot read phone table: {exc}") from None
-    missing = [c for c in ("phone", "start", "end") if c not in df.columns]
-    if missing:
-        raise InputError(path, f"phone table lacks columns {missing}")
-    return df
-
-
-def read_prosody(path):
-    """``(features (n, 9), rate)`` via :func:`animepipe.speech.prosody.load_prosody`."""
-    from animepipe.speech.prosody import load_prosody
-
-    return load_prosody(path)
-
-
 def run(args: argparse.Namespace) -> int:
     import json
 
@@ -75,15 +53,17 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import build_graph
     from animepipe.errors import InputError
+    from animepipe.speech.align import load_phones
+    from animepipe.speech.prosody import load_prosody
 
     cfg = load_config(args.config)
     sheet = read_sheet(args.sheet)
     model = MotionModel.load(args.model)
     tracks = load_tracks(args.tracks, sheet=sheet, sheet_path=args.sheet)
-    phones = {_utt(p): read_phones(p) for p in args.phones}
+    phones = {_utt(p): load_phones(p) for p in args.phones}
     prosody, rates = {}, {}
     for p in args.prosody:
-        prosody[_utt(p)], rates[_utt(p)] = read_prosody(p)
+        prosody[_utt(p)], rates[_utt(p)] = load_prosody(p)
     for name, d, paths in (("phone table", phones, args.phones), ("prosody", prosody, args.prosody)):
         lacking = sorted(set(tracks) - set(d))
         if lacking:

@@ -16,12 +16,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    import pandas as pd
-
     from animepipe.audio import read_audio
     from animepipe.evaluation.report import plot_alignment, plot_search_path
+    from animepipe.speech.align import load_phones
 
-    phones = pd.read_parquet(args.phones)
+    phones = load_phones(args.phones)
     utt = str(phones["utterance"].iloc[0]) if len(phones) else ""
     plot_alignment(read_audio(args.audio), phones, args.alignment_png, title=f"forced alignment: {utt}")
     with open(args.clip_meta) as f:
