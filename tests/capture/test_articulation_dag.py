@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import ROOT
 
 from animepipe.capture.video.articulation import ArticulationNormaliser
 from animepipe.cli import main
 from animepipe.track import Track
 
-ROOT = Path(__file__).resolve().parents[2]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 NAMES = ["HEAD_A", "BROW_X", "LIP_UI_0", "LIP_LI_0", "LIP_CORNER_L"]
 GROUPS = {"head": ["HEAD_A"], "upper": ["BROW_X"], "lips": ["LIP_UI_0", "LIP_LI_0", "LIP_CORNER_L"]}

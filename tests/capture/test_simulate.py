@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import ROOT
 
 from animepipe.capture.sheet import read_sheet
 from animepipe.capture.simulate import plan, simulate_session
@@ -19,7 +20,6 @@ from animepipe.io.c3d import read_c3d
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS, PHONES
 
-ROOT = Path(__file__).resolve().parents[2]
 SEED = 11
 
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SHARED
 
 from animepipe.capture.video import landmarks as vl
 from animepipe.capture.video.corpus import discover_clips, read_transcript_txt, settings
 from animepipe.errors import InputError
 from animepipe.track import kabsch
 
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 REAL = SHARED / "real"
 CANONICAL = SHARED / "meshes" / "mediapipe" / "canonical_face_model.obj"
 needs_mediapipe = pytest.mark.skipif(not vl.mediapipe_available(),

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import logging
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import ROOT
 from synthetic import synth_corpus
 
 from animepipe.database.decompose import MotionModel
@@ -22,8 +22,6 @@ from animepipe.database.graph import (
     phone_frames,
 )
 from animepipe.errors import InputError
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

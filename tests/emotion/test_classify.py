@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import h5py
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.audio import Audio, write_wav
 from animepipe.cli import main
@@ -34,8 +33,7 @@ from animepipe.emotion.table1 import (
 from animepipe.errors import InputError
 from animepipe.vocab import EMOTIONS
 
-ROOT = Path(__file__).resolve().parents[2]
-RAVDESS = ROOT.parent / "shared" / "data" / "real" / "ravdess16k"
+RAVDESS = SHARED / "real" / "ravdess16k"
 SR = 16000
 
 # Synthetic "emotions": a voiced source whose pitch, level, spectral tilt and jitter differ by

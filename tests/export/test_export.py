@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.config import load_config
 from animepipe.errors import InputError
@@ -35,8 +36,7 @@ from animepipe.export import (
 )
 from animepipe.track import Track
 
-ROOT = Path(__file__).resolve().parents[2]
-ICT = ROOT.parent / "shared" / "data" / "meshes" / "ict_facekit"
+ICT = SHARED / "meshes" / "ict_facekit"
 
 
 @pytest.fixture(scope="session")

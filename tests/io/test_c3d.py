@@ -7,17 +7,17 @@ import logging
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.audio import Audio
 from animepipe.errors import InputError
 from animepipe.io.c3d import analog_rate_for, read_c3d, write_c3d
 from animepipe.track import Track
 
-VENDOR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "c3d" / "vendor"
+VENDOR = SHARED / "c3d" / "vendor"
 
 
 def _track(n_frames=240, n_markers=12, seed=0, units="mm"):
@@ -152,7 +152,7 @@ def test_broken_files_never_crash_or_hang(tmp_path):
                 print(name, "error", exc.message.replace(" ", "_"), flush=True)
     """)
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[2])
+                         cwd=ROOT)
     assert res.returncode == 0, res.stderr
     out = {line.split()[0]: line for line in res.stdout.splitlines()}
     assert set(out) == set(cases), res.stdout + res.stderr

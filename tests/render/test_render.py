@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.config import load_config
 from animepipe.errors import InputError
@@ -22,8 +23,6 @@ from animepipe.render.mesh import Mesh, NormalCalculator, read_obj, write_obj
 from animepipe.render.video import probe_video
 from animepipe.track import Track
 
-ROOT = Path(__file__).resolve().parents[2]
-SHARED = ROOT.parent / "shared" / "data"
 ICT = SHARED / "meshes" / "ict_facekit"
 MEDIAPIPE = SHARED / "meshes" / "mediapipe" / "canonical_face_model.obj"
 
