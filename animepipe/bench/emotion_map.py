@@ -7,7 +7,7 @@ compared with the recorded motion of j after DTW alignment (``mapped_error_mm``)
 face-marker distance (upper + lips, head coordinates, mm) along the path, averaged over all
 take pairs; ratios are mean mapped / mean unmapped error. The path comes from the two
 recordings (DTW on their mean-removed face markers), not from the model, so every model is
-scored on the same correspondences (:func:`animepipe.emotion.maps.evaluate_maps`).
+scored on the same correspondences (:func:`animepipe.evaluation.emotion_map.evaluate_maps`).
 
 Headline figures: the cleaned tracks (the simulated C3D files through ``ingest`` and the
 clean stage with the config's settings), i.e. what the workflow's ``emotion_map`` rule learns
@@ -142,7 +142,8 @@ def rigid_error(truth, cleaned, names) -> float:
 
 def take_to_take(first: dict, second: dict, names) -> float | None:
     """Mean error (mm) between take 1 and take 2 of each sentence and emotion, after DTW."""
-    from animepipe.emotion.maps import aligned_error, face_matrix, recorded_alignment
+    from animepipe.emotion.maps import face_matrix
+    from animepipe.evaluation.emotion_map import aligned_error, recorded_alignment
 
     errs = []
     for s, by_emotion in first.items():
@@ -193,7 +194,8 @@ def rbf_share(mapper, sets: dict) -> float:
 
 def _figures(cfg: dict, train: dict, test: dict) -> dict:
     """The configured maps, the baselines and the per-pair table on one kind of track."""
-    from animepipe.emotion.maps import MeanShift, evaluate_maps, mapper_from_config
+    from animepipe.emotion.maps import mapper_from_config
+    from animepipe.evaluation.emotion_map import MeanShift, evaluate_maps
 
     paths: dict = {}
     t0 = time.perf_counter()
@@ -237,7 +239,8 @@ def _figures(cfg: dict, train: dict, test: dict) -> dict:
 
 
 def _cross_validation(cfg: dict, train: dict) -> dict:
-    from animepipe.emotion.maps import MeanShift, cross_validate, mapper_from_config
+    from animepipe.emotion.maps import mapper_from_config
+    from animepipe.evaluation.emotion_map import MeanShift, cross_validate
 
     def make(settings):
         if settings.get("model") == "mean_shift":
@@ -341,8 +344,8 @@ def run(args) -> dict:
 
 
 def evaluate(mapper, sets: dict) -> dict:
-    """Mapped and unmapped errors per ordered pair (see :func:`animepipe.emotion.maps.evaluate_maps`)."""
-    from animepipe.emotion.maps import evaluate_maps
+    """Mapped and unmapped errors per ordered pair (``evaluation.emotion_map.evaluate_maps``)."""
+    from animepipe.evaluation.emotion_map import evaluate_maps
 
     res = evaluate_maps(mapper, sets)
     res.pop("rows")

@@ -1,1 +1,2 @@
-"""Evaluation: held-out regression, baselines, the reference comparison, report figures."""
+"""Evaluation: held-out regression, baselines, emotion maps scored on recorded takes, the reference
+comparison, report figures."""

@@ -16,17 +16,14 @@ from animepipe.cli import main
 from animepipe.dtw import dtw
 from animepipe.emotion.maps import (
     EmotionMapper,
-    MeanShift,
     RBFMap,
     StyleContentSplit,
-    aligned_error,
     annotate,
-    cross_validate,
-    evaluate_maps,
     mapper_from_config,
     training_sets,
 )
 from animepipe.errors import InputError
+from animepipe.evaluation.emotion_map import MeanShift, aligned_error, cross_validate, evaluate_maps
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS
 
