@@ -1,9 +1,7 @@
 """Emotion mapping (paper section 5): style/content split, RBF maps, applying, I/O and the CLI.
 
-The synthetic corpus has a known answer: every sentence is the same speech motion (three
-sources mixed into the lips, a little into the upper face) in all five emotions, each emotion
-adding its own offset to the face markers and its own speaking rate (timing differences), plus
-0.1 mm noise. The four independent directions of the five offsets are the emotion components.
+On the synthetic emotion corpus (:func:`synthetic.emotion_corpus`) the answer is known. The
+maps' scoring is tested in ``tests/evaluation/test_emotion_scores.py``.
 """
 
 from __future__ import annotations
@@ -11,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic import EMOTION_HELD, EMOTION_RATE, emotion_corpus
 
 from animepipe.cli import main
 from animepipe.dtw import dtw
@@ -23,55 +22,17 @@ from animepipe.emotion.maps import (
     training_sets,
 )
 from animepipe.errors import InputError
-from animepipe.evaluation.emotion_map import MeanShift, aligned_error, cross_validate, evaluate_maps
+from animepipe.evaluation.emotion_map import aligned_error, evaluate_maps
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS
 
-RATE = 50.0
-N_UP, N_LIP = 6, 10
-HELD = ("s5", "s6")
-
-
-def synthetic_corpus(n_sent=7, *, seed=0, gain=None):
-    """dict sentence -> emotion -> [Track]; gain: per-emotion articulation gain (default 1)."""
-    rng = np.random.default_rng(seed)
-    names = ([f"HEAD_{i}" for i in range(3)] + [f"BROW_{i}" for i in range(N_UP)]
-             + [f"LIP_{i}" for i in range(N_LIP)])
-    groups = {"head": names[:3], "upper": names[3:3 + N_UP], "lips": names[3 + N_UP:]}
-    base = rng.normal(size=(len(names), 3)) * 30
-    load = np.zeros((3, len(names), 3))
-    load[:, 3 + N_UP:] = rng.normal(size=(3, N_LIP, 3)) * 3
-    load[:, 3:3 + N_UP] = rng.normal(size=(3, N_UP, 3)) * 0.3
-    style = {e: rng.normal(size=(len(names), 3)) * 2 for e in EMOTIONS}
-    style["neutral"][:] = 0
-    for e in EMOTIONS:
-        style[e][:3] = 0  # the head group is rigid: emotion leaves it alone
-    speed = dict(zip(EMOTIONS, [1.0, 1.05, 0.85, 1.1, 0.95]))
-    gain = gain or dict.fromkeys(EMOTIONS, 1.0)
-    out: dict = {}
-    for s in range(n_sent):
-        keys = rng.normal(size=(10, 3))
-        kt = np.linspace(0, 1, len(keys))
-        for e in EMOTIONS:
-            n = int(1.6 / speed[e] * RATE)
-            tt = np.linspace(0, 1, n)
-            warp = tt + 0.03 * np.sin(2 * np.pi * tt) * rng.normal()
-            src = np.stack([np.interp(warp, kt, keys[:, k]) for k in range(3)], 1)
-            mk = (base + gain[e] * np.einsum("fk,kmd->fmd", src, load) + style[e]
-                  + rng.normal(size=(n, len(names), 3)) * 0.1)
-            head = np.tile(np.eye(4), (n, 1, 1))
-            head[:, :3, 3] = rng.normal(size=3)
-            utt = f"s{s}_{e}_1"
-            t = Track(mk, RATE, names, groups, head=head,
-                      meta={"utterance": utt, "sentence": f"s{s}", "emotion": e, "take": 1,
-                            "split": "heldout" if f"s{s}" in HELD else "train"})
-            out.setdefault(f"s{s}", {})[e] = [t]
-    return out
+HELD = EMOTION_HELD
+RATE = EMOTION_RATE
 
 
 @pytest.fixture(scope="module")
 def corpus():
-    return synthetic_corpus()
+    return emotion_corpus()
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +165,7 @@ def test_maps_move_heldout_motion_towards_the_target_emotion(mapper, corpus):
 
 def test_maps_work_when_emotion_also_changes_articulation_gain():
     gain = dict(zip(EMOTIONS, [1.0, 1.2, 0.8, 1.3, 1.0]))
-    corpus = synthetic_corpus(seed=5, gain=gain)
+    corpus = emotion_corpus(seed=5, gain=gain)
     train = {s: d for s, d in corpus.items() if s not in HELD}
     m = EmotionMapper(n_centres=120).fit(train)
     assert 4 <= m.split_.is_emotion_.sum() < m.split_.n_components_
@@ -358,46 +319,6 @@ def test_helpers_group_and_configure(corpus):
                                                        "keep_residual": False}})
     assert (m.seed, m.n_centres, m.linear, m.clip, m.blend_s) == (7, 10, "none", True, 0.3)
     assert m.keep_residual is False
-
-
-# ---------------------------------------------------------------- scoring and selection
-def test_mean_shift_baseline_and_evaluate_maps(mapper, corpus):
-    train = {s: d for s, d in corpus.items() if s not in HELD}
-    test = {s: corpus[s] for s in HELD}
-    shift = MeanShift().fit(train)
-    t = corpus["s5"]["sad"][0]
-    out = shift.apply(t, source="sad", target="happy")
-    idx = t.index(mapper.names_)
-    want = np.mean([d["happy"][0].markers[:, idx].mean(axis=0) - d["sad"][0].markers[:, idx].mean(axis=0)
-                    for d in train.values()], axis=0)
-    np.testing.assert_allclose(out.markers[:, idx] - t.markers[:, idx],
-                               np.broadcast_to(want, (t.n_frames, *want.shape)))
-    paths: dict = {}
-    res = evaluate_maps(mapper, test, paths=paths)
-    assert len(paths) == 2 * 20 and len(res["rows"]) == 40
-    assert {a: sorted(r) for a, r in res["pairs"].items()} == {a: sorted(set(EMOTIONS) - {a})
-                                                                for a in EMOTIONS}
-    assert all(p["n"] == 2 for r in res["pairs"].values() for p in r.values())
-    base = evaluate_maps(shift, test, paths=paths)  # same paths: same unmapped error
-    assert base["unmapped_error_mm"] == res["unmapped_error_mm"]
-    # The synthetic emotions are pure offsets: the mean shift is nearly as good as the maps.
-    assert base["mapped_over_unmapped"] < 0.3 and res["max_pair_ratio"] < 1.0
-
-
-def test_cross_validation_ranks_settings_on_training_sentences(corpus):
-    train = {s: d for s, d in corpus.items() if s not in HELD}
-    cands = [{"linear": "none", "clip": False}, {"linear": "offset"}, {"model": "shift"}]
-
-    def make(st):
-        return MeanShift() if st.get("model") else EmotionMapper(n_centres=60, **st)
-
-    rows = cross_validate(train, candidates=cands, make=make, n_folds=2)
-    assert [r["settings"] for r in rows] == cands
-    # Eq. 7 alone stays near the identity on sentences it never saw; the offset does not.
-    assert rows[1]["mapped_error_mm"] < 0.5 * rows[0]["mapped_error_mm"]
-    assert all(0 < r["mapped_over_unmapped"] < 1.5 for r in rows)
-    with pytest.raises(ValueError, match="two or more"):
-        cross_validate({"s0": corpus["s0"]}, candidates=cands, make=make)
 
 
 def test_dropping_the_residual_rebuilds_the_face_from_components(mapper, corpus, tmp_path):
