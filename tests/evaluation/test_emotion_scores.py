@@ -16,17 +16,14 @@ from animepipe.vocab import EMOTIONS
 
 
 @pytest.fixture(scope="module")
-def corpus():
-    return emotion_corpus()
+def corpus_and_mapper():
+    """The corpus, and maps fitted on its training sentences (as in ``tests/emotion``)."""
+    corpus = emotion_corpus()
+    return corpus, EmotionMapper(n_centres=120).fit({s: d for s, d in corpus.items() if s not in HELD})
 
 
-@pytest.fixture(scope="module")
-def mapper(corpus):
-    train = {s: d for s, d in corpus.items() if s not in HELD}
-    return EmotionMapper(n_centres=120).fit(train)
-
-
-def test_mean_shift_baseline_and_evaluate_maps(mapper, corpus):
+def test_mean_shift_baseline_and_evaluate_maps(corpus_and_mapper):
+    corpus, mapper = corpus_and_mapper
     train = {s: d for s, d in corpus.items() if s not in HELD}
     test = {s: corpus[s] for s in HELD}
     shift = MeanShift().fit(train)
@@ -49,7 +46,8 @@ def test_mean_shift_baseline_and_evaluate_maps(mapper, corpus):
     assert base["mapped_over_unmapped"] < 0.3 and res["max_pair_ratio"] < 1.0
 
 
-def test_cross_validation_ranks_settings_on_training_sentences(corpus):
+def test_cross_validation_ranks_settings_on_training_sentences(corpus_and_mapper):
+    corpus, _ = corpus_and_mapper
     train = {s: d for s, d in corpus.items() if s not in HELD}
     cands = [{"linear": "none", "clip": False}, {"linear": "offset"}, {"model": "shift"}]
 
