@@ -155,6 +155,9 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     from animepipe.database.graph import AnimeGraph
     from animepipe.evaluation.baselines import save_baselines
     from animepipe.evaluation.heldout import (
+        BASELINE_PREFIXES,
+        OVERALL,
+        config_mouth,
         fit_baselines,
         heldout_predictions,
         heldout_table,
@@ -198,19 +201,17 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         n_phones += len(syn.meta["path"])
         write_synthesis(r / "clips" / f"heldout-{u}", syn, audio=audio)
     recorded, preds = heldout_predictions(r, heldout, mean_pose=mp, ridge=rr, model=db.model)
-    first = recorded[heldout[0]]
-    mouth = cfg["synthesis"].get("evaluate", {}).get("mouth")
-    table = heldout_table(
-        recorded,
-        preds,
-        lips=first.groups["lips"],
-        upper=first.groups["upper"],
-        mouth=tuple(mouth) if mouth else None,
-    )
+    table = heldout_table(recorded, preds, mouth=config_mouth(cfg))
     (r / "regression").mkdir(exist_ok=True)
     table.to_csv(r / "regression" / "heldout.tsv", sep="\t", index=False, float_format="%.4f")
-    m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
+    m = summary_metrics(table, baselines=BASELINE_PREFIXES)
     out = {k: round(v, 4) for k, v in m.items()}
+
+    def overall_lip_rmse(tracks: dict) -> float:
+        """The overall lip RMSE (mm) of other held-out motions, on the same mouth pair."""
+        t = heldout_table(recorded, {"anime": tracks}, mouth=tuple(table.attrs["mouth"]))
+        return round(float(t.loc[t["utterance"] == OVERALL, "lip_rmse_mm"].iloc[0]), 4)
+
     # Ablations on the same data: what each step and each extension is worth.
     paper_search = {"jump_metric": "ica", "duration_weight": 0.0, "silence_weight": 0.0,
                     "context_weight": 0.0, "emotion_weight": 0.0}
@@ -240,16 +241,7 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
             audio = read_audio(r / "audio" / f"{u}.wav")
             ph = load_phones(r / "phones" / f"{u}.parquet")
             alt[u] = synthesize(audio, db=db, phones=ph, emotion=emotion[u], config=c, name=u).track
-        t = heldout_table(
-            recorded,
-            {"anime": alt},
-            lips=first.groups["lips"],
-            upper=first.groups["upper"],
-            mouth=tuple(table.attrs["mouth"]),
-        )
-        out[f"lip_rmse_mm_{label}"] = round(
-            float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4
-        )
+        out[f"lip_rmse_mm_{label}"] = overall_lip_rmse(alt)
     # The floor of node selection on this database: per phoneme, the candidate whose (uniformly
     # time-scaled) lip motion is closest to the recording; no search can beat it by choice alone.
     no_blend = {**cfg, "synthesis": {**cfg["synthesis"], "blend": False}}
@@ -264,14 +256,7 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
                           ("oracle_selection_no_blend_lip_rmse_mm", no_blend))
     }
     for key, tracks in floors.items():
-        t = heldout_table(
-            recorded,
-            {"anime": tracks},
-            lips=first.groups["lips"],
-            upper=first.groups["upper"],
-            mouth=tuple(table.attrs["mouth"]),
-        )
-        out[key] = round(float(t.loc[t["utterance"] == "overall", "lip_rmse_mm"].iloc[0]), 4)
+        out[key] = overall_lip_rmse(tracks)
     out.update(
         {
             "heldout_utterances": len(heldout),

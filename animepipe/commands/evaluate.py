@@ -72,7 +72,9 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.config import load_config
     from animepipe.evaluation.baselines import load_baselines
     from animepipe.evaluation.heldout import (
+        BASELINE_PREFIXES,
         OVERALL,
+        config_mouth,
         heldout_predictions,
         heldout_table,
         plot_heldout,
@@ -88,20 +90,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.sheet, "no held-out utterances")
     mp, rr = load_baselines(args.baselines or Path(args.db) / "models" / "baselines.npz")
     recorded, preds = heldout_predictions(args.db, heldout, mean_pose=mp, ridge=rr)
-    first = recorded[heldout[0]]
-    mouth = ((cfg or {}).get("synthesis") or {}).get("evaluate", {}).get("mouth") if cfg else None
-    table = heldout_table(
-        recorded,
-        preds,
-        lips=first.groups["lips"],
-        upper=first.groups["upper"],
-        mouth=tuple(mouth) if mouth else None,
-    )
+    table = heldout_table(recorded, preds, mouth=config_mouth(cfg))
     pair = tuple(table.attrs.get("mouth", ())) or None
     text = table.to_csv(sep="\t", index=False, float_format="%.4f")
     write_text(args.output, text)
     if args.metrics:
-        m = summary_metrics(table, baselines={"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"})
+        m = summary_metrics(table, baselines=BASELINE_PREFIXES)
         write_text(
             args.metrics,
             pd.DataFrame({"metric": list(m), "value": list(m.values())}).to_csv(
@@ -115,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
             table,
             args.plot,
             traces=traces,
-            rate=first.rate,
+            rate=recorded[u].rate,
             title=f"held-out regression ({len(heldout)} utterances; mouth trace: {u})",
         )
     ov = table[table["utterance"] == OVERALL]

@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 
 METRICS = ("lip_rmse_mm", "lve_mm", "mouth_open_corr", "upper_dyn_dev")
 OVERALL = "overall"
+#: The baselines' figures in the metric tables: method -> prefix (for :func:`summary_metrics`).
+BASELINE_PREFIXES = {"mean_pose": "baseline_mean_pose_", "ridge": "baseline_ridge_"}
 
 
 def _common(recorded: Track, predicted: Track, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -122,8 +124,8 @@ def heldout_table(
     recorded: Mapping[str, Track],
     predictions: Mapping[str, Mapping[str, Track]],
     *,
-    lips: Sequence[str],
-    upper: Sequence[str],
+    lips: Sequence[str] | None = None,
+    upper: Sequence[str] | None = None,
     mouth: tuple[str, str] | None = None,
 ) -> pd.DataFrame:
     """Per-utterance and overall metrics of several methods.
@@ -134,8 +136,8 @@ def heldout_table(
         The recorded (cleaned) motion.
     predictions : mapping method -> (mapping utterance -> Track)
         E.g. ``{"anime": ..., "mean_pose": ..., "ridge": ...}``; every method covers every utterance.
-    lips, upper : sequence of str
-        Marker labels of the two groups.
+    lips, upper : sequence of str, optional
+        Marker labels of the two groups; by default the first recorded track's groups.
     mouth : (str, str), optional
         The mouth-opening pair; chosen from the recorded motion by default.
 
@@ -145,6 +147,8 @@ def heldout_table(
         Columns utterance, method, n_frames and METRICS; ``overall`` rows last.
     """
     utts = list(recorded)
+    lips = recorded[utts[0]].groups["lips"] if lips is None else lips
+    upper = recorded[utts[0]].groups["upper"] if upper is None else upper
     if mouth is None:
         mouth = mouth_pair([recorded[u] for u in utts], names=lips)
     rows = []
@@ -177,6 +181,12 @@ def heldout_table(
     out = pd.concat([df, pd.DataFrame(overall)], ignore_index=True)
     out.attrs["mouth"] = list(mouth)
     return out[["utterance", "method", "n_frames", *METRICS]]
+
+
+def config_mouth(config: dict | None) -> tuple[str, str] | None:
+    """The mouth-opening pair the config names (``synthesis.evaluate.mouth``), or None."""
+    mouth = ((config or {}).get("synthesis") or {}).get("evaluate", {}).get("mouth")
+    return tuple(mouth) if mouth else None
 
 
 def summary_metrics(
