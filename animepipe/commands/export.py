@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from animepipe.atomic import write_text
+    from animepipe.commands import print_stats
     from animepipe.config import load_config
     from animepipe.errors import InputError
     from animepipe.export import export_clip, in_rest_frame, load_rig
@@ -59,10 +59,7 @@ def run(args: argparse.Namespace) -> int:
         glb=args.glb,
         markers_csv=args.markers_csv,
     )
-    text = json.dumps(stats)
-    if args.stats:
-        write_text(args.stats, text + "\n")
-    print(text)
+    print_stats(stats, args.stats)
     return 0
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 
@@ -30,8 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from animepipe.atomic import write_text
     from animepipe.audio import read_audio
+    from animepipe.commands import print_stats
     from animepipe.config import load_config
     from animepipe.errors import InputError
     from animepipe.render import load_face, render_clip
@@ -74,8 +73,5 @@ def run(args: argparse.Namespace) -> int:
     except GLUnavailable as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
-    text = json.dumps(stats)
-    if args.stats:
-        write_text(args.stats, text + "\n")
-    print(text)
+    print_stats(stats, args.stats)
     return 0
