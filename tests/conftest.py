@@ -26,3 +26,24 @@ def shared_data() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"reference data not found at {SHARED}")
     return SHARED
+
+
+@pytest.fixture(scope="session")
+def simulated_session(tmp_path_factory):
+    """Factory ``(preset="tiny", seed=2005, limit=None) -> capture folder`` of the simulator.
+
+    Each distinct session is simulated once per test run and shared: tests read it and write
+    their outputs elsewhere. Skips when the simulator's dependencies are missing.
+    """
+    made: dict[tuple, Path] = {}
+
+    def make(*, preset: str = "tiny", seed: int = 2005, limit: int | None = None) -> Path:
+        key = (preset, seed, limit)
+        if key not in made:
+            simulate = pytest.importorskip("animepipe.capture.simulate")
+            out = tmp_path_factory.mktemp(f"sim_{preset}_{seed}_{limit}") / "capture"
+            simulate.simulate_session(out, preset=preset, seed=seed, limit=limit)
+            made[key] = out
+        return made[key]
+
+    return make

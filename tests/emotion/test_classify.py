@@ -446,12 +446,9 @@ def test_config_section_and_schema(tmp_path):
 
 
 @pytest.fixture(scope="session")
-def tiny_session(tmp_path_factory):
+def tiny_session(simulated_session):
     """The simulator's tiny capture session (48 kHz WAVs beside sessions.tsv)."""
-    simulate = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("classify_tiny") / "capture"
-    simulate.simulate_session(out, preset="tiny", seed=2005)
-    return out
+    return simulated_session(seed=2005)
 
 
 def test_simulated_session_fit_classify_and_table1(tiny_session, tmp_path):

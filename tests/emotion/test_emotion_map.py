@@ -342,11 +342,8 @@ def test_dropping_the_residual_rebuilds_the_face_from_components(mapper, corpus,
 
 # ------------------------------------------------------------------ simulated corpus
 @pytest.fixture(scope="session")
-def tiny_session(tmp_path_factory):
-    simulate = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("emotion_map_tiny") / "capture"
-    simulate.simulate_session(out, preset="tiny", seed=2005)
-    return out
+def tiny_session(simulated_session):
+    return simulated_session(seed=2005)
 
 
 @pytest.mark.slow

@@ -54,11 +54,8 @@ def rig():
 
 
 @pytest.fixture(scope="session")
-def corpus(tmp_path_factory) -> Path:
-    sim = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("export") / "capture"
-    sim.simulate_session(out, preset="tiny", seed=3, limit=2)
-    return out
+def corpus(simulated_session) -> Path:
+    return simulated_session(seed=3, limit=2)
 
 
 @pytest.fixture(scope="session")

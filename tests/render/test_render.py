@@ -37,12 +37,9 @@ def cfg() -> dict:
 
 
 @pytest.fixture(scope="session")
-def corpus(tmp_path_factory) -> Path:
+def corpus(simulated_session) -> Path:
     """One simulated utterance: the demo face files, a real (truth) motion and its audio."""
-    sim = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("render") / "capture"
-    sim.simulate_session(out, preset="tiny", seed=1, limit=1)
-    return out
+    return simulated_session(seed=1, limit=1)
 
 
 @pytest.fixture(scope="session")
