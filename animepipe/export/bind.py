@@ -303,17 +303,12 @@ def training_displacements(
     -------
     ndarray, shape (n_frames, n_markers, 3), mm
     """
-    from animepipe.render.deform import fill_gaps, resample
+    from animepipe.render.deform import rest_displacements
 
     parts = []
     for track in tracks:
         m = in_rest_frame(track, rest_path)
-        pos = {n: i for i, n in enumerate(m.names)}
-        missing = [n for n in names if n not in pos]
-        if missing:
-            raise InputError(None, f"a training track lacks bound markers {missing[:5]}")
-        d = fill_gaps(m.markers[:, [pos[n] for n in names]]) - rest[None]
-        d, _, _ = resample(d, m.head, rate=m.rate, fps=float(fps or m.rate))
+        d, _, _ = rest_displacements(m, names, rest, fps=float(fps or m.rate), what="a training track")
         parts.append(d[np.isfinite(d).all(axis=(1, 2))])
     if not parts:
         raise InputError(None, "no training motion to calibrate the binding on")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from animepipe.errors import InputError
 from animepipe.export.arkit import ARKIT_52, write_livelink_csv, write_named_csv
 from animepipe.export.bind import RigBinding
 from animepipe.export.gltf import write_glb
@@ -39,15 +38,9 @@ def solve_clip(
         Fitted; ``residual_mm_`` per output frame and ``marker_error_mm_`` per frame and marker
         are in motion millimetres.
     """
-    from animepipe.render.deform import fill_gaps, resample
+    from animepipe.render.deform import rest_displacements
 
-    pos = {n: i for i, n in enumerate(motion.names)}
-    missing = [n for n in binding.names if n not in pos]
-    if missing:
-        raise InputError(None, f"the motion lacks bound markers {missing[:5]}")
-    disp = fill_gaps(motion.markers[:, [pos[n] for n in binding.names]]) - rest[None]
-    fps = float(cfg["fps"] or motion.rate)
-    disp, head, times = resample(disp, motion.head, rate=motion.rate, fps=fps)
+    disp, head, times = rest_displacements(motion, binding.names, rest, fps=float(cfg["fps"] or motion.rate))
     solver = BlendshapeSolver(smoothness=cfg["smoothness"], ridge=cfg["ridge"], max_iter=cfg["max_iter"])
     solver.fit(binding.basis(rig))
     weights = solver.transform(binding.to_rig(disp))

@@ -131,20 +131,13 @@ def prepare_motion(
     """
     from scipy.spatial.transform import Rotation
 
-    from animepipe.render.deform import fill_gaps, resample
+    from animepipe.render.deform import rest_displacements
 
-    names = face.binding.names
-    pos = {n: i for i, n in enumerate(motion.names)}
-    missing = [n for n in names if n not in pos]
-    if missing:
-        raise InputError(None, f"the motion lacks bound markers {missing[:5]}")
     if motion.n_frames == 0:
         raise InputError(None, "the motion has no frames")
     if motion.units != "mm":
         raise InputError(None, f"motion units must be mm, got {motion.units!r}")
-    markers = fill_gaps(motion.markers[:, [pos[n] for n in names]])
-    disp = markers - face.rest[None]
-    m, head, times = resample(disp, motion.head, rate=motion.rate, fps=fps)
+    m, head, times = rest_displacements(motion, face.binding.names, face.rest, fps=fps)
     if not head_motion:
         mean = np.eye(4)
         mean[:3, :3] = Rotation.from_matrix(head[:, :3, :3]).mean().as_matrix()

@@ -282,3 +282,39 @@ def resample(
             hv[:, :3, :3] = Slerp(t_src, rot)(times).as_matrix()
             hv[:, :3, 3] = interp1d(t_src, head[:, :3, 3], axis=0, assume_sorted=True)(times)
     return out, hv, times
+
+
+def rest_displacements(
+    motion, names: list[str], rest: np.ndarray, *, fps: float, what: str = "the motion"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Displacements of bound markers from their rest positions, resampled to ``fps``.
+
+    The one preparation of a motion for a face or a rig (render, export and the export
+    binding's calibration): the markers ``names`` with their gaps filled (:func:`fill_gaps`),
+    minus ``rest``, then :func:`resample`.
+
+    Parameters
+    ----------
+    motion : Track
+        Markers in head coordinates, mm (``head``: head-to-world transforms or None).
+    names : list of str
+        Bound markers (all in the motion).
+    rest : ndarray, shape (len(names), 3)
+        Rest positions, mm.
+    fps : float
+        Output frame rate, Hz.
+    what : str
+        How an error names the motion.
+
+    Returns
+    -------
+    disp : ndarray, shape (n_out, len(names), 3), mm
+    head : ndarray, shape (n_out, 4, 4)
+    times : ndarray, shape (n_out,), seconds
+    """
+    pos = {n: i for i, n in enumerate(motion.names)}
+    missing = [n for n in names if n not in pos]
+    if missing:
+        raise InputError(None, f"{what} lacks bound markers {missing[:5]}")
+    disp = fill_gaps(motion.markers[:, [pos[n] for n in names]]) - rest[None]
+    return resample(disp, motion.head, rate=motion.rate, fps=fps)

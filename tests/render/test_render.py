@@ -320,6 +320,16 @@ def test_resample_and_gaps():
     ang = Rotation.from_matrix(h[:, :3, :3]).magnitude()
     np.testing.assert_allclose(np.degrees(ang), np.linspace(0, 40, 61), atol=1e-6)
     np.testing.assert_allclose(h[:, 0, 3], times * 100)
+    # the one preparation of render and export: bound markers, gaps filled, minus rest, resampled
+    from animepipe.render.deform import rest_displacements
+
+    track = Track(m, 120.0, ["A", "B"], {"lips": ["A", "B"]}, head=head)
+    rest = np.array([[1.0, 2.0, 3.0]])
+    d, h2, _ = rest_displacements(track, ["B"], rest, fps=30.0)
+    np.testing.assert_array_equal(d, out[:, 1:] - rest[None])
+    np.testing.assert_array_equal(h2, h)
+    with pytest.raises(InputError, match="a take lacks bound markers"):
+        rest_displacements(track, ["C"], rest, fps=30.0, what="a take")
 
 
 # ------------------------------------------------------------------------------ drawing
