@@ -12,9 +12,9 @@ one clip per emotion). Two database steps beyond the capture (``video`` config s
 - ``bridge_margin_s``: frames where no face was found carry no marker, and the cleaning
   stage's fill there is no measurement (LRS2 00009's profile turn: 95 mm from any real pose,
   enough to dominate every fold's lip PCA); they are bridged linearly in head coordinates
-  (``videotrack.repair``). They never count in the figures.
+  (``capture.video.repair``). They never count in the figures.
 - ``normalise_articulation``: each training speaker's expression is scaled to the median
-  training speaker's lip amplitude (``videotrack.articulation``); the clip synthesized and its
+  training speaker's lip amplitude (``capture.video.articulation``); the clip synthesized and its
   recording are never scaled. The graph and both baselines learn from the same tracks.
 
 Each fold's database has the learned lip refinement of the workflow (``synthesis.refine``,
@@ -109,7 +109,7 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
                             utterance=u, track_out=tp, audio_out=ap, qc_out=r / "qc" / f"{u}.tsv")
         tr = Track.load(tp)
         # A frame with no face has no marker to fill from: the cleaning stage's fill there is no
-        # measurement, so the database gets a straight line across it (videotrack.repair). The
+        # measurement, so the database gets a straight line across it (capture.video.repair). The
         # figures compare with the cleaning stage's track as it was (R/recorded).
         # (bridge_capture_gaps: the workflow's normalise-articulation step bridges the same way)
         if margin_s is not None and "bridge_margin_s" not in tr.meta:

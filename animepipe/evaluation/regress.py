@@ -1,7 +1,7 @@
 """Regression runs: gather held-out metrics into one table and compare with a reference.
 
 A metrics source is a TSV with columns ``metric`` and ``value`` or a JSON object of
-``{metric: number}``. The reference table (``config/reference_metrics.tsv``) has columns
+``{metric: number}``. The reference table (``config/reference/{preset}.tsv``) has columns
 ``metric``, ``reference``, ``tolerance`` and ``better`` (``lower`` or ``higher``); a metric
 fails when it is worse than its reference by more than its tolerance, or is missing.
 """
