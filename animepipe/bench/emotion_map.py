@@ -129,14 +129,13 @@ def rigid_error(truth, cleaned, names) -> float:
     truth's the simulator's: they differ by one fixed transform, fitted over all markers and
     frames (Kabsch).
     """
+    from animepipe.track import kabsch
+
     a, b = truth.markers.reshape(-1, 3), cleaned.markers.reshape(-1, 3)
     ok = ~(np.isnan(a).any(axis=1) | np.isnan(b).any(axis=1))
-    ma, mb = a[ok].mean(axis=0), b[ok].mean(axis=0)
-    u, _, vt = np.linalg.svd((a[ok] - ma).T @ (b[ok] - mb))
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rot = u @ d @ vt
+    rot, trans, _ = kabsch(a[ok], b[ok])
     ia, ib = truth.index(names), cleaned.index(names)
-    fa = (truth.markers[:, ia] - ma) @ rot + mb
+    fa = truth.markers[:, ia] @ rot.T + trans
     return float(np.nanmean(np.linalg.norm(fa - cleaned.markers[:, ib], axis=-1)))
 
 
