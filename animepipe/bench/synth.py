@@ -284,16 +284,16 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
     """
     import numpy as np
 
-    from animepipe.database.decompose import fill_gaps
     from animepipe.speech.prosody import prosody_features
     from animepipe.synthesis.postprocess import apply_warp, linear_path, stitch
     from animepipe.synthesis.synthesize import segment, settings
+    from animepipe.track import interp_gaps
 
     g = db.graph
     n_frames = int(round(audio.duration * g.rate))
     table = segment(phones, n_frames=n_frames, rate=g.rate)
     feats = prosody_features(audio.mono(), frame_rate=g.rate, n_frames=n_frames, config=config)
-    truth = fill_gaps(db.model.transform(recorded)["lips"])
+    truth = interp_gaps(db.model.transform(recorded)["lips"])
     truth = np.concatenate([truth, np.repeat(truth[-1:], max(0, n_frames - len(truth)), axis=0)])[:n_frames]
     mixing = np.asarray(db.model.groups_["lips"].mixing_)
     path = []

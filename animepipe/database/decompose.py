@@ -115,7 +115,7 @@ def _finite_params(head: np.ndarray) -> np.ndarray:
     params = head_to_params(head)
     if bad.any():
         params[bad] = np.nan
-        params = fill_gaps(params)
+        params = interp_gaps(params)
     return params
 
 
@@ -278,11 +278,6 @@ def _fit_group(blocks, lengths: list[int], names: list[str], *, variance: float,
     return GroupModel(names_=list(names), mean_=mean, components_=comps,
                       explained_variance_ratio_=ratio[:k].copy(), n_components_=k, ica_mean_=imean,
                       unmixing_=unmix, mixing_=mix, n_iter_=int(ica.n_iter_))
-
-
-def fill_gaps(x: np.ndarray) -> np.ndarray:
-    """Fill NaN rows/values of a (T, D) array by linear interpolation along time (edges held)."""
-    return interp_gaps(x)
 
 
 # --------------------------------------------------------------------------- the model

@@ -48,10 +48,10 @@ import numpy as np
 import pandas as pd
 
 from animepipe.atomic import atomic_dir
-from animepipe.database.decompose import MotionModel, _head_params_many, fill_gaps
+from animepipe.database.decompose import MotionModel, _head_params_many
 from animepipe.errors import InputError
 from animepipe.progress import progress
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
 
 log = logging.getLogger(__name__)
@@ -530,12 +530,12 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
         for g in GROUPS:
             if not np.isfinite(coeffs[g]).all():
                 log.warning("%s: %s motion has gaps; filled by interpolation", utt, g)
-                coeffs[g] = fill_gaps(coeffs[g])
+                coeffs[g] = interp_gaps(coeffs[g])
         feats = np.asarray(prosody[utt], dtype=np.float64)
         if feats.ndim != 2 or feats.shape[1] != N_PROSODY or len(feats) == 0:
             raise InputError(None, f"utterance {utt!r}: prosody must be (n, {N_PROSODY}), got {feats.shape}")
         prate = prosody_rate.get(utt, rate) if isinstance(prosody_rate, dict) else (prosody_rate or rate)
-        coeffs[PROSODY] = fill_gaps(resample_curve(feats, rate_from=float(prate), rate_to=rate,
+        coeffs[PROSODY] = interp_gaps(resample_curve(feats, rate_from=float(prate), rate_to=rate,
                                                    n_frames=track.n_frames))
         s, e = phone_frames(ph["start"].to_numpy(), ph["end"].to_numpy(), rate=rate, n_frames=track.n_frames)
         p = len(ph)

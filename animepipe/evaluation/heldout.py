@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
 log = logging.getLogger(__name__)
 
@@ -296,7 +296,7 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
     """
     from pathlib import Path
 
-    from animepipe.database.decompose import MotionModel, fill_gaps
+    from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import resample_curve
     from animepipe.evaluation.baselines import MeanPoseBaseline, RidgeBaseline
     from animepipe.speech.align import load_phones
@@ -315,7 +315,7 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
         phones.append(load_phones(f["phones"]))
         x, rate = load_prosody(f["prosody"])
         feats.append(resample_curve(x, rate_from=rate, rate_to=t.rate, n_frames=t.n_frames))
-        coeffs.append({g: fill_gaps(v) for g, v in model.transform(t).items()})
+        coeffs.append({g: interp_gaps(v) for g, v in model.transform(t).items()})
     opts = baseline_settings(config)["ridge"]
     ridge = RidgeBaseline(
         context=int(opts["context"]),

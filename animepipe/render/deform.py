@@ -230,12 +230,6 @@ def _check_distinct(pts: np.ndarray, names: list[str], region: str) -> None:
 
 
 # ----------------------------------------------------------------------- timing
-def fill_gaps(markers: np.ndarray) -> np.ndarray:
-    """Linear interpolation over NaN gaps, per marker and axis (held at the ends); a marker
-    never seen becomes 0 (no displacement). Shape (n_frames, n_markers, 3) in and out."""
-    return interp_gaps(markers)
-
-
 def resample(
     markers: np.ndarray, head: np.ndarray | None, *, rate: float, fps: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -247,7 +241,7 @@ def resample(
     Parameters
     ----------
     markers : ndarray, shape (n_frames, n_markers, 3)
-        Without gaps (see :func:`fill_gaps`).
+        Without gaps (see :func:`animepipe.track.interp_gaps`).
     head : ndarray, shape (n_frames, 4, 4), optional
         Head-to-world transforms; None gives identities.
     rate : float
@@ -290,8 +284,9 @@ def rest_displacements(
     """Displacements of bound markers from their rest positions, resampled to ``fps``.
 
     The one preparation of a motion for a face or a rig (render, export and the export
-    binding's calibration): the markers ``names`` with their gaps filled (:func:`fill_gaps`),
-    minus ``rest``, then :func:`resample`.
+    binding's calibration): the markers ``names`` with their gaps filled
+    (:func:`~animepipe.track.interp_gaps`; a marker never seen is at 0), minus ``rest``, then
+    :func:`resample`.
 
     Parameters
     ----------
@@ -316,5 +311,5 @@ def rest_displacements(
     missing = [n for n in names if n not in pos]
     if missing:
         raise InputError(None, f"{what} lacks bound markers {missing[:5]}")
-    disp = fill_gaps(motion.markers[:, [pos[n] for n in names]]) - rest[None]
+    disp = interp_gaps(motion.markers[:, [pos[n] for n in names]]) - rest[None]
     return resample(disp, motion.head, rate=motion.rate, fps=fps)

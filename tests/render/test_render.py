@@ -16,12 +16,12 @@ from animepipe.config import load_config
 from animepipe.errors import InputError
 from animepipe.render import Face, load_face, make_rbf, make_renderer, prepare_motion, render_clip
 from animepipe.render.bind import closest_points_on_mesh, make_binding, read_binding, region_weights
-from animepipe.render.deform import RegionRBF, fill_gaps, resample
+from animepipe.render.deform import RegionRBF, resample
 from animepipe.render.frames import frame_name, read_image, write_exr, write_png
 from animepipe.render.gl import GLUnavailable, create_context, srgb_to_linear
 from animepipe.render.mesh import Mesh, NormalCalculator, read_obj, write_obj
 from animepipe.render.video import probe_video
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
 ICT = SHARED / "meshes" / "ict_facekit"
 MEDIAPIPE = SHARED / "meshes" / "mediapipe" / "canonical_face_model.obj"
@@ -306,7 +306,7 @@ def test_resample_and_gaps():
     t = np.arange(241) / 120.0
     m = np.stack([t, 2 * t, np.sin(t)], -1)[:, None, :].repeat(2, 1)
     m[10:20, 1] = np.nan
-    filled = fill_gaps(m)
+    filled = interp_gaps(m)
     assert np.isfinite(filled).all()
     np.testing.assert_allclose(filled[15, 1, :2], [15 / 120, 30 / 120])
     from scipy.spatial.transform import Rotation
