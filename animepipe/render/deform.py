@@ -20,6 +20,7 @@ import numpy as np
 
 from animepipe.errors import InputError
 from animepipe.render.bind import Binding
+from animepipe.track import interp_gaps
 
 log = logging.getLogger(__name__)
 
@@ -229,21 +230,6 @@ def _check_distinct(pts: np.ndarray, names: list[str], region: str) -> None:
 
 
 # ----------------------------------------------------------------------- timing
-def fill_gaps(markers: np.ndarray) -> np.ndarray:
-    """Linear interpolation over NaN gaps, per marker and axis (held at the ends); a marker
-    never seen becomes 0 (no displacement). Shape (n_frames, n_markers, 3) in and out."""
-    m = np.array(markers, dtype=np.float64)
-    t = np.arange(len(m))
-    flat = m.reshape(len(m), -1)
-    for j in range(flat.shape[1]):
-        col = flat[:, j]
-        ok = np.isfinite(col)
-        if ok.all():
-            continue
-        flat[:, j] = np.interp(t, t[ok], col[ok]) if ok.any() else 0.0
-    return flat.reshape(m.shape)
-
-
 def resample(
     markers: np.ndarray, head: np.ndarray | None, *, rate: float, fps: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -255,7 +241,7 @@ def resample(
     Parameters
     ----------
     markers : ndarray, shape (n_frames, n_markers, 3)
-        Without gaps (see :func:`fill_gaps`).
+        Without gaps (see :func:`animepipe.track.interp_gaps`).
     head : ndarray, shape (n_frames, 4, 4), optional
         Head-to-world transforms; None gives identities.
     rate : float
@@ -290,3 +276,40 @@ def resample(
             hv[:, :3, :3] = Slerp(t_src, rot)(times).as_matrix()
             hv[:, :3, 3] = interp1d(t_src, head[:, :3, 3], axis=0, assume_sorted=True)(times)
     return out, hv, times
+
+
+def rest_displacements(
+    motion, names: list[str], rest: np.ndarray, *, fps: float, what: str = "the motion"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Displacements of bound markers from their rest positions, resampled to ``fps``.
+
+    The one preparation of a motion for a face or a rig (render, export and the export
+    binding's calibration): the markers ``names`` with their gaps filled
+    (:func:`~animepipe.track.interp_gaps`; a marker never seen is at 0), minus ``rest``, then
+    :func:`resample`.
+
+    Parameters
+    ----------
+    motion : Track
+        Markers in head coordinates, mm (``head``: head-to-world transforms or None).
+    names : list of str
+        Bound markers (all in the motion).
+    rest : ndarray, shape (len(names), 3)
+        Rest positions, mm.
+    fps : float
+        Output frame rate, Hz.
+    what : str
+        How an error names the motion.
+
+    Returns
+    -------
+    disp : ndarray, shape (n_out, len(names), 3), mm
+    head : ndarray, shape (n_out, 4, 4)
+    times : ndarray, shape (n_out,), seconds
+    """
+    pos = {n: i for i, n in enumerate(motion.names)}
+    missing = [n for n in names if n not in pos]
+    if missing:
+        raise InputError(None, f"{what} lacks bound markers {missing[:5]}")
+    disp = interp_gaps(motion.markers[:, [pos[n] for n in names]]) - rest[None]
+    return resample(disp, motion.head, rate=motion.rate, fps=fps)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import h5py
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.audio import Audio, write_wav
 from animepipe.cli import main
@@ -34,8 +33,7 @@ from animepipe.emotion.table1 import (
 from animepipe.errors import InputError
 from animepipe.vocab import EMOTIONS
 
-ROOT = Path(__file__).resolve().parents[2]
-RAVDESS = ROOT.parent / "shared" / "data" / "real" / "ravdess16k"
+RAVDESS = SHARED / "real" / "ravdess16k"
 SR = 16000
 
 # Synthetic "emotions": a voiced source whose pitch, level, spectral tilt and jitter differ by
@@ -448,12 +446,9 @@ def test_config_section_and_schema(tmp_path):
 
 
 @pytest.fixture(scope="session")
-def tiny_session(tmp_path_factory):
+def tiny_session(simulated_session):
     """The simulator's tiny capture session (48 kHz WAVs beside sessions.tsv)."""
-    simulate = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("classify_tiny") / "capture"
-    simulate.simulate_session(out, preset="tiny", seed=2005)
-    return out
+    return simulated_session(seed=2005)
 
 
 def test_simulated_session_fit_classify_and_table1(tiny_session, tmp_path):

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.config import load_config
 from animepipe.errors import InputError
@@ -29,15 +30,13 @@ from animepipe.export import (
     load_rig,
     read_glb,
     read_livelink_csv,
-    similarity,
     timecode,
     training_displacements,
     write_markers_csv,
 )
 from animepipe.track import Track
 
-ROOT = Path(__file__).resolve().parents[2]
-ICT = ROOT.parent / "shared" / "data" / "meshes" / "ict_facekit"
+ICT = SHARED / "meshes" / "ict_facekit"
 
 
 @pytest.fixture(scope="session")
@@ -55,11 +54,8 @@ def rig():
 
 
 @pytest.fixture(scope="session")
-def corpus(tmp_path_factory) -> Path:
-    sim = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("export") / "capture"
-    sim.simulate_session(out, preset="tiny", seed=3, limit=2)
-    return out
+def corpus(simulated_session) -> Path:
+    return simulated_session(seed=3, limit=2)
 
 
 @pytest.fixture(scope="session")
@@ -79,17 +75,6 @@ def test_arkit_names_and_the_ict_rig(rig):
     assert rig.deltas.shape == (len(rig.names), rig.mesh.n_vertices, 3)
     assert np.abs(rig.deltas[i]).max() >= np.abs(z["browInnerUp_L"]).max() * 0.99
     assert rig.mm_per_unit == 10.0
-
-
-def test_similarity_recovers_a_known_transform():
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(1)
-    src = rng.normal(size=(9, 3)) * 30
-    r = Rotation.from_euler("xyz", [10, -20, 5], degrees=True).as_matrix()
-    dst = 1.3 * src @ r.T + [5, -2, 40]
-    s, rr, t = similarity(src, dst)
-    assert s == pytest.approx(1.3) and np.allclose(rr, r) and np.allclose(t, [5, -2, 40])
 
 
 def test_solver_recovers_known_weights_and_respects_bounds():

@@ -10,20 +10,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, SHARED
 
 from animepipe.config import load_config
 from animepipe.errors import InputError
 from animepipe.render import Face, load_face, make_rbf, make_renderer, prepare_motion, render_clip
 from animepipe.render.bind import closest_points_on_mesh, make_binding, read_binding, region_weights
-from animepipe.render.deform import RegionRBF, fill_gaps, resample
+from animepipe.render.deform import RegionRBF, resample
 from animepipe.render.frames import frame_name, read_image, write_exr, write_png
 from animepipe.render.gl import GLUnavailable, create_context, srgb_to_linear
 from animepipe.render.mesh import Mesh, NormalCalculator, read_obj, write_obj
 from animepipe.render.video import probe_video
-from animepipe.track import Track
+from animepipe.track import Track, interp_gaps
 
-ROOT = Path(__file__).resolve().parents[2]
-SHARED = ROOT.parent / "shared" / "data"
 ICT = SHARED / "meshes" / "ict_facekit"
 MEDIAPIPE = SHARED / "meshes" / "mediapipe" / "canonical_face_model.obj"
 
@@ -38,12 +37,9 @@ def cfg() -> dict:
 
 
 @pytest.fixture(scope="session")
-def corpus(tmp_path_factory) -> Path:
+def corpus(simulated_session) -> Path:
     """One simulated utterance: the demo face files, a real (truth) motion and its audio."""
-    sim = pytest.importorskip("animepipe.capture.simulate")
-    out = tmp_path_factory.mktemp("render") / "capture"
-    sim.simulate_session(out, preset="tiny", seed=1, limit=1)
-    return out
+    return simulated_session(seed=1, limit=1)
 
 
 @pytest.fixture(scope="session")
@@ -310,7 +306,7 @@ def test_resample_and_gaps():
     t = np.arange(241) / 120.0
     m = np.stack([t, 2 * t, np.sin(t)], -1)[:, None, :].repeat(2, 1)
     m[10:20, 1] = np.nan
-    filled = fill_gaps(m)
+    filled = interp_gaps(m)
     assert np.isfinite(filled).all()
     np.testing.assert_allclose(filled[15, 1, :2], [15 / 120, 30 / 120])
     from scipy.spatial.transform import Rotation
@@ -324,6 +320,16 @@ def test_resample_and_gaps():
     ang = Rotation.from_matrix(h[:, :3, :3]).magnitude()
     np.testing.assert_allclose(np.degrees(ang), np.linspace(0, 40, 61), atol=1e-6)
     np.testing.assert_allclose(h[:, 0, 3], times * 100)
+    # the one preparation of render and export: bound markers, gaps filled, minus rest, resampled
+    from animepipe.render.deform import rest_displacements
+
+    track = Track(m, 120.0, ["A", "B"], {"lips": ["A", "B"]}, head=head)
+    rest = np.array([[1.0, 2.0, 3.0]])
+    d, h2, _ = rest_displacements(track, ["B"], rest, fps=30.0)
+    np.testing.assert_array_equal(d, out[:, 1:] - rest[None])
+    np.testing.assert_array_equal(h2, h)
+    with pytest.raises(InputError, match="a take lacks bound markers"):
+        rest_displacements(track, ["C"], rest, fps=30.0, what="a take")
 
 
 # ------------------------------------------------------------------------------ drawing
