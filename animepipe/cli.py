@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "align": ("align", "forced phoneme alignment and RASTA-PLP prosody for one utterance"),
     "decompose": ("decompose", "fit PCA (95%%) + FastICA per motion group on the training tracks"),
     "graph": ("graph", "build the Anime Graph (node table + curves) from tracks and alignments"),
+    "manifest": ("manifest", "describe a built database: settings, versions and model-file hashes"),
     "synthesize": ("synthesize", "synthesize facial motion for new audio from a built database"),
     "evaluate": ("evaluate", "held-out regression: synthesized vs recorded motion, with baselines"),
     "smoother-fit": ("synthesize", "learn a database's smoothing cut-offs (paper 4.3)"),

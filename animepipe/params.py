@@ -25,6 +25,34 @@ from animepipe.errors import InputError
 #: config section -> its Params class
 SECTIONS: dict[str, type[Params]] = {}
 
+#: the modules whose import registers a section's class (:func:`registered` imports them all)
+MODULES: tuple[str, ...] = (
+    "animepipe.capture.clean.pipeline",
+    "animepipe.capture.video.corpus",
+    "animepipe.speech.align",
+    "animepipe.speech.prosody",
+    "animepipe.synthesis.params",
+    "animepipe.emotion.classify",
+    "animepipe.render",
+    "animepipe.export",
+)
+
+
+def registered() -> dict[str, type[Params]]:
+    """Every registered section's class (:data:`SECTIONS`, after importing :data:`MODULES`)."""
+    import importlib
+
+    for m in MODULES:
+        importlib.import_module(m)
+    return SECTIONS
+
+
+def settings_of(cls: type, config: dict | None) -> dict[str, Any]:
+    """The plain settings mapping of section class ``cls`` under a whole ``config``."""
+    if issubclass(cls, Params):
+        return cls.from_config(dict(config or {}), whole=True).to_dict()
+    return _plain(dataclasses.asdict(cls.from_config(dict(config or {}))))  # e.g. CleanParams
+
 
 def section(name: str):
     """Class decorator: register a Params class as the settings of config section ``name``."""

@@ -161,8 +161,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
         summary_metrics,
     )
     from animepipe.speech.align import load_phones
-    from animepipe.synthesis.refine import fit_refiner
-    from animepipe.synthesis.refine import settings as refine_settings
+    from animepipe.synthesis.params import SynthesisParams
+    from animepipe.synthesis.refine_fit import fit_refiner
     from animepipe.synthesis.synthesize import Database, fit_smoother, synthesize, write_synthesis
 
     sheet = read_sheet(r.parent / "capture" / "sessions.tsv")
@@ -172,14 +172,14 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     mp, rr = fit_baselines(r, train, config=cfg)
     save_baselines(r / "models" / "baselines.npz", mean_pose=mp, ridge=rr)
     refiner = None
-    if refine_settings(cfg)["enabled"]:
+    if SynthesisParams.from_config(cfg, whole=True).refine.enabled:
         t_ref = time.perf_counter()
         refiner = fit_refiner(r, sheet=sheet, config=cfg)
         refiner.save(r / "models" / "refiner.npz")
         t_ref = time.perf_counter() - t_ref
     else:
         (r / "models" / "refiner.npz").unlink(missing_ok=True)
-    db = Database.load(r, config=cfg)
+    db = Database.load(r, config=cfg, manifest=False)
     emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
     seconds, n_jumps, n_phones = 0.0, 0, 0
     for u in heldout:
@@ -301,8 +301,9 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
 
     from animepipe.database.decompose import fill_gaps
     from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.params import SynthesisParams
     from animepipe.synthesis.postprocess import apply_warp, linear_path, stitch
-    from animepipe.synthesis.synthesize import segment, settings
+    from animepipe.synthesis.synthesize import segment
 
     g = db.graph
     n_frames = int(round(audio.duration * g.rate))
@@ -321,15 +322,15 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
             errs.append(float(np.sum(((w - truth[s:e]) @ mixing.T) ** 2)))
         path.append(int(cands[int(np.argmin(errs))]))
     targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
-    opts = settings(config)
-    window = opts.get("blend_window_s")
+    opts = SynthesisParams.from_config(config, whole=True)
+    window = opts.blend_window_s
     st = stitch(
         g,
         path,
         targets,
         groups=g.groups,
-        examples=bool(opts["examples"]),
-        blend=bool(opts["blend"]),
+        examples=bool(opts.examples),
+        blend=bool(opts.blend),
         warp="linear",
         blend_frames=None if window is None else max(1, int(round(window * g.rate))),
     )
@@ -517,7 +518,8 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     sheet = read_sheet(r / "capture" / "sessions.tsv")
     train = sheet[sheet["split"] == "train"]
     # the refinement was learned from every training sentence: it would have seen the left-out one
-    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False)
+    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False,
+                       manifest=False)
     data = {u: (read_audio(r / "audio" / f"{u}.wav"), load_phones(r / "phones" / f"{u}.parquet"),
                 Track.load(r / "tracks" / f"{u}.h5")) for u in train["utterance"]}
     emotion = dict(zip(train["utterance"], train["emotion"]))

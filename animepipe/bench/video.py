@@ -157,15 +157,15 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     from animepipe.evaluation.heldout import fit_baselines
     from animepipe.speech.align import load_phones
     from animepipe.speech.prosody import load_prosody
-    from animepipe.synthesis.refine import fit_refiner
-    from animepipe.synthesis.refine import settings as refine_settings
+    from animepipe.synthesis.params import SynthesisParams
+    from animepipe.synthesis.refine_fit import fit_refiner
     from animepipe.synthesis.synthesize import fit_smoother
     from animepipe.track import Track
 
     vopts = settings(cfg)
     normalise = bool(vopts["normalise_articulation"])
     rcfg = refine_config or cfg
-    refine = baselines and bool(refine_settings(rcfg)["enabled"])
+    refine = baselines and bool(SynthesisParams.from_config(rcfg, whole=True).refine.enabled)
     stamp = json.dumps({"train": sorted(train), "held": held, "tracks": _track_stamp(r, train),
                         "recorded": _track_stamp(r, [held], recorded=True) if held else None,
                         "normalise_articulation": normalise, "rest_quantile": vopts["rest_quantile"],
@@ -323,7 +323,7 @@ def _select(inner: Path, r: Path, cap: Path, utts: list[str], *, cfg: dict, shee
         got = json.loads(cache.read_text()) if cache.exists() else {}
         stamp = (d / "inputs.json").read_text()
         if got.get("candidates") != key or got.get("db") != stamp:
-            db = Database.load(d, config=cfg, emotion_maps=False, classifier=False)
+            db = Database.load(d, config=cfg, emotion_maps=False, classifier=False, manifest=False)
             res = {}
             for u in groups[a] + groups[b]:
                 rec = Track.load(_recorded(r, u))
@@ -425,7 +425,7 @@ def run(args) -> dict:
             train = [v for v in utts if v != u]
             _fold(r, fold, train, u, cfg=cfg, sheet=sheet, speakers=speakers,
                   refine_config=_with_synthesis(cfg, candidates[choice[u]]))
-            db = Database.load(fold, config=cfg, emotion_maps=False, classifier=False)
+            db = Database.load(fold, config=cfg, emotion_maps=False, classifier=False, manifest=False)
             mp, rr = load_baselines(fold / "models" / "baselines.npz")
             audio = read_audio(r / "audio" / f"{u}.wav")
             ts = time.perf_counter()

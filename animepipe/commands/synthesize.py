@@ -1,6 +1,9 @@
 """``animepipe synthesize``: facial motion for one clip of speech from a built database;
 ``animepipe smoother-fit``: learn the smoothing cut-offs of a database;
-``animepipe refine-fit``: learn the lip refinement of a database (:mod:`animepipe.synthesis.refine`)."""
+``animepipe refine-fit``: learn the lip refinement of a database (:mod:`animepipe.synthesis.refine_fit`).
+
+``synthesize`` takes its settings from the database (its manifest); ``--config`` and ``--set``
+change settings by name (:func:`animepipe.database.manifest.read_overrides`)."""
 
 from __future__ import annotations
 
@@ -25,7 +28,10 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
         "[start_s, end_s, emotion, intensity] (or objects with those keys)",
     )
     p.add_argument("--db", required=True, help="the built database (the workflow's results folder)")
-    p.add_argument("--config", help="workflow config (synthesis, align and prosody settings)")
+    p.add_argument("--config", help="settings to change from the database's own (its manifest's): the "
+                   "keys this config file sets (synthesis, align, prosody)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="change one setting (value as YAML), e.g. synthesis.average_n=3; repeatable")
     p.add_argument("--name", help="clip id used in meta (default: --clip, else the audio file's stem)")
     p.add_argument(
         "--sheet",
@@ -65,39 +71,15 @@ def _spans(text: str | None):
     return out
 
 
-def batch_row(sheet: str, clip: str) -> dict:
-    """One row of a batch sheet as {transcript, emotion, intensity, spans} (None where empty)."""
-    import pandas as pd
-
-    from animepipe.errors import InputError
-
-    try:
-        df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise InputError(sheet, f"cannot read batch sheet: {exc}") from None
-    if "clip" not in df.columns:
-        raise InputError(sheet, "a batch sheet needs a 'clip' column")
-    rows = df[df["clip"] == clip]
-    if len(rows) != 1:
-        raise InputError(sheet, f"clip {clip!r} appears {len(rows)} times (need exactly once)")
-    r = {k: (v.strip() or None) for k, v in rows.iloc[0].items()}
-    out = {k: r.get(k) for k in ("audio", "transcript", "emotion", "spans")}
-    if r.get("intensity") is not None:
-        try:
-            out["intensity"] = float(r["intensity"])
-        except ValueError:
-            raise InputError(sheet, f"clip {clip!r}: intensity {r['intensity']!r} is not a number") from None
-    return out
-
-
 def run_synthesize(args: argparse.Namespace) -> int:
     from animepipe.audio import read_audio
-    from animepipe.config import load_config
+    from animepipe.database.manifest import read_overrides
     from animepipe.synthesis.synthesize import Database, synthesize, write_synthesis
 
-    cfg = load_config(args.config) if args.config else None
+    overrides = read_overrides(args.config, args.set) or None
     if args.sheet or args.clip:
         from animepipe.errors import InputError
+        from animepipe.synthesis.batch import batch_row
 
         if not (args.sheet and args.clip):
             raise InputError(args.sheet, "--sheet and --clip go together")
@@ -116,7 +98,7 @@ def run_synthesize(args: argparse.Namespace) -> int:
         from animepipe.speech.align import load_phones
 
         phones = load_phones(args.phones)
-    db = Database.load(args.db, config=cfg)
+    db = Database.load(args.db, config=overrides)
     name = args.name or Path(args.audio).stem
     syn = synthesize(
         audio,
@@ -126,7 +108,6 @@ def run_synthesize(args: argparse.Namespace) -> int:
         emotion=args.emotion,
         intensity=args.intensity,
         spans=_spans(args.spans),
-        config=cfg,
         progress=sys.stderr.isatty(),
         name=name,
     )
@@ -178,7 +159,7 @@ def add_arguments_refine_fit(p: argparse.ArgumentParser) -> None:
 def run_refine_fit(args: argparse.Namespace) -> int:
     from animepipe.capture.sheet import read_sheet
     from animepipe.config import load_config
-    from animepipe.synthesis.refine import fit_refiner
+    from animepipe.synthesis.refine_fit import fit_refiner
 
     cfg = load_config(args.config) if args.config else None
     ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg, tracks_dir=args.tracks_dir)

@@ -34,6 +34,7 @@ import numpy as np
 
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
+from animepipe.synthesis.params import SmoothingParams, SynthesisParams
 
 log = logging.getLogger(__name__)
 
@@ -226,10 +227,10 @@ def stitch(
     targets: Sequence[np.ndarray],
     *,
     groups: Iterable[str],
-    examples: bool = True,
+    examples: bool = SynthesisParams.examples,
     select_group: str = "lips",
-    blend: bool = True,
-    warp: str = "dtw",
+    blend: bool = SynthesisParams.blend,
+    warp: str = SynthesisParams.warp,
     blend_frames: int | None = None,
 ) -> Stitched:
     """Time-warp and blend the motion of a searched node sequence into continuous curves.
@@ -417,7 +418,9 @@ class LowPassSmoother:
     """
 
     def __init__(
-        self, *, energy: float = 0.99, order: int = 4, min_cutoff_hz: float = 1.0, passband_gain: float = 0.95
+        self, *, energy: float = SmoothingParams.energy, order: int = SmoothingParams.order,
+        min_cutoff_hz: float = SmoothingParams.min_cutoff_hz,
+        passband_gain: float = SmoothingParams.passband_gain,
     ):
         if not 0 < energy <= 1:
             raise ValueError(f"energy must be in (0, 1], got {energy}")

@@ -6,11 +6,11 @@ average of several takes undershoots some visemes and overshoots others, an emot
 moved to another emotion keep a trace of their own. :class:`LipRefiner` learns that error from
 the database itself. Every training utterance is synthesized from its audio and phonemes with
 a graph that lacks its sentence (leave one sentence out, exactly the situation of new speech,
-:func:`loso_samples`), and a ridge regression maps the synthesized lip components, in a
-window of frames, together with the phone and viseme labels around each frame and the
-emotion, to the recorded components. :func:`animepipe.synthesis.synthesize.synthesize` applies it to the
-smoothed lip curves (``synthesis.refine``) and smooths the result again with the learned
-cut-offs.
+:func:`animepipe.synthesis.refine_fit.loso_samples`), and a ridge regression maps the
+synthesized lip components, in a window of frames, together with the phone and viseme labels
+around each frame and the emotion, to the recorded components.
+:func:`animepipe.synthesis.synthesize.synthesize` applies it to the smoothed lip curves
+(``synthesis.refine``) and smooths the result again with the learned cut-offs.
 
 Features of frame t (rate-independent, the offsets are given in seconds):
 
@@ -46,38 +46,13 @@ import pandas as pd
 
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
+from animepipe.synthesis.params import RefineParams, SynthesisParams
 from animepipe.vocab import EMOTIONS, PHONE_TO_VISEME, PHONES, VISEMES, normalize_phone
 
 log = logging.getLogger(__name__)
 
-#: Defaults of the ``synthesis.refine`` config section.
-DEFAULTS = {
-    "enabled": True,
-    "group": "lips",
-    "synth_context_s": 0.1,
-    "synth_step_s": 1.0 / 30.0,
-    "viseme_context_s": 0.2,
-    "viseme_step_s": 0.025,
-    "phone_context_s": 0.1,
-    "phone_step_s": 0.05,
-    "audio_context_s": [None, 0.2],
-    "audio_step_s": 1.0 / 30.0,
-    "alphas": [10.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0, 30000.0, 100000.0],
-    "n_folds": 5,
-}
-
 _VISEMES = tuple(VISEMES)
-
-
-def settings(config: dict | None) -> dict:
-    """The ``synthesis.refine`` section of a config with defaults filled (``refine: false`` = off)."""
-    syn = (config or {}).get("synthesis", {}) if config else {}
-    r = syn.get("refine", {}) if isinstance(syn, dict) else {}
-    if r is False or r is None:
-        return {**DEFAULTS, "enabled": False}
-    if r is True:
-        return dict(DEFAULTS)
-    return {**DEFAULTS, **dict(r)}
+_D = RefineParams  # the defaults
 
 
 def frame_labels(table: pd.DataFrame, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -188,11 +163,13 @@ class LipRefiner:
         Training frames used.
     """
 
-    def __init__(self, *, rate: float, synth_context_s: float = 0.1, synth_step_s: float = 1 / 30,
-                 viseme_context_s: float = 0.2, viseme_step_s: float = 0.025, phone_context_s: float = 0.1,
-                 phone_step_s: float = 0.05, audio_context_s: Sequence[float | None] = (None,),
-                 audio_step_s: float = 1 / 30, alphas: Sequence[float] = tuple(DEFAULTS["alphas"]),
-                 n_folds: int = 5) -> None:
+    def __init__(self, *, rate: float, synth_context_s: float = _D.synth_context_s,
+                 synth_step_s: float = _D.synth_step_s, viseme_context_s: float = _D.viseme_context_s,
+                 viseme_step_s: float = _D.viseme_step_s, phone_context_s: float = _D.phone_context_s,
+                 phone_step_s: float = _D.phone_step_s,
+                 audio_context_s: Sequence[float | None] = _D.audio_context_s,
+                 audio_step_s: float = _D.audio_step_s, alphas: Sequence[float] = _D.alphas,
+                 n_folds: int = _D.n_folds) -> None:
         self.rate = float(rate)
         self.synth_context_s = float(synth_context_s)
         self.synth_step_s = float(synth_step_s)
@@ -211,11 +188,12 @@ class LipRefiner:
         self.n_folds = int(n_folds)
 
     @classmethod
-    def from_config(cls, config: dict | None, *, rate: float) -> LipRefiner:
-        s = settings(config)
-        return cls(rate=rate, **{k: s[k] for k in ("synth_context_s", "synth_step_s", "viseme_context_s",
-                                                   "viseme_step_s", "phone_context_s", "phone_step_s",
-                                                   "audio_context_s", "audio_step_s", "alphas", "n_folds")})
+    def from_config(cls, config: dict | RefineParams | SynthesisParams | None, *, rate: float) -> LipRefiner:
+        """A refiner with a config's ``synthesis.refine`` settings (a whole config, the ``synthesis``
+        section's :class:`SynthesisParams`, or :class:`RefineParams`)."""
+        if not isinstance(config, RefineParams):
+            config = SynthesisParams.from_config(config, whole=True).refine
+        return cls(rate=rate, **config.model_kwargs())
 
     def _params(self) -> dict:
         return {k: getattr(self, k) for k in ("rate", "synth_context_s", "synth_step_s", "viseme_context_s",
@@ -391,110 +369,3 @@ def _normal_equations(x: np.ndarray, y: np.ndarray):
     xs = (x - mean) / scale
     ym = y.mean(axis=0)
     return mean, scale, xs.T @ xs, xs.T @ (y - ym), ym
-
-
-# ---------------------------------------------------------------------- training data
-def loso_samples(db, utterances: Sequence[dict], *, config: dict | None) -> list[Sample]:
-    """Leave-one-sentence-out syntheses of training utterances, paired with their recordings.
-
-    Parameters
-    ----------
-    db : animepipe.synthesis.synthesize.Database
-        The database built from these utterances (its graph nodes carry ``sentence``).
-    utterances : sequence of dict
-        Each with ``utterance``, ``sentence``, ``emotion``, ``audio`` (Audio), ``phones``
-        (phoneme table) and ``track`` (the cleaned recording, head coordinates).
-    config : dict
-        The workflow config; its ``synthesis`` settings are used with the refinement off.
-
-    Returns
-    -------
-    list of Sample
-    """
-    from animepipe.database.graph import without_nodes
-    from animepipe.progress import progress
-    from animepipe.speech.prosody import prosody_features
-    from animepipe.synthesis.synthesize import Database, segment, synthesize
-    from animepipe.synthesis.synthesize import settings as synth_settings
-
-    cfg = dict(config or {})
-    cfg["synthesis"] = {**synth_settings(cfg), "refine": False}
-    opts = settings(config)
-    group = opts["group"]
-    rate = float(db.graph.rate)
-    audio_features = any(a is not None for a in opts["audio_context_s"])
-    sentence = db.graph.nodes["sentence"].astype(str).to_numpy()
-    by_sentence: dict[str, list[dict]] = {}
-    for u in utterances:
-        by_sentence.setdefault(str(u["sentence"]), []).append(u)
-    out = []
-    for s, items in progress(sorted(by_sentence.items()), desc="refine: leave-one-sentence-out synthesis",
-                             unit="sentences"):
-        drop = sentence == s
-        if drop.all():
-            raise InputError(None, f"sentence {s} is the whole database: nothing to synthesize it from")
-        sub = Database(graph=without_nodes(db.graph, drop), model=db.model, smoother=db.smoother,
-                       template=db.template)
-        for u in items:
-            emotion = u["emotion"] if np.any(sub.graph.nodes["emotion"].to_numpy() == u["emotion"]) else None
-            syn = synthesize(u["audio"], db=sub, phones=u["phones"], emotion=emotion, config=cfg,
-                             name=str(u["utterance"]))
-            rec = db.model.transform(u["track"])[group]
-            n = min(len(rec), len(syn.curves[group]))
-            table = segment(u["phones"], n_frames=n, rate=rate,
-                            min_gap_s=float(cfg["synthesis"]["min_gap_s"]))
-            phone, viseme = frame_labels(table, n)
-            pros = None
-            if audio_features:  # as synthesize computes them: the whole clip at the motion rate
-                mono = u["audio"].mono()
-                pros = prosody_features(mono, frame_rate=rate, n_frames=int(round(mono.duration * rate)),
-                                        config=cfg)[:n]
-            out.append(Sample(synthesized=syn.curves[group][:n], recorded=rec[:n], phone=phone, viseme=viseme,
-                              emotion=emotion, group=s, prosody=pros))
-    return out
-
-
-def fit_refiner(db_dir: str | os.PathLike, *, sheet: pd.DataFrame, config: dict | None,
-                utterances: Sequence[str] | None = None,
-                tracks_dir: str | os.PathLike | None = None) -> LipRefiner:
-    """Fit a :class:`LipRefiner` for a built database from its training utterances.
-
-    Parameters
-    ----------
-    db_dir : path-like
-        The results folder R: graph, models, and for each training utterance
-        ``audio/{utt}.wav``, ``phones/{utt}.parquet`` and ``tracks/{utt}.h5``.
-    sheet : DataFrame
-        The session sheet (utterance, sentence, emotion, split).
-    config : dict
-    utterances : sequence of str, optional
-        Default: the sheet's ``train`` split.
-    tracks_dir : path-like, optional
-        Where the training tracks the database was built from are (default ``db_dir/tracks``;
-        a video corpus: ``R/tracks_db``, each speaker's articulation normalised).
-    """
-    from animepipe.audio import read_audio
-    from animepipe.speech.align import load_phones
-    from animepipe.synthesis.synthesize import Database
-    from animepipe.track import Track
-
-    r = Path(db_dir)
-    tdir = Path(tracks_dir) if tracks_dir is not None else r / "tracks"
-    db = Database.load(r, config=config, emotion_maps=False, classifier=False)
-    rows = sheet.set_index("utterance")
-    if utterances is None:
-        utterances = sheet.loc[sheet["split"] == "train", "utterance"]
-    utts = list(utterances)
-    if not utts:
-        raise InputError(None, "the session has no training utterances")
-    items = []
-    for u in utts:
-        items.append({"utterance": u, "sentence": str(rows.loc[u, "sentence"]),
-                      "emotion": str(rows.loc[u, "emotion"]),
-                      "audio": read_audio(r / "audio" / f"{u}.wav"),
-                      "phones": load_phones(r / "phones" / f"{u}.parquet"),
-                      "track": Track.load(tdir / f"{u}.h5")})
-    samples = loso_samples(db, items, config=config)
-    group = settings(config)["group"]
-    basis = db.model.groups_[group].motion_basis_
-    return LipRefiner.from_config(config, rate=float(db.graph.rate)).fit(samples, basis=basis)

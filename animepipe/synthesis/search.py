@@ -100,6 +100,7 @@ import pandas as pd
 
 from animepipe.database.graph import PROSODY, AnimeGraph, phone_curves
 from animepipe.dtw import dtw_costs_flat, njit
+from animepipe.synthesis.params import SearchParams
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
 
 log = logging.getLogger(__name__)
@@ -108,7 +109,8 @@ METHODS = ("exact", "windowed")
 JUMP_METRICS = ("ica", "marker")
 RANKS = ("marginal", "unary", "disjoint")
 _FULL_MATRIX = 1_000_000  # windowed search: precompute a step's transitions up to this many pairs
-DEFAULT_WEIGHTS = (100.0, 1.0, 0.01)
+DEFAULT_WEIGHTS = SearchParams.weights
+_D = SearchParams  # the defaults of search() and prepare()
 
 
 @dataclass
@@ -303,10 +305,11 @@ def _extension_costs(graph: AnimeGraph, phones: list[str], lengths: list[int], c
 
 
 def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
-            weights=DEFAULT_WEIGHTS, max_candidates: int | None = None, group: str = "lips",
-            jump_metric: str = "ica", duration_weight: float = 0.0,
-            silence_weight: float = 0.0, context_weight: float = 0.0, context_width: int = 1,
-            context_viseme_cost: float = 0.5, emotion_weight: float = 0.0) -> SearchProblem:
+            weights=DEFAULT_WEIGHTS, max_candidates: int | None = _D.max_candidates, group: str = _D.group,
+            jump_metric: str = _D.jump_metric, duration_weight: float = _D.duration_weight,
+            silence_weight: float = _D.silence_weight, context_weight: float = _D.context_weight,
+            context_width: int = _D.context_width, context_viseme_cost: float = _D.context_viseme_cost,
+            emotion_weight: float = _D.emotion_weight) -> SearchProblem:
     """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
     if jump_metric not in JUMP_METRICS:
         raise ValueError(f"jump_metric must be one of {JUMP_METRICS}, got {jump_metric!r}")
@@ -641,12 +644,14 @@ def brute_force(problem: SearchProblem, *, limit: int = 200_000) -> SearchResult
 
 
 def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], emotion: str | None,
-           method: str = "exact", weights=DEFAULT_WEIGHTS, lookahead: int = 4,
-           max_candidates: int | None = None, group: str = "lips", jump_metric: str = "ica",
-           duration_weight: float = 0.0, silence_weight: float = 0.0, context_weight: float = 0.0,
-           context_width: int = 1, context_viseme_cost: float = 0.5, n_best: int = 1,
-           rank: str = "marginal", rank_context_weight: float = 0.0,
-           rank_duration_weight: float = 0.0, emotion_weight: float = 0.0) -> SearchResult:
+           method: str = _D.method, weights=DEFAULT_WEIGHTS, lookahead: int = _D.lookahead,
+           max_candidates: int | None = _D.max_candidates, group: str = _D.group,
+           jump_metric: str = _D.jump_metric, duration_weight: float = _D.duration_weight,
+           silence_weight: float = _D.silence_weight, context_weight: float = _D.context_weight,
+           context_width: int = _D.context_width, context_viseme_cost: float = _D.context_viseme_cost,
+           n_best: int = 1, rank: str = _D.rank, rank_context_weight: float = _D.rank_context_weight,
+           rank_duration_weight: float = _D.rank_duration_weight,
+           emotion_weight: float = _D.emotion_weight) -> SearchResult:
     """The anime node path for an input phone sequence.
 
     Parameters

@@ -34,7 +34,11 @@
    and another emotion, an intensity below 1 or time spans are asked for, emotion mapping.
 
 :class:`Database` bundles what a built results folder holds: the graph, the motion model,
-the smoother's cut-offs and, where present, the emotion maps and the emotion classifier.
+the smoother's cut-offs and, where present, the emotion maps and the emotion classifier, and
+the settings it was built under (its manifest, :mod:`animepipe.database.manifest`): a clip is
+synthesized with those unless a request overrides a setting by name, and an override of a
+setting that an applied model was trained under is refused. The settings of each step are
+:class:`animepipe.synthesis.params.SynthesisParams`.
 """
 
 from __future__ import annotations
@@ -52,8 +56,9 @@ import pandas as pd
 
 from animepipe.audio import Audio
 from animepipe.errors import InputError
+from animepipe.layout import DATABASE_FILES
+from animepipe.synthesis.params import SmoothingParams, SynthesisParams
 from animepipe.synthesis.postprocess import LowPassSmoother, Stitched, stitch
-from animepipe.synthesis.refine import settings as refine_settings
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS, SILENCE, normalize_phone
 
@@ -65,37 +70,10 @@ Span = tuple[float, float, str, float]
 NEUTRAL = "neutral"
 
 
-# --------------------------------------------------------------------------- settings
-def settings(config: dict | None) -> dict:
-    """The ``synthesis`` section of a config (or that section itself) with defaults filled."""
-    s = dict(config.get("synthesis", config) if config else {})
-    out = {
-        "blend": True,
-        "blend_window_s": None,
-        "examples": True,
-        "smooth": True,
-        "smoothing": {"energy": 0.99, "order": 4, "min_cutoff_hz": 1.0, "passband_gain": 0.95},
-        "search": {},
-        "min_gap_s": 0.02,
-        "warp": "dtw",
-        "average_n": 1,
-        "average_temperature": None,
-        "cross_emotion": False,
-        "average_groups": ["lips"],
-        "cross_emotion_groups": ["lips"],
-    }
-    for k, v in s.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = {**out[k], **v}
-        else:
-            out[k] = v
-    return out
-
-
 # --------------------------------------------------------------------------- database
 @dataclass
 class Database:
-    """A built database (the results folder of a workflow run).
+    """A built database (the results folder of a workflow run, or a copy of its model files).
 
     Attributes
     ----------
@@ -115,6 +93,13 @@ class Database:
         ``R/models/refiner.npz`` when present (:mod:`animepipe.synthesis.refine`).
     path : Path
         The folder.
+    config : dict
+        The effective settings: the database's own (its manifest's) with the load's overrides.
+    trained : dict or None
+        The config the database was built under, from its manifest (None without one: then
+        nothing is known to check overrides against).
+    info : dict
+        Load facts: time, node count, which optional models, where the settings came from.
     """
 
     graph: Any
@@ -125,6 +110,8 @@ class Database:
     classifier: Any = None
     refiner: Any = None
     path: Path | None = None
+    config: dict = field(default_factory=dict)
+    trained: dict | None = None
     info: dict = field(default_factory=dict)
     _views: dict = field(default_factory=dict, repr=False)
 
@@ -136,6 +123,30 @@ class Database:
             self._views[emotion] = emotion_view(self.graph, emotion)
         return self._views[emotion]
 
+    def settings(self, config: dict | None = None) -> dict:
+        """The effective config of a request: :attr:`config` with ``config``'s keys merged over
+        it; refused (InputError naming the model file and the setting) when it changes a
+        setting a model it applies was trained under (:func:`animepipe.database.manifest.check_overrides`)."""
+        from animepipe.database.manifest import check_overrides, merge
+
+        cfg = merge(self.config, config) if config else self.config
+        if self.trained is not None:
+            check_overrides(self.trained, cfg, applied=self._applied(cfg))
+        return cfg
+
+    def _applied(self, cfg: dict) -> dict[str, str]:
+        """The learned models a request with config ``cfg`` applies, with their files."""
+        from animepipe.layout import Layout
+
+        lay = Layout(self.path or ".")
+        p = SynthesisParams.from_config(cfg, whole=True)
+        out = {"curves": lay.db("curves")}
+        if p.smooth and self.info.get("smoother_file"):
+            out["smoother"] = lay.db("smoother")
+        if p.refine.enabled and self.refiner is not None:
+            out["refiner"] = lay.db("refiner")
+        return out
+
     @classmethod
     def load(
         cls,
@@ -145,77 +156,106 @@ class Database:
         emotion_maps: bool = True,
         classifier: bool = True,
         refiner_model: bool = True,
+        manifest: bool = True,
     ) -> Database:
         """Load ``db_dir/graph``, ``db_dir/models/pca_ica.npz`` and the optional models.
+
+        The settings are the database's own: its manifest's (every listed file's sha256 is
+        checked first), else ``db_dir/config.yaml``, else the code's defaults (both with a
+        warning; :func:`animepipe.database.manifest.database_settings`). With a manifest, only
+        the optional models it lists are loaded.
 
         Parameters
         ----------
         db_dir : path-like
             The results folder R.
         config : dict, optional
-            The workflow config: its marker groups name the head markers of the template and
-            its ``synthesis.smoothing`` settings are used when the smoother is fitted here.
+            Overrides, merged key by key over the database's settings (a whole config, or only
+            the settings to change). Its marker groups name the head markers of the template
+            and its ``synthesis.smoothing`` settings are used when the smoother is fitted here.
         emotion_maps, classifier, refiner_model : bool
             Load these optional models when their files exist.
+        manifest : bool
+            Read the manifest. False: ``config`` alone are the settings and no file is checked
+            (the stages that build the database, whose manifest is being rewritten).
+
+        Raises
+        ------
+        InputError
+            No graph or motion model; a manifest of another format, or a listed file missing,
+            changed or damaged; an override of a setting a loaded model was trained under.
         """
         from animepipe.database.decompose import MotionModel
         from animepipe.database.graph import AnimeGraph
+        from animepipe.database.manifest import database_settings, merge, read_manifest, verify
+        from animepipe.layout import Layout
 
-        db = Path(db_dir)
-        model_path = db / "models" / "pca_ica.npz"
-        graph_dir = db / "graph"
+        db, lay = Path(db_dir), Layout(db_dir)
+        t0 = time.perf_counter()
+        man = None
+        if manifest:
+            man = read_manifest(db)
+            if man is not None:
+                verify(db, man)
+            base, source = database_settings(db, man)
+        else:
+            base, source = {}, "config"
+        cfg = merge(base, config) if config else base
+        listed = set(man["files"]) if man is not None else set(DATABASE_FILES)
+
+        def present(key: str) -> bool:
+            ok = Path(lay.db(key)).exists()
+            if ok and key not in listed:
+                log.warning("%s is not in the database's manifest: not used", lay.db(key))
+            return ok and key in listed
+
+        model_path, graph_dir = Path(lay.db("model")), Path(lay.db("nodes")).parent
         if not graph_dir.is_dir():
             raise InputError(graph_dir, "no Anime Graph here (build the database first)")
-        t0 = time.perf_counter()
         model = MotionModel.load(model_path) if model_path.exists() else None
         graph = AnimeGraph.load(graph_dir, model_path=model_path if model_path.exists() else None)
         model = model or graph.model
         if model is None:
             raise InputError(model_path, "missing: the database has no motion model")
-        sm_path = db / "models" / "smoother.json"
-        if sm_path.exists():
-            smoother = LowPassSmoother.load(sm_path)
+        sm_file = present("smoother")
+        if sm_file:
+            smoother = LowPassSmoother.load(lay.db("smoother"))
         else:
-            log.info("%s missing: learning the smoothing cut-offs from the graph", sm_path)
-            smoother = fit_smoother(graph, config=config)
-        maps = clf = None
-        maps_path, clf_path = db / "models" / "emotion_maps.h5", db / "models" / "svm.h5"
-        if emotion_maps and maps_path.exists():
+            log.info("%s missing: learning the smoothing cut-offs from the graph", lay.db("smoother"))
+            smoother = fit_smoother(graph, config=cfg)
+        maps = clf = refiner = None
+        if emotion_maps and present("emotion_maps"):
             from animepipe.emotion.maps import EmotionMapper
 
-            maps = EmotionMapper.load(maps_path)
-        if classifier and clf_path.exists():
+            maps = EmotionMapper.load(lay.db("emotion_maps"))
+        if classifier and present("classifier"):
             try:
                 from animepipe.emotion.classify import EmotionClassifier
             except ImportError:  # the classifier stage is optional
-                log.warning("%s exists but animepipe.emotion.classify is not available", clf_path)
+                log.warning("%s exists but animepipe.emotion.classify is not available", lay.db("classifier"))
             else:
-                clf = EmotionClassifier.load(clf_path)
-        refiner = None
-        ref_path = db / "models" / "refiner.npz"
-        if refiner_model and ref_path.exists():
+                clf = EmotionClassifier.load(lay.db("classifier"))
+        if refiner_model and present("refiner"):
             from animepipe.synthesis.refine import LipRefiner
 
-            refiner = LipRefiner.load(ref_path)
-        template = _template(model, config)
+            refiner = LipRefiner.load(lay.db("refiner"))
         info = {
             "load_seconds": time.perf_counter() - t0,
             "nodes": len(graph),
             "emotion_maps": maps is not None,
             "classifier": clf is not None,
             "refiner": refiner is not None,
+            "smoother_file": sm_file,
+            "settings_from": source,
+            "format": None if man is None else man["format"],
+            "version": None if man is None else man["version"],
         }
-        return cls(
-            graph=graph,
-            model=model,
-            smoother=smoother,
-            template=template,
-            emotion_maps=maps,
-            classifier=clf,
-            refiner=refiner,
-            path=db,
-            info=info,
-        )
+        out = cls(graph=graph, model=model, smoother=smoother, template=_template(model, cfg),
+                  emotion_maps=maps, classifier=clf, refiner=refiner, path=db, config=cfg,
+                  trained=None if man is None else dict(man["config"]), info=info)
+        out.settings()  # an override of a trained-under setting is refused here, not mid-synthesis
+        info["load_seconds"] = time.perf_counter() - t0
+        return out
 
 
 def emotion_view(graph: Any, emotion: str, *, max_gain: float = 4.0) -> Any:
@@ -308,15 +348,12 @@ def graph_curves(graph: Any, group: str) -> list[np.ndarray]:
     return [np.asarray(graph.utterance_curve(u, group)) for u in graph.utterances]
 
 
-def fit_smoother(graph: Any, *, config: dict | None = None) -> LowPassSmoother:
-    """Learn the per-component cut-offs from every training utterance in the graph."""
-    opts = settings(config)["smoothing"]
-    sm = LowPassSmoother(
-        energy=float(opts["energy"]),
-        order=int(opts["order"]),
-        min_cutoff_hz=float(opts["min_cutoff_hz"]),
-        passband_gain=float(opts["passband_gain"]),
-    )
+def fit_smoother(graph: Any, *, config: dict | SmoothingParams | None = None) -> LowPassSmoother:
+    """Learn the per-component cut-offs from every training utterance in the graph (``config``: a
+    whole config, or its :class:`SmoothingParams`)."""
+    opts = config if isinstance(config, SmoothingParams) else (
+        SynthesisParams.from_config(config, whole=True).smoothing)
+    sm = LowPassSmoother(**opts.to_dict())
     return sm.fit({g: graph_curves(graph, g) for g in graph.groups}, rate=graph.rate)
 
 
@@ -436,6 +473,28 @@ def _check_spans(spans: Sequence[Sequence[Any]] | None) -> list[Span] | None:
     return out
 
 
+@dataclass(frozen=True)
+class _Emotion:
+    """The emotion step's decisions (see :func:`_choose_emotion`)."""
+
+    emotion: str | None  # wanted (given or classified)
+    source: str  # given, classifier or none
+    probabilities: dict | None
+    search_emotion: str | None  # the base motion's: neutral when the maps add the emotion
+    cross: bool  # cross-emotion candidates for this clip
+    graph: Any  # the graph searched (an emotion view when cross)
+
+
+@dataclass(frozen=True)
+class _Post:
+    """The post-processing step's results (see :func:`_post_process`)."""
+
+    curves: dict
+    stitched: Stitched
+    own_path: list[int] | None
+    refined: dict | None
+
+
 def synthesize(
     audio: Audio,
     *,
@@ -469,7 +528,8 @@ def synthesize(
     spans : list of (start_s, end_s, emotion, intensity), optional
         Emotion per time span, applied through the emotion maps to neutral motion.
     config : dict, optional
-        The workflow config (its ``synthesis`` section).
+        Overrides of the database's settings (:meth:`Database.settings`: its ``synthesis``,
+        ``align`` and ``prosody`` sections); default: the database's own.
     progress : bool
         Show a tqdm progress bar (on stderr).
     name : str
@@ -478,16 +538,17 @@ def synthesize(
     Returns
     -------
     Synthesis
+        Its meta records the settings used (``settings``) and where they came from (``database``).
     """
-    from animepipe.synthesis.search import search as graph_search
-
-    opts = settings(config)
-    sopts = dict(opts.get("search") or {})
-    graph, rate = db.graph, float(db.graph.rate)
+    cfg = db.settings(config)
+    params = SynthesisParams.from_config(cfg, whole=True)
+    rate = float(db.graph.rate)
     if emotion is not None and emotion not in EMOTIONS:
         raise InputError(None, f"unknown emotion {emotion!r}; known: {', '.join(EMOTIONS)}")
     if not 0.0 <= float(intensity) <= 1.0:
         raise InputError(None, f"intensity must lie in [0, 1], got {intensity}")
+    if params.average_n < 1:
+        raise InputError(None, f"synthesis.average_n must be >= 1, got {params.average_n}")
     spans = _check_spans(spans)
     steps = ["phonemes", "prosody", "emotion", "search", "post-processing", "markers"]
     bar = None
@@ -507,124 +568,139 @@ def synthesize(
     t = time.perf_counter()
     mono = audio.mono()
     n_frames = int(round(mono.duration * rate))
-    # 1. phonemes
+    table = _phonemes(mono, phones=phones, transcript=transcript, name=name, config=cfg, n_frames=n_frames,
+                      rate=rate, min_gap_s=params.min_gap_s)
+    t = tick("phonemes", t)
+    from animepipe.speech.prosody import prosody_features
+
+    feats = prosody_features(mono, frame_rate=rate, n_frames=n_frames, config=cfg)
+    targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
+    t = tick("prosody", t)
+    emo = _choose_emotion(db, mono, emotion=emotion, intensity=float(intensity), spans=spans, params=params)
+    t = tick("emotion", t)
+    result = _search(emo.graph, table, targets, emotion=emo.search_emotion, params=params)
+    path = [int(i) for i in result.path]
+    t = tick("search", t)
+    post = _post_process(db, emo, table, targets, feats, result, params=params)
+    t = tick("post-processing", t)
+    track, path_emotion, applied = _markers(db, emo, post.curves, table, path, intensity=float(intensity),
+                                            spans=spans, name=name)
+    t = tick("markers", t)
+    if bar is not None:
+        bar.close()
+    meta = _meta(db, emo, table, result, post, params=params, config=cfg, name=name, n_frames=n_frames,
+                 rate=rate, duration_s=mono.duration, path_emotion=path_emotion, applied=applied,
+                 intensity=float(intensity), emotion=track.meta["emotion"])
+    meta["timings_s"] = timings
+    return Synthesis(track=track, search=result, meta=meta, curves=post.curves)
+
+
+def _phonemes(mono: Audio, *, phones: pd.DataFrame | None, transcript: str | None, name: str, config: dict,
+              n_frames: int, rate: float, min_gap_s: float) -> pd.DataFrame:
+    """Step 1: the phoneme table tiling the clip (:func:`segment`), aligned when not given."""
     if phones is None:
         from animepipe.speech.align import align
 
         phones = align(mono.resample(16000), transcript, utterance=name, config=config)
-    table = segment(phones, n_frames=n_frames, rate=rate, min_gap_s=float(opts["min_gap_s"]))
-    t = tick("phonemes", t)
-    # 2. prosody at the motion frame rate
-    from animepipe.speech.prosody import prosody_features
+    return segment(phones, n_frames=n_frames, rate=rate, min_gap_s=min_gap_s)
 
-    feats = prosody_features(mono, frame_rate=rate, n_frames=n_frames, config=config)
-    targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
-    t = tick("prosody", t)
-    # 3. emotion
+
+def _choose_emotion(db: Database, mono: Audio, *, emotion: str | None, intensity: float,
+                    spans: list[Span] | None, params: SynthesisParams) -> _Emotion:
+    """Step 3: the wanted emotion (given, else the classifier's), the base motion's, and the graph."""
     probs = None
-    source_of_emotion = "given" if emotion is not None else None
+    source = "given" if emotion is not None else None
     if emotion is None and db.classifier is not None:
         p = np.asarray(db.classifier.predict_proba([mono]))[0]
         classes = [str(c) for c in db.classifier.classes_]
         probs = {c: float(v) for c, v in zip(classes, p)}
         emotion = classes[int(np.argmax(p))]
-        source_of_emotion = "classifier"
+        source = "classifier"
     elif emotion is None:
         log.info("no emotion given and no classifier in the database: no emotion preference")
-        source_of_emotion = "none"
+        source = "none"
     mapping = db.emotion_maps is not None and emotion is not None and (spans is not None or intensity < 1.0)
     if spans is not None and db.emotion_maps is None:
         log.warning("emotion spans given but the database has no emotion maps: spans ignored")
     # With spans or a partial intensity the base motion is neutral and the maps add the emotion.
     search_emotion = NEUTRAL if mapping else emotion
-    cross = bool(opts["cross_emotion"]) and search_emotion is not None
+    graph = db.graph
+    cross = bool(params.cross_emotion) and search_emotion is not None
     if cross and not np.any(np.asarray(graph.emotion_, dtype=object) == search_emotion):
         log.warning("no %s nodes in the database: cross_emotion off for this clip", search_emotion)
         cross = False
     if cross:
         graph = db.emotion_view(search_emotion)
-    t = tick("emotion", t)
-    # 4. search
-    kwargs = {
-        k: sopts[k]
-        for k in (
-            "method",
-            "lookahead",
-            "weights",
-            "max_candidates",
-            "group",
-            "jump_metric",
-            "duration_weight",
-            "silence_weight",
-            "context_weight",
-            "context_width",
-            "context_viseme_cost",
-            "rank",
-            "rank_context_weight",
-            "rank_duration_weight",
-            "emotion_weight",
-        )
-        if sopts.get(k) is not None
-    }
-    if "weights" in kwargs:
-        kwargs["weights"] = tuple(float(w) for w in kwargs["weights"])
-    n_avg = 1 if opts["average_n"] is None else int(opts["average_n"])
-    if n_avg < 1:
-        raise InputError(None, f"synthesis.average_n must be >= 1, got {n_avg}")
-    result = graph_search(
-        graph,
-        phones=list(table["phone"]),
-        prosody=targets,
-        emotion=search_emotion,
-        **kwargs,
-        **({"n_best": n_avg} if n_avg > 1 else {}),
-    )
-    path = [int(i) for i in result.path]
-    t = tick("search", t)
-    # 5. post-processing
+    return _Emotion(emotion=emotion, source=source, probabilities=probs, search_emotion=search_emotion,
+                    cross=cross, graph=graph)
+
+
+def _search(graph: Any, table: pd.DataFrame, targets: list[np.ndarray], *, emotion: str | None,
+            params: SynthesisParams, n_best: int | None = None) -> Any:
+    """Step 4: the graph search (:func:`animepipe.synthesis.search.search`) with the n-best
+    alternatives when ``average_n`` > 1."""
+    from animepipe.synthesis.search import search as graph_search
+
+    n = params.average_n if n_best is None else n_best
+    return graph_search(graph, phones=list(table["phone"]), prosody=targets, emotion=emotion,
+                        **params.search.search_kwargs(), **({"n_best": n} if n > 1 else {}))
+
+
+def _post_process(db: Database, emo: _Emotion, table: pd.DataFrame, targets: list[np.ndarray],
+                  feats: np.ndarray, result: Any, *, params: SynthesisParams) -> _Post:
+    """Step 5: time-warping and blending (:func:`stitch`), the n-best average, the expression
+    groups from the wanted emotion's own nodes, smoothing and the lip refinement."""
+    graph, rate = emo.graph, float(db.graph.rate)
+
     def stitched(nodes: Sequence[int], source: Any = None) -> Stitched:
         return stitch(
             graph if source is None else source,
             nodes,
             targets,
             groups=graph.groups,
-            examples=bool(opts["examples"]),
-            blend=bool(opts["blend"]),
-            warp=str(opts["warp"]),
-            blend_frames=_frames(opts["blend_window_s"], rate),
+            examples=bool(params.examples),
+            blend=bool(params.blend),
+            warp=str(params.warp),
+            blend_frames=_frames(params.blend_window_s, rate),
         )
 
-    st = stitched(path)
+    st = stitched([int(i) for i in result.path])
     raw = st.curves
-    if n_avg > 1:
-        raw = _average_paths(
-            result, stitched, st, temperature=opts["average_temperature"], groups=opts["average_groups"]
-        )
-    own = [g for g in graph.groups if g not in (opts["cross_emotion_groups"] or [])] if cross else []
+    if params.average_n > 1:
+        raw = _average_paths(result, stitched, st, temperature=params.average_temperature,
+                             groups=params.average_groups)
+    own = [g for g in graph.groups if g not in (params.cross_emotion_groups or [])] if emo.cross else []
     own_path = None
     if own:
         # These groups (by default upper face and head: the expression) come from the wanted
         # emotion's own nodes: the paper's search on the graph as it is, its path stitched.
-        plain = graph_search(db.graph, phones=list(table["phone"]), prosody=targets, emotion=search_emotion,
-                             **kwargs)
+        plain = _search(db.graph, table, targets, emotion=emo.search_emotion, params=params, n_best=1)
         own_path = [int(i) for i in plain.path]
         st_own = stitched(own_path, db.graph)
         raw = {g: (st_own.curves[g] if g in own else c) for g, c in raw.items()}
-    curves = db.smoother.transform(raw) if opts["smooth"] else raw
+    curves = db.smoother.transform(raw) if params.smooth else raw
     refined = None
-    ropts = refine_settings(config)
-    if ropts["enabled"] and db.refiner is not None and ropts["group"] in curves:
+    ropts = params.refine
+    if ropts.enabled and db.refiner is not None and ropts.group in curves:
         from animepipe.synthesis.refine import frame_labels
 
-        g = ropts["group"]
+        g = ropts.group
         phone, viseme = frame_labels(table, len(curves[g]))
-        fine = {g: db.refiner.predict(curves[g], phone, viseme, search_emotion, feats[: len(curves[g])])}
+        fine = {g: db.refiner.predict(curves[g], phone, viseme, emo.search_emotion, feats[: len(curves[g])])}
         # the regression's output keeps to the database's band like every other curve
-        curves = {**curves, g: (db.smoother.transform(fine) if opts["smooth"] else fine)[g]}
+        curves = {**curves, g: (db.smoother.transform(fine) if params.smooth else fine)[g]}
         refined = {"group": g, "alpha": db.refiner.alpha_, "audio_context_s": db.refiner.audio_context_s_,
                    "identity": db.refiner.identity_}
-    t = tick("post-processing", t)
-    # 6. markers (+ emotion mapping)
+    return _Post(curves=curves, stitched=st, own_path=own_path, refined=refined)
+
+
+def _markers(db: Database, emo: _Emotion, curves: dict, table: pd.DataFrame, path: list[int], *,
+             intensity: float, spans: list[Span] | None, name: str) -> tuple[Track, str, dict | None]:
+    """Step 6: back to markers (head coordinates + head transforms), then emotion mapping.
+
+    Returns the track, the path's emotion and what the emotion maps applied (or None).
+    """
+    graph, emotion = emo.graph, emo.emotion
     template = db.template
     meta_track = {"utterance": name, "method": "anime", "source": "animepipe.synthesis.synthesize"}
     tmpl = Track(
@@ -633,7 +709,8 @@ def synthesize(
     track = db.model.inverse_transform({g: curves[g] for g in graph.groups}, template=tmpl)
     lengths = (table["end_frame"] - table["start_frame"]).to_numpy()
     # Across emotions the nodes were moved to the searched emotion: that is the motion's emotion.
-    path_emotion = search_emotion if cross else _majority([str(graph.emotion_[i]) for i in path], lengths)
+    path_emotion = (emo.search_emotion if emo.cross
+                    else _majority([str(graph.emotion_[i]) for i in path], lengths))
     applied = None
     maps = db.emotion_maps
     if maps is not None and emotion is not None:
@@ -641,19 +718,26 @@ def synthesize(
             track = maps.apply(track, source=path_emotion, spans=spans, intensity=1.0)
             applied = {"source": path_emotion, "spans": [list(s) for s in spans]}
         elif path_emotion != emotion or intensity < 1.0:
-            track = maps.apply(track, source=path_emotion, target=emotion, intensity=float(intensity))
-            applied = {"source": path_emotion, "target": emotion, "intensity": float(intensity)}
+            track = maps.apply(track, source=path_emotion, target=emotion, intensity=intensity)
+            applied = {"source": path_emotion, "target": emotion, "intensity": intensity}
     track.meta["emotion"] = emotion if emotion is not None else path_emotion
-    t = tick("markers", t)
-    if bar is not None:
-        bar.close()
+    return track, path_emotion, applied
 
-    nodes = graph.nodes
-    meta = {
+
+def _meta(db: Database, emo: _Emotion, table: pd.DataFrame, result: Any, post: _Post, *,
+          params: SynthesisParams, config: dict, name: str, n_frames: int, rate: float, duration_s: float,
+          path_emotion: str, applied: dict | None, intensity: float, emotion: str | None) -> dict:
+    """The clip's meta.json: phones, path, costs, emotion, joins, and the settings used."""
+    from animepipe.database.manifest import changed_settings
+
+    nodes = emo.graph.nodes
+    path = [int(i) for i in result.path]
+    n_avg = params.average_n
+    return {
         "utterance": name,
         "n_frames": n_frames,
         "rate": rate,
-        "duration_s": mono.duration,
+        "duration_s": duration_s,
         "phones": [
             {
                 "phone": str(r.phone),
@@ -679,29 +763,34 @@ def synthesize(
             k: _num(getattr(result, k, None))
             for k in ("cost", "n_jumps", "jump_cost", "audio_cost", "extra_cost")
         },
-        "search": {
-            "emotion": search_emotion,
-            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
-        },
-        "emotion": track.meta["emotion"],
-        "emotion_source": source_of_emotion,
-        "emotion_probabilities": probs,
+        "search": {"emotion": emo.search_emotion, **params.search.to_dict()},
+        "emotion": emotion,
+        "emotion_source": emo.source,
+        "emotion_probabilities": emo.probabilities,
         "path_emotion": path_emotion,
-        "intensity": float(intensity),
+        "intensity": intensity,
         "emotion_map": applied,
-        "joins": {k: sum(j.kind == k for j in st.joins) for k in ("edge", "example", "extend")},
-        "cross_emotion": cross,
-        "expression_path": own_path,
-        "average": {"n": n_avg, "temperature": opts["average_temperature"]} if n_avg > 1 else None,
-        "refine": refined,
+        "joins": {k: sum(j.kind == k for j in post.stitched.joins) for k in ("edge", "example", "extend")},
+        "cross_emotion": emo.cross,
+        "expression_path": post.own_path,
+        "average": {"n": n_avg, "temperature": params.average_temperature} if n_avg > 1 else None,
+        "refine": post.refined,
         "smoothing": (
-            {g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in graph.groups}
-            if opts["smooth"]
+            {g: [float(c) for c in db.smoother.cutoffs_.get(g, [])] for g in emo.graph.groups}
+            if params.smooth
             else None
         ),
-        "timings_s": timings,
+        # what produced this motion: the settings used and where the database's came from
+        "settings": {"synthesis": params.to_dict(),
+                     **{k: config[k] for k in ("align", "prosody") if k in config}},
+        "database": {
+            "path": None if db.path is None else str(db.path),
+            "settings_from": db.info.get("settings_from"),
+            "format": db.info.get("format"),
+            "version": db.info.get("version"),
+            "overrides": (sorted(changed_settings(db.trained, config)) if db.trained is not None else None),
+        },
     }
-    return Synthesis(track=track, search=result, meta=meta, curves=curves)
 
 
 def _average_paths(result: Any, stitched: Any, first: Stitched, *, temperature: float | None,
@@ -776,57 +865,21 @@ def _json_default(o: Any) -> Any:
 
 # --------------------------------------------------------------------------- workflow helpers
 def database_files(
-    db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False, refiner: bool = False
+    db: str | os.PathLike, *, emotion_maps: bool = False, classifier: bool = False, refiner: bool = False,
+    manifest: bool = False,
 ) -> dict[str, str]:
-    """The files of a database that :meth:`Database.load` reads (the synthesis rules' inputs)."""
-    r = Path(db)
-    out = {
-        "nodes": r / "graph" / "nodes.parquet",
-        "curves": r / "graph" / "curves.h5",
-        "model": r / "models" / "pca_ica.npz",
-        "smoother": r / "models" / "smoother.json",
-    }
+    """The files of a database that :meth:`Database.load` reads (the synthesis rules' inputs):
+    keys nodes, curves, model, smoother, and emotion_maps, svm, refiner, manifest when asked for."""
+    from animepipe.layout import Layout
+
+    lay = Layout(db)
+    out = {k: lay.db(k) for k in ("nodes", "curves", "model", "smoother")}
     if emotion_maps:
-        out["emotion_maps"] = r / "models" / "emotion_maps.h5"
+        out["emotion_maps"] = lay.db("emotion_maps")
     if classifier:
-        out["svm"] = r / "models" / "svm.h5"
+        out["svm"] = lay.db("classifier")
     if refiner:
-        out["refiner"] = r / "models" / "refiner.npz"
-    return {k: os.fspath(v) for k, v in out.items()}
-
-
-def batch_table(
-    *, sheet: str | os.PathLike | None, default_sheet: str | os.PathLike, demo_clips: Sequence[str] = ()
-) -> pd.DataFrame:
-    """Clips of a batch sheet with their audio paths, known before any job runs.
-
-    Parameters
-    ----------
-    sheet : path-like, optional
-        A batch sheet (TSV: clip, audio[, transcript, emotion, intensity, spans]) that exists
-        now; audio paths are relative to its folder.
-    default_sheet : path-like
-        The simulator's demo sheet (written by a job, so not read here): used with ``demo_clips``.
-    demo_clips : sequence of str
-        The demo clips' names (their audio is ``{clip}.wav`` beside ``default_sheet``).
-
-    Returns
-    -------
-    DataFrame
-        Columns clip, audio (paths usable from the workflow's folder).
-    """
-    if sheet:
-        try:
-            df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
-        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-            raise InputError(sheet, f"cannot read batch sheet: {exc}") from None
-        if not {"clip", "audio"} <= set(df.columns):
-            raise InputError(sheet, "a batch sheet needs columns 'clip' and 'audio'")
-        if df["clip"].duplicated().any():
-            raise InputError(sheet, f"clip {df['clip'][df['clip'].duplicated()].iloc[0]!r} appears twice")
-        base = Path(sheet).parent
-        audio = [a if Path(a).is_absolute() else os.fspath(base / a) for a in df["audio"]]
-        return pd.DataFrame({"clip": list(df["clip"]), "audio": audio})
-    base = Path(default_sheet).parent
-    clips = list(demo_clips)
-    return pd.DataFrame({"clip": clips, "audio": [os.fspath(base / f"{c}.wav") for c in clips]})
+        out["refiner"] = lay.db("refiner")
+    if manifest:
+        out["manifest"] = lay.manifest
+    return out

@@ -10,7 +10,8 @@ import pandas as pd
 import pytest
 
 from animepipe.errors import InputError
-from animepipe.synthesis.refine import LipRefiner, Sample, _offsets, frame_labels, settings
+from animepipe.synthesis.params import RefineParams, SynthesisParams
+from animepipe.synthesis.refine import LipRefiner, Sample, _offsets, frame_labels
 from animepipe.vocab import PHONES, VISEMES
 
 RATE = 120.0
@@ -62,7 +63,7 @@ def test_offsets_are_given_in_seconds():
 def test_refiner_learns_a_systematic_error_and_cross_validates_it():
     both = _samples(30, seed=0)  # the same offsets; the last six are new utterances
     train, test = both[:24], both[24:]
-    ref = LipRefiner(rate=RATE, alphas=[0.1, 10.0, 1e6]).fit(train)
+    ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[0.1, 10.0, 1e6]).fit(train)
     assert ref.alpha_ in (0.1, 10.0)  # the huge penalty (the mean alone) loses the cross-validation
     assert ref.cv_rmse_[f"{ref.alpha_:g}"] < 0.5 * ref.cv_rmse_["unrefined"]
     assert ref.n_frames_ == sum(int(np.isfinite(s.recorded).all(axis=1).sum()) for s in train)
@@ -81,7 +82,7 @@ def test_nothing_to_learn_leaves_the_synthesis_as_it_is():
         rec = s.synthesized + rng.normal(size=s.synthesized.shape)  # the error is pure noise
         samples.append(Sample(synthesized=s.synthesized, recorded=rec, phone=s.phone, viseme=s.viseme,
                               emotion=s.emotion, group=s.group))
-    ref = LipRefiner(rate=RATE, alphas=[0.01, 0.1]).fit(samples)
+    ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[0.01, 0.1]).fit(samples)
     assert ref.identity_
     s = samples[0]
     np.testing.assert_array_equal(ref.predict(s.synthesized, s.phone, s.viseme, s.emotion), s.synthesized)
@@ -112,15 +113,15 @@ def test_audio_features_are_chosen_when_the_recording_follows_the_audio():
 def test_basis_scores_the_cross_validation_in_marker_units():
     train = _samples(12)
     basis = np.vstack([np.eye(2) * 3.0, np.zeros((1, 2))])  # 3 coordinates = one marker, 3 mm per unit
-    plain = LipRefiner(rate=RATE, alphas=[1.0, 10.0]).fit(train)
-    mm = LipRefiner(rate=RATE, alphas=[1.0, 10.0]).fit(train, basis=basis)
+    plain = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0, 10.0]).fit(train)
+    mm = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0, 10.0]).fit(train, basis=basis)
     assert mm.cv_rmse_["unrefined"] == pytest.approx(3.0 * plain.cv_rmse_["unrefined"], rel=1e-3)
     np.testing.assert_allclose(mm.coef_, plain.coef_)
 
 
 def test_save_load_round_trip_predicts_the_same(tmp_path):
     train = _samples(10)
-    ref = LipRefiner(rate=RATE, alphas=[1.0, 100.0]).fit(train)
+    ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0, 100.0]).fit(train)
     p = tmp_path / "refiner.npz"
     ref.save(p)
     back = LipRefiner.load(p)
@@ -137,22 +138,30 @@ def test_bad_model_file_and_bad_inputs_are_clear(tmp_path):
     bad.write_bytes(b"not an npz")
     with pytest.raises(InputError, match="not a lip refinement model"):
         LipRefiner.load(bad)
-    ref = LipRefiner(rate=RATE, alphas=[1.0]).fit(_samples(4))
+    ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0]).fit(_samples(4))
     s = _samples(1)[0]
     with pytest.raises(ValueError, match="must be"):
         ref.predict(s.synthesized[:, :1], s.phone, s.viseme, None)
     with pytest.raises(InputError, match="unknown emotion"):
         ref.predict(s.synthesized, s.phone, s.viseme, "bored")
     with pytest.raises(InputError, match="no training"):
-        LipRefiner(rate=RATE).fit([])
+        LipRefiner(rate=RATE, audio_context_s=[None]).fit([])
     with pytest.raises(RuntimeError, match="not fitted"):
         LipRefiner(rate=RATE).predict(s.synthesized, s.phone, s.viseme, None)
 
 
 def test_settings_switch():
-    assert settings(None)["enabled"] is True
-    assert settings({"synthesis": {"refine": False}})["enabled"] is False
-    assert settings({"synthesis": {"refine": {"alphas": [5]}}})["alphas"] == [5]
+    assert SynthesisParams.from_config(None).refine.enabled is True
+    assert SynthesisParams.from_config({"synthesis": {"refine": False}}).refine.enabled is False
+    assert SynthesisParams.from_config({"synthesis": {"refine": {"alphas": [5]}}}).refine.alphas == (5,)
+
+
+def test_the_refiners_defaults_are_the_settings_defaults():
+    # one source: LipRefiner() is what synthesis.refine's defaults make (audio windows included)
+    plain = LipRefiner(rate=RATE)._params()
+    from_cfg = LipRefiner.from_config(None, rate=RATE)._params()
+    assert plain == from_cfg
+    assert plain["audio_context_s"] == [None, 0.2] == list(RefineParams.audio_context_s)
 
 
 def test_cli_names_the_missing_database(tmp_path):

@@ -538,7 +538,8 @@ def test_batch_sheet_row_supplies_the_options(db, tmp_path):
 
     from animepipe.cli import main
     from animepipe.errors import InputError
-    from animepipe.synthesis.synthesize import batch_table, database_files
+    from animepipe.synthesis.batch import batch_table
+    from animepipe.synthesis.synthesize import database_files
 
     shutil.copy(db["path"] / "audio" / "h01_t1.wav", tmp_path / "c1.wav")
     sheet = tmp_path / "clips.tsv"
@@ -683,7 +684,8 @@ def test_cross_emotion_view_and_its_fallback(db, caplog):
 def test_lip_refinement_is_learned_leave_one_sentence_out_and_applied(db):
     import dataclasses
 
-    from animepipe.synthesis.refine import LipRefiner, frame_labels, loso_samples
+    from animepipe.synthesis.refine import LipRefiner, frame_labels
+    from animepipe.synthesis.refine_fit import loso_samples
     from animepipe.synthesis.synthesize import Database, segment, synthesize
 
     d = Database.load(db["path"], config=CONFIG)
@@ -699,7 +701,7 @@ def test_lip_refinement_is_learned_leave_one_sentence_out_and_applied(db):
     recorded = d.model.transform(own["track"])["lips"][: len(samples[0].synthesized)]
     assert np.abs(samples[0].synthesized - recorded).max() > 0.1
 
-    ref = LipRefiner(rate=RATE, alphas=[1.0, 100.0]).fit(samples)
+    ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0, 100.0]).fit(samples)
     assert set(ref.cv_rmse_) == {"unrefined", "1", "100"}
     ref.identity_ = False  # whatever the small corpus says, check that synthesis applies it
     audio, table, _, _ = db["truth"]["h00_t1"]

@@ -3,8 +3,9 @@
 # utterance and per batch clip, and the regression table against the recorded motion.
 
 from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
-from animepipe.synthesis.refine import settings as refine_settings
-from animepipe.synthesis.synthesize import batch_table, database_files
+from animepipe.synthesis.batch import batch_table
+from animepipe.synthesis.params import SynthesisParams
+from animepipe.synthesis.synthesize import database_files
 
 BATCH_SHEET = config["batch"].get("sheet") or f"{CAPTURE}/demo/clips.tsv"
 BATCH = batch_table(
@@ -20,10 +21,12 @@ CLIPS = list(BATCH["clip"])
 BATCH_AUDIO = dict(zip(BATCH["clip"], BATCH["audio"]))
 # What a synthesis job reads: the database, plus the optional models once their rules exist.
 # The learned lip refinement (animepipe.synthesis.refine, synthesis.refine.enabled): fitted once per database.
-REFINE = bool(refine_settings(config)["enabled"]) and bool(TRAIN)
-SYNTH_DB = lambda wc: database_files(
+REFINE = SynthesisParams.from_config(config, whole=True).refine.enabled and bool(TRAIN)
+# The models a synthesis job applies; the manifest (rule manifest) describes exactly these.
+DB_MODELS = lambda: database_files(
     R, emotion_maps=rules.has("emotion_map"), classifier=rules.has("classify_fit"), refiner=REFINE
 )
+SYNTH_DB = lambda wc: {**DB_MODELS(), "manifest": f"{R}/manifest.json"}
 
 
 rule smoother:
@@ -49,6 +52,34 @@ rule smoother:
     shell:
         "animepipe smoother-fit --config {params.config:q} --db {params.db:q} "
         "-o {output.smoother:q} > {log:q} 2>&1"
+
+
+rule manifest:
+    input:
+        unpack(lambda wc: DB_MODELS()),
+    output:
+        manifest=f"{R}/manifest.json",
+    params:
+        # the stages that build the database; render/export settings ride along in the
+        # manifest's config without re-running every clip when they change
+        settings=settings(*(k for k in config if k not in ("render", "export", "batch", "regression",
+                                                         "results", "logs", "benchmarks"))),
+        config=CFG_PATH,
+        db=lambda wc, input: str(Path(input.model).parents[1]),
+        files=lambda wc, input: " ".join({"svm": "classifier"}.get(k, k) for k in input.keys()),
+    conda:
+        ENV
+    log:
+        f"{LOGS}/manifest.log",
+    benchmark:
+        f"{BENCH}/manifest.tsv"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=5,
+    shell:
+        "animepipe manifest --config {params.config:q} --db {params.db:q} --files {params.files} "
+        "-o {output.manifest:q} > {log:q} 2>&1"
 
 
 rule refine_fit:

@@ -19,11 +19,13 @@ import numpy as np
 
 from animepipe.capture.clean import filter as flt
 from animepipe.capture.clean import gaps, rigid, swaps
+from animepipe.params import section
 from animepipe.track import Track
 
 log = logging.getLogger(__name__)
 
 
+@section("clean")
 @dataclass(frozen=True)
 class CleanParams:
     """Cleaning settings (config section ``clean``; see ``data_schemas/config.schema.yaml``)."""
