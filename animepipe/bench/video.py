@@ -87,13 +87,14 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
     """Clean and align every utterance of the capture (cached); bridge frames without a face."""
     from animepipe.capture.clean.job import clean_utterance
     from animepipe.capture.sheet import read_sheet
-    from animepipe.capture.video.corpus import settings
+    from animepipe.capture.video.corpus import VideoParams
     from animepipe.capture.video.repair import bridge_capture_gaps
     from animepipe.io.c3d import read_c3d
     from animepipe.speech.align import align_file
     from animepipe.track import Track
 
-    margin_s = settings(cfg)["bridge_margin_s"]  # None: keep the cleaning stage's fill
+    # None: keep the cleaning stage's fill
+    margin_s = VideoParams.from_config(cfg, whole=True).bridge_margin_s
     margin_s = None if margin_s is None else float(margin_s)
     sheet = read_sheet(cap / "sessions.tsv")
     for row in sheet.itertuples(index=False):
@@ -150,7 +151,7 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     import shutil
 
     from animepipe.capture.video.articulation import normalise_tracks
-    from animepipe.capture.video.corpus import settings
+    from animepipe.capture.video.corpus import VideoParams
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import build_graph
     from animepipe.evaluation.baselines import save_baselines
@@ -162,13 +163,13 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     from animepipe.synthesis.synthesize import fit_smoother
     from animepipe.track import Track
 
-    vopts = settings(cfg)
-    normalise = bool(vopts["normalise_articulation"])
+    vopts = VideoParams.from_config(cfg, whole=True)
+    normalise = bool(vopts.normalise_articulation)
     rcfg = refine_config or cfg
     refine = baselines and bool(SynthesisParams.from_config(rcfg, whole=True).refine.enabled)
     stamp = json.dumps({"train": sorted(train), "held": held, "tracks": _track_stamp(r, train),
                         "recorded": _track_stamp(r, [held], recorded=True) if held else None,
-                        "normalise_articulation": normalise, "rest_quantile": vopts["rest_quantile"],
+                        "normalise_articulation": normalise, "rest_quantile": vopts.rest_quantile,
                         "refine": {"synthesis": rcfg["synthesis"]} if refine else None},
                        sort_keys=True, default=str)
     if (fold / "inputs.json").exists() and (fold / "inputs.json").read_text() == stamp:
@@ -191,7 +192,7 @@ def _fold(r: Path, fold: Path, train: list[str], held: str | None, *, cfg: dict,
     (fold / "models").mkdir(exist_ok=True)
     if normalise:  # the workflow's normalise-articulation step, on this fold's training clips
         norm, tracks = normalise_tracks(tracks, speakers=speakers,
-                                        rest_quantile=float(vopts["rest_quantile"]))
+                                        rest_quantile=float(vopts.rest_quantile))
         norm.save(fold / "models" / "articulation.json")
     for u, t in tracks.items() if baselines else ():  # the baselines read their training tracks here
         if normalise:
@@ -373,7 +374,7 @@ def run(args) -> dict:
     from animepipe.bench._util import workdir
     from animepipe.capture.sheet import read_sheet
     from animepipe.capture.video import mediapipe_available
-    from animepipe.capture.video.corpus import settings as video_settings
+    from animepipe.capture.video.corpus import VideoParams
     from animepipe.capture.video.landmarks import mouth_open_ratio
     from animepipe.config import load_config
     from animepipe.errors import InputError
@@ -407,14 +408,14 @@ def run(args) -> dict:
         emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
         facts = {row["utterance"]: row for row in pd.read_csv(cap / "video.tsv", sep="\t").to_dict("records")}
         speakers = {u: str(f["speaker"]) for u, f in facts.items()}
-        vopts = video_settings(cfg)
-        candidates = [dict(c or {}) for c in (vopts["select"] or [{}])]
+        vopts = VideoParams.from_config(cfg, whole=True)
+        candidates = [dict(c or {}) for c in (vopts.select or [{}])]
         ts0 = time.perf_counter()
         if len(candidates) > 1:
             inner = wd / ("select_quick" if args.quick else "select")
             choice, selection = _select(inner, r, cap, utts, cfg=cfg, sheet=sheet, speakers=speakers,
                                         emotion=emotion, candidates=candidates,
-                                        n_groups=int(vopts["select_groups"]))
+                                        n_groups=int(vopts.select_groups))
         else:
             choice, selection = {u: 0 for u in utts}, {"candidates": candidates}
         t_select = time.perf_counter() - ts0

@@ -35,7 +35,7 @@ def seconds_or_none(text: str) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     from animepipe.capture.video.articulation import normalise_track_files
-    from animepipe.capture.video.corpus import settings
+    from animepipe.capture.video.corpus import VideoParams
     from animepipe.config import load_config
     from animepipe.errors import InputError
 
@@ -46,14 +46,14 @@ def run(args: argparse.Namespace) -> int:
 
         df = read_sheet(args.sheet)
         train = list(df.loc[df["split"] == "train", "utterance"])
-    vopts = settings(cfg)
-    margin = getattr(args, "bridge_margin_s", vopts["bridge_margin_s"])
+    vopts = VideoParams.from_config(cfg, whole=True)
+    margin = getattr(args, "bridge_margin_s", vopts.bridge_margin_s)
     if args.captures is None:
         if hasattr(args, "bridge_margin_s") and margin is not None:
             raise InputError(None, "--bridge-margin-s needs --captures (the raw C3D of each track)")
         margin = None  # nothing to find the frames without a face in
     norm = normalise_track_files(args.tracks, speakers=args.speakers, out_dir=args.out_dir,
-                                 model_out=args.output, rest_quantile=float(vopts["rest_quantile"]),
+                                 model_out=args.output, rest_quantile=float(vopts.rest_quantile),
                                  train=train, captures=args.captures,
                                  bridge_margin_s=None if margin is None else float(margin))
     for s in sorted(norm.amplitude_):

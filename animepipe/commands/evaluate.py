@@ -89,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
     mp, rr = load_baselines(args.baselines or Path(args.db) / "models" / "baselines.npz")
     recorded, preds = heldout_predictions(args.db, heldout, mean_pose=mp, ridge=rr)
     first = recorded[heldout[0]]
-    mouth = ((cfg or {}).get("synthesis") or {}).get("evaluate", {}).get("mouth") if cfg else None
+    from animepipe.synthesis.params import SynthesisParams
+
+    mouth = SynthesisParams.from_config(cfg, whole=True).evaluate.mouth
     table = heldout_table(
         recorded,
         preds,

@@ -24,6 +24,7 @@ import pandas as pd
 
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
+from animepipe.synthesis.params import RidgeBaselineParams
 from animepipe.track import Track
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
 
@@ -220,10 +221,10 @@ class RidgeBaseline:
     def __init__(
         self,
         *,
-        context: int = 24,
-        stride: int = 4,
-        alphas: Sequence[float] = (1.0, 10.0, 100.0, 1000.0),
-        n_folds: int = 5,
+        context: int = RidgeBaselineParams.context,
+        stride: int = RidgeBaselineParams.stride,
+        alphas: Sequence[float] = RidgeBaselineParams.alphas,
+        n_folds: int = RidgeBaselineParams.n_folds,
     ):
         self.context = int(context)
         self.stride = int(stride)

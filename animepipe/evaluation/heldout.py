@@ -259,19 +259,6 @@ def _utt_files(db: os.PathLike | str, utt: str) -> dict[str, os.PathLike]:
     }
 
 
-def baseline_settings(config: dict | None) -> dict:
-    """``synthesis.baselines`` of a config with defaults (ridge context / stride / alphas)."""
-    s = ((config or {}).get("synthesis") or {}).get("baselines") or {}
-    ridge = {
-        "context": 24,
-        "stride": 4,
-        "alphas": [1.0, 10.0, 100.0, 1000.0],
-        "n_folds": 5,
-        **(s.get("ridge") or {}),
-    }
-    return {"ridge": ridge}
-
-
 def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict | None = None,
                   tracks_dir: os.PathLike | str | None = None):
     """Fit both baselines on the training utterances of a built database.
@@ -306,12 +293,14 @@ def fit_baselines(db: os.PathLike | str, train: Sequence[str], *, config: dict |
         x, rate = load_prosody(f["prosody"])
         feats.append(resample_curve(x, rate_from=rate, rate_to=t.rate, n_frames=t.n_frames))
         coeffs.append({g: fill_gaps(v) for g, v in model.transform(t).items()})
-    opts = baseline_settings(config)["ridge"]
+    from animepipe.synthesis.params import SynthesisParams
+
+    opts = SynthesisParams.from_config(config, whole=True).baselines.ridge
     ridge = RidgeBaseline(
-        context=int(opts["context"]),
-        stride=int(opts["stride"]),
-        alphas=[float(a) for a in opts["alphas"]],
-        n_folds=int(opts["n_folds"]),
+        context=int(opts.context),
+        stride=int(opts.stride),
+        alphas=[float(a) for a in opts.alphas],
+        n_folds=int(opts.n_folds),
     )
     return MeanPoseBaseline().fit(tracks, phones), ridge.fit(feats, coeffs, groups=("lips", "upper"))
 

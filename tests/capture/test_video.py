@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from animepipe.capture.video import landmarks as vl
-from animepipe.capture.video.corpus import discover_clips, read_transcript_txt, settings
+from animepipe.capture.video.corpus import VideoParams, discover_clips, read_transcript_txt
 from animepipe.errors import InputError
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -258,7 +258,7 @@ def test_discover_clips_transcripts_emotions_speakers(tmp_path, caplog):
     by = {c.utterance: c for c in discover_clips(tmp_path, config=cfg)}
     assert "cremad_1001_DFA_DIS_XX" not in by and "cremad_1001_DFA_HAP_XX" in by
     assert by["grid_bbaf2n"].speaker == by["grid_lbax4n"].speaker == "s1"
-    assert settings(cfg)["emotions"]["ANG"] == "angry"
+    assert VideoParams.from_config(cfg, whole=True).emotion_codes()["ANG"] == "angry"
 
 
 def test_discover_clips_nothing_usable(tmp_path):

@@ -14,14 +14,14 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from animepipe.errors import InputError
+from animepipe.params import Params, section
 from animepipe.progress import progress
 
 log = logging.getLogger(__name__)
@@ -37,31 +37,33 @@ EMOTION_CODES: dict[str, str | None] = {
     "SAD": "sad",
 }
 
-#: defaults of config section ``video``
-DEFAULTS: dict[str, Any] = {
-    "rate": 120.0,
-    "audio_rate": 48000,
-    "interocular_mm": 63.0,
-    "normalise_speakers": True,
-    "rest_quantile": 0.15,
-    "heldout_every": 5,
-    "default_emotion": "neutral",
-    "emotions": dict(EMOTION_CODES),
-    "min_detection_confidence": 0.5,
-    "min_tracking_confidence": 0.5,
-    "bridge_margin_s": 0.1,
-    "normalise_articulation": True,
-    "select": [{}],
-    "select_groups": 9,
-}
+@section("video")
+@dataclass(frozen=True)
+class VideoParams(Params):
+    """Settings of config section ``video``: the corpus of talking-face clips (rates in Hz,
+    ``interocular_mm`` in mm), its speaker normalisation, and the video benchmark's synthesis
+    selection (``select``: candidate overrides of ``synthesis``). ``emotions`` adds to or
+    changes :data:`EMOTION_CODES` (:meth:`emotion_codes`)."""
 
+    clips: str | None = None
+    rate: float | None = 120.0
+    audio_rate: int = 48000
+    interocular_mm: float = 63.0
+    normalise_speakers: bool = True
+    rest_quantile: float = 0.15
+    heldout_every: int = 5
+    default_emotion: str = "neutral"
+    emotions: dict[str, str | None] = field(default_factory=dict)
+    min_detection_confidence: float = 0.5
+    min_tracking_confidence: float = 0.5
+    bridge_margin_s: float | None = 0.1
+    normalise_articulation: bool = True
+    select: tuple[dict, ...] = ({},)
+    select_groups: int = 9
 
-def settings(config: dict | None) -> dict:
-    """The ``video`` section of a config with defaults filled."""
-    s = dict(DEFAULTS)
-    s.update(((config or {}).get("video")) or {})
-    s["emotions"] = {**EMOTION_CODES, **(((config or {}).get("video") or {}).get("emotions") or {})}
-    return s
+    def emotion_codes(self) -> dict[str, str | None]:
+        """File-name emotion code -> emotion: :data:`EMOTION_CODES` with ``emotions`` over it."""
+        return {**EMOTION_CODES, **self.emotions}
 
 
 @dataclass
@@ -125,7 +127,7 @@ def discover_clips(folder: str | os.PathLike, *, config: dict | None = None) -> 
     """
     from animepipe.io.video import find_videos
 
-    opts = settings(config)
+    opts = VideoParams.from_config(config, whole=True)
     folder = Path(folder)
     cache: dict = {}
     clips: list[Clip] = []
@@ -148,15 +150,15 @@ def discover_clips(folder: str | os.PathLike, *, config: dict | None = None) -> 
         rel = path.parent.relative_to(folder)
         prefix = _safe("_".join(rel.parts)) if rel.parts else _safe(folder.name)
         utt = f"{prefix}_{_safe(stem)}"
-        emotion = opts["default_emotion"]
+        emotion = opts.default_emotion
         speaker = _speakers(path.parent, cache).get(stem)
         sentence = utt
         if m:
             code = m["emotion"]
-            if code not in opts["emotions"]:
+            if code not in opts.emotion_codes():
                 log.warning("%s: unknown emotion code %s; skipped", path, code)
                 continue
-            emotion = opts["emotions"][code]
+            emotion = opts.emotion_codes()[code]
             if emotion is None:
                 log.info("%s: emotion %s is mapped to null; skipped", path, code)
                 continue
@@ -192,16 +194,16 @@ def clip_landmarks(path: str | os.PathLike, *, cache: str | os.PathLike | None =
     from animepipe.capture.video.landmarks import N_LANDMARKS, track_landmarks
     from animepipe.io.video import read_video
 
-    opts = settings(config)
-    video = read_video(path, audio_rate=int(opts["audio_rate"]))
+    opts = VideoParams.from_config(config, whole=True)
+    video = read_video(path, audio_rate=int(opts.audio_rate))
     if cache is not None and Path(cache).exists():
         with np.load(cache) as z:
             lm = z["landmarks"]
         if lm.shape == (video.n_frames, N_LANDMARKS, 3):
             return lm, video
         log.warning("%s: cached landmarks do not match %s; tracking again", cache, path)
-    lm = track_landmarks(video.frames, min_detection_confidence=float(opts["min_detection_confidence"]),
-                         min_tracking_confidence=float(opts["min_tracking_confidence"]))
+    lm = track_landmarks(video.frames, min_detection_confidence=float(opts.min_detection_confidence),
+                         min_tracking_confidence=float(opts.min_tracking_confidence))
     if cache is not None:
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(cache, suffix=".npz") as tmp:
@@ -228,7 +230,7 @@ def build_capture(
         ``video.audio_rate``), ``video.tsv`` (per clip: source, speaker, frame rate, frames,
         tracked share, mm per pixel, speaker scale) and ``video.json`` (speaker normalisation).
     config : dict, optional
-        Its ``video`` section (:data:`DEFAULTS`).
+        Its ``video`` section (:class:`VideoParams`).
     cache_dir : path-like, optional
         Landmarks are cached here as ``{utt}.npz`` (tracking is the slow step).
 
@@ -253,13 +255,13 @@ def build_capture(
     from animepipe.io.c3d import write_c3d
     from animepipe.track import Track
 
-    opts = settings(config)
+    opts = VideoParams.from_config(config, whole=True)
     markers, pose_points, videos, rows, facts = {}, {}, {}, [], {}
     names: list[str] = []
     for c in progress(clips, desc="video corpus", unit="clips"):
         cache = Path(cache_dir) / f"{c.utterance}.npz" if cache_dir else None
         lm, video = clip_landmarks(c.path, cache=cache, config=config)
-        m, names, mm_per_px = landmarks_to_markers(lm, interocular_mm=float(opts["interocular_mm"]))
+        m, names, mm_per_px = landmarks_to_markers(lm, interocular_mm=float(opts.interocular_mm))
         ok = np.isfinite(m).all(axis=(1, 2))
         if not ok.any():
             raise InputError(c.path, "no face found in any frame")
@@ -269,16 +271,16 @@ def build_capture(
         facts[c.utterance] = {"video_rate": video.rate, "video_frames": video.n_frames,
                               "tracked_share": float(ok.mean()), "mm_per_pixel": mm_per_px}
     norm_info: dict = {}
-    if opts["normalise_speakers"]:
+    if opts.normalise_speakers:
         markers, norm_info = normalise_speakers(markers, speakers={c.utterance: c.speaker for c in clips},
-                                                names=names, rest_quantile=float(opts["rest_quantile"]),
+                                                names=names, rest_quantile=float(opts.rest_quantile),
                                                 pose_points=pose_points)
     groups = marker_groups(names)
-    every = int(opts["heldout_every"] or 0)
+    every = int(opts.heldout_every or 0)
     with atomic_dir(out_dir) as tmp:
         for k, c in enumerate(clips):
             video = videos[c.utterance]
-            rate = float(opts["rate"]) if opts["rate"] else video.rate
+            rate = float(opts.rate) if opts.rate else video.rate
             m = resample_markers(markers[c.utterance], rate_from=video.rate, rate_to=rate)
             meta = {"utterance": c.utterance, "source": os.fspath(c.path), "speaker": c.speaker,
                     **facts[c.utterance]}
@@ -302,6 +304,6 @@ def build_capture(
         pd.DataFrame([{"utterance": u, **f} for u, f in facts.items()]).to_csv(
             tmp / "video.tsv", sep="\t", index=False, float_format="%.6g")
         (tmp / "video.json").write_text(json.dumps(
-            {"settings": {k: v for k, v in opts.items()}, "normalisation": norm_info,
+            {"settings": {**opts.to_dict(), "emotions": opts.emotion_codes()}, "normalisation": norm_info,
              "markers": len(names)}, indent=1, sort_keys=True, default=str) + "\n")
     return sheet
