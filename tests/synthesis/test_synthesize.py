@@ -717,3 +717,101 @@ def test_lip_refinement_is_learned_leave_one_sentence_out_and_applied(db):
     off = synthesize(audio, db=dataclasses.replace(d, refiner=ref), phones=table, emotion="neutral",
                      config={**CONFIG, "synthesis": {"refine": {"enabled": False}}}, name="h00_t1")
     np.testing.assert_array_equal(off.curves["lips"], plain.curves["lips"])
+
+
+# --------------------------------------------------------------------------- the database's manifest
+#: settings the database is built under that differ from the code's defaults (as the workflow's do)
+BUILT_UNDER = {"synthesis": {"warp": "linear", "blend_window_s": 0.075, "average_n": 3,
+                             "search": {"silence_weight": 50.0}}}
+
+
+@pytest.fixture
+def described(db, tmp_path):
+    """A copy of the small database built under BUILT_UNDER, with its smoother and manifest."""
+    import shutil
+
+    from animepipe.config import load_config
+    from animepipe.database.graph import AnimeGraph
+    from animepipe.database.manifest import write_manifest
+    from animepipe.synthesis.synthesize import fit_smoother
+
+    r = tmp_path / "R"
+    shutil.copytree(db["path"], r, ignore=shutil.ignore_patterns("clips", "regression"))
+    (r / "config.yaml").write_text(json.dumps({**CONFIG, **BUILT_UNDER}))
+    cfg = load_config(r / "config.yaml")
+    fit_smoother(AnimeGraph.load(r / "graph"), config=cfg).save(r / "models" / "smoother.json")
+    for extra in ("emotion_maps.h5", "svm.h5", "refiner.npz", "baselines.npz"):
+        (r / "models" / extra).unlink(missing_ok=True)
+    write_manifest(r, config=cfg)
+    return r
+
+
+def _readme_synthesize(r, out, *extra):
+    """The README's one-clip command (with the held-out take's transcript) in this process."""
+    from animepipe.cli import main
+
+    return main(["synthesize", str(r / "audio" / "h00_t1.wav"), "--transcript", HELDOUT[0], "--db", str(r),
+                 "-o", str(out), *extra])
+
+
+def test_readme_command_takes_the_databases_settings_with_or_without_config(described, tmp_path):
+    r = described
+    assert _readme_synthesize(r, tmp_path / "a") == 0
+    assert _readme_synthesize(r, tmp_path / "b", "--config", str(r / "config.yaml")) == 0
+    a, b = Track.load(tmp_path / "a" / "motion.h5"), Track.load(tmp_path / "b" / "motion.h5")
+    np.testing.assert_array_equal(a.markers, b.markers)
+    np.testing.assert_array_equal(a.head, b.head)
+    meta = json.loads((tmp_path / "a" / "meta.json").read_text())
+    used = meta["settings"]["synthesis"]
+    assert used["warp"] == "linear" and used["average_n"] == 3 and used["search"]["silence_weight"] == 50.0
+    assert meta["average"]["n"] == 3 and meta["database"]["settings_from"] == "manifest"
+    assert meta["database"]["overrides"] == []
+    # a named override is applied (and recorded), not ignored
+    assert _readme_synthesize(r, tmp_path / "c", "--set", "synthesis.average_n=1") == 0
+    c = json.loads((tmp_path / "c" / "meta.json").read_text())
+    assert c["settings"]["synthesis"]["average_n"] == 1
+    assert c["database"]["overrides"] == ["synthesis.average_n"]
+    assert not np.array_equal(Track.load(tmp_path / "c" / "motion.h5").markers, a.markers)
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith("error: ")
+    return err[-1]
+
+
+def test_a_changed_or_missing_model_file_is_a_one_line_error(described, tmp_path, capsys):
+    r = described
+    model = r / "models" / "pca_ica.npz"
+    model.write_bytes(model.read_bytes() + b"\0")
+    assert _readme_synthesize(r, tmp_path / "a") == 2
+    line = _one_line_error(capsys)
+    assert str(model) in line and "changed or damaged" in line
+    assert not (tmp_path / "a" / "motion.h5").exists()
+    (r / "graph" / "curves.h5").unlink()
+    model.write_bytes(model.read_bytes()[:-1])  # restored: now the missing curves are named
+    assert _readme_synthesize(r, tmp_path / "b") == 2
+    assert "curves.h5: missing" in _one_line_error(capsys)
+
+
+def test_a_manifest_of_another_format_is_a_one_line_error(described, tmp_path, capsys):
+    r = described
+    man = json.loads((r / "manifest.json").read_text())
+    (r / "manifest.json").write_text(json.dumps({**man, "format": 99}))
+    assert _readme_synthesize(r, tmp_path / "a") == 2
+    line = _one_line_error(capsys)
+    assert "manifest.json" in line and "format 99" in line and "rebuild" in line
+
+
+def test_an_override_of_a_trained_under_setting_is_refused(described, tmp_path, capsys):
+    r = described
+    assert _readme_synthesize(r, tmp_path / "a", "--set", "synthesis.smoothing.energy=0.9") == 2
+    line = _one_line_error(capsys)
+    assert "smoother.json" in line and "synthesis.smoothing.energy" in line
+    over = tmp_path / "over.yaml"
+    over.write_text("prosody:\n  win_s: 0.03\n")
+    assert _readme_synthesize(r, tmp_path / "b", "--config", str(over)) == 2
+    assert "curves.h5" in _one_line_error(capsys)
+    # without the smoother, its settings are free
+    assert _readme_synthesize(r, tmp_path / "c", "--set", "synthesis.smooth=false",
+                              "--set", "synthesis.smoothing.energy=0.9") == 0
