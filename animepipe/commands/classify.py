@@ -33,7 +33,10 @@ def run_classify_fit(args: argparse.Namespace) -> int:
 
 
 def add_arguments_classify(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", required=True, help="model HDF5 written by classify-fit")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", help="model HDF5 written by classify-fit")
+    src.add_argument("--db", help="a built database: its classifier (models/svm.h5), checked against its "
+                     "manifest")
     p.add_argument("audio", nargs="+", help="audio files (WAV / FLAC; any rate, resampled to 16 kHz)")
     p.add_argument("-o", "--output", help="write the probabilities to this TSV (default: print them)")
 
@@ -48,7 +51,17 @@ def run_classify(args: argparse.Namespace) -> int:
     from animepipe.emotion.table1 import write_table
     from animepipe.errors import InputError
 
-    model = EmotionClassifier.load(args.model)
+    path = args.model
+    if args.db:
+        from animepipe.database.manifest import read_manifest, verify
+        from animepipe.layout import Layout
+
+        path, man = Layout(args.db).db("classifier"), read_manifest(args.db)
+        if man is not None:
+            if "classifier" not in man["files"]:
+                raise InputError(Layout(args.db).manifest, "the database has no emotion classifier")
+            verify(args.db, man)
+    model = EmotionClassifier.load(path)
     rows = []
     for path in args.audio:
         try:

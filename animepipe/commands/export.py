@@ -9,7 +9,9 @@ import json
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--config", help="workflow config (its export section; default config/config.yaml, "
+                   "with --db: the settings this file names, over the database's)")
+    p.add_argument("--db", help="take the settings from this database's manifest (the motion's database)")
     p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
     p.add_argument("--rig", choices=["auto", "ict", "pca"], help="override config export.rig")
     p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
@@ -30,7 +32,12 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.export import export_clip, in_rest_frame, load_rig
     from animepipe.track import Track
 
-    full = load_config(args.config)
+    if args.db:
+        from animepipe.database.manifest import request_config
+
+        full = request_config(args.db, args.config)
+    else:
+        full = load_config(args.config or "config/config.yaml")
     cfg = full["export"]
     if args.rig:
         cfg["rig"] = args.rig
@@ -68,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
 
 def add_arguments_export_bind(p: argparse.ArgumentParser) -> None:
     p.add_argument("tracks", nargs="+", help="training motions (cleaned tracks, HDF5)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its export section)")
+    p.add_argument("--config", help="workflow config (its export section; default config/config.yaml, "
+                   "with --db: the settings this file names, over the database's)")
+    p.add_argument("--db", help="take the settings from this database's manifest (the motion's database)")
     p.add_argument("--rest", required=True, help="one-frame track of marker rest positions (face/rest.h5)")
     p.add_argument("--rig-dir", help="ICT-FaceKit folder (override config export.rig_dir)")
     p.add_argument("--out", required=True, help="binding JSON to write")
@@ -79,7 +88,12 @@ def run_export_bind(args: argparse.Namespace) -> int:
     from animepipe.export import calibrated_rig
     from animepipe.track import Track
 
-    full = load_config(args.config)
+    if args.db:
+        from animepipe.database.manifest import request_config
+
+        full = request_config(args.db, args.config)
+    else:
+        full = load_config(args.config or "config/config.yaml")
     cfg = full["export"]
     if args.rig_dir:
         cfg["rig_dir"] = args.rig_dir

@@ -9,7 +9,9 @@ import sys
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("motion", help="motion track (HDF5: markers in head coordinates + head motion)")
-    p.add_argument("--config", default="config/config.yaml", help="workflow config (its render section)")
+    p.add_argument("--config", help="workflow config (its render section; default config/config.yaml, "
+                   "with --db: the settings this file names, over the database's)")
+    p.add_argument("--db", help="take the settings from this database's manifest (the motion's database)")
     p.add_argument("--audio", help="the clip's audio, muxed into the video")
     p.add_argument("--mesh", help="face mesh OBJ (default: config render.mesh)")
     p.add_argument("--binding", help="marker binding JSON of the mesh (default: config render.binding)")
@@ -38,7 +40,12 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.render.gl import GLUnavailable
     from animepipe.track import Track
 
-    cfg = load_config(args.config)["render"]
+    if args.db:
+        from animepipe.database.manifest import request_config
+
+        cfg = request_config(args.db, args.config)["render"]
+    else:
+        cfg = load_config(args.config or "config/config.yaml")["render"]
     mesh = args.mesh or cfg["mesh"]
     binding = args.binding or cfg["binding"]
     if not mesh or not binding:

@@ -278,3 +278,21 @@ def database_settings(db_dir: str | os.PathLike, man: Mapping | None) -> tuple[d
         return load_config(cfg_path), "config.yaml"
     log.warning("%s: no manifest.json and no config.yaml: the code's default settings", db_dir)
     return {}, "defaults"
+
+
+def request_config(db_dir: str | os.PathLike, config: str | os.PathLike | None = None,
+                   sets: Iterable[str] = ()) -> dict:
+    """The whole config of a command that opens a database (``render``, ``export``, ``classify``
+    with ``--db``): the database's settings (its manifest checked first), with the keys that
+    ``config`` and ``sets`` name explicitly merged over them, validated against the schema.
+    """
+    from animepipe.config import validate
+
+    man = read_manifest(db_dir)
+    if man is not None:
+        verify(db_dir, man)
+    base, _ = database_settings(db_dir, man)
+    cfg = merge(base, read_overrides(config, sets))
+    if "markers" in cfg:  # a database described by its config (not the code's defaults alone)
+        cfg = validate(cfg, "config", source=config or Layout(db_dir).manifest)
+    return cfg

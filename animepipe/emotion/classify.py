@@ -32,15 +32,66 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from animepipe.atomic import atomic_path
 from animepipe.audio import Audio
 from animepipe.errors import InputError
+from animepipe.params import Params, section
 from animepipe.progress import progress
 from animepipe.vocab import EMOTIONS
+
+
+# --------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class SvmParams(Params):
+    """One classifier configuration (:class:`EmotionClassifier`'s parameters but the seed)."""
+
+    kernel: str = "linear"
+    features: str = "paper"
+    n_cepstrum: int = 500
+    C: float = 1.0
+    gamma: str | float = "scale"
+    speaker_norm: bool | None = None
+    C_grid: tuple[float, ...] | None = None
+    gamma_grid: tuple[float, ...] | None = None
+    n_components: int = 16
+    fisher_weight: float = 0.25
+    calibration: str = "temperature"
+    calibration_folds: int = 5
+
+
+@dataclass(frozen=True)
+class BestSvmParams(SvmParams):
+    """The configuration for real multi-speaker speech (``classify.best``)."""
+
+    kernel: str = "rbf"
+    features: str = "best"
+    speaker_norm: bool | None = True
+    C_grid: tuple[float, ...] | None = (1.0, 10.0, 100.0)
+    gamma_grid: tuple[float, ...] | None = (0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True)
+class Table1Params(Params):
+    """The Table I harness: cepstrum sizes and kernels tried."""
+
+    n_cepstrum: tuple[int, ...] = (50, 100, 500, 1000)
+    kernels: tuple[str, ...] = ("linear", "rbf")
+
+
+@section("classify")
+@dataclass(frozen=True)
+class ClassifyParams(SvmParams):
+    """Config section ``classify``: the paper's configuration, the Table I harness and ``best``."""
+
+    table1: Table1Params = field(default_factory=Table1Params)
+    best: BestSvmParams = field(default_factory=BestSvmParams)
+
+
+_D = SvmParams  # EmotionClassifier's defaults
 
 #: Sampling rate of every feature (Hz); other rates are resampled first.
 RATE = 16000
@@ -493,11 +544,12 @@ class EmotionClassifier:
         C and gamma chosen (the given ones without a grid).
     """
 
-    def __init__(self, *, kernel: str = "linear", n_cepstrum: int = 500, C: float = 1.0,
-                 gamma: str | float = "scale", features: str = "paper", seed: int = 0,
-                 speaker_norm: bool | None = None, C_grid: Sequence[float] | None = None,
-                 gamma_grid: Sequence[float] | None = None, n_components: int = 16,
-                 fisher_weight: float = 0.25, calibration: str = "temperature", calibration_folds: int = 5):
+    def __init__(self, *, kernel: str = _D.kernel, n_cepstrum: int = _D.n_cepstrum, C: float = _D.C,
+                 gamma: str | float = _D.gamma, features: str = _D.features, seed: int = 0,
+                 speaker_norm: bool | None = _D.speaker_norm, C_grid: Sequence[float] | None = _D.C_grid,
+                 gamma_grid: Sequence[float] | None = _D.gamma_grid, n_components: int = _D.n_components,
+                 fisher_weight: float = _D.fisher_weight, calibration: str = _D.calibration,
+                 calibration_folds: int = _D.calibration_folds):
         if kernel not in ("linear", "rbf"):
             raise ValueError(f"kernel must be 'linear' or 'rbf', not {kernel!r}")
         if features not in ("paper", "best"):
