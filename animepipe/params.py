@@ -33,7 +33,7 @@ MODULES: tuple[str, ...] = (
     "animepipe.speech.prosody",
     "animepipe.synthesis.params",
     "animepipe.emotion.classify",
-    "animepipe.render",
+    "animepipe.render.params",
     "animepipe.export",
 )
 

@@ -15,8 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from animepipe.render.mesh import Mesh, NormalCalculator
+from animepipe.render.params import LIGHT, MaterialParams
 
 log = logging.getLogger(__name__)
+_M = MaterialParams  # the defaults of a material key the config leaves out
 
 INSTALL_HINT = (
     "install the Debian packages libegl1 libegl-mesa0 libgl1-mesa-dri "
@@ -336,7 +338,7 @@ class Renderer:
     # -- set-up -------------------------------------------------------------------------
     def _build_geometry(self, mesh: Mesh, material: dict, textured: bool) -> None:
         tris = mesh.triangles
-        hide = material.get("hide", [])
+        hide = material.get("hide", list(_M.hide))
         shown = np.ones(mesh.n_triangles, dtype=bool)
         for i, name in enumerate(mesh.materials):
             if any(fnmatch.fnmatch(name, p) for p in hide):
@@ -355,9 +357,9 @@ class Renderer:
             uv = np.zeros((mesh.n_vertices, 2))
             rtris = tris
         self.identity_source = not textured
-        base = srgb_to_linear(material.get("color", [0.8, 0.62, 0.52]))
+        base = srgb_to_linear(material.get("color", _M.color))
         per_mat = np.tile(base, (len(mesh.materials), 1))
-        for pattern, rgb in material.get("colors", {}).items():
+        for pattern, rgb in material.get("colors", _M().colors).items():
             for i, name in enumerate(mesh.materials):
                 if fnmatch.fnmatch(name, pattern):
                     per_mat[i] = srgb_to_linear(rgb)
@@ -403,14 +405,15 @@ class Renderer:
         cols = np.zeros((MAX_LIGHTS, 3), dtype="f4")
         for i, light in enumerate(lights):
             dirs[i] = _unit(basis @ np.asarray(light["direction"], dtype=np.float64))
-            cols[i] = np.asarray(light.get("color", [1, 1, 1])) * float(light.get("intensity", 1.0))
+            cols[i] = (np.asarray(light.get("color", LIGHT["color"]))
+                       * float(light.get("intensity", LIGHT["intensity"])))
         prog["u_light_dir"].write(dirs.tobytes())
         prog["u_light_color"].write(cols.tobytes())
         prog["u_n_lights"].value = len(lights)
         amb = np.broadcast_to(np.asarray(ambient, dtype=np.float64), (3,))
         prog["u_ambient"].value = tuple(amb)
-        prog["u_specular"].value = float(material.get("specular", 0.15))
-        prog["u_shininess"].value = float(material.get("shininess", 24.0))
+        prog["u_specular"].value = float(material.get("specular", _M.specular))
+        prog["u_shininess"].value = float(material.get("shininess", _M.shininess))
         self.set_model(np.eye(4))
 
     def _build_targets(self, samples: int, background) -> None:
