@@ -117,3 +117,14 @@ def test_unknown_and_nested_keys():
         SynthesisParams.from_config({"synthesis": {"search": {"wieghts": [1, 2, 3]}}})
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.average_n = 1  # type: ignore[misc]
+
+
+def test_the_synthesis_whitelists_are_the_schemas_enums():
+    from animepipe.synthesis import postprocess, search
+
+    syn = load_schema("config")["properties"]["synthesis"]["properties"]
+    sp = syn["search"]["properties"]
+    assert tuple(sp["method"]["enum"]) == search.METHODS
+    assert tuple(sp["jump_metric"]["enum"]) == search.JUMP_METRICS
+    assert tuple(sp["rank"]["enum"]) == search.RANKS
+    assert tuple(syn["warp"]["enum"]) == postprocess.WARPS

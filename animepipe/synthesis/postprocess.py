@@ -36,6 +36,9 @@ from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
 from animepipe.synthesis.params import SmoothingParams, SynthesisParams
 
+#: the time-warps of :func:`stitch` (config ``synthesis.warp``)
+WARPS = ("dtw", "linear")
+
 log = logging.getLogger(__name__)
 
 SMOOTHER_FORMAT = "animepipe.smoother/1"
@@ -277,7 +280,7 @@ def stitch(
         raise ValueError("every phoneme needs at least one frame")
     bounds = np.concatenate([[0], np.cumsum(lengths)])
 
-    if warp not in ("dtw", "linear"):
+    if warp not in WARPS:
         raise ValueError(f"warp must be 'dtw' or 'linear', got {warp!r}")
 
     def warp_of(target: np.ndarray, node: int) -> np.ndarray:
