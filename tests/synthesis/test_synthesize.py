@@ -815,3 +815,18 @@ def test_an_override_of_a_trained_under_setting_is_refused(described, tmp_path, 
     # without the smoother, its settings are free
     assert _readme_synthesize(r, tmp_path / "c", "--set", "synthesis.smooth=false",
                               "--set", "synthesis.smoothing.energy=0.9") == 0
+
+
+def test_render_export_and_classify_take_the_databases_settings(described, tmp_path, capsys):
+    from animepipe.cli import main
+    from animepipe.database.manifest import request_config
+
+    cfg = request_config(described)  # what render and export read with --db
+    assert cfg["synthesis"]["warp"] == "linear" and cfg["render"]["fps"] == 30
+    over = tmp_path / "over.yaml"
+    over.write_text("render:\n  fps: 25\n")
+    cfg = request_config(described, over)
+    assert cfg["render"]["fps"] == 25 and cfg["synthesis"]["average_n"] == 3
+    # this database has no classifier: classify --db says so in one line
+    assert main(["classify", "--db", str(described), str(described / "audio" / "h00_t1.wav")]) == 2
+    assert "no emotion classifier" in _one_line_error(capsys)
