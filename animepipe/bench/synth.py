@@ -167,8 +167,8 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     )
     from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
-    from animepipe.synthesis.refine import fit_refiner
-    from animepipe.synthesis.refine import settings as refine_settings
+    from animepipe.synthesis.params import SynthesisParams
+    from animepipe.synthesis.refine_fit import fit_refiner
     from animepipe.synthesis.synthesize import Database, fit_smoother, synthesize, write_synthesis
 
     lay = Layout(r, capture_folder=r.parent / "capture")  # as database() lays them out
@@ -179,14 +179,14 @@ def heldout_figures(r: Path, *, cfg: dict) -> dict:
     mp, rr = fit_baselines(r, train, config=cfg)
     save_baselines(lay.db("baselines"), mean_pose=mp, ridge=rr)
     refiner = None
-    if refine_settings(cfg)["enabled"]:
+    if SynthesisParams.from_config(cfg, whole=True).refine.enabled:
         t_ref = time.perf_counter()
         refiner = fit_refiner(r, sheet=sheet, config=cfg)
         refiner.save(lay.db("refiner"))
         t_ref = time.perf_counter() - t_ref
     else:
         Path(lay.db("refiner")).unlink(missing_ok=True)
-    db = Database.load(r, config=cfg)
+    db = Database.load(r, config=cfg, manifest=False)
     emotion = dict(zip(sheet["utterance"], sheet["emotion"]))
     seconds, n_jumps, n_phones = 0.0, 0, 0
     for u in heldout:
@@ -289,8 +289,9 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
     import numpy as np
 
     from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.params import SynthesisParams
     from animepipe.synthesis.postprocess import apply_warp, linear_path, stitch
-    from animepipe.synthesis.synthesize import segment, settings
+    from animepipe.synthesis.synthesize import segment
     from animepipe.track import interp_gaps
 
     g = db.graph
@@ -310,15 +311,15 @@ def oracle_track(db, audio, phones, recorded, *, emotion: str, config: dict):
             errs.append(float(np.sum(((w - truth[s:e]) @ mixing.T) ** 2)))
         path.append(int(cands[int(np.argmin(errs))]))
     targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
-    opts = settings(config)
-    window = opts.get("blend_window_s")
+    opts = SynthesisParams.from_config(config, whole=True)
+    window = opts.blend_window_s
     st = stitch(
         g,
         path,
         targets,
         groups=g.groups,
-        examples=bool(opts["examples"]),
-        blend=bool(opts["blend"]),
+        examples=bool(opts.examples),
+        blend=bool(opts.blend),
         warp="linear",
         blend_frames=None if window is None else max(1, int(round(window * g.rate))),
     )
@@ -511,7 +512,8 @@ def loso_lip_rmse(r: Path, variants: dict, *, every: int = 1, baseline: bool = T
     sheet = read_sheet(lay.capture_sheet())
     train = sheet[sheet["split"] == "train"]
     # the refinement was learned from every training sentence: it would have seen the left-out one
-    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False)
+    db = Database.load(r, config=cfg, emotion_maps=False, classifier=False, refiner_model=False,
+                       manifest=False)
     data = {u: (read_audio(lay.audio(u)), load_phones(lay.phones(u)), Track.load(lay.track(u)))
             for u in train["utterance"]}
     emotion = dict(zip(train["utterance"], train["emotion"]))

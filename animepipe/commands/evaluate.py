@@ -73,7 +73,6 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.evaluation.heldout import (
         BASELINE_PREFIXES,
         OVERALL,
-        config_mouth,
         heldout_predictions,
         heldout_table,
         plot_heldout,
@@ -90,7 +89,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.sheet, "no held-out utterances")
     mp, rr = load_baselines(args.baselines or Layout(args.db).db("baselines"))
     recorded, preds = heldout_predictions(args.db, heldout, mean_pose=mp, ridge=rr)
-    table = heldout_table(recorded, preds, mouth=config_mouth(cfg))
+    from animepipe.synthesis.params import SynthesisParams
+
+    mouth = SynthesisParams.from_config(cfg, whole=True).evaluate.mouth
+    table = heldout_table(recorded, preds, mouth=tuple(mouth) if mouth else None)
     pair = tuple(table.attrs.get("mouth", ())) or None
     text = table.to_csv(sep="\t", index=False, float_format="%.4f")
     write_text(args.output, text)

@@ -36,10 +36,12 @@ from animepipe.export.bind import (
 from animepipe.export.clip import export_clip, group_residuals, solve_clip
 from animepipe.export.gltf import SPARSE_EPS_M, read_glb, write_glb
 from animepipe.export.markers import write_markers_csv
+from animepipe.export.params import ExportParams
 from animepipe.export.rig import METRES_PER_UNIT, Rig, arkit_name, bind_surface, load_ict_rig, pca_rig
 from animepipe.export.solve import BlendshapeSolver
 
 __all__ = [
+    "ExportParams",
     "ARKIT_52", "LIVELINK_POSE", "METRES_PER_UNIT", "SPARSE_EPS_M", "BlendshapeSolver", "Rig", "RigBinding",
     "arkit_name", "bind_surface", "bind_to_rig", "calibrate_binding", "calibrated_rig", "export_clip",
     "group_residuals", "head_angles", "in_rest_frame", "load_ict_rig", "load_rig", "pca_rig", "read_glb",

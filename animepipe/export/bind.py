@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from animepipe.errors import InputError
+from animepipe.export.params import ExportParams
 from animepipe.export.rig import Rig, bind_surface, load_ict_rig, pca_rig
 from animepipe.export.solve import BlendshapeSolver
 from animepipe.progress import progress
@@ -441,7 +442,7 @@ def calibrated_rig(cfg: dict, *, rest_path, names, tracks, render_cfg: dict | No
     rig, binding, rest = load_rig(
         dict(cfg, rig="ict"), rest_path=rest_path, names=names, render_cfg=render_cfg
     )
-    radius = float(cfg.get("calibrate_mm", 0.0) or 0.0)
+    radius = float(cfg.get("calibrate_mm", ExportParams.calibrate_mm) or 0.0)
     if radius <= 0:
         return rig, binding, rest, {}
     disp = training_displacements(
