@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
         full = request_config(args.db, args.config)
     else:
-        full = load_config(args.config or "config/config.yaml")
+        full = load_config(args.config)
     cfg = full["export"]
     if args.rig:
         cfg["rig"] = args.rig
@@ -90,7 +90,7 @@ def run_export_bind(args: argparse.Namespace) -> int:
 
         full = request_config(args.db, args.config)
     else:
-        full = load_config(args.config or "config/config.yaml")
+        full = load_config(args.config)
     cfg = full["export"]
     if args.rig_dir:
         cfg["rig_dir"] = args.rig_dir

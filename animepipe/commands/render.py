@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = request_config(args.db, args.config)["render"]
     else:
-        cfg = load_config(args.config or "config/config.yaml")["render"]
+        cfg = load_config(args.config)["render"]
     mesh = args.mesh or cfg["mesh"]
     binding = args.binding or cfg["binding"]
     if not mesh or not binding:
