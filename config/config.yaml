@@ -57,6 +57,7 @@ align:
   pause_margin_db: 10          # ... then to the edge of the rise/decay: level within 10 dB of the pause's (null: off)
   min_hidden_pause_ms: 100     # quiet run this long across a word boundary without a pause => realign with one
   refine_landmarks: true       # vowel-nasal, nasal-stop, plosive-fricative boundaries to their band-energy landmark (30 ms)
+  recognizer: words            # no transcript: recognise words (en-us LM + CMU dict), align them; phones: phone loop only
 prosody:
   # RASTA-PLP trajectories (paper 4.1), sampled at the cleaned track's frame rate.
   n_coeffs: 9                  # the paper: the first nine parameters (c0..c8)

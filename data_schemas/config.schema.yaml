@@ -105,6 +105,8 @@ properties:
       pause_margin_db: {type: [number, "null"], minimum: 0, default: 10.0, description: "pause edges from the steepest level change to where the level is within this many dB of the pause (null: off)"}
       refine_landmarks: {type: boolean, default: true, description: "vowel-nasal, nasal-stop and plosive-fricative boundaries to their band-energy landmark"}
       min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
+      recognizer: {type: string, enum: [words, phones], default: words, description: "without a transcript: words (en-us language model + CMU dictionary, then forced alignment of the words; phone loop where that fails) or phones (phone loop only)"}
+      min_word_confidence: {type: number, minimum: 0, maximum: 1, default: 0.0, description: "word recognition whose mean word posterior is below this falls back to the phone loop (0: never)"}
   prosody:
     type: object
     default: {}

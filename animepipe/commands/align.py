@@ -30,11 +30,10 @@ def run(args: argparse.Namespace) -> int:
 
     from animepipe.config import load_config
     from animepipe.errors import InputError
-    from animepipe.speech.align import align_file, settings
+    from animepipe.speech.align import align_file, align_params
 
     cfg = load_config(args.config)
-    s = settings(cfg)
-    if s["source"] == "textgrid" and not args.textgrid_in:
+    if align_params(cfg).source == "textgrid" and not args.textgrid_in:
         raise InputError(args.config, "align.source is 'textgrid' but no --textgrid-in was given")
     rate, n_frames = args.rate, args.n_frames
     if args.track:

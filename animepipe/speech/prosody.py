@@ -15,32 +15,40 @@ recursion multiplies by the wrong term, which leaves c1..c12 almost constant (st
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
 from animepipe.atomic import atomic_path
 from animepipe.audio import Audio
 from animepipe.errors import InputError
-
-#: Defaults of the ``prosody:`` config section.
-DEFAULTS = {
-    "n_coeffs": 9,  # the paper: the first nine RASTA-PLP parameters
-    "model_order": 12,  # all-pole model order (rastaplp.m default)
-    "n_filters": 21,  # Bark bands over 0-8 kHz (1 + ceil(bark(8000)))
-    "win_s": 0.025,
-    "hop_s": 0.010,
-    "nfft": 512,
-    "rasta": True,
-    "lifter": 0.6,  # cepstral lifter exponent (rastaplp.m)
-    "sample_rate": 16000,  # analysis rate; other audio is resampled first
-}
+from animepipe.params import Params, section
 
 
-def settings(config: dict | None) -> dict:
-    """The ``prosody`` settings: defaults updated by ``config["prosody"]`` (or a bare section)."""
-    config = config or {}
-    section = config.get("prosody", config) or {}
-    return {**DEFAULTS, **{k: v for k, v in section.items() if k in DEFAULTS}}
+@section("prosody")
+@dataclass(frozen=True)
+class ProsodyParams(Params):
+    """RASTA-PLP settings (config section ``prosody``; ``data_schemas/config.schema.yaml``)."""
+
+    n_coeffs: int = 9  #: the paper: the first nine RASTA-PLP parameters
+    model_order: int = 12  #: all-pole model order (rastaplp.m default)
+    n_filters: int = 21  #: Bark bands over 0-8 kHz (1 + ceil(bark(8000)))
+    win_s: float = 0.025
+    hop_s: float = 0.010
+    nfft: int = 512
+    rasta: bool = True
+    lifter: float = 0.6  #: cepstral lifter exponent (rastaplp.m)
+    sample_rate: int = 16000  #: analysis rate; other audio is resampled first
+
+
+_FIELDS = set(ProsodyParams.__dataclass_fields__)
+
+
+def prosody_params(config: dict | ProsodyParams | None) -> ProsodyParams:
+    """The ``prosody`` settings of a whole config, of its section, or given as they are."""
+    if isinstance(config, dict) and "prosody" not in config and not set(config) <= _FIELDS:
+        return ProsodyParams.from_config(config, whole=True)  # a whole config without the section
+    return ProsodyParams.from_config(config)
 
 
 def _bark_to_hz(bark: np.ndarray) -> np.ndarray:
@@ -154,7 +162,8 @@ def _lpc_to_cepstrum(a: np.ndarray, n_ceps: int) -> np.ndarray:
 
 
 def prosody_features(audio: Audio, *, frame_rate: float = 120.0, n_frames: int | None = None,
-                     n_coeffs: int = 9, config: dict | None = None) -> np.ndarray:
+                     n_coeffs: int | None = None, config: dict | ProsodyParams | None = None
+                     ) -> np.ndarray:
     """RASTA-PLP trajectories sampled at the motion frame rate.
 
     Parameters
@@ -165,8 +174,9 @@ def prosody_features(audio: Audio, *, frame_rate: float = 120.0, n_frames: int |
         Output rate in Hz (the motion capture rate, 120 Hz by default).
     n_frames : int, optional
         Number of output frames; default ``int(round(duration * frame_rate))``.
-    n_coeffs : int
-        Number of coefficients kept (c0 .. c{n_coeffs-1}); the paper keeps nine.
+    n_coeffs : int, optional
+        Number of coefficients kept (c0 .. c{n_coeffs-1}); default the ``n_coeffs`` setting
+        (the paper keeps nine).
     config : dict, optional
         The workflow config (its ``prosody`` section) or that section itself.
 
@@ -176,17 +186,17 @@ def prosody_features(audio: Audio, *, frame_rate: float = 120.0, n_frames: int |
         Row ``i`` is the linearly interpolated RASTA-PLP vector at ``i / frame_rate`` seconds;
         deterministic for the same audio.
     """
-    s = settings(config)
-    a = audio.mono().resample(int(s["sample_rate"]))
+    s = prosody_params(config)
+    n_coeffs = int(s.n_coeffs if n_coeffs is None else n_coeffs)
+    a = audio.mono().resample(int(s.sample_rate))
     if a.samples.shape[0] == 0:
         raise InputError(None, "cannot compute prosody of empty audio")
     if n_frames is None:
         n_frames = int(round(audio.duration * frame_rate))
     n_ceps = max(int(n_coeffs), 2)
-    ceps, hop = rasta_plp(a.samples, rate=a.rate, n_ceps=n_ceps, model_order=int(s["model_order"]),
-                          n_filters=int(s["n_filters"]), win_s=float(s["win_s"]),
-                          hop_s=float(s["hop_s"]), nfft=int(s["nfft"]), rasta=bool(s["rasta"]),
-                          lifter=float(s["lifter"]))
+    ceps, hop = rasta_plp(a.samples, rate=a.rate, n_ceps=n_ceps, model_order=int(s.model_order),
+                          n_filters=int(s.n_filters), win_s=float(s.win_s), hop_s=float(s.hop_s),
+                          nfft=int(s.nfft), rasta=bool(s.rasta), lifter=float(s.lifter))
     ceps = ceps[:, :n_coeffs]
     t_in = np.arange(ceps.shape[0]) * hop
     t_out = np.arange(int(n_frames)) / float(frame_rate)

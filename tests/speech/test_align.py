@@ -14,6 +14,7 @@ from animepipe.audio import Audio, read_audio, write_wav
 from animepipe.errors import InputError
 from animepipe.io.textgrid import read_textgrid, write_textgrid
 from animepipe.speech import align as A
+from animepipe.speech import boundaries as B
 from animepipe.vocab import PHONES
 
 REAL = {"mary": ("mary.TextGrid", "Mary rolled the barrel."),
@@ -120,8 +121,8 @@ def test_missing_words_hide_speech_in_pauses(praatio):
 
 def test_phone_recognition_without_transcript(praatio, caplog):
     audio = read_audio(praatio / "mary.wav").resample(16000)
-    with caplog.at_level(logging.WARNING, logger="animepipe.speech.align"):
-        df = A.align(audio, None, utterance="m")
+    with caplog.at_level(logging.WARNING, logger="animepipe.speech.recognize"):
+        df = A.align(audio, None, utterance="m", config={"recognizer": "phones"})
     _check_contract(df, audio.duration)
     assert (df["word"] == "").all()
     assert (df["phone"] != "sil").sum() >= 8
@@ -249,7 +250,7 @@ def test_config_sections_validate(root):
     cfg = load_config(root / "config" / "config.yaml")
     assert cfg["align"]["source"] in ("pocketsphinx", "textgrid")
     assert cfg["prosody"]["n_coeffs"] == 9
-    assert A.settings(cfg)["time_offset_ms"] == cfg["align"]["time_offset_ms"]
+    assert A.align_params(cfg).time_offset_ms == cfg["align"]["time_offset_ms"]
 
 
 def _tone(rate: int, spans: list[tuple[float, float]], duration: float) -> Audio:
@@ -381,8 +382,8 @@ def test_gradual_pause_edges_move_to_where_the_level_leaves_the_pause():
     assert out["start"].iloc[1] < 0.422 and out["start"].iloc[2] > 0.708
     A.validate_table(out, duration=1.0)
     # the setting reaches refine_pauses through align's defaults
-    assert A.settings(None)["pause_margin_db"] == 10.0
-    assert A.settings({"align": {"pause_margin_db": None}})["pause_margin_db"] is None
+    assert A.AlignParams().pause_margin_db == 10.0
+    assert A.align_params({"align": {"pause_margin_db": None}}).margin_db is None
 
 
 def test_plosive_fricative_boundary_moves_to_the_release():
@@ -410,7 +411,7 @@ def test_plosive_fricative_boundary_moves_to_the_release():
         assert A.word_intervals(out)[1][0] == out["start"].iloc[2]  # a word boundary moves too
         A.validate_table(out, duration=1.0)
     # a broadband level would take the voice bar's rise for the release
-    broad = [(A._PLOSIVES, A._FRICATIVES, (0.0, 8000.0), "rise")]
+    broad = [(B._PLOSIVES, B._FRICATIVES, (0.0, 8000.0), "rise")]
     assert A.refine_landmarks(table, audio, window=0.03, landmarks=broad)["start"].iloc[2] < 0.44
 
 

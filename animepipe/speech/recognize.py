@@ -1,0 +1,166 @@
+"""Phoneme segmentation without a transcript: word recognition, then forced alignment.
+
+``recognizer: words`` (the default) decodes the words with the en-us trigram language model
+and CMU dictionary that the pocketsphinx wheel ships (nothing is downloaded), then aligns the
+recognised words with the forced aligner (:func:`animepipe.speech.align.force_align`, with all
+its boundary refinements). Each word gets its posterior probability from the decoder's
+lattice; each phone the posterior of its word (``attrs["confidence"]``). Where word
+recognition finds no words, the words' mean posterior is below ``min_word_confidence``, or the
+words cannot be aligned, the clip falls back to the phone loop.
+
+``recognizer: phones`` is the phone loop alone (the model's phone trigram): much lower quality
+(``animepipe bench align``: phone error rate about 0.7 on RAVDESS against forced alignment of
+the known text, 0.3 with words), kept selectable for comparison and speed.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+
+import pandas as pd
+
+from animepipe.audio import Audio
+from animepipe.errors import InputError
+from animepipe.speech.align import _FILLERS, AlignParams, _fresh_features, _pcm16, align_params, force_align
+from animepipe.speech.boundaries import refine_pauses
+from animepipe.speech.phones import table_from_segments
+
+log = logging.getLogger(__name__)
+
+_WORD_DECODERS: dict[tuple, object] = {}
+_ALLPHONE: set[int] = set()  # decoders that have the phone-loop search
+
+
+def word_decoder(params: AlignParams):
+    """One language-model decoder per process and noise setting (start-up about 0.5 s).
+
+    pocketsphinx's own beams (the aligner's wide ones make LM search far slower) and lattice
+    rescoring on, which gives the word posteriors.
+    """
+    key = (bool(params.remove_noise),)
+    if key not in _WORD_DECODERS:
+        from pocketsphinx import Decoder
+
+        dec = Decoder(samprate=16000, loglevel="FATAL")
+        if dec.config["remove_noise"] != key[0]:
+            dec.config["remove_noise"] = key[0]  # as in align.decoder: applies after reinit_feat
+            dec.reinit_feat()
+        _WORD_DECODERS[key] = dec
+    return _WORD_DECODERS[key]
+
+
+def recognize_words(audio: Audio, *, config: dict | AlignParams | None = None) -> list[tuple]:
+    """Words of an utterance from the language-model decoder.
+
+    Returns
+    -------
+    list of (word, start s, end s, posterior)
+        Fillers and pauses dropped; pronunciation variants ("the(2)") as the plain word; times
+        are decoder frame times (10 ms), posteriors in [0, 1].
+    """
+    dec = word_decoder(align_params(config))
+    _fresh_features(dec)
+    dec.start_utt()
+    dec.process_raw(_pcm16(audio), full_utt=True)
+    dec.end_utt()
+    if dec.hyp() is None:
+        return []
+    out = []
+    for seg in dec.seg():
+        if seg.word in _FILLERS or seg.word.startswith("["):
+            continue
+        out.append((re.sub(r"\(\d+\)$", "", seg.word), seg.start_frame / 100.0,
+                    (seg.end_frame + 1) / 100.0, float(min(max(seg.prob, 0.0), 1.0))))
+    return out
+
+
+def recognize_phones(audio: Audio, *, utterance: str = "",
+                     config: dict | AlignParams | None = None) -> pd.DataFrame:
+    """Phone-loop recognition (``recognizer: phones``): a phoneme table without words.
+
+    ``attrs["confidence"]`` holds each row's posterior (1.0 for pauses the table adds).
+    """
+    from animepipe.speech.align import decoder
+
+    s = align_params(config)
+    dec = decoder(s)
+    if id(dec) not in _ALLPHONE:
+        from pocketsphinx import get_model_path
+
+        dec.add_allphone_file("allphone", os.path.join(get_model_path(), "en-us", "en-us-phone.lm.bin"))
+        _ALLPHONE.add(id(dec))
+    dec.activate_search("allphone")
+    _fresh_features(dec)
+    dec.start_utt()
+    dec.process_raw(_pcm16(audio), full_utt=True)
+    dec.end_utt()
+    segs = [(seg.word, seg.start_frame, seg.end_frame + 1, "", i) for i, seg in enumerate(dec.seg())]
+    df = table_from_segments(segs, duration=audio.duration, utterance=utterance,
+                             offset=s.time_offset_ms / 1000.0, edge=s.edge_silence_ms / 1000.0)
+    if s.refine_pauses:
+        df = refine_pauses(df, audio, window=s.refine_window_ms / 1000.0, margin_db=s.margin_db)
+    df.attrs["oov"] = {}
+    df.attrs["recognizer"] = "phones"
+    df.attrs["confidence"] = [float("nan")] * len(df)  # the phone loop gives no posteriors
+    return df
+
+
+def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams | None = None,
+              path: str | os.PathLike | None = None) -> pd.DataFrame:
+    """Phoneme table of an utterance without a transcript (``recognizer`` setting).
+
+    Returns
+    -------
+    pandas.DataFrame
+        A phoneme table (:func:`animepipe.speech.align.align`'s contract) with
+        ``attrs["recognizer"]`` ("words" or "phones": what made it), ``attrs["confidence"]``
+        (one posterior per row: its word's for phones of recognised words, 1.0 for pauses, NaN
+        from the phone loop) and ``attrs["recognized"]`` (the word list with times and
+        posteriors).
+    """
+    s = align_params(config)
+    where = os.fspath(path) if path is not None else (utterance or "audio")
+    if s.recognizer == "phones":
+        log.warning("%s: no transcript: phone-loop recognition (recognizer: phones; lower quality)", where)
+        return recognize_phones(audio, utterance=utterance, config=s)
+    if s.recognizer != "words":
+        raise InputError(where, f"align.recognizer must be 'words' or 'phones', got {s.recognizer!r}")
+    words = recognize_words(audio, config=s)
+    conf = sum(w[3] for w in words) / len(words) if words else 0.0
+    reason = None
+    if not words:
+        reason = "no words recognised"
+    elif conf < s.min_word_confidence:
+        reason = f"mean word posterior {conf:.2f} < {s.min_word_confidence}"
+    else:
+        try:
+            df = force_align(audio, " ".join(w[0] for w in words), utterance=utterance, config=s,
+                             where=where, check_pauses=False)
+        except InputError as exc:
+            reason = f"the recognised words did not align ({exc.message})"
+        else:
+            log.info("%s: no transcript: recognised %r (mean word posterior %.2f)", where,
+                     " ".join(w[0] for w in words), conf)
+            df.attrs["recognizer"] = "words"
+            df.attrs["recognized"] = [list(w) for w in words]
+            df.attrs["confidence"] = _phone_confidence(df, words)
+            return df
+    log.warning("%s: no transcript and %s: phone-loop recognition (lower quality)", where, reason)
+    return recognize_phones(audio, utterance=utterance, config=s)
+
+
+def _phone_confidence(table: pd.DataFrame, words: list[tuple]) -> list[float]:
+    """Each row's posterior: its word's (the i-th aligned word is the i-th recognised), pauses 1."""
+    spans = [w[:2] for w in table.attrs.get("words") or []]
+    probs = [w[3] for w in words]
+    out = []
+    for r in table.itertuples(index=False):
+        if not r.word:
+            out.append(1.0)
+            continue
+        mid = 0.5 * (r.start + r.end)
+        k = next((i for i, (a, b) in enumerate(spans) if a <= mid < b), None)
+        out.append(float(probs[k]) if k is not None and k < len(probs) else float("nan"))
+    return out
