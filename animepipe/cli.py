@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "clean": ("clean", "ingest one capture (C3D + WAV) and clean it: gaps, noise, swaps, head motion"),
     "qc-table": ("clean", "gather per-utterance QC rows into one table"),
     "align": ("align", "forced phoneme alignment and RASTA-PLP prosody for one utterance"),
+    "transcribe": ("transcribe", "recognise words and phones of audio without a transcript (TSV + TextGrid)"),
     "decompose": ("decompose", "fit PCA (95%%) + FastICA per motion group on the training tracks"),
     "graph": ("graph", "build the Anime Graph (node table + curves) from tracks and alignments"),
     "synthesize": ("synthesize", "synthesize facial motion for new audio from a built database"),

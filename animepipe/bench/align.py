@@ -15,6 +15,18 @@ has no match are counted in ``*_boundaries_matched`` and left out of the error f
 ``baseline_*`` figures come from the same run without the refinements (one phone pass, no
 realignment of hidden pauses, every boundary where the decoder put it).
 
+Recognition without a transcript (``per``, ``ver``, ...; :func:`recognition_figures`): on real
+English in ``--shared`` (RAVDESS actors 01-12, every ``RAVDESS_STRIDE``-th clip; GRID; LRS2;
+CREMA-D) the phoneme table of ``align`` without a transcript is compared with forced alignment
+of the known transcript, and on praatio's bobby and mary with their hand-labelled phones.
+PER = Levenshtein distance between the phone sequences without pauses over the reference
+length; VER the same after mapping phones to the synthesis's viseme classes
+(:data:`animepipe.vocab.PHONE_TO_VISEME`). ``per_<corpus>``/``ver_<corpus>`` per corpus;
+``phone_loop_*`` the same figures of the old phone loop (``recognizer: phones``);
+``recognition_median_boundary_error_ms`` / ``recognition_within_20ms``: boundaries of the
+recognised table against the forced alignment's, matched as above (where the phones agree);
+``recognition_realtime_factor_cpu``: audio seconds per CPU second of recognition.
+
 Speed: ``realtime_factor`` is audio seconds aligned per wall-clock second (decoder start-up
 excluded, ``decoder_startup_s``), ``realtime_factor_cpu`` per CPU second of this process. On
 a shared machine the wall figure drops with the load (``cpu_share``: CPU over wall time,
@@ -35,6 +47,10 @@ import pandas as pd
 from animepipe.bench._util import shared_data, workdir
 
 log = logging.getLogger(__name__)
+
+#: RAVDESS: every n-th clip of actors 01-12 (60 of the 720; 1: all).
+RAVDESS_STRIDE = 12
+RAVDESS_TEXT = {"01": "kids are talking by the door", "02": "dogs are sitting by the door"}
 
 REAL = (("bobby", "bobby_phones.TextGrid", "Bobby ripped the ledger."),
         ("mary", "mary.TextGrid", "Mary rolled the barrel."))
@@ -151,11 +167,10 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
     return out
 
 
-def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
+def _real(cfg: dict, timing: dict, *, prefix: str = "real_", data: Path | None = None) -> dict:
     from animepipe.audio import read_audio
     from animepipe.speech.align import align, table_from_textgrid
 
-    data = shared_data()
     folder = data / "alignment" / "praatio" if data else None
     if folder is None or not (folder / "mary.wav").exists():
         return {"real_note": "praatio recordings not found"}
@@ -175,6 +190,109 @@ def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
         n_ref += n
     # with 27 boundaries one boundary is 3.7 points of the share: name the ones beyond 20 ms
     return {**_figures(errs, n_ref, prefix), f"{prefix}misses": misses}
+
+
+def edit_distance(ref: list, hyp: list) -> int:
+    """Levenshtein distance (substitutions, insertions, deletions of one cost each)."""
+    d = np.arange(len(hyp) + 1)
+    h = np.asarray(hyp, dtype=object)
+    for i, r in enumerate(ref, 1):
+        prev = d.copy()
+        d[0] = i
+        sub = prev[:-1] + (h != r)
+        for j in range(1, len(hyp) + 1):
+            d[j] = min(prev[j] + 1, d[j - 1] + 1, sub[j - 1])
+    return int(d[-1])
+
+
+def _speech(table: pd.DataFrame) -> list[str]:
+    return [p for p in table["phone"] if p != "sil"]
+
+
+def recognition_clips(data: Path, *, stride: int = RAVDESS_STRIDE) -> list[tuple[str, Path, str]]:
+    """(corpus, audio or video file, transcript) of the real English clips in ``data``."""
+    real = data / "real"
+    out = []
+    rav = sorted((real / "ravdess16k").glob("Actor_*/*.flac"))
+    for f in rav[::max(1, int(stride))]:
+        out.append(("ravdess", f, RAVDESS_TEXT[f.stem.split("-")[4]]))
+    tsv = real / "grid" / "transcripts.tsv"
+    if tsv.exists():
+        for line in tsv.read_text().splitlines()[1:]:
+            clip, text = line.split("\t")
+            if (real / "grid" / f"{clip}.mpg").exists():
+                out.append(("grid", real / "grid" / f"{clip}.mpg", text))
+    for f in sorted((real / "lrs2").glob("*.txt")):
+        text = next((ln.split(":", 1)[1] for ln in f.read_text().splitlines() if ln.startswith("Text:")), "")
+        if f.with_suffix(".mp4").exists() and text.strip():
+            out.append(("lrs2", f.with_suffix(".mp4"), text.strip()))
+    tsv = real / "cremad" / "transcripts.tsv"
+    if tsv.exists():
+        texts = dict(ln.split("\t") for ln in tsv.read_text().splitlines()[1:])
+        for f in sorted((real / "cremad").glob("*.flv")):
+            out.append(("cremad", f, texts[f.stem.split("_")[1]]))
+    return out
+
+
+def _clip_audio(path: Path):
+    from animepipe.audio import read_audio
+    from animepipe.io.video import _read_audio_stream
+
+    if path.suffix.lower() in {".wav", ".flac", ".ogg"}:
+        return read_audio(path).mono().resample(16000)
+    return _read_audio_stream(path, rate=16000)[0]
+
+
+def recognition_figures(cfg: dict, data: Path, *, stride: int = RAVDESS_STRIDE,
+                        recognizers: tuple[str, ...] = ("words", "phones")) -> dict:
+    """PER, VER, boundary and speed figures of recognition without a transcript (module docstring)."""
+    from animepipe.speech.align import align, table_from_textgrid
+    from animepipe.vocab import PHONE_TO_VISEME
+
+    clips = recognition_clips(data, stride=stride)
+    folder = data / "alignment" / "praatio"
+    refs = []  # (corpus, audio, reference table)
+    for corpus, path, text in clips:
+        audio = _clip_audio(path)
+        try:
+            refs.append((corpus, audio, align(audio, text, utterance=path.stem, config=cfg)))
+        except Exception as exc:  # a clip the aligner cannot align is no reference
+            log.warning("%s: no reference alignment (%s)", path, exc)
+    for name, tg, _text in REAL:
+        if (folder / f"{name}.wav").exists():
+            audio = _clip_audio(folder / f"{name}.wav")
+            refs.append(("praatio", audio, table_from_textgrid(folder / tg, duration=audio.duration)))
+    out: dict = {"recognition_clips": len(refs), "recognition_ravdess_stride": int(stride)}
+    for rec in recognizers:
+        prefix = "" if rec == "words" else "phone_loop_"
+        rcfg = {**cfg, "align": {**cfg.get("align", {}), "recognizer": rec}}
+        sums: dict[str, np.ndarray] = {}
+        errs, n_ref, cpu, secs, fell_back = [], 0, 0.0, 0.0, 0
+        for corpus, audio, ref in refs:
+            c0 = time.process_time()
+            hyp = align(audio, None, config=rcfg)
+            cpu += time.process_time() - c0
+            secs += audio.duration
+            fell_back += hyp.attrs.get("recognizer") != rec
+            r, h = _speech(ref), _speech(hyp)
+            rv, hv = [PHONE_TO_VISEME[p] for p in r], [PHONE_TO_VISEME[p] for p in h]
+            s = sums.setdefault(corpus, np.zeros(3))
+            s += [len(r), edit_distance(r, h), edit_distance(rv, hv)]
+            if corpus != "praatio":
+                e, n = boundary_errors(ref, hyp)
+                errs.append(e)
+                n_ref += n
+        total = sum(sums.values())
+        out[f"{prefix}per"] = round(float(total[1] / total[0]), 4)
+        out[f"{prefix}ver"] = round(float(total[2] / total[0]), 4)
+        for corpus, s in sums.items():
+            out[f"{prefix}per_{corpus}"] = round(float(s[1] / s[0]), 4)
+            out[f"{prefix}ver_{corpus}"] = round(float(s[2] / s[0]), 4)
+        fig = _figures(errs, n_ref, f"{prefix}recognition_")
+        out.update({k: v for k, v in fig.items() if not k.endswith("bias_ms")})
+        out[f"{prefix}recognition_realtime_factor_cpu"] = round(secs / cpu, 2) if cpu else None
+        out[f"{prefix}recognition_fallbacks"] = int(fell_back)
+    return out
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -197,7 +315,7 @@ def run(args: argparse.Namespace) -> dict:
             log.warning("demo corpus unavailable: %s", exc)
             out.update({"median_boundary_error_ms": None, "within_20ms": None,
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
-        out.update(_real(cfg, timing))
+        out.update(_real(cfg, timing, data=_shared(args)))
         # baseline in the same run: the decoder's own frame times, no sub-frame refinement
         base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False,
                                  "refine_landmarks": False, "min_hidden_pause_ms": 0.0}}
@@ -207,10 +325,15 @@ def run(args: argparse.Namespace) -> dict:
             out.update({k: v for k, v in b.items() if k.endswith(("_ms", "within_20ms"))})
         except Exception as exc:  # as above
             log.warning("demo corpus unavailable for the baseline: %s", exc)
-        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_").items()
+        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_", data=_shared(args)).items()
                     if k.endswith(("_ms", "within_20ms", "misses"))})
         out["baseline_realtime_factor_cpu"] = (round(spare["audio"] / spare["cpu"], 2)
                                                if spare["cpu"] else None)
+    data = _shared(args)
+    if data is not None and (data / "real").is_dir():
+        out.update(recognition_figures(cfg, data, stride=60 if args.quick else RAVDESS_STRIDE))
+    else:
+        out["recognition_note"] = "real English clips not found (--shared)"
     # wall-clock figure (what a user waits for), and per CPU second (independent of other
     # processes competing for the cores: the one to compare between runs on a shared machine).
     # cpu_share < 1 and the load averages show how much the wall figure was slowed by them.
@@ -222,6 +345,13 @@ def run(args: argparse.Namespace) -> dict:
     out["audio_seconds"] = round(timing["audio"], 2)
     out["decoder_startup_s"] = round(startup, 3)
     return out
+
+
+def _shared(args: argparse.Namespace) -> Path | None:
+    """The ``--shared`` folder (default ``../shared/data``) when it exists."""
+    p = getattr(args, "shared", None)
+    p = Path(p) if p else shared_data()
+    return p if p is not None and p.is_dir() else None
 
 
 def _load_average() -> float | None:
