@@ -42,7 +42,7 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -143,7 +143,7 @@ def align_params(config: dict | AlignParams | None) -> AlignParams:
     return AlignParams.from_config(config)
 
 
-_FIELDS = set(AlignParams.__dataclass_fields__)
+_FIELDS = {f.name for f in fields(AlignParams)}
 
 
 # ----------------------------------------------------------------------------- decoder

@@ -15,7 +15,7 @@ recursion multiplies by the wrong term, which leaves c1..c12 almost constant (st
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -41,7 +41,7 @@ class ProsodyParams(Params):
     sample_rate: int = 16000  #: analysis rate; other audio is resampled first
 
 
-_FIELDS = set(ProsodyParams.__dataclass_fields__)
+_FIELDS = {f.name for f in fields(ProsodyParams)}
 
 
 def prosody_params(config: dict | ProsodyParams | None) -> ProsodyParams:
