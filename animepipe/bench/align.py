@@ -268,20 +268,26 @@ def recognition_figures(cfg: dict, data: Path, *, stride: int = RAVDESS_STRIDE,
         rcfg = {**cfg, "align": {**cfg.get("align", {}), "recognizer": rec}}
         sums: dict[str, np.ndarray] = {}
         errs, n_ref, cpu, secs, fell_back = [], 0, 0.0, 0.0, 0
-        for corpus, audio, ref in refs:
-            c0 = time.process_time()
-            hyp = align(audio, None, config=rcfg)
-            cpu += time.process_time() - c0
-            secs += audio.duration
-            fell_back += hyp.attrs.get("recognizer") != rec
-            r, h = _speech(ref), _speech(hyp)
-            rv, hv = [PHONE_TO_VISEME[p] for p in r], [PHONE_TO_VISEME[p] for p in h]
-            s = sums.setdefault(corpus, np.zeros(3))
-            s += [len(r), edit_distance(r, h), edit_distance(rv, hv)]
-            if corpus != "praatio":
-                e, n = boundary_errors(ref, hyp)
-                errs.append(e)
-                n_ref += n
+        quiet = logging.getLogger("animepipe.speech.recognize")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)  # not one "lower quality" warning per clip
+        try:
+            for corpus, audio, ref in refs:
+                c0 = time.process_time()
+                hyp = align(audio, None, config=rcfg)
+                cpu += time.process_time() - c0
+                secs += audio.duration
+                fell_back += hyp.attrs.get("recognizer") != rec
+                r, h = _speech(ref), _speech(hyp)
+                rv, hv = [PHONE_TO_VISEME[p] for p in r], [PHONE_TO_VISEME[p] for p in h]
+                s = sums.setdefault(corpus, np.zeros(3))
+                s += [len(r), edit_distance(r, h), edit_distance(rv, hv)]
+                if corpus != "praatio":
+                    e, n = boundary_errors(ref, hyp)
+                    errs.append(e)
+                    n_ref += n
+        finally:
+            quiet.setLevel(level)
         total = sum(sums.values())
         out[f"{prefix}per"] = round(float(total[1] / total[0]), 4)
         out[f"{prefix}ver"] = round(float(total[2] / total[0]), 4)

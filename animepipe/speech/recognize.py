@@ -9,8 +9,9 @@ recognition finds no words, the words' mean posterior is below ``min_word_confid
 words cannot be aligned, the clip falls back to the phone loop.
 
 ``recognizer: phones`` is the phone loop alone (the model's phone trigram): much lower quality
-(``animepipe bench align``: phone error rate about 0.7 on RAVDESS against forced alignment of
-the known text, 0.3 with words), kept selectable for comparison and speed.
+(``animepipe bench align``, 89 real English clips: phone error rate 0.71 against forced
+alignment of the known text, 0.38 with words; viseme error rate 0.53 and 0.29), kept
+selectable for comparison and speed (about 9x faster).
 """
 
 from __future__ import annotations
