@@ -94,3 +94,20 @@ def test_speech_settings_defaults_are_the_schemas(root):
         A.align_params({"align": {"beems": 1e-3}})
     with pytest.raises(AttributeError):
         A.AlignParams().beam = 1.0  # frozen
+
+
+def test_bench_edit_distance_and_clip_list(shared_data):
+    from collections import Counter
+
+    from animepipe.bench.align import recognition_clips
+
+    assert edit_distance(list("kitten"), list("sitting")) == 3
+    assert edit_distance([], ["AH"]) == 1 and edit_distance(["AH", "B"], ["AH", "B"]) == 0
+    clips = recognition_clips(shared_data, stride=12)
+    n = Counter(c for c, _, _ in clips)
+    if n["ravdess"] == 0:
+        pytest.skip("no RAVDESS clips in the shared data")
+    assert n["ravdess"] == 60  # 720 / 12
+    assert all(text.strip() and path.exists() for _, path, text in clips)
+    assert {t for c, _, t in clips if c == "ravdess"} == {"kids are talking by the door",
+                                                          "dogs are sitting by the door"}
