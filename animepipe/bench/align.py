@@ -48,7 +48,7 @@ from animepipe.bench._util import shared_data, workdir
 
 log = logging.getLogger(__name__)
 
-#: RAVDESS: every n-th clip of actors 01-12 (60 of the 720; 1: all).
+#: RAVDESS: every n-th clip of each of actors 01-12 (60 of the 720; 1: all).
 RAVDESS_STRIDE = 12
 RAVDESS_TEXT = {"01": "kids are talking by the door", "02": "dogs are sitting by the door"}
 
@@ -213,9 +213,12 @@ def recognition_clips(data: Path, *, stride: int = RAVDESS_STRIDE) -> list[tuple
     """(corpus, audio or video file, transcript) of the real English clips in ``data``."""
     real = data / "real"
     out = []
-    rav = sorted((real / "ravdess16k").glob("Actor_*/*.flac"))
-    for f in rav[::max(1, int(stride))]:
-        out.append(("ravdess", f, RAVDESS_TEXT[f.stem.split("-")[4]]))
+    stride = max(1, int(stride))
+    for a, actor in enumerate(sorted((real / "ravdess16k").glob("Actor_*"))):
+        # the k-th actor's clips k, k + stride, ...: a plain stride over the sorted names would
+        # take the same emotion, sentence and repetition from every actor
+        for f in sorted(actor.glob("*.flac"))[a % stride::stride]:
+            out.append(("ravdess", f, RAVDESS_TEXT[f.stem.split("-")[4]]))
     tsv = real / "grid" / "transcripts.tsv"
     if tsv.exists():
         for line in tsv.read_text().splitlines()[1:]:

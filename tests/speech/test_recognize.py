@@ -109,5 +109,6 @@ def test_bench_edit_distance_and_clip_list(shared_data):
         pytest.skip("no RAVDESS clips in the shared data")
     assert n["ravdess"] == 60  # 720 / 12
     assert all(text.strip() and path.exists() for _, path, text in clips)
-    assert {t for c, _, t in clips if c == "ravdess"} == {"kids are talking by the door",
-                                                          "dogs are sitting by the door"}
+    rav = [p.stem.split("-") for c, p, _ in clips if c == "ravdess"]
+    assert {r[4] for r in rav} == {"01", "02"} and {r[5] for r in rav} == {"01", "02"}  # sentences, takes
+    assert len({r[2] for r in rav}) == 8  # every emotion
