@@ -125,6 +125,10 @@ class AlignParams(Params):
     #: Word recognition: a clip whose mean word posterior is below this goes to the phone loop
     #: (0: never).
     min_word_confidence: float = 0.0
+    #: Word recognition: the language model's weight against the acoustic scores. Below the
+    #: model's 6.5 the acoustics count more: word errors on 17 real clips 0.57 at 4, 0.62 at
+    #: 6.5, 0.69 at 9, at twice the decoding time at 4.
+    language_weight: float = 4.0
 
     @property
     def margin_db(self) -> float | None:

@@ -35,16 +35,16 @@ _ALLPHONE: set[int] = set()  # decoders that have the phone-loop search
 
 
 def word_decoder(params: AlignParams):
-    """One language-model decoder per process and noise setting (start-up about 0.5 s).
+    """One language-model decoder per process and setting (start-up about 0.5 s).
 
     pocketsphinx's own beams (the aligner's wide ones make LM search far slower) and lattice
     rescoring on, which gives the word posteriors.
     """
-    key = (bool(params.remove_noise),)
+    key = (bool(params.remove_noise), float(params.language_weight))
     if key not in _WORD_DECODERS:
         from pocketsphinx import Decoder
 
-        dec = Decoder(samprate=16000, loglevel="FATAL")
+        dec = Decoder(samprate=16000, lw=key[1], loglevel="FATAL")
         if dec.config["remove_noise"] != key[0]:
             dec.config["remove_noise"] = key[0]  # as in align.decoder: applies after reinit_feat
             dec.reinit_feat()
