@@ -390,7 +390,7 @@ def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utteran
     """
     from animepipe.audio import read_audio
     from animepipe.io.textgrid import write_textgrid
-    from animepipe.speech.prosody import prosody_features, prosody_params, save_prosody
+    from animepipe.speech.prosody import prosody_features, save_prosody
 
     audio = read_audio(audio_path).mono()
     if textgrid_in is not None:
@@ -403,8 +403,7 @@ def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utteran
     if prosody is not None:
         if n_frames is None:
             n_frames = int(round(audio.duration * rate))
-        feats = prosody_features(audio, frame_rate=rate, n_frames=n_frames, config=config,
-                                 n_coeffs=prosody_params(config).n_coeffs)
+        feats = prosody_features(audio, frame_rate=rate, n_frames=n_frames, config=config)
     written: list[Path] = []
     try:
         save_phones(phones, table)
