@@ -167,10 +167,11 @@ def _demo(args: argparse.Namespace, cfg: dict, wd: Path, timing: dict, *, prefix
     return out
 
 
-def _real(cfg: dict, timing: dict, *, prefix: str = "real_", data: Path | None = None) -> dict:
+def _real(cfg: dict, timing: dict, *, prefix: str = "real_") -> dict:
     from animepipe.audio import read_audio
     from animepipe.speech.align import align, table_from_textgrid
 
+    data = shared_data()
     folder = data / "alignment" / "praatio" if data else None
     if folder is None or not (folder / "mary.wav").exists():
         return {"real_note": "praatio recordings not found"}
@@ -324,7 +325,7 @@ def run(args: argparse.Namespace) -> dict:
             log.warning("demo corpus unavailable: %s", exc)
             out.update({"median_boundary_error_ms": None, "within_20ms": None,
                         "mean_boundary_error_ms": None, "demo_error": f"{type(exc).__name__}: {exc}"})
-        out.update(_real(cfg, timing, data=_shared(args)))
+        out.update(_real(cfg, timing))
         # baseline in the same run: the decoder's own frame times, no sub-frame refinement
         base = {**cfg, "align": {**cfg.get("align", {}), "sub_frame_shifts": 1, "refine_pauses": False,
                                  "refine_landmarks": False, "min_hidden_pause_ms": 0.0}}
@@ -334,7 +335,7 @@ def run(args: argparse.Namespace) -> dict:
             out.update({k: v for k, v in b.items() if k.endswith(("_ms", "within_20ms"))})
         except Exception as exc:  # as above
             log.warning("demo corpus unavailable for the baseline: %s", exc)
-        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_", data=_shared(args)).items()
+        out.update({k: v for k, v in _real(base, spare, prefix="baseline_real_").items()
                     if k.endswith(("_ms", "within_20ms", "misses"))})
         out["baseline_realtime_factor_cpu"] = (round(spare["audio"] / spare["cpu"], 2)
                                                if spare["cpu"] else None)

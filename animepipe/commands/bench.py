@@ -21,8 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default="config/config.yaml", help="config file (default: %(default)s)")
     p.add_argument("--workdir", default=None, help="scratch folder (default: a temporary one)")
     p.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
-    p.add_argument("--shared", default="../shared/data",
-                   help="reference data folder (default: %(default)s, relative to the working directory)")
+    p.add_argument("--shared", default="../shared/data", metavar="DIR",
+                   help="the shared reference data (meshes, real recordings; default: %(default)s)")
 
 
 def run(args: argparse.Namespace) -> int:
