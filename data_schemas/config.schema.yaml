@@ -107,7 +107,7 @@ properties:
       min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
       recognizer: {type: string, enum: [words, phones], default: words, description: "without a transcript: words (en-us language model + CMU dictionary, then forced alignment of the words; phone loop where that fails) or phones (phone loop only)"}
       min_word_confidence: {type: number, minimum: 0, maximum: 1, default: 0.0, description: "word recognition whose mean word posterior is below this falls back to the phone loop (0: never)"}
-      language_weight: {type: number, exclusiveMinimum: 0, default: 4.0, description: "word recognition: language model weight (pocketsphinx lw; the model's own 6.5 gave more word errors on real clips)"}
+      language_weight: {type: number, exclusiveMinimum: 0, default: 6.5, description: "word recognition: language model weight (pocketsphinx lw; 4 gave fewer word errors but about the same phone errors at twice the time)"}
   prosody:
     type: object
     default: {}

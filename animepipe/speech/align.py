@@ -125,10 +125,11 @@ class AlignParams(Params):
     #: Word recognition: a clip whose mean word posterior is below this goes to the phone loop
     #: (0: never).
     min_word_confidence: float = 0.0
-    #: Word recognition: the language model's weight against the acoustic scores. Below the
-    #: model's 6.5 the acoustics count more: word errors on 17 real clips 0.57 at 4, 0.62 at
-    #: 6.5, 0.69 at 9, at twice the decoding time at 4.
-    language_weight: float = 4.0
+    #: Word recognition: the language model's weight against the acoustic scores (pocketsphinx
+    #: ``lw``; the model's own 6.5). At 4 word errors on 17 real clips fell from 0.62 to 0.57, but
+    #: the phone error rate of the same 29 GRID/LRS2/CREMA-D/praatio clips only from 0.430 to
+    #: 0.423 (bench align), at twice the decoding time.
+    language_weight: float = 6.5
 
     @property
     def margin_db(self) -> float | None:
