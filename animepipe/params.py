@@ -29,7 +29,7 @@ SECTIONS: dict[str, type[Params]] = {}
 MODULES: tuple[str, ...] = (
     "animepipe.capture.clean.pipeline",
     "animepipe.capture.video.corpus",
-    "animepipe.speech.align",
+    "animepipe.speech.forced",
     "animepipe.speech.prosody",
     "animepipe.synthesis.params",
     "animepipe.emotion.classify",

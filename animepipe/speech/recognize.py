@@ -24,8 +24,8 @@ import pandas as pd
 
 from animepipe.audio import Audio
 from animepipe.errors import InputError
-from animepipe.speech.align import _FILLERS, AlignParams, _fresh_features, _pcm16, align_params, force_align
 from animepipe.speech.boundaries import refine_pauses
+from animepipe.speech.forced import _FILLERS, AlignParams, _fresh_features, _pcm16, align_params, force_align
 from animepipe.speech.phones import table_from_segments
 
 log = logging.getLogger(__name__)
@@ -83,7 +83,7 @@ def recognize_phones(audio: Audio, *, utterance: str = "",
 
     ``attrs["confidence"]`` holds each row's posterior (1.0 for pauses the table adds).
     """
-    from animepipe.speech.align import decoder
+    from animepipe.speech.forced import decoder
 
     s = align_params(config)
     dec = decoder(s)

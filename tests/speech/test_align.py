@@ -14,6 +14,7 @@ from animepipe.audio import Audio, read_audio, write_wav
 from animepipe.errors import InputError
 from animepipe.io.textgrid import read_textgrid, write_textgrid
 from animepipe.speech import align as A
+from animepipe.speech import forced as F
 from animepipe.speech import boundaries as B
 from animepipe.vocab import PHONES
 
@@ -76,7 +77,7 @@ def test_decoder_is_reused(praatio):
 
 def test_oov_words_get_espeak_pronunciations(praatio, caplog):
     audio = read_audio(praatio / "mary.wav").resample(16000)
-    with caplog.at_level(logging.INFO, logger="animepipe.speech.align"):
+    with caplog.at_level(logging.INFO, logger="animepipe.speech"):
         df = A.align(audio, "Mary zorbled the barrel", utterance="m")
     _check_contract(df, audio.duration)
     assert "zorbled" in df.attrs["oov"]
@@ -88,7 +89,7 @@ def test_oov_words_get_espeak_pronunciations(praatio, caplog):
 
 def test_word_without_pronunciation_is_an_input_error(praatio, monkeypatch):
     audio = read_audio(praatio / "mary.wav").resample(16000)
-    monkeypatch.setattr(A, "_g2p", lambda word: [])  # a G2P that knows nothing
+    monkeypatch.setattr(F, "_g2p", lambda word: [])  # a G2P that knows nothing
     with pytest.raises(InputError, match="no pronunciation for the word 'qxzvbnrk'") as exc:
         A.align(audio, "Mary qxzvbnrk the barrel", utterance="m", path="some/file.wav")
     assert exc.value.path == "some/file.wav"
@@ -179,7 +180,7 @@ def test_long_utterance_is_aligned(shared_data):
     df = A.align(audio, text, utterance="long")
     _check_contract(df, audio.duration)
     assert audio.duration > 30
-    assert [w for _, _, w in A.word_intervals(df)] == A.normalize_text(text)
+    assert [w for _, _, w in A.word_intervals(df)] == F.normalize_text(text)
 
 
 def test_cli_writes_three_files_or_none(praatio, tmp_path):
@@ -301,8 +302,8 @@ def test_hidden_pause_is_aligned_explicitly(praatio, monkeypatch, caplog):
     gap = np.zeros(int(0.15 * audio.rate), np.float32)
     x = np.concatenate([audio.samples[:cut], gap, audio.samples[cut:]])
     longer = Audio(x, audio.rate)
-    monkeypatch.setattr(A, "hidden_pauses", lambda *a, **k: {2})
-    with caplog.at_level(logging.INFO, logger="animepipe.speech.align"):
+    monkeypatch.setattr(F, "hidden_pauses", lambda *a, **k: {2})
+    with caplog.at_level(logging.INFO, logger="animepipe.speech"):
         df = A.align(longer, "Mary rolled the barrel.", utterance="m")
     assert "pauses hidden in phones after words ['the']" in caplog.text
     _check_contract(df, longer.duration)
@@ -349,7 +350,7 @@ def test_alignment_does_not_depend_on_what_came_before(praatio, remove_noise):
     cfg = {"align": {"remove_noise": remove_noise}}
     bobby = read_audio(praatio / "bobby.wav").resample(16000)
     mary = read_audio(praatio / "mary.wav").resample(16000)
-    A._DECODERS.clear()
+    F._DECODERS.clear()
     first = A.align(bobby, "Bobby ripped the ledger.", config=cfg)
     A.align(mary, "Mary rolled the barrel.", config=cfg)
     again = A.align(bobby, "Bobby ripped the ledger.", config=cfg)
