@@ -14,8 +14,8 @@ from animepipe.audio import Audio, read_audio, write_wav
 from animepipe.errors import InputError
 from animepipe.io.textgrid import read_textgrid, write_textgrid
 from animepipe.speech import align as A
-from animepipe.speech import forced as F
 from animepipe.speech import boundaries as B
+from animepipe.speech import forced as F
 from animepipe.vocab import PHONES
 
 REAL = {"mary": ("mary.TextGrid", "Mary rolled the barrel."),
