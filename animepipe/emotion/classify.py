@@ -109,8 +109,10 @@ class Descriptors:
                 raise InputError(path, "descriptors from another feature version")
             frames = None
             if "frames" in z:
-                off = z["offsets"]
-                frames = [z["frames"][a:b] for a, b in zip(off[:-1], off[1:])]
+                # ``z["frames"]`` reads the whole array on every access: read it once, and each
+                # clip's frames are a view of it (one copy in memory, not one per clip).
+                allf, off = z["frames"], z["offsets"]
+                frames = [allf[a:b] for a, b in zip(off[:-1], off[1:])]
             return cls(str(z["kind"]), z["stats"], frames)
 
 

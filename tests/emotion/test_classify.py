@@ -478,3 +478,16 @@ def test_simulated_session_fit_classify_and_table1(tiny_session, tmp_path):
     assert lin.accuracy.tolist() == [1.0] * 4  # the paper: 94-100 % on the training set
     n_test = sum(c // 2 for c in df.emotion.value_counts())
     assert t[t.setting == "half_half"].n_test.unique().tolist() == [n_test]
+
+
+def test_loaded_descriptor_frames_share_one_array(tmp_path, synthetic):
+    audios, _, _ = synthetic
+    desc = describe(audios[:6], features="best")
+    desc.save(tmp_path / "d.npz")
+    back = type(desc).load(tmp_path / "d.npz")
+    bases = {id(f.base) for f in back.frames}
+    # views of one array: memory is the frames' total, not clips x total
+    assert len(bases) == 1 and all(f.base is not None for f in back.frames)
+    assert sum(f.nbytes for f in back.frames) == back.frames[0].base.nbytes
+    for a, b in zip(desc.frames, back.frames):
+        assert np.array_equal(a, b)
