@@ -13,6 +13,21 @@ Figures (accuracy in [0, 1]):
 Each figure for the paper's configuration (the config's ``classify`` section) and, prefixed
 ``best_``, for its ``classify.best`` block, on the same splits. Descriptors are cached in the
 workdir (``classify_cache/``); ``--quick`` uses actors 01-04 and the tiny simulator preset.
+
+The real-speech classifier (:mod:`animepipe.emotion.real`), leave one actor out on RAVDESS,
+each test clip alone (no statistics of the test speaker):
+
+- ``lao{4,8}_one_file`` / ``..._uar``: accuracy / unweighted average recall (argmax);
+  ``lao4_one_file_decided``: accuracy of ``predict`` (with its "neutral" fallback);
+- ``lao{4,8}_speaker_adapted`` / ``..._uar``: the test actor's clips as one batch;
+- ``ece`` (4 classes, one file), ``ece_lao8``, ``ece_urdu4``: expected calibration error;
+- ``urdu4_uar`` / ``urdu4_accuracy``: Urdu (``real2/emotion/urdu``, natural speech) by the
+  model trained on all RAVDESS actors of the run; ``urdu4_speaker_adapted_uar`` with each
+  Urdu speaker's clips as a batch;
+- ``baseline_mfcc_lao4_one_file`` (``_uar``): MFCC mean/std + RBF SVC, the same folds;
+- ``descriptor_peak_rss_mb``: peak memory of a fresh process loading the ``best``
+  descriptors (with frames) of every RAVDESS clip of the run;
+- ``real_seconds_per_file``: features + prediction of one clip, median of 5 (warm).
 """
 
 from __future__ import annotations
@@ -112,7 +127,7 @@ def run(args) -> dict:
             out["demo_clips"] = len(labels)
 
         # --- RAVDESS
-        data = shared_data()
+        data = _shared(args)
         root = None if data is None else data / "real" / "ravdess16k"
         if root is None or not root.is_dir():
             out["ravdess_error"] = "RAVDESS not found in ../shared/data/real/ravdess16k"
@@ -145,4 +160,101 @@ def run(args) -> dict:
             out[f"{prefix}ravdess_seconds"] = round(t["seconds"], 1)
         out["ravdess_clips"] = int(len(labels8))
         out["ravdess_actors"] = len(actors)
+        out.update(real_speech_figures(cache, name, tab, data, seed=seed))
+    return out
+
+
+def _shared(args) -> Path | None:
+    """The shared data folder: ``--shared``, else ``../shared/data`` from the working directory."""
+    for p in (getattr(args, "shared", None), Path.cwd().parent / "shared" / "data"):
+        if p is not None and Path(p).is_dir():
+            return Path(p)
+    return shared_data()
+
+
+def _real_features(cache: Path, name: str, paths: list[str]) -> np.ndarray:
+    """:func:`describe_real` of the files, cached in ``cache`` (recomputed for other files or versions)."""
+    from animepipe.audio import read_audio
+    from animepipe.emotion.real import FEATURE_VERSION, describe_real
+
+    path = cache / f"{name}_real_v{FEATURE_VERSION}.npz"
+    if path.exists():
+        with np.load(path, allow_pickle=False) as z:
+            if list(z["paths"]) == [Path(p).name for p in paths]:
+                return z["x"]
+    x = describe_real([read_audio(p) for p in paths])
+    np.savez(path, x=x, paths=np.array([Path(p).name for p in paths]))
+    return x
+
+
+def _descriptor_rss(path: Path) -> float:
+    """Peak RSS (MiB) of a fresh interpreter that loads the descriptors at ``path``."""
+    code = ("import sys; from animepipe.emotion.classify import Descriptors; "
+            "from animepipe.bench._util import peak_rss_mb; d = Descriptors.load(sys.argv[1]); "
+            "n = sum(f.shape[0] for f in d.frames); print(peak_rss_mb(), n)")
+    r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    return float(r.stdout.split()[0])
+
+
+def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 0) -> dict:
+    """The real-speech classifier's figures (see the module notes) on the RAVDESS clips of ``tab``."""
+    import time
+
+    import pandas as pd
+
+    from animepipe.audio import read_audio
+    from animepipe.emotion.evaluate_real import cross_corpus, leave_one_speaker_out_real, mfcc_baseline_lao
+    from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, describe_real
+    from animepipe.emotion.table1 import RAVDESS_EMOTIONS
+
+    out: dict = {}
+    best = cache / f"{name}_best.npz"
+    if best.exists():
+        out["descriptor_peak_rss_mb"] = round(_descriptor_rss(best), 1)
+    with timer() as t:
+        x = _real_features(cache, name, list(tab["path"]))
+    out["real_features_seconds"] = round(t["seconds"], 1)
+    labels = np.asarray(tab["emotion"], dtype=object)
+    spk = np.asarray([f"actor{a:02d}" for a in tab["actor"]], dtype=object)
+
+    def make():
+        return RealSpeechClassifier(seed=seed)
+
+    four = np.isin(labels, list(REAL_CLASSES))
+    for ncls, sel, classes in ((4, four, list(REAL_CLASSES)), (8, np.ones(len(labels), bool),
+                                                               list(RAVDESS_EMOTIONS.values()))):
+        one = leave_one_speaker_out_real(make, x[sel], labels[sel], spk[sel], classes=classes)
+        ada = leave_one_speaker_out_real(make, x[sel], labels[sel], spk[sel], classes=classes, adapted=True)
+        out.update(one.figures(f"lao{ncls}_one_file"))
+        out.update(ada.figures(f"lao{ncls}_speaker_adapted"))
+        out["ece" if ncls == 4 else "ece_lao8"] = round(one.ece(), 4)
+        if ncls == 4:
+            m = make()
+            m.classes_ = classes
+            decided = np.array(m.decide(one.proba), dtype=object)
+            out["lao4_one_file_decided"] = round(float(np.mean(decided == labels[sel])), 4)
+            out["lao4_one_file_neutral_fallbacks"] = int(np.sum(one.proba.max(1) < m.neutral_threshold))
+            base = mfcc_baseline_lao(x[sel], labels[sel], spk[sel])
+            out.update(base.figures("baseline_mfcc_lao4_one_file"))
+
+    urdu = data / "real2" / "emotion" / "urdu"
+    if (urdu / "labels.tsv").exists():
+        ut = pd.read_csv(urdu / "labels.tsv", sep="\t")
+        ux = _real_features(cache, "urdu", [str(urdu / f) for f in ut["file"]])
+        model = make().fit(x[four], labels[four], spk[four], classes=list(REAL_CLASSES))
+        cc = cross_corpus(model, ux, ut["emotion"])
+        out["urdu4_uar"], out["urdu4_accuracy"] = round(cc.uar(), 4), round(cc.accuracy(), 4)
+        out["ece_urdu4"] = round(cc.ece(), 4)
+        out["urdu4_speaker_adapted_uar"] = round(cross_corpus(model, ux, ut["emotion"],
+                                                              speakers=ut["speaker"]).uar(), 4)
+        out["urdu_clips"] = int(len(ut))
+        # time per file: read, features and prediction of one clip, warm
+        times = []
+        for f in ut["file"][:5]:
+            t0 = time.perf_counter()
+            model.predict_proba_features(describe_real([read_audio(urdu / f)]))
+            times.append(time.perf_counter() - t0)
+        out["real_seconds_per_file"] = round(float(np.median(times)), 3)
+    else:
+        out["urdu_error"] = f"Urdu corpus not found in {urdu}"
     return out
