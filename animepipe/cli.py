@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "classify-fit": ("classify", "train the SVM emotion classifier on audio"),
     "classify": ("classify", "classify the emotion of audio files"),
     "table1": ("classify", "the paper's Table I harness"),
+    "emotion-real-fit": ("emotion_real", "refit the real-speech emotion classifier on a RAVDESS folder"),
+    "emotion-real": ("emotion_real", "emotion of real speech files by the real-speech classifier"),
     "render": ("render", "map a motion onto a face mesh and render frames, video and contact sheet"),
     "track-video": ("track_video", "track face landmarks in a talking-face video into a capture"),
     "video-corpus": ("track_video", "a capture session (sheet, C3D, WAV) from a folder of face videos"),
