@@ -147,3 +147,21 @@ def test_shipped_model_equals_a_refit_on_ravdess(shared_data):
     for h in ("one_file", "speaker"):
         assert np.allclose(refit.coef_[h], shipped.coef_[h], atol=1e-6)
         assert refit.beta_[h] == pytest.approx(shipped.beta_[h], rel=1e-6)
+
+
+def test_cli_emotion_real_prints_probabilities(tmp_path, capsys):
+    from animepipe.audio import write_wav
+    from animepipe.cli import main
+
+    paths = []
+    for i, f0 in enumerate((110.0, 220.0)):
+        paths.append(str(tmp_path / f"c{i}.wav"))
+        write_wav(paths[-1], Audio(voice(f0, seed=i).astype(np.float32), SR))
+    assert main(["emotion-real", *paths]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split("\t") == ["file", "emotion", *(f"p_{c}" for c in REAL_CLASSES)]
+    for line, path in zip(lines[1:], paths):
+        cells = line.split("\t")
+        assert cells[0] == path and cells[1] in REAL_CLASSES
+        assert abs(sum(float(v) for v in cells[2:]) - 1.0) < 1e-3
+    assert main(["emotion-real", str(tmp_path / "missing.wav")]) == 2
