@@ -203,7 +203,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     import pandas as pd
 
     from animepipe.audio import read_audio
-    from animepipe.emotion.evaluate_real import cross_corpus, leave_one_speaker_out_real, mfcc_baseline_lao
+    from animepipe.emotion.evaluate_real import cross_corpus, leave_one_speaker_out_both, mfcc_baseline_lao
     from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, describe_real
     from animepipe.emotion.table1 import RAVDESS_EMOTIONS
 
@@ -223,8 +223,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     four = np.isin(labels, list(REAL_CLASSES))
     for ncls, sel, classes in ((4, four, list(REAL_CLASSES)), (8, np.ones(len(labels), bool),
                                                                list(RAVDESS_EMOTIONS.values()))):
-        one = leave_one_speaker_out_real(make, x[sel], labels[sel], spk[sel], classes=classes)
-        ada = leave_one_speaker_out_real(make, x[sel], labels[sel], spk[sel], classes=classes, adapted=True)
+        one, ada = leave_one_speaker_out_both(make, x[sel], labels[sel], spk[sel], classes=classes)
         out.update(one.figures(f"lao{ncls}_one_file"))
         out.update(ada.figures(f"lao{ncls}_speaker_adapted"))
         out["ece" if ncls == 4 else "ece_lao8"] = round(one.ece(), 4)

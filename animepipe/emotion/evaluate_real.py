@@ -45,19 +45,28 @@ class Pooled:
         return {prefix: round(self.accuracy(), 4), f"{prefix}_uar": round(self.uar(), 4)}
 
 
+def leave_one_speaker_out_both(make: Callable[[], RealSpeechClassifier], x: np.ndarray, labels: Sequence[str],
+                               speakers: Sequence, *,
+                               classes: Sequence[str] | None = None) -> tuple[Pooled, Pooled]:
+    """One fold per speaker, one fit per fold: (each test clip alone, the speaker's clips as one batch)."""
+    labels = np.asarray([str(v) for v in labels], dtype=object)
+    spk = np.asarray([str(s) for s in speakers], dtype=object)
+    classes = list(classes) if classes is not None else sorted(set(labels))
+    one, ada = np.zeros((len(labels), len(classes))), np.zeros((len(labels), len(classes)))
+    for s in sorted(set(spk)):
+        tr, te = spk != s, spk == s
+        model = make().fit(x[tr], labels[tr], spk[tr], classes=classes)
+        one[te] = model.predict_proba_features(x[te])
+        ada[te] = model.predict_proba_features(x[te], speakers=spk[te])
+    y = np.array([classes.index(v) for v in labels])
+    return Pooled(one, y, classes), Pooled(ada, y, classes)
+
+
 def leave_one_speaker_out_real(make: Callable[[], RealSpeechClassifier], x: np.ndarray, labels: Sequence[str],
                                speakers: Sequence, *, adapted: bool = False,
                                classes: Sequence[str] | None = None) -> Pooled:
     """One fold per speaker; ``adapted``: the test speaker's clips form one batch."""
-    labels = np.asarray([str(v) for v in labels], dtype=object)
-    spk = np.asarray([str(s) for s in speakers], dtype=object)
-    classes = list(classes) if classes is not None else sorted(set(labels))
-    proba = np.zeros((len(labels), len(classes)))
-    for s in sorted(set(spk)):
-        tr, te = spk != s, spk == s
-        model = make().fit(x[tr], labels[tr], spk[tr], classes=classes)
-        proba[te] = model.predict_proba_features(x[te], speakers=spk[te] if adapted else None)
-    return Pooled(proba, np.array([classes.index(v) for v in labels]), classes)
+    return leave_one_speaker_out_both(make, x, labels, speakers, classes=classes)[int(adapted)]
 
 
 def mfcc_baseline_lao(x: np.ndarray, labels: Sequence[str], speakers: Sequence, *, C: float = 1.0) -> Pooled:

@@ -1,8 +1,9 @@
 """Emotion of real speech from speakers never heard: the classifier the synthesis uses on user audio.
 
 Features are :func:`animepipe.emotion.features.real_features` (utterance statistics plus
-within-utterance relative measures). Two heads, each a multinomial logistic regression on
-z-scored features with its own temperature:
+within-utterance relative measures). Two heads, each a multinomial logistic regression
+(``model="mlp"``: one hidden layer of 64 ReLU units) on z-scored features with its own
+temperature:
 
 ``one_file``
     z-scores with the training corpus's mean and standard deviation: works on one clip alone.
@@ -116,8 +117,16 @@ class RealSpeechClassifier:
 
     Parameters
     ----------
+    model : {"mlp", "logistic"}
+        Each head's classifier: one hidden layer of ``hidden`` ReLU units (scikit-learn's
+        MLPClassifier, L2 penalty ``alpha``), or a logistic regression (inverse penalty ``C``).
+        ``logistic`` is the default: ``mlp`` scored a few points higher one file at a time
+        (leave one RAVDESS actor out, plain scikit-learn, no calibration), but each fit takes
+        seconds where the logistic regression takes a fraction of one.
+    hidden, alpha : int, float
+        ``mlp`` only.
     C : float
-        Inverse L2 penalty of the logistic regressions (on z-scored features).
+        ``logistic`` only.
     neutral_threshold : float
         :meth:`predict` answers "neutral" (when it is a class) below this top probability.
     min_speaker_clips : int
@@ -131,11 +140,20 @@ class RealSpeechClassifier:
     classes_ : list of str
     mean_, std_ : ndarray, shape (n_features,)
         Training statistics of the ``one_file`` head.
-    coef_, intercept_, beta_ : dict head -> ndarray (n_classes, n_features), (n_classes,), float
+    layers_ : dict head -> list of (W, b)
+        The network of each head, W shape (n_in, n_out): ReLU between layers, logits last.
+    beta_ : dict head -> float
+        Inverse temperature of each head's logits.
     """
 
-    def __init__(self, *, C: float = 0.05, neutral_threshold: float = 0.4, min_speaker_clips: int = 8,
-                 calibration_folds: int = 4, seed: int = 0):
+    def __init__(self, *, model: str = "logistic", hidden: int = 64, alpha: float = 10.0, C: float = 0.05,
+                 neutral_threshold: float = 0.4, min_speaker_clips: int = 8, calibration_folds: int = 4,
+                 seed: int = 0):
+        if model not in ("mlp", "logistic"):
+            raise ValueError(f"model must be 'mlp' or 'logistic', not {model!r}")
+        self.model = model
+        self.hidden = int(hidden)
+        self.alpha = float(alpha)
         self.C = float(C)
         self.neutral_threshold = float(neutral_threshold)
         self.min_speaker_clips = int(min_speaker_clips)
@@ -143,11 +161,16 @@ class RealSpeechClassifier:
         self.seed = int(seed)
 
     def get_params(self) -> dict:
-        return {"C": self.C, "neutral_threshold": self.neutral_threshold,
+        return {"model": self.model, "hidden": self.hidden, "alpha": self.alpha, "C": self.C,
+                "neutral_threshold": self.neutral_threshold,
                 "min_speaker_clips": self.min_speaker_clips, "calibration_folds": self.calibration_folds,
                 "seed": self.seed}
 
-    def _lr(self):
+    def _estimator(self):
+        if self.model == "mlp":
+            from sklearn.neural_network import MLPClassifier
+
+            return MLPClassifier((self.hidden,), alpha=self.alpha, max_iter=2000, random_state=self.seed)
         from sklearn.linear_model import LogisticRegression
 
         return LogisticRegression(C=self.C, max_iter=5000, random_state=self.seed)
@@ -185,27 +208,47 @@ class RealSpeechClassifier:
         y = np.array([self.classes_.index(v) for v in labels])
         self.mean_, self.std_ = x.mean(0), np.maximum(x.std(0), 1e-8)
         inputs = {"one_file": (x - self.mean_) / self.std_, "speaker": speaker_zscores(x, spk)[0]}
-        self.coef_, self.intercept_, self.beta_ = {}, {}, {}
+        self.layers_, self.beta_ = {}, {}
         folds = list(GroupKFold(n_splits=min(self.calibration_folds, n_spk)).split(x, y, spk))
         for head, z in inputs.items():
             oof = np.zeros((x.shape[0], len(self.classes_)))
             for tr, te in folds:
                 oof[te] = self._logits(self._fit_head(z[tr], y[tr]), z[te])
-            self.coef_[head], self.intercept_[head] = self._fit_head(z, y)
+            self.layers_[head] = self._fit_head(z, y)
             self.beta_[head] = _fit_temperature(oof, y)
         return self
 
-    def _fit_head(self, z, y):
+    def _fit_head(self, z, y) -> list:
+        """The fitted head as layers; logits of a class absent from ``y`` stay at -1000 (never chosen)."""
         k = len(self.classes_)
-        m = self._lr().fit(z, y)
-        coef, icpt = np.zeros((k, z.shape[1])), np.full(k, -1e3)  # a class absent from a fold: never
-        coef[m.classes_], icpt[m.classes_] = m.coef_, m.intercept_
-        return coef, icpt
+        m = self._estimator().fit(z, y)
+        if self.model == "mlp":
+            layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64))
+                      for w, b in zip(m.coefs_, m.intercepts_)]
+        else:
+            layers = [(np.asarray(m.coef_, np.float64).T, np.asarray(m.intercept_, np.float64))]
+        w, b = layers[-1]
+        if w.shape[1] == 1:  # two classes: one logistic output, the logits (0, f)
+            w, b = np.hstack([np.zeros_like(w), w]), np.concatenate([[0.0], b])
+        wk, bk = np.zeros((w.shape[0], k)), np.full(k, -1e3)
+        wk[:, m.classes_], bk[m.classes_] = w, b
+        layers[-1] = (wk, bk)
+        # the numpy forward pass must be scikit-learn's, or a saved model would mean something else
+        ref = m.predict_proba(z)
+        mine = _softmax(self._logits(layers, z))[:, m.classes_]
+        if not np.allclose(mine, ref, rtol=0, atol=1e-6):
+            raise RuntimeError(f"numpy forward pass disagrees with scikit-learn by "
+                               f"{np.abs(mine - ref).max():.3g}")
+        return layers
 
     @staticmethod
-    def _logits(head, z):
-        coef, icpt = head
-        return z @ coef.T + icpt
+    def _logits(layers, z):
+        h = z
+        for i, (w, b) in enumerate(layers):
+            h = h @ w + b
+            if i < len(layers) - 1:
+                h = np.maximum(h, 0.0)
+        return h
 
     # ---- predict
 
@@ -216,16 +259,16 @@ class RealSpeechClassifier:
         x = np.asarray(features, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.mean_.shape[0]:
             raise ValueError(f"features must be (n, {self.mean_.shape[0]}), not {x.shape}")
-        proba = _softmax(self.beta_["one_file"] * self._logits(
-            (self.coef_["one_file"], self.intercept_["one_file"]), (x - self.mean_) / self.std_))
+        proba = _softmax(self.beta_["one_file"] * self._logits(self.layers_["one_file"],
+                                                               (x - self.mean_) / self.std_))
         if speakers is not None:
             spk = np.asarray([str(s) for s in speakers], dtype=object)
             if spk.shape[0] != x.shape[0]:
                 raise ValueError(f"{spk.shape[0]} speakers for {x.shape[0]} clips")
             z, adapted = speaker_zscores(x, spk, min_clips=self.min_speaker_clips)
             if adapted.any():
-                proba[adapted] = _softmax(self.beta_["speaker"] * self._logits(
-                    (self.coef_["speaker"], self.intercept_["speaker"]), z[adapted]))
+                proba[adapted] = _softmax(self.beta_["speaker"] * self._logits(self.layers_["speaker"],
+                                                                               z[adapted]))
         return proba
 
     def predict_proba(self, audios: Sequence[Audio], *, speakers: Sequence | None = None) -> np.ndarray:
@@ -275,7 +318,8 @@ class RealSpeechClassifier:
                 "classes": self.classes_, "beta": self.beta_, "meta": meta or {}}
         arrays = {"info": np.array(json.dumps(info, sort_keys=True)), "mean": self.mean_, "std": self.std_}
         for h in _HEADS:
-            arrays[f"coef_{h}"], arrays[f"intercept_{h}"] = self.coef_[h], self.intercept_[h]
+            for i, (w, b) in enumerate(self.layers_[h]):
+                arrays[f"{h}_w{i}"], arrays[f"{h}_b{i}"] = w, b
         with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
 
@@ -299,8 +343,8 @@ class RealSpeechClassifier:
             model.classes_ = list(info["classes"])
             model.beta_ = {h: float(info["beta"][h]) for h in _HEADS}
             model.mean_, model.std_ = z["mean"], z["std"]
-            model.coef_ = {h: z[f"coef_{h}"] for h in _HEADS}
-            model.intercept_ = {h: z[f"intercept_{h}"] for h in _HEADS}
+            model.layers_ = {h: [(z[f"{h}_w{i}"], z[f"{h}_b{i}"]) for i in range(sum(
+                k.startswith(f"{h}_w") for k in z.files))] for h in _HEADS}
             model.meta_ = info.get("meta", {})
         return model
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from animepipe.audio import Audio
-from animepipe.emotion.evaluate_real import leave_one_speaker_out_real
+from animepipe.emotion.evaluate_real import leave_one_speaker_out_both
 from animepipe.emotion.features import N_BEST, N_RELATIVE, real_features, relative_features
 from animepipe.emotion.real import (
     REAL_CLASSES,
@@ -71,8 +71,7 @@ def test_speaker_zscores_only_for_large_groups():
 def test_speaker_head_removes_speaker_offsets_one_file_still_works():
     x, y, s = features_corpus()
     make = lambda: RealSpeechClassifier(C=0.1)  # noqa: E731
-    one = leave_one_speaker_out_real(make, x, y, s, classes=list(REAL_CLASSES))
-    ada = leave_one_speaker_out_real(make, x, y, s, classes=list(REAL_CLASSES), adapted=True)
+    one, ada = leave_one_speaker_out_both(make, x, y, s, classes=list(REAL_CLASSES))
     assert one.proba.shape == (len(y), 4) and np.allclose(one.proba.sum(1), 1)
     assert one.accuracy() > 0.4  # chance 0.25; the offsets of unseen speakers blur it
     assert ada.accuracy() > 0.9 and ada.accuracy() > one.accuracy() + 0.1
@@ -97,9 +96,10 @@ def test_neutral_when_no_class_is_confident():
     assert m.decide(p) == ["neutral", "happy", "neutral"]
 
 
-def test_save_load_roundtrip_without_pickle(tmp_path):
+@pytest.mark.parametrize("model", ["mlp", "logistic"])
+def test_save_load_roundtrip_without_pickle(tmp_path, model):
     x, y, s = features_corpus(n_speakers=3, n_per=6)
-    m = RealSpeechClassifier(C=0.3, seed=2).fit(x, y, s, classes=list(REAL_CLASSES))
+    m = RealSpeechClassifier(model=model, C=0.3, hidden=8, seed=2).fit(x, y, s, classes=list(REAL_CLASSES))
     m.save(tmp_path / "m.npz", meta={"files": ["a", "b"]})
     with np.load(tmp_path / "m.npz", allow_pickle=False) as z:
         assert all(z[k].dtype.kind in "fiU" for k in z.files)
@@ -145,7 +145,8 @@ def test_shipped_model_equals_a_refit_on_ravdess(shared_data):
     assert refit.meta_["files"] == shipped.meta_["files"]
     assert np.allclose(refit.mean_, shipped.mean_) and np.allclose(refit.std_, shipped.std_)
     for h in ("one_file", "speaker"):
-        assert np.allclose(refit.coef_[h], shipped.coef_[h], atol=1e-6)
+        for (w, b), (w0, b0) in zip(refit.layers_[h], shipped.layers_[h], strict=True):
+            assert np.allclose(w, w0, atol=1e-6) and np.allclose(b, b0, atol=1e-6)
         assert refit.beta_[h] == pytest.approx(shipped.beta_[h], rel=1e-6)
 
 
