@@ -105,8 +105,18 @@ def build_manifest(db_dir: str | os.PathLike, *, config: Mapping, files: Iterabl
     if "nodes" not in listed or "curves" not in listed:
         raise InputError(Path(db_dir) / "graph", "no Anime Graph here (build the database first)")
     cfg = json.loads(json.dumps(dict(config)))
-    return {"format": FORMAT, "package": "animepipe", "version": package_version(), "config": cfg,
-            "settings": stage_settings(cfg), "files": listed}
+    out = {"format": FORMAT, "package": "animepipe", "version": package_version(), "config": cfg,
+           "settings": stage_settings(cfg), "files": listed}
+    if (cfg.get("synthesis") or {}).get("emotion_classifier", "real_speech") == "real_speech":
+        from importlib.resources import as_file
+
+        from animepipe.emotion.real import shipped_model_path
+
+        # the package's model, not a file of the database: recorded, so a clip can name it
+        with as_file(shipped_model_path()) as model:
+            out["emotion_classifier"] = {"source": "real_speech", "sha256": sha256(model),
+                                         "path": "animepipe/emotion/data/real_speech.npz"}
+    return out
 
 
 def write_manifest(db_dir: str | os.PathLike, *, config: Mapping, files: Iterable[str] | None = None,

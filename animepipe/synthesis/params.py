@@ -128,6 +128,11 @@ class SynthesisParams(Params):
         Mean of the n best node sequences (extension; 1: the paper's single path).
     smooth : bool
         Low-pass with the learned cut-offs.
+    emotion_classifier : {"real_speech", "database"}
+        Without a given emotion, the clip's emotion comes from the shipped real-speech model
+        (:func:`animepipe.emotion.real.load_real_speech_classifier`: RAVDESS speakers, level-free
+        features, calibrated, "neutral" when no class is confident) or from the database's own
+        SVM (``models/svm.h5``: the paper's Table I reproduction, trained on the capture's voice).
     min_gap_s : float
         A gap between phonemes longer than this (s) becomes silence.
     """
@@ -145,6 +150,7 @@ class SynthesisParams(Params):
     smooth: bool = True
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
     min_gap_s: float = 0.02
+    emotion_classifier: str = "real_speech"
     refine: RefineParams = field(default_factory=RefineParams)
     baselines: BaselinesParams = field(default_factory=BaselinesParams)
     evaluate: EvaluateParams = field(default_factory=EvaluateParams)

@@ -70,6 +70,33 @@ Span = tuple[float, float, str, float]
 NEUTRAL = "neutral"
 
 
+class RealSpeechModel:
+    """The shipped real-speech emotion classifier (:mod:`animepipe.emotion.real`), loaded on first
+    use: a clip whose emotion is given never pays for it."""
+
+    def __init__(self) -> None:
+        self._model = None
+
+    @property
+    def model(self):
+        if self._model is None:
+            from animepipe.emotion.real import load_real_speech_classifier
+
+            self._model = load_real_speech_classifier()
+        return self._model
+
+    @property
+    def classes_(self):
+        return self.model.classes_
+
+    @property
+    def neutral_threshold(self) -> float:
+        return float(self.model.neutral_threshold)
+
+    def predict_proba(self, audios, speakers=None):
+        return self.model.predict_proba(audios, speakers=speakers)
+
+
 # --------------------------------------------------------------------------- database
 @dataclass
 class Database:
@@ -228,13 +255,13 @@ class Database:
             from animepipe.emotion.maps import EmotionMapper
 
             maps = EmotionMapper.load(lay.db("emotion_maps"))
-        if classifier and present("classifier"):
-            try:
-                from animepipe.emotion.classify import EmotionClassifier
-            except ImportError:  # the classifier stage is optional
-                log.warning("%s exists but animepipe.emotion.classify is not available", lay.db("classifier"))
-            else:
-                clf = EmotionClassifier.load(lay.db("classifier"))
+        clf_source = SynthesisParams.from_config(cfg, whole=True).emotion_classifier if classifier else None
+        if clf_source == "real_speech":
+            clf = RealSpeechModel()  # loaded when a clip first needs its emotion classified
+        elif clf_source == "database" and present("classifier"):
+            from animepipe.emotion.classify import EmotionClassifier
+
+            clf = EmotionClassifier.load(lay.db("classifier"))
         if refiner_model and present("refiner"):
             from animepipe.synthesis.refine import LipRefiner
 
@@ -243,7 +270,7 @@ class Database:
             "load_seconds": time.perf_counter() - t0,
             "nodes": len(graph),
             "emotion_maps": maps is not None,
-            "classifier": clf is not None,
+            "classifier": None if clf is None else clf_source,
             "refiner": refiner is not None,
             "smoother_file": sm_file,
             "settings_from": source,
@@ -615,6 +642,10 @@ def _choose_emotion(db: Database, mono: Audio, *, emotion: str | None, intensity
         classes = [str(c) for c in db.classifier.classes_]
         probs = {c: float(v) for c, v in zip(classes, p)}
         emotion = classes[int(np.argmax(p))]
+        # the real-speech model answers neutral when no class is confident
+        threshold = getattr(db.classifier, "neutral_threshold", None)
+        if threshold is not None and max(probs.values()) < float(threshold):
+            emotion = NEUTRAL
         source = "classifier"
     elif emotion is None:
         log.info("no emotion given and no classifier in the database: no emotion preference")

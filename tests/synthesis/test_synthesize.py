@@ -211,7 +211,8 @@ def test_database_load_learns_smoothing_when_missing(db):
     from animepipe.synthesis.synthesize import Database, fit_smoother
 
     d = Database.load(db["path"], config=CONFIG)
-    assert len(d.graph) > 100 and d.emotion_maps is None and d.classifier is None
+    assert len(d.graph) > 100 and d.emotion_maps is None
+    assert d.info["classifier"] == "real_speech"  # no svm.h5: the shipped real-speech model
     assert set(d.smoother.cutoffs_) == {"lips", "upper", "head"}
     lips_cut = d.smoother.cutoffs_["lips"]
     assert lips_cut.shape == (d.model.n_components_["lips"],)
@@ -371,7 +372,11 @@ def test_cli_synthesize_with_transcript_uses_the_aligner(db, tmp_path):
     meta = json.loads((out / "meta.json").read_text())
     words = {p["word"].lower() for p in meta["phones"]}
     assert {"farmer", "blue", "bowl"} <= words
-    assert meta["emotion_source"] == "none"
+    # no --emotion: the shipped real-speech classifier chose it, with calibrated probabilities
+    assert meta["emotion_source"] == "classifier"
+    probs = meta["emotion_probabilities"]
+    assert set(probs) == {"neutral", "happy", "sad", "angry"} and sum(probs.values()) == pytest.approx(1.0)
+    assert meta["emotion"] == max(probs, key=probs.get) or max(probs.values()) < 0.4
 
 
 def test_cli_heldout_regression_with_baselines(db, tmp_path):
@@ -515,8 +520,9 @@ def test_classifier_picks_the_emotion_when_none_is_given(db, tmp_path):
             audios.append(a)
             labels.append(label)
     EmotionClassifier(n_cepstrum=50, calibration_folds=2).fit(audios, labels).save(r / "models" / "svm.h5")
-    d = Database.load(r, config=CONFIG)
-    assert d.classifier is not None
+    d = Database.load(r, config={**CONFIG, "synthesis": {**CONFIG.get("synthesis", {}),
+                                                         "emotion_classifier": "database"}})
+    assert isinstance(d.classifier, EmotionClassifier)
     audio, table, _, _ = db["truth"]["h00_t1"]  # spoken at the neutral settings' middle
     syn = synthesize(audio, db=d, phones=table)
     m = syn.meta
@@ -830,3 +836,25 @@ def test_render_export_and_classify_take_the_databases_settings(described, tmp_p
     # this database has no classifier: classify --db says so in one line
     assert main(["classify", "--db", str(described), str(described / "audio" / "h00_t1.wav")]) == 2
     assert "no emotion classifier" in _one_line_error(capsys)
+
+
+def test_an_unconfident_classifier_answers_neutral():
+    from types import SimpleNamespace
+
+    from animepipe.audio import Audio
+    from animepipe.synthesis.params import SynthesisParams
+    from animepipe.synthesis.synthesize import _choose_emotion
+
+    class Unsure:
+        classes_ = ["neutral", "happy", "sad", "angry"]
+        neutral_threshold = 0.4
+
+        def predict_proba(self, audios, speakers=None):
+            return np.array([[0.2, 0.35, 0.25, 0.2]])
+
+    graph = SimpleNamespace(emotion_=np.array(["neutral", "happy"], dtype=object))
+    d = SimpleNamespace(classifier=Unsure(), emotion_maps=None, graph=graph)
+    audio = Audio(samples=np.zeros(1600, dtype=np.float32), rate=16000)
+    emo = _choose_emotion(d, audio, emotion=None, intensity=1.0, spans=None, params=SynthesisParams())
+    assert emo.emotion == "neutral" and emo.source == "classifier"
+    assert emo.probabilities["happy"] == pytest.approx(0.35)
