@@ -6,14 +6,20 @@ start/end times. The analysis follows Hermansky & Morgan (1994) as implemented i
 critical-band trajectories, equal-loudness weighting, cube-root compression, all-pole model
 (order 12), cepstra (c0 = log gain, c1, ...), cepstral lifter.
 
-spafe supplies the Bark filter bank, framing, windowing and the RASTA filter. Its own
-``rplp`` is not used: in spafe 0.3.3 it filters across bands instead of over time, applies the
-equal-loudness curve to spectral *values* instead of band frequencies, and its LPC-to-cepstrum
-recursion multiplies by the wrong term, which leaves c1..c12 almost constant (std ~0.003).
+The Bark filter bank, framing, Hann window and RASTA filter are spafe 0.3.3's
+(``bark_filter_banks``, ``framing``, ``windowing``, ``rasta_filter``) written here in NumPy with
+the same arithmetic, so the features are bit-identical to spafe's (a test compares them) while
+the analysis costs only its filtering: importing spafe imports ``scipy.signal`` (seconds at
+start-up, more than the analysis of a minute of speech), and its filter bank is a Python loop
+(kept, but built once per setting). spafe's own ``rplp`` is not used: in spafe 0.3.3 it filters
+across bands instead of over time, applies the equal-loudness curve to spectral *values*
+instead of band frequencies, and its LPC-to-cepstrum recursion multiplies by the wrong term,
+which leaves c1..c12 almost constant (std ~0.003).
 """
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -48,6 +54,95 @@ def _bark_to_hz(bark: np.ndarray) -> np.ndarray:
     return 600.0 * np.sinh(np.asarray(bark) / 6.0)
 
 
+def _hz_to_bark(f):
+    # spafe's "Wang" conversion
+    return 6 * np.arcsinh(f / 600)
+
+
+@functools.lru_cache(maxsize=8)
+def bark_filter_bank(*, n_filters: int, nfft: int, rate: int) -> tuple[np.ndarray, np.ndarray]:
+    """spafe 0.3.3's ``bark_filter_banks`` (constant scale, Wang conversion, 0 to rate / 2 Hz).
+
+    Returns
+    -------
+    fbank : ndarray, shape (n_filters, nfft // 2 + 1)
+        One filter per row over the FFT bins (read-only: shared between calls).
+    centres : ndarray, shape (n_filters,)
+        Band centres in Bark.
+    """
+    centres = np.linspace(_hz_to_bark(0), _hz_to_bark(rate / 2), n_filters)
+    bins = np.floor(np.array([(nfft + 1) * (_bark_to_hz(c) / rate) for c in centres]))
+    fbank = np.zeros([n_filters, nfft // 2 + 1])
+    for j in range(n_filters):
+        fc = centres[j]
+        for i in range(int(bins[0]), int(bins[n_filters - 1])):
+            d = _hz_to_bark((i * rate) / (nfft + 1)) - fc
+            if d < -1.3 or d > 2.5:
+                v = 0
+            elif -1.3 <= d <= -0.5:
+                v = 10 ** (2.5 * (d + 0.5))
+            elif -0.5 < d < 0.5:
+                v = 1
+            else:
+                v = 10 ** (-1 * (d - 0.5))
+            fbank[j, i] = v
+    fbank = fbank * np.ones((n_filters, 1))
+    fbank.flags.writeable = False
+    centres.flags.writeable = False
+    return fbank, centres
+
+
+#: the RASTA band-pass (rastaplp.m, spafe's ``rasta_filter``): FIR numerator, one pole at 0.94
+_RASTA_B = (-1 * np.arange(-2, 3)) / np.sum(np.arange(-2, 3) ** 2)
+_RASTA_POLE = 0.94
+
+
+def rasta_filter(x: np.ndarray) -> np.ndarray:
+    """spafe's ``rasta_filter``: each row of ``x`` filtered along its length.
+
+    The same arithmetic as ``scipy.signal.lfilter``'s transposed direct form II (so the result is
+    bit-identical), run on all rows at once: the first four outputs are zero (they only set the
+    filter's state), then the band-pass. Of the filter's four state registers only the first
+    feeds back (one pole), so the other three are sums of the input known beforehand, and the
+    loop over time is two operations on a column.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_rows, n_steps)
+        E.g. (bands, frames) log critical-band energies.
+
+    Returns
+    -------
+    ndarray, shape (n_rows, n_steps)
+    """
+    x = np.asarray(x, dtype=np.float64)
+    b, a1 = _RASTA_B, -_RASTA_POLE
+    y = np.zeros(x.shape)
+    if x.shape[1] <= 4:
+        return y
+    # lfilter's FIR path (np.convolve) on the first four values: its outputs are dropped and the
+    # state it leaves is the convolution's tail (the steady-state start only moves those outputs)
+    tail = np.array([np.convolve(b, row[:4])[4:] for row in x])  # (n_rows, 4): registers z0..z3
+    xs = x[:, 4:]
+
+    def prev(first, later):  # a register's value one step before: its start, then its past
+        return np.concatenate([first[:, None], later[:, :-1]], axis=1)
+
+    z3 = xs * b[4]  # the zero denominator terms subtract an exact zero: left out
+    z2 = prev(tail[:, 3], z3) + xs * b[3]
+    z1 = prev(tail[:, 2], z2) + xs * b[2]
+    w = np.ascontiguousarray((prev(tail[:, 1], z1) + xs * b[1]).T)  # z1[n-1] + b1 x[n]
+    bx = np.ascontiguousarray((b[0] * xs).T)
+    out = np.empty_like(bx)
+    z0 = tail[:, 0]
+    for n in range(bx.shape[0]):
+        yn = z0 + bx[n]
+        z0 = w[n] - yn * a1
+        out[n] = yn
+    y[:, 4:] = out.T
+    return y
+
+
 def rasta_plp(samples: np.ndarray, *, rate: int, n_ceps: int = 13, model_order: int = 12,
               n_filters: int = 21, win_s: float = 0.025, hop_s: float = 0.010, nfft: int = 512,
               rasta: bool = True, lifter: float = 0.6) -> tuple[np.ndarray, float]:
@@ -69,10 +164,6 @@ def rasta_plp(samples: np.ndarray, *, rate: int, n_ceps: int = 13, model_order: 
     hop : float
         Frame step in seconds.
     """
-    from spafe.fbanks.bark_fbanks import bark_filter_banks
-    from spafe.utils.filters import rasta_filter
-    from spafe.utils.preprocessing import framing, windowing
-
     x = np.asarray(samples, dtype=np.float64)
     win = int(round(win_s * rate))
     hop = int(round(hop_s * rate))
@@ -80,17 +171,17 @@ def rasta_plp(samples: np.ndarray, *, rate: int, n_ceps: int = 13, model_order: 
     x = x + 1e-5 * np.random.default_rng(0).standard_normal(x.shape[0])
     half = win // 2
     x = np.pad(x, (half, win - half), mode="reflect" if x.shape[0] > win else "constant")
-    frames, flen = framing(sig=x, fs=rate, win_len=win / rate, win_hop=hop / rate)
-    frames = np.asarray(frames, dtype=np.float64)
-    spec = np.abs(np.fft.rfft(windowing(frames=frames, frame_len=flen, win_type="hanning"), nfft)) ** 2
+    # spafe's framing: lengths through seconds and back, truncated
+    flen, fstep = int((win / rate) * rate), int((hop / rate) * rate)
+    frames = np.lib.stride_tricks.as_strided(x, shape=((x.size - flen) // fstep + 1, flen),
+                                             strides=(fstep * x.strides[0], x.strides[0]))
+    spec = np.abs(np.fft.rfft(np.hanning(flen) * frames, nfft)) ** 2
 
-    fbank, centres_bark = bark_filter_banks(nfilts=n_filters, nfft=nfft, fs=rate, low_freq=0,
-                                           high_freq=rate / 2, scale="constant",
-                                           conversion_approach="Wang")
-    aud = spec @ np.asarray(fbank).T  # (n_frames, n_filters)
+    fbank, centres_bark = bark_filter_bank(n_filters=n_filters, nfft=nfft, rate=int(rate))
+    aud = spec @ fbank.T  # (n_frames, n_filters)
     aud = np.maximum(aud, 1e-12)
     if rasta:
-        # spafe's filter runs along each row: pass (bands, frames) so it filters over time.
+        # the filter runs along each row: pass (bands, frames) so it filters over time.
         aud = np.exp(rasta_filter(np.log(aud).T).T)
 
     # Equal-loudness pre-emphasis at the band centres, intensity-loudness power law.

@@ -118,3 +118,24 @@ def test_phone_curves_partition_the_frames():
     assert curves[1][0, 0] == 60
     assert curves[2][0, 0] == 60  # no frame inside: the nearest one
     assert sum(c.shape[0] for c in curves) == 241  # only that phone repeats a frame
+
+
+def test_filter_bank_and_rasta_filter_are_spafes_bit_for_bit():
+    """The NumPy filter bank and RASTA filter (no scipy.signal at start-up) equal spafe 0.3.3's."""
+    pytest.importorskip("spafe")
+    from spafe.fbanks.bark_fbanks import bark_filter_banks
+    from spafe.utils.filters import rasta_filter as spafe_rasta
+
+    from animepipe.speech.prosody import bark_filter_bank, rasta_filter
+
+    for n_filters, nfft, rate in [(21, 512, 16000), (17, 256, 8000)]:
+        want, centres = bark_filter_banks(nfilts=n_filters, nfft=nfft, fs=rate, low_freq=0,
+                                          high_freq=rate / 2,
+                                          scale="constant", conversion_approach="Wang")
+        got, got_centres = bark_filter_bank(n_filters=n_filters, nfft=nfft, rate=rate)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(got_centres, centres)
+    rng = np.random.default_rng(3)
+    for n in (2, 4, 5, 9, 700):
+        x = rng.standard_normal((21, n)) * 3.0 - 8.0
+        np.testing.assert_array_equal(rasta_filter(x), spafe_rasta(x))
