@@ -17,7 +17,8 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
-    p.add_argument("audio", help="speech (WAV, FLAC, ...)")
+    p.add_argument("audio", nargs="?", help="speech (WAV, FLAC, ...); leave out with --sheet alone: the "
+                   "whole batch")
     p.add_argument("--transcript", help="what is said (forced alignment); without it: phone recognition")
     p.add_argument("--phones", help="a phoneme table (Parquet from `animepipe align`) instead of aligning")
     p.add_argument("--emotion", help="neutral, happy, sad, angry or frustrated (default: the classifier's)")
@@ -36,10 +37,14 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sheet",
         help="a batch sheet (TSV: clip, audio, transcript, emotion, intensity) whose "
-        "row --clip supplies the options not given here",
+        "row --clip supplies the options not given here; without audio and --clip: every row (or the "
+        "--clips), in one process, into OUTDIR/<clip>/, with OUTDIR/batch.tsv (clip, status, error, "
+        "seconds); exit status 1 when a row failed",
     )
     p.add_argument("--clip", help="the batch sheet row to use")
-    p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json")
+    p.add_argument("--clips", nargs="+", metavar="CLIP", help="with --sheet alone: only these rows")
+    p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json "
+                   "(a batch: one folder per clip)")
 
 
 def _spans(text: str | None):
@@ -77,6 +82,16 @@ def run_synthesize(args: argparse.Namespace) -> int:
     from animepipe.synthesis.synthesize import Database, synthesize, write_synthesis
 
     overrides = read_overrides(args.config, args.set) or None
+    if args.sheet and args.audio is None and not args.clip:
+        return _run_batch(args, overrides)
+    if args.audio is None:
+        from animepipe.errors import InputError
+
+        raise InputError(None, "give the audio to synthesize (or --sheet alone for a whole batch)")
+    if args.clips:
+        from animepipe.errors import InputError
+
+        raise InputError(args.sheet, "--clips goes with --sheet alone (a batch)")
     if args.sheet or args.clip:
         from animepipe.errors import InputError
         from animepipe.synthesis.batch import batch_row
@@ -125,6 +140,25 @@ def run_synthesize(args: argparse.Namespace) -> int:
         args.outdir,
     )
     return 0
+
+
+def _run_batch(args: argparse.Namespace, overrides: dict | None) -> int:
+    """``--sheet`` alone: the batch in this process, the database opened once."""
+    from animepipe.errors import InputError
+    from animepipe.synthesis.batch import read_batch_sheet, synthesize_sheet
+    from animepipe.synthesis.synthesize import Database
+
+    given = [o for o in ("transcript", "phones", "emotion", "intensity", "spans", "name")
+             if getattr(args, o) is not None]
+    if given:
+        raise InputError(args.sheet, f"a batch takes its options from the sheet, not --{given[0]}")
+    read_batch_sheet(args.sheet)  # a sheet that cannot be read fails before the database is opened
+    db = Database.load(args.db, config=overrides)
+    table = synthesize_sheet(args.sheet, db=db, outdir=args.outdir, clips=args.clips, spans_reader=_spans)
+    failed = table[table["status"] != "ok"]
+    log.info("batch: %d clips, %d failed, %.1f s -> %s", len(table), len(failed), table["seconds"].sum(),
+             Path(args.outdir) / "batch.tsv")
+    return 1 if len(failed) else 0
 
 
 def add_arguments_smoother_fit(p: argparse.ArgumentParser) -> None:

@@ -73,6 +73,19 @@ def sha256(path: str | os.PathLike, *, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def cached_sha256(path: str | os.PathLike) -> str:
+    """:func:`sha256` of a file, hashed once per version of it (:mod:`animepipe.cache`, keyed by
+    the resolved path, size, modification time in ns and inode): a database opened again is not
+    read whole again. A file rewritten in place keeps neither its mtime nor its inode, so it is
+    hashed again; only a deliberate rewrite that restores size, mtime and inode would escape."""
+    from animepipe.cache import cached
+
+    p = Path(path).resolve()
+    st = p.stat()
+    key = {"path": str(p), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "inode": st.st_ino}
+    return cached("sha256", key, lambda: sha256(p))
+
+
 def stage_settings(config: Mapping | None) -> dict[str, Any]:
     """Typed settings of every registered stage (:data:`animepipe.params.SECTIONS`) in ``config``."""
     from animepipe.params import registered, settings_of
@@ -152,7 +165,7 @@ def verify(db_dir: str | os.PathLike, man: Mapping) -> None:
         p = Path(db_dir, rec.get("path", DATABASE_FILES.get(key, key)))
         if not p.is_file():
             raise InputError(p, "missing: the database's manifest lists it (rebuild or restore the database)")
-        if p.stat().st_size != rec.get("bytes") or sha256(p) != rec.get("sha256"):
+        if p.stat().st_size != rec.get("bytes") or cached_sha256(p) != rec.get("sha256"):
             raise InputError(p, "changed or damaged since the database's manifest was written "
                                 "(sha256 differs): rebuild the database or restore the file")
 

@@ -75,11 +75,106 @@ def batch_row(sheet: str | os.PathLike, clip: str) -> dict:
     rows = df[df["clip"] == clip]
     if len(rows) != 1:
         raise InputError(sheet, f"clip {clip!r} is not in the batch sheet")
-    r = {k: (v or None) for k, v in rows.iloc[0].items()}
+    return row_options(sheet, rows.iloc[0].to_dict())
+
+
+def row_options(sheet: str | os.PathLike, row: dict) -> dict:
+    """A row of :func:`read_batch_sheet` as {audio, transcript, emotion, intensity (float), spans}."""
+    r = {k: (v or None) for k, v in row.items()}
     out = {k: r.get(k) for k in ("audio", *OPTIONS)}
     if out["intensity"] is not None:
         try:
             out["intensity"] = float(out["intensity"])
         except ValueError:
-            raise InputError(sheet, f"clip {clip!r}: intensity {r['intensity']!r} is not a number") from None
+            raise InputError(sheet, f"clip {r.get('clip')!r}: intensity {r['intensity']!r} "
+                                    "is not a number") from None
     return out
+
+
+#: columns of the batch's result table (``OUTDIR/batch.tsv``)
+RESULT_COLUMNS = ("clip", "status", "error", "seconds")
+
+
+def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
+                     clips: Sequence[str] | None = None, spans_reader=None) -> pd.DataFrame:
+    """Synthesize every row of a batch sheet with one open database, one clip after another.
+
+    Each clip's folder ``outdir/<clip>`` (motion.h5, motion.c3d, meta.json) appears whole: a
+    new one is written under a temporary name and renamed; in a folder that exists already
+    (other outputs of the clip, e.g. its render) the three files are renamed together. A row
+    that fails (unreadable audio, a bad option, an error in synthesis) leaves no folder and its
+    error goes into the result table; the other rows go on.
+
+    Parameters
+    ----------
+    sheet : path-like
+        The batch sheet (:func:`read_batch_sheet`).
+    db : Database
+        The loaded database (:meth:`animepipe.synthesis.synthesize.Database.load`).
+    outdir : path-like
+        Where the clip folders and the result table ``batch.tsv`` go.
+    clips : sequence of str, optional
+        Only these rows (a chunk of the sheet), in this order; a name not in the sheet fails
+        alone like a bad row.
+    spans_reader : callable, optional
+        Spans text -> list of spans (the CLI's ``--spans`` reader); required for rows with spans.
+
+    Returns
+    -------
+    DataFrame
+        One row per clip: clip, status (``ok`` or ``failed``), error ("" when ok), seconds
+        (wall clock of the clip: audio read, synthesis, writing). Also written, atomically, to
+        ``outdir/batch.tsv``.
+    """
+    import logging
+    import time
+    import traceback
+
+    from animepipe.atomic import atomic_dir, atomic_path
+    from animepipe.audio import read_audio
+    from animepipe.synthesis.synthesize import synthesize, write_synthesis
+
+    log = logging.getLogger(__name__)
+    df = read_batch_sheet(sheet)
+    by_clip = {str(r["clip"]): r for r in df.to_dict("records")}
+    names = list(by_clip) if clips is None else [str(c) for c in clips]
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for clip in names:
+        t0 = time.perf_counter()
+        try:
+            if clip not in by_clip:
+                raise InputError(sheet, f"clip {clip!r} is not in the batch sheet")
+            opts = row_options(sheet, by_clip[clip])
+            if not opts["audio"]:
+                raise InputError(sheet, f"clip {clip!r}: no audio")
+            spans = opts["spans"]
+            if spans is not None:
+                if spans_reader is None:
+                    raise InputError(sheet, f"clip {clip!r}: spans given but no reader for them")
+                spans = spans_reader(spans)
+            audio = read_audio(opts["audio"])
+            syn = synthesize(audio, db=db, transcript=opts["transcript"], emotion=opts["emotion"],
+                             intensity=1.0 if opts["intensity"] is None else opts["intensity"],
+                             spans=spans, name=clip)
+            syn.meta["audio"] = str(opts["audio"])
+            folder = out / clip
+            if folder.is_dir():
+                write_synthesis(folder, syn, audio=audio)
+            else:
+                with atomic_dir(folder) as tmp:
+                    write_synthesis(tmp, syn, audio=audio)
+            status, error = "ok", ""
+        except Exception as exc:  # noqa: BLE001 - a bad row fails alone, its error in the table
+            status, error = "failed", (str(exc) if isinstance(exc, InputError)
+                                       else f"{type(exc).__name__}: {exc}")
+            log.error("%s: %s", clip, error)
+            log.debug("%s", traceback.format_exc())
+        seconds = time.perf_counter() - t0
+        results.append({"clip": clip, "status": status, "error": " ".join(error.split()), "seconds": seconds})
+        log.info("%s: %s in %.2f s", clip, status, seconds)
+    table = pd.DataFrame(results, columns=list(RESULT_COLUMNS))
+    with atomic_path(out / "batch.tsv") as tmp:
+        table.to_csv(tmp, sep="\t", index=False, float_format="%.4f")
+    return table

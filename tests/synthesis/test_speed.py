@@ -45,3 +45,54 @@ def _cases(db_fixture):
 def test_motion_is_identical_to_before_the_speed_work(db):  # noqa: F811
     got = _cases(db)
     assert got == REFERENCE
+
+
+def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_alone(db, tmp_path):  # noqa: F811
+    import shutil
+
+    import pandas as pd
+
+    from animepipe.cli import main
+    from animepipe.track import Track
+
+    for u in ("h00_t1", "h01_t1"):
+        shutil.copy(db["path"] / "audio" / f"{u}.wav", tmp_path / f"{u}.wav")
+    sheet = tmp_path / "batch.tsv"
+    pd.DataFrame({
+        "clip": ["a", "gone", "b", "loud"],
+        "audio": ["h00_t1.wav", "missing.wav", "h01_t1.wav", "h01_t1.wav"],
+        "transcript": [HELDOUT[0], "", HELDOUT[1], HELDOUT[1]],
+        "emotion": ["neutral", "neutral", "neutral", "neutral"],
+        "intensity": ["", "", "1", "very"],
+    }).to_csv(sheet, sep="\t", index=False)
+    out = tmp_path / "out"
+    assert main(["synthesize", "--sheet", str(sheet), "--db", str(db["path"]), "-o", str(out)]) == 1
+    table = pd.read_csv(out / "batch.tsv", sep="\t", keep_default_na=False)
+    assert list(table.columns) == ["clip", "status", "error", "seconds"]
+    assert list(table["status"]) == ["ok", "failed", "ok", "failed"]
+    assert "missing.wav" in table["error"].iloc[1] and "intensity 'very'" in table["error"].iloc[3]
+    assert (table["seconds"] > 0).all()
+    assert sorted(p.name for p in out.iterdir()) == ["a", "b", "batch.tsv"]  # no folder of a bad row
+    for clip, u in (("a", "h00_t1"), ("b", "h01_t1")):
+        one = tmp_path / f"one-{clip}"
+        assert main(["synthesize", str(tmp_path / f"{u}.wav"), "--transcript", table_text(sheet, clip),
+                     "--emotion", "neutral", "--name", clip, "--db", str(db["path"]), "-o", str(one)]) == 0
+        a, b = Track.load(out / clip / "motion.h5"), Track.load(one / "motion.h5")
+        np.testing.assert_array_equal(a.markers, b.markers)
+        np.testing.assert_array_equal(a.head, b.head)
+        ma, mb = (json.loads((d / "meta.json").read_text()) for d in (out / clip, one))
+        assert ma["path"] == mb["path"] and ma["utterance"] == clip
+    # a chunk of the sheet: only the rows named, all good -> exit status 0
+    assert main(["synthesize", "--sheet", str(sheet), "--clips", "b", "--db", str(db["path"]),
+                 "-o", str(tmp_path / "chunk")]) == 0
+    assert sorted(p.name for p in (tmp_path / "chunk").iterdir()) == ["b", "batch.tsv"]
+    # options belong to the sheet in a batch
+    assert main(["synthesize", "--sheet", str(sheet), "--emotion", "sad", "--db", str(db["path"]),
+                 "-o", str(tmp_path / "x")]) == 2
+
+
+def table_text(sheet, clip: str) -> str:
+    import pandas as pd
+
+    df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
+    return str(df.loc[df["clip"] == clip, "transcript"].iloc[0])
