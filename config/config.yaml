@@ -204,5 +204,6 @@ video:
   select_groups: 9
 batch:
   sheet: null              # TSV: clip, audio[, transcript, emotion, intensity, spans]; null: the demo clips
+  chunk_clips: 0           # 0: a synthesis job per clip; N: a job per N clips (one process, the database opened once)
 regression:
   reference: null          # null: config/reference/{preset}.tsv (metric, reference, tolerance, better)

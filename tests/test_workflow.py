@@ -81,6 +81,17 @@ def test_lint_is_clean():
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
 
 
+def test_batch_clips_in_chunks_of_one_process_each(tmp_path):
+    """batch.chunk_clips = N: one job per N clips (`synthesize --sheet --clips`), same outputs."""
+    r = _smk(_config(tmp_path, batch__chunk_clips=1), "-n", "-p")
+    rules = _planned_rules(r.stdout)
+    assert {"synthesize_batch_chunk0", "synthesize_batch_chunk1"} <= rules and "synthesize_batch" not in rules
+    assert "--clips clip_happy " in r.stdout and "clips/clip_happy/motion.h5" in r.stdout
+    whole = _smk(_config(tmp_path, batch__chunk_clips=2), "-n")
+    assert "synthesize_batch_chunk0" in _planned_rules(whole.stdout)
+    assert "synthesize_batch_chunk1" not in _planned_rules(whole.stdout)
+
+
 def test_bad_config_stops_with_the_field_named(tmp_path):
     cfg = _config(tmp_path, capture__preset="enormous")
     r = _smk(cfg, "-n", check=False)

@@ -43,6 +43,7 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--clip", help="the batch sheet row to use")
     p.add_argument("--clips", nargs="+", metavar="CLIP", help="with --sheet alone: only these rows")
+    p.add_argument("--table", help="with --sheet alone: the result table (default OUTDIR/batch.tsv)")
     p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json "
                    "(a batch: one folder per clip)")
 
@@ -88,10 +89,10 @@ def run_synthesize(args: argparse.Namespace) -> int:
         from animepipe.errors import InputError
 
         raise InputError(None, "give the audio to synthesize (or --sheet alone for a whole batch)")
-    if args.clips:
+    if args.clips or args.table:
         from animepipe.errors import InputError
 
-        raise InputError(args.sheet, "--clips goes with --sheet alone (a batch)")
+        raise InputError(args.sheet, "--clips and --table go with --sheet alone (a batch)")
     if args.sheet or args.clip:
         from animepipe.errors import InputError
         from animepipe.synthesis.batch import batch_row
@@ -154,10 +155,11 @@ def _run_batch(args: argparse.Namespace, overrides: dict | None) -> int:
         raise InputError(args.sheet, f"a batch takes its options from the sheet, not --{given[0]}")
     read_batch_sheet(args.sheet)  # a sheet that cannot be read fails before the database is opened
     db = Database.load(args.db, config=overrides)
-    table = synthesize_sheet(args.sheet, db=db, outdir=args.outdir, clips=args.clips, spans_reader=_spans)
+    table = synthesize_sheet(args.sheet, db=db, outdir=args.outdir, clips=args.clips, spans_reader=_spans,
+                             table=args.table)
     failed = table[table["status"] != "ok"]
     log.info("batch: %d clips, %d failed, %.1f s -> %s", len(table), len(failed), table["seconds"].sum(),
-             Path(args.outdir) / "batch.tsv")
+             args.table or Path(args.outdir) / "batch.tsv")
     return 1 if len(failed) else 0
 
 

@@ -501,6 +501,11 @@ properties:
         type: [string, "null"]
         default: null
         description: "TSV with columns clip, audio[, transcript, emotion, intensity, spans]; null: the demo sentences"
+      chunk_clips:
+        type: integer
+        minimum: 0
+        default: 0
+        description: "0: one synthesis job per clip; N: one job per N clips, one process opening the database once"
   regression:
     type: object
     default: {}

@@ -96,7 +96,8 @@ RESULT_COLUMNS = ("clip", "status", "error", "seconds")
 
 
 def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
-                     clips: Sequence[str] | None = None, spans_reader=None) -> pd.DataFrame:
+                     clips: Sequence[str] | None = None, spans_reader=None,
+                     table: str | os.PathLike | None = None) -> pd.DataFrame:
     """Synthesize every row of a batch sheet with one open database, one clip after another.
 
     Each clip's folder ``outdir/<clip>`` (motion.h5, motion.c3d, meta.json) appears whole: a
@@ -118,13 +119,16 @@ def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
         alone like a bad row.
     spans_reader : callable, optional
         Spans text -> list of spans (the CLI's ``--spans`` reader); required for rows with spans.
+    table : path-like, optional
+        Where the result table goes (default ``outdir/batch.tsv``; a chunk of a batch in the
+        workflow writes its own).
 
     Returns
     -------
     DataFrame
         One row per clip: clip, status (``ok`` or ``failed``), error ("" when ok), seconds
         (wall clock of the clip: audio read, synthesis, writing). Also written, atomically, to
-        ``outdir/batch.tsv``.
+        ``table``.
     """
     import logging
     import time
@@ -174,7 +178,7 @@ def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
         seconds = time.perf_counter() - t0
         results.append({"clip": clip, "status": status, "error": " ".join(error.split()), "seconds": seconds})
         log.info("%s: %s in %.2f s", clip, status, seconds)
-    table = pd.DataFrame(results, columns=list(RESULT_COLUMNS))
-    with atomic_path(out / "batch.tsv") as tmp:
-        table.to_csv(tmp, sep="\t", index=False, float_format="%.4f")
-    return table
+    result = pd.DataFrame(results, columns=list(RESULT_COLUMNS))
+    with atomic_path(out / "batch.tsv" if table is None else table) as tmp:
+        result.to_csv(tmp, sep="\t", index=False, float_format="%.4f")
+    return result

@@ -2,6 +2,8 @@
 # smoothing cut-offs and baselines learned from the database, one synthesis job per held-out
 # utterance and per batch clip, and the regression table against the recorded motion.
 
+import shlex
+
 from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
 from animepipe.synthesis.batch import batch_table
 from animepipe.synthesis.params import SynthesisParams
@@ -171,36 +173,80 @@ rule synthesize_heldout:
         "--config {params.config:q} -o {params.outdir:q} > {log:q} 2>&1"
 
 
-rule synthesize_batch:
-    input:
-        unpack(SYNTH_DB),
-        sheet=BATCH_SHEET,
-        audio=lambda wc: BATCH_AUDIO[wc.clip],
-    output:
-        motion=L.clip("motion.h5"),
-        c3d=L.clip("motion.c3d"),
-        meta=L.clip("meta.json"),
-    wildcard_constraints:
-        clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
-    params:
-        settings=settings("synthesis", "seed"),
-        config=CFG_PATH,
-        db=lambda wc, input: str(Path(input.model).parents[1]),
-        outdir=L.clip_dir(),
-    conda:
-        ENV
-    log:
-        f"{LOGS}/synthesize/{{clip}}.log",
-    benchmark:
-        f"{BENCH}/synthesize/{{clip}}.tsv"
-    threads: 1
-    resources:
-        mem_mb=2000,
-        runtime=10,
-    shell:
-        "OMP_NUM_THREADS={threads} animepipe synthesize {input.audio:q} --sheet {input.sheet:q} "
-        "--clip {wildcards.clip:q} --db {params.db:q} --config {params.config:q} "
-        "-o {params.outdir:q} > {log:q} 2>&1"
+# batch.chunk_clips = 0: one job (one process) per clip. N > 0: one job per chunk of N clips,
+# one process that opens the database once and synthesizes them one after another
+# (`animepipe synthesize --sheet S --clips ...`), so that a cluster job synthesizes many clips;
+# the per-clip outputs are the same either way, and each chunk's result table lists its clips.
+CHUNK = int(config["batch"].get("chunk_clips") or 0)
+CHUNKS = [CLIPS[i : i + CHUNK] for i in range(0, len(CLIPS), CHUNK)] if CHUNK else []
+
+if not CHUNK:
+
+    rule synthesize_batch:
+        input:
+            unpack(SYNTH_DB),
+            sheet=BATCH_SHEET,
+            audio=lambda wc: BATCH_AUDIO[wc.clip],
+        output:
+            motion=L.clip("motion.h5"),
+            c3d=L.clip("motion.c3d"),
+            meta=L.clip("meta.json"),
+        wildcard_constraints:
+            clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
+        params:
+            settings=settings("synthesis", "seed"),
+            config=CFG_PATH,
+            db=lambda wc, input: str(Path(input.model).parents[1]),
+            outdir=L.clip_dir(),
+        conda:
+            ENV
+        log:
+            f"{LOGS}/synthesize/{{clip}}.log",
+        benchmark:
+            f"{BENCH}/synthesize/{{clip}}.tsv"
+        threads: 1
+        resources:
+            mem_mb=2000,
+            runtime=10,
+        shell:
+            "OMP_NUM_THREADS={threads} animepipe synthesize {input.audio:q} --sheet {input.sheet:q} "
+            "--clip {wildcards.clip:q} --db {params.db:q} --config {params.config:q} "
+            "-o {params.outdir:q} > {log:q} 2>&1"
+
+for _k, _chunk in enumerate(CHUNKS):
+
+    rule:
+        name:
+            f"synthesize_batch_chunk{_k}"
+        input:
+            unpack(SYNTH_DB),
+            sheet=BATCH_SHEET,
+            audio=[BATCH_AUDIO[c] for c in _chunk],
+        output:
+            motion=[L.clip("motion.h5", c) for c in _chunk],
+            c3d=[L.clip("motion.c3d", c) for c in _chunk],
+            meta=[L.clip("meta.json", c) for c in _chunk],
+            table=L.clip_dir(f"batch-chunk{_k}.tsv"),
+        params:
+            settings=settings("synthesis", "seed"),
+            config=CFG_PATH,
+            db=lambda wc, input: str(Path(input.model).parents[1]),
+            outdir=lambda wc, output: str(Path(output.table).parent),
+            clips=" ".join(shlex.quote(c) for c in _chunk),
+        conda:
+            ENV
+        log:
+            f"{LOGS}/synthesize/batch-chunk{_k}.log",
+        benchmark:
+            f"{BENCH}/synthesize/batch-chunk{_k}.tsv"
+        threads: 1
+        resources:
+            mem_mb=2000,
+            runtime=10 + 2 * len(_chunk),
+        shell:
+            "OMP_NUM_THREADS={threads} animepipe synthesize --sheet {input.sheet:q} --clips {params.clips} "
+            "--db {params.db:q} --config {params.config:q} -o {params.outdir:q} --table {output.table:q} "
+            "> {log:q} 2>&1"
 
 
 rule evaluate:
