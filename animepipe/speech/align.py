@@ -563,7 +563,7 @@ def refine_landmarks(table: pd.DataFrame, audio: Audio, *, window: float = 0.03,
     DataFrame
         A copy with moved times (same rows; ``attrs`` kept, words moved with their phones).
     """
-    import scipy.signal as sig
+    from animepipe.filters import sosfiltfilt  # scipy's, bit for bit, without importing scipy.signal
 
     a = audio.mono()
     x = a.samples.astype(np.float64)
@@ -575,14 +575,14 @@ def refine_landmarks(table: pd.DataFrame, audio: Audio, *, window: float = 0.03,
         hits = [i for i in range(1, len(st)) if ph[i - 1] in before and ph[i] in after]
         if not hits:
             continue
-        sos = _band_filter(float(lo), float(hi), int(a.rate))
+        sos, zi = _band_filter(float(lo), float(hi), int(a.rate))
         for i in hits:
             # filter only the stretch around the boundary (50 ms of context beyond the window)
             c0 = max(0, int((st[i] - window - 0.05) * a.rate))
             c1 = min(x.shape[0], int((st[i] + window + 0.05) * a.rate))
             if c1 - c0 < int(0.05 * a.rate):
                 continue
-            level, t = _level_db(sig.sosfiltfilt(sos, x[c0:c1]), a.rate, win_s=0.01, hop_s=0.001)
+            level, t = _level_db(sosfiltfilt(sos, zi, x[c0:c1]), a.rate, win_s=0.01, hop_s=0.001)
             t = t + c0 / a.rate
             slope = np.zeros_like(level)
             slope[k:-k] = level[2 * k:] - level[:-2 * k]
@@ -596,14 +596,15 @@ def refine_landmarks(table: pd.DataFrame, audio: Audio, *, window: float = 0.03,
 
 
 @functools.lru_cache(maxsize=16)
-def _band_filter(lo: float, hi: float, rate: int) -> np.ndarray:
-    """4th-order Butterworth band (low-pass when ``lo <= 0``) as second-order sections."""
-    import scipy.signal as sig
+def _band_filter(lo: float, hi: float, rate: int) -> tuple[np.ndarray, np.ndarray]:
+    """4th-order Butterworth band (low-pass when ``lo <= 0``) as second-order sections and their
+    ``sosfilt_zi`` (``butter(..., fs=rate)``'s coefficients, cached: :func:`animepipe.filters.butter_sos`)."""
+    from animepipe.filters import butter_sos
 
     hi = min(hi, 0.49 * rate)
     if lo <= 0:
-        return sig.butter(4, hi, btype="lowpass", fs=rate, output="sos")
-    return sig.butter(4, [lo, hi], btype="bandpass", fs=rate, output="sos")
+        return butter_sos(4, 2 * hi / rate, btype="lowpass")
+    return butter_sos(4, 2 * np.array([lo, hi]) / rate, btype="bandpass")
 
 
 def _moved(table: pd.DataFrame, st: np.ndarray) -> pd.DataFrame:

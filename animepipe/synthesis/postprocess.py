@@ -22,7 +22,6 @@ All curves are coefficient matrices of shape (n_frames, k) at the motion frame r
 
 from __future__ import annotations
 
-import functools
 import json
 import logging
 import os
@@ -461,9 +460,12 @@ class LowPassSmoother:
 
         scipy's ``sosfiltfilt`` of ``butter(order, corner / nyquist, output="sos")`` (odd
         extension of ``min(T - 1, 3 (2 n_sections + 1))`` frames), computed by
-        :func:`sosfiltfilt` with the coefficients from :func:`butter_sos` (cached), so that
-        a synthesis process does not import scipy.signal.
+        :func:`animepipe.filters.sosfiltfilt` with the coefficients from
+        :func:`animepipe.filters.butter_sos` (cached), so that a synthesis process does not
+        import scipy.signal.
         """
+        from animepipe.filters import butter_sos, sosfiltfilt
+
         self._check()
         x = np.asarray(x, dtype=np.float64)
         cut = self.cutoffs_[group]
@@ -476,7 +478,7 @@ class LowPassSmoother:
         for j, fc in enumerate(self.corner_hz(cut)):
             if fc >= 0.9 * nyq:
                 continue
-            sos, zi = butter_sos(self.order, float(fc / nyq))
+            sos, zi = butter_sos(self.order, float(fc / nyq), btype="low")
             pad = min(x.shape[0] - 1, 3 * (2 * len(sos) + 1))
             out[:, j] = sosfiltfilt(sos, zi, x[:, j], padlen=pad)
         return out
@@ -528,87 +530,3 @@ class LowPassSmoother:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(path, f"bad smoother file: {exc}") from None
         return obj
-
-
-# --------------------------------------------------------------------------- zero-phase filtering
-def butter_sos(order: int, wn: float) -> tuple[np.ndarray, np.ndarray]:
-    """scipy's ``butter(order, wn, btype="low", output="sos")`` and its ``sosfilt_zi``.
-
-    Cached (:mod:`animepipe.cache`, keyed by the order, the exact ``wn`` and scipy's version):
-    they depend on the database's cut-offs only, and computing them imports scipy.signal.
-
-    Returns
-    -------
-    sos : ndarray, shape (n_sections, 6)
-    zi : ndarray, shape (n_sections, 2)
-        Initial state for a step response at unit input.
-    """
-    from animepipe.cache import cached
-
-    def compute():
-        from scipy.signal import butter, sosfilt_zi
-
-        sos = butter(int(order), wn, btype="low", output="sos")
-        return {"sos": sos.tolist(), "zi": sosfilt_zi(sos).tolist()}
-
-    v = cached("butter-sos", {"order": int(order), "wn": float(wn).hex(), "scipy": _scipy_version()}, compute)
-    return np.asarray(v["sos"], dtype=np.float64), np.asarray(v["zi"], dtype=np.float64)
-
-
-@functools.lru_cache(maxsize=1)
-def _scipy_version() -> str:
-    from importlib.metadata import version
-
-    return version("scipy")
-
-
-def sosfiltfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray, *, padlen: int) -> np.ndarray:
-    """scipy's ``sosfiltfilt(sos, x, padlen=padlen)`` (odd padding) with the same arithmetic.
-
-    Parameters
-    ----------
-    sos : ndarray, shape (n_sections, 6)
-    zi : ndarray, shape (n_sections, 2)
-        ``sosfilt_zi(sos)``.
-    x : ndarray, shape (T,)
-        With ``T > padlen``.
-
-    Returns
-    -------
-    ndarray, shape (T,)
-    """
-    x = np.asarray(x, dtype=np.float64)
-    edge = int(padlen)
-    if edge > 0:  # scipy's odd_ext
-        left, right = x[:1], x[-1:]
-        ext = np.concatenate((2 * left - x[edge:0:-1], x, 2 * right - x[-2:-(edge + 2):-1]))
-    else:
-        ext = x.copy()
-    y = ext.copy()
-    _sosfilt(sos, y, zi * ext[0])
-    y = y[::-1].copy()
-    _sosfilt(sos, y, zi * y[0])
-    y = y[::-1]
-    return np.ascontiguousarray(y[edge:-edge] if edge > 0 else y)
-
-
-def _sosfilt_py(sos, x, zi):  # pragma: no cover - compiled below where numba is present
-    """scipy's ``_sosfilt`` loop (Cython) on one signal: ``x`` and ``zi`` modified in place."""
-    n_sections = sos.shape[0]
-    for n in range(x.shape[0]):
-        x_cur = 1.0 * x[n]
-        for s in range(n_sections):
-            x_new = sos[s, 0] * x_cur + zi[s, 0]
-            zi[s, 0] = sos[s, 1] * x_cur - sos[s, 4] * x_new + zi[s, 1]
-            zi[s, 1] = sos[s, 2] * x_cur - sos[s, 5] * x_new
-            x_cur = x_new
-        x[n] = x_cur
-
-
-def _compiled():
-    from animepipe.dtw import njit
-
-    return njit(cache=True, nogil=True)(_sosfilt_py)
-
-
-_sosfilt = _compiled()

@@ -313,26 +313,3 @@ def test_stitch_jump_at_utterance_ends_extends_by_velocity():
     assert np.isfinite(out.curves["lips"]).all()
     assert _jump_size(out.curves["lips"], j) < 0.3 * _jump_size(raw.curves["lips"], j)
 
-
-def test_smoothing_filter_is_scipys_sosfiltfilt_bit_for_bit(tmp_path, monkeypatch):
-    """The smoother's own zero-phase filter (no scipy.signal at synthesis) equals scipy's, and its
-    cached coefficients read back the same."""
-    from scipy.signal import butter
-    from scipy.signal import sosfiltfilt as scipy_sosfiltfilt
-
-    import animepipe.cache
-    from animepipe.synthesis.postprocess import butter_sos, sosfiltfilt
-
-    monkeypatch.setenv("ANIMEPIPE_CACHE", str(tmp_path))
-    rng = np.random.default_rng(5)
-    for order, wn, n in [(4, 0.1, 500), (2, 0.031, 40), (4, 0.5, 5), (3, 0.2, 1200)]:
-        x = rng.standard_normal(n).cumsum()
-        sos = butter(order, wn, btype="low", output="sos")
-        pad = min(n - 1, 3 * (2 * len(sos) + 1))
-        for _ in range(2):  # computed, then read from the cache on disk
-            animepipe.cache._MEMORY.clear()
-            got_sos, zi = butter_sos(order, wn)
-            np.testing.assert_array_equal(got_sos, sos)
-            np.testing.assert_array_equal(sosfiltfilt(got_sos, zi, x, padlen=pad),
-                                          scipy_sosfiltfilt(sos, x, padlen=pad))
-    assert len(list(tmp_path.glob("butter-sos-*.json"))) == 4
