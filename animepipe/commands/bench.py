@@ -23,6 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
     p.add_argument("--shared", default="../shared/data", metavar="DIR",
                    help="the shared reference data (meshes, real recordings; default: %(default)s)")
+    p.add_argument("--db", default="results", metavar="DIR",
+                   help="bench speed: the built database (default: %(default)s; absent: the tiny preset)")
+    p.add_argument("--against", metavar="DIR", help="bench speed: also run the clip processes with the code "
+                   "of this checkout (e.g. the commit before a change), in the same run")
 
 
 def run(args: argparse.Namespace) -> int:
