@@ -20,7 +20,7 @@ and the session sheet's transcripts):
   (phones given) on a graph of ten times the paper preset's ~10,000 nodes, made by tiling the
   database's graph with small deterministic perturbations (0.5 % of each column's spread) of
   every curve (:func:`tile_graph`), in a fresh process (its peak memory), the best of three
-  searches; ``graph_nodes_10x`` its nodes.
+  of ``repeat`` searches (one by default: it takes long enough); ``graph_nodes_10x`` its nodes.
 
 ``--against DIR`` runs the clip processes and the start-up with the code of another checkout
 (e.g. the commit before a change) in the same run as well, keys ending in ``_against``: on a
@@ -222,7 +222,7 @@ def tile_graph(graph, *, copies: int, seed: int = 0, jitter: float = 0.005):
                       min_candidates=graph.min_candidates)
 
 
-def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 3) -> dict:
+def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 1) -> dict:
     """In this process: the database's graph tiled to ``nodes``, the search of ``wav``'s phones."""
     import dataclasses
 
