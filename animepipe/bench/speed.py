@@ -19,8 +19,8 @@ and the session sheet's transcripts):
 - ``search_s_10s_10x_graph``, ``peak_rss_mb_10x_graph``: the graph search of 10 s of speech
   (phones given) on a graph of ten times the paper preset's ~10,000 nodes, made by tiling the
   database's graph with small deterministic perturbations (0.5 % of each column's spread) of
-  every curve (:func:`tile_graph`), in a fresh process (its peak memory), the best of three
-  of ``repeat`` searches (one by default: it takes long enough); ``graph_nodes_10x`` its nodes.
+  every curve (:func:`tile_graph`), in a fresh process (its peak memory; one search: it takes
+  long enough); ``graph_nodes_10x`` its nodes.
 
 ``--against DIR`` runs the clip processes and the start-up with the code of another checkout
 (e.g. the commit before a change) in the same run as well, keys ending in ``_against``: on a

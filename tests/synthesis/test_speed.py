@@ -96,3 +96,27 @@ def table_text(sheet, clip: str) -> str:
 
     df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
     return str(df.loc[df["clip"] == clip, "transcript"].iloc[0])
+
+
+def test_tiled_graph_for_the_scale_benchmark(db):  # noqa: F811
+    """bench speed's 10x graph: copies side by side, edges within a copy; without perturbation the
+    exact search's optimum is the original graph's (duplicates add ties, not better paths)."""
+    from animepipe.bench.speed import tile_graph
+    from animepipe.database.graph import AnimeGraph, phone_curves
+    from animepipe.synthesis.search import search
+
+    g = AnimeGraph.load(db["path"] / "graph")
+    big = tile_graph(g, copies=3, jitter=0.0)
+    n = len(g)
+    assert len(big) == 3 * n and big.offsets[-1] == 3 * g.offsets[-1]
+    nxt = big.next_[big.next_ >= 0]
+    src = np.flatnonzero(big.next_ >= 0)
+    assert np.array_equal(src // n, nxt // n)  # no edge between copies
+    np.testing.assert_array_equal(big.curve("lips")[g.offsets[-1]:2 * g.offsets[-1]], g.curve("lips"))
+    audio, table, _, feats = db["truth"]["h01_t1"]
+    curves = phone_curves(table, feats, rate=g.rate)
+    a = search(g, phones=list(table["phone"]), prosody=curves, emotion="neutral")
+    b = search(big, phones=list(table["phone"]), prosody=curves, emotion="neutral")
+    assert np.isclose(a.cost, b.cost, rtol=1e-12)
+    jittered = tile_graph(g, copies=2)
+    assert not np.array_equal(jittered.curve("lips")[: g.offsets[-1]], g.curve("lips"))
