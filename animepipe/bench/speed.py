@@ -107,16 +107,14 @@ def speech_clips(shared: Path | None, db: Path) -> list[tuple[Path, str]]:
 
 
 def long_clip(clips: list[tuple[Path, str]], seconds: float, out: Path) -> tuple[Path, str, float]:
-    """Clips back to back (16 kHz mono) until ``seconds``: the WAV, its transcript, its duration."""
+    """Whole clips back to back (16 kHz mono) until at least ``seconds``: the WAV, its transcript,
+    its duration (the real-time factors use the duration)."""
     from animepipe.audio import Audio, read_audio, write_wav
 
     parts, words, t, k = [], [], 0.0, 0
-    while t < seconds:
+    while t < seconds:  # whole sentences only (the transcript must match): at least ``seconds``
         p, text = clips[k % len(clips)]
         a = read_audio(p).mono().resample(16000)
-        take = min(a.samples.shape[0], int(round((seconds - t) * 16000)))
-        if take < a.samples.shape[0]:
-            break  # whole sentences only: the transcript must match the audio
         parts.append(a.samples)
         words.append(text)
         t += a.duration
@@ -136,18 +134,17 @@ def _env(code: Path | None) -> dict:
 
 def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int, str]:
     """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, stderr's tail)."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=_env(code), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out, err = p.communicate()  # reads both pipes, then waits: the rusage below is this child's
-    wall = time.perf_counter() - t0
-    try:
-        _, _, ru = os.wait4(p.pid, 0)
-        rss = ru.ru_maxrss / 1024.0
-    except ChildProcessError:  # already reaped by communicate(): read the cumulative figure
-        import resource
+    import tempfile
 
-        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    return wall, rss, p.returncode, (err or "")[-2000:]
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, env=_env(code), stdout=subprocess.DEVNULL, stderr=err)
+        _, status, ru = os.wait4(p.pid, 0)  # this child's own rusage (not the children's maximum)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        err.seek(0)
+        tail = err.read()[-2000:].decode(errors="replace")
+    return wall, ru.ru_maxrss / 1024.0, p.returncode, tail
 
 
 def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path, out: Path,
