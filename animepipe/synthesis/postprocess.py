@@ -456,8 +456,15 @@ class LowPassSmoother:
             raise RuntimeError("LowPassSmoother is not fitted")
 
     def filter(self, x: np.ndarray, *, group: str) -> np.ndarray:
-        """Low-pass one group's curves, (T, k) -> (T, k); components above Nyquist/2 pass."""
-        from scipy.signal import butter, sosfiltfilt
+        """Low-pass one group's curves, (T, k) -> (T, k); components above Nyquist/2 pass.
+
+        scipy's ``sosfiltfilt`` of ``butter(order, corner / nyquist, output="sos")`` (odd
+        extension of ``min(T - 1, 3 (2 n_sections + 1))`` frames), computed by
+        :func:`animepipe.filters.sosfiltfilt` with the coefficients from
+        :func:`animepipe.filters.butter_sos` (cached), so that a synthesis process does not
+        import scipy.signal.
+        """
+        from animepipe.filters import butter_sos, sosfiltfilt
 
         self._check()
         x = np.asarray(x, dtype=np.float64)
@@ -471,9 +478,9 @@ class LowPassSmoother:
         for j, fc in enumerate(self.corner_hz(cut)):
             if fc >= 0.9 * nyq:
                 continue
-            sos = butter(self.order, fc / nyq, btype="low", output="sos")
+            sos, zi = butter_sos(self.order, float(fc / nyq), btype="low")
             pad = min(x.shape[0] - 1, 3 * (2 * len(sos) + 1))
-            out[:, j] = sosfiltfilt(sos, x[:, j], padlen=pad)
+            out[:, j] = sosfiltfilt(sos, zi, x[:, j], padlen=pad)
         return out
 
     def transform(self, curves: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

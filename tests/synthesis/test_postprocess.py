@@ -312,3 +312,4 @@ def test_stitch_jump_at_utterance_ends_extends_by_velocity():
     j = int(out.bounds[1])
     assert np.isfinite(out.curves["lips"]).all()
     assert _jump_size(out.curves["lips"], j) < 0.3 * _jump_size(raw.curves["lips"], j)
+
