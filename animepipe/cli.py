@@ -74,6 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # output faults: -o naming a file, a read-only folder, a full disk, a file-size limit
+        if args.verbose:
+            raise
+        where = exc.filename or getattr(args, "outdir", None) or getattr(args, "output", None) or "(output)"
+        what = " ".join(str(exc.strerror or exc).split())
+        print(f"error: {where}: {what}", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

@@ -72,6 +72,8 @@ def load_config(path: str | os.PathLike | None = None) -> dict:
         return validate({}, "config", source="(default config)")
     try:
         cfg = yaml.safe_load(Path(path).read_text()) or {}
+    except UnicodeDecodeError:
+        raise InputError(path, "cannot read config: not UTF-8 text") from None
     except (OSError, yaml.YAMLError) as exc:
         raise InputError(path, f"cannot read config: {exc}") from None
     return validate(cfg, "config", source=path)

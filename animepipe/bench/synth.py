@@ -399,12 +399,12 @@ def measure_speed(sim: Path, out: Path, *, config_path: str, n_cost: int = 8) ->
         best, syn, post = None, None, None
         for _ in range(3):
             syn = synthesize(audio, db=db, phones=phones, emotion=emotion, config=c)
-            t = syn.meta["timings_s"]
+            t = syn.timings
             s = t["search"] + t["post-processing"] + t["markers"]
             if best is None or s < best:
                 best, post = s, t["post-processing"] + t["markers"]
         syn.meta["post_seconds"] = post
-        return best, syn.meta["timings_s"]["prosody"], syn.meta
+        return best, syn.timings["prosody"], syn.meta
 
     scale = 10.0 / audio.duration
     exact_s, prosody_s, exact_meta = run("exact")

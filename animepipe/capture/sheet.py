@@ -47,7 +47,9 @@ def read_sheet(path: str | os.PathLike, *, check_files: bool = False) -> pd.Data
     for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
         if col not in out:
             out[col] = out["utterance"] + ext
-        out[col] = out[col].where(out[col].astype(bool), out["utterance"] + ext)
+        # rows without the optional cell are NaN here (never the file "nan")
+        cell = out[col].fillna("").astype(str)
+        out[col] = cell.where(cell.astype(bool), out["utterance"] + ext)
     if check_files:
         for rec in out.to_dict("records"):
             for col in ("c3d", "wav"):
@@ -99,6 +101,8 @@ def _read_table(path: Path) -> pd.DataFrame:
     """The sheet's cells as strings (empty cells ``""``), its fixed columns present."""
     try:
         df = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
+    except UnicodeDecodeError:
+        raise InputError(path, "cannot read session sheet: not UTF-8 text") from None
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise InputError(path, f"cannot read session sheet: {exc}") from None
     missing = [c for c in COLUMNS if c not in df.columns]

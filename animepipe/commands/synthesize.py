@@ -47,7 +47,7 @@ def _spans(text: str | None):
 
     if text is None:
         return None
-    src = None
+    src = "--spans"
     if not text.lstrip().startswith("["):
         src = text
         try:
@@ -63,12 +63,14 @@ def _spans(text: str | None):
     out = []
     for s in data:
         if isinstance(s, dict):
+            if not {"start", "end", "emotion"} <= set(s):
+                raise InputError(src, f"a span lacks {sorted({'start', 'end', 'emotion'} - set(s))}")
             try:
                 s = [s["start"], s["end"], s["emotion"], s.get("intensity", 1.0)]
             except KeyError as exc:
                 raise InputError(src, f"a span lacks {exc}") from None
         out.append(s)
-    return out
+    return out, src
 
 
 def run_synthesize(args: argparse.Namespace) -> int:
@@ -92,12 +94,20 @@ def run_synthesize(args: argparse.Namespace) -> int:
         args.name = args.name or args.clip
     if args.intensity is None:
         args.intensity = 1.0
+    from animepipe import checks
+
     audio = read_audio(args.audio)
+    checks.speech_audio(audio.samples, path=args.audio)
+    spans = None
+    if args.spans is not None:
+        spans, src = _spans(args.spans)
+        spans = checks.emotion_spans(spans, duration_s=audio.duration, source=src)
     phones = None
     if args.phones:
         from animepipe.speech.align import load_phones
 
         phones = load_phones(args.phones)
+        checks.phones_fit(phones, duration_s=audio.duration, path=args.phones)
     db = Database.load(args.db, config=overrides)
     name = args.name or Path(args.audio).stem
     syn = synthesize(
@@ -107,7 +117,7 @@ def run_synthesize(args: argparse.Namespace) -> int:
         phones=phones,
         emotion=args.emotion,
         intensity=args.intensity,
-        spans=_spans(args.spans),
+        spans=spans,
         progress=sys.stderr.isatty(),
         name=name,
     )

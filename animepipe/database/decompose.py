@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from animepipe.atomic import atomic_path
+from animepipe.checks import require_finite
 from animepipe.errors import InputError
 from animepipe.track import Track, interp_gaps
 
@@ -550,6 +551,10 @@ class MotionModel:
                    for key in ("mean", "components", "explained_variance_ratio", "ica_mean", "unmixing",
                                "mixing")},
                 n_components_=int(get(f"{g}/n_components")), n_iter_=int(get(f"{g}/n_iter")))
+        # a NaN here would make every synthesized frame NaN (the variance ratios may hold NaN)
+        require_finite(source, "motion model", {"rest_mean": m.rest_mean_, "head_mean": m.head_mean_, **{
+            f"{g}/{k}": getattr(gm, k + "_") for g, gm in m.groups_.items()
+            for k in ("mean", "components", "ica_mean", "unmixing", "mixing")}})
         return m
 
     def save(self, path: str | os.PathLike) -> None:
@@ -562,11 +567,10 @@ class MotionModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> MotionModel:
         """Read a model written by :meth:`save` (``allow_pickle=False``)."""
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return cls.from_arrays({k: z[k] for k in z.files}, source=path)
-        except (OSError, ValueError) as exc:
-            raise InputError(path, f"cannot read motion model: {exc}") from None
+        from animepipe.checks import reading
+
+        with reading(path, "motion model"), np.load(path, allow_pickle=False) as z:
+            return cls.from_arrays({k: z[k] for k in z.files}, source=path)
 
     def summary(self) -> dict:
         """Component counts and kept variance per group (JSON-serialisable)."""

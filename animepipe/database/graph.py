@@ -417,22 +417,22 @@ class AnimeGraph:
         if missing:
             raise InputError(nodes_path, f"node table lacks columns {missing}")
         nodes = table.to_pandas()
-        try:
-            with h5py.File(curves_path, "r") as f:
-                if f.attrs.get("format") != FORMAT:
-                    raise InputError(curves_path,
-                                     f"not an Anime Graph curves file ({f.attrs.get('format')!r})")
-                groups = json.loads(f.attrs["groups"])
-                curves = {g: f[g][()] for g in (*groups, PROSODY)}
-                offsets = f["offsets"][()]
-                context = None if lazy_context else {g: f["context"][g][()] for g in (*groups, PROSODY)}
-                context_offsets = f["context/offsets"][()]
-                utterances = [s.decode() if isinstance(s, bytes) else s for s in f["context/utterances"][()]]
-                rate = float(f.attrs["rate"])
-                mc = int(f.attrs.get("min_candidates", 10)) if min_candidates is None else int(min_candidates)
-                model = MotionModel.from_arrays(f["model"], source=curves_path) if "model" in f else None
-        except OSError as exc:
-            raise InputError(curves_path, f"cannot read curves: {exc}") from None
+        from animepipe.checks import reading, require_finite
+
+        with reading(curves_path, "Anime Graph curves"), h5py.File(curves_path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise InputError(curves_path,
+                                 f"not an Anime Graph curves file ({f.attrs.get('format')!r})")
+            groups = json.loads(f.attrs["groups"])
+            curves = {g: f[g][()] for g in (*groups, PROSODY)}
+            offsets = f["offsets"][()]
+            context = None if lazy_context else {g: f["context"][g][()] for g in (*groups, PROSODY)}
+            context_offsets = f["context/offsets"][()]
+            utterances = [s.decode() if isinstance(s, bytes) else s for s in f["context/utterances"][()]]
+            rate = float(f.attrs["rate"])
+            mc = int(f.attrs.get("min_candidates", 10)) if min_candidates is None else int(min_candidates)
+            model = MotionModel.from_arrays(f["model"], source=curves_path) if "model" in f else None
+        require_finite(curves_path, "the Anime Graph's curves", curves)
         if len(offsets) != len(nodes) + 1:
             raise InputError(curves_path, f"{len(offsets) - 1} curve spans for {len(nodes)} nodes")
         if model_path is not None:

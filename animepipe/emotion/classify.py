@@ -847,7 +847,9 @@ class EmotionClassifier:
             f = h5py.File(path, "r")
         except OSError as exc:
             raise InputError(path, f"cannot read model: {exc}") from None
-        with f:
+        from animepipe.checks import learned_arrays, reading, require_finite
+
+        with reading(path, "emotion classifier"), f:
             if f.attrs.get("format") != FORMAT:
                 raise InputError(path, "not an animepipe emotion classifier")
             if int(f.attrs["feature_version"]) != FEATURE_VERSION:
@@ -862,6 +864,8 @@ class EmotionClassifier:
                     setattr(model, name, f[name.rstrip("_")][()])
             cvr = f.get("cv_results")
             model.cv_results_ = None if cvr is None else {k: v[()] for k, v in cvr.items()}
+        require_finite(path, "emotion classifier", {k: v for k, v in learned_arrays(model).items()
+                                                   if k != "cv_results_"})
         return model
 
 

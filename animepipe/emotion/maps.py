@@ -730,6 +730,12 @@ class EmotionMapper:
             raise InputError(path, f"cannot read HDF5 emotion map: {exc}") from None
         except KeyError as exc:
             raise InputError(path, f"emotion map lacks {exc}") from None
+        except (ValueError, TypeError) as exc:
+            raise InputError(path, f"damaged emotion map: {exc}") from None
+        from animepipe.checks import learned_arrays, require_finite
+
+        for (src, dst), m in self.maps_.items():
+            require_finite(path, f"emotion map {src} -> {dst}", learned_arrays(m))
         return self
 
 

@@ -360,11 +360,10 @@ def save_baselines(path: str | os.PathLike, *, mean_pose: MeanPoseBaseline, ridg
 
 def load_baselines(path: str | os.PathLike) -> tuple[MeanPoseBaseline, RidgeBaseline]:
     """Read :func:`save_baselines` output: ``(mean_pose, ridge)``."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"cannot read baselines: {exc}") from None
+    from animepipe.checks import reading
+
+    with reading(path, "baselines file"), np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
     if "format" not in d or str(d["format"].item()) != FORMAT:
         raise InputError(path, "not an animepipe baselines file")
     try:

@@ -77,6 +77,7 @@ def write_exr(
     spec = oiio.ImageSpec(w, h, c, dtype)
     spec.attribute("compression", compression)
     spec.attribute("oiio:ColorSpace", "lin_rec709")
+    spec.attribute("DateTime", "")  # else OpenEXR stamps the write time: reruns would differ
     if c == 4:
         spec.channelnames = ("R", "G", "B", "A")
     _write(path, spec, image)

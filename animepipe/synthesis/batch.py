@@ -30,6 +30,8 @@ def read_batch_sheet(sheet: str | os.PathLike) -> pd.DataFrame:
     """
     try:
         df = pd.read_csv(sheet, sep="\t", dtype=str, keep_default_na=False)
+    except UnicodeDecodeError:
+        raise InputError(sheet, "cannot read batch sheet: not UTF-8 text") from None
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise InputError(sheet, f"cannot read batch sheet: {exc}") from None
     if not {"clip", "audio"} <= set(df.columns):

@@ -339,16 +339,23 @@ class LipRefiner:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LipRefiner:
-        try:
-            with np.load(Path(path), allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                arrays = {k: np.asarray(z[k], dtype=np.float64)
-                          for k in ("mean", "scale", "coef", "intercept")}
-        except (OSError, KeyError, ValueError) as exc:
-            raise InputError(path, f"not a lip refinement model: {exc}") from None
+        from animepipe.checks import reading, require_finite
+
+        with reading(path, "lip refinement model"), np.load(Path(path), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: np.asarray(z[k], dtype=np.float64)
+                      for k in ("mean", "scale", "coef", "intercept")}
+        require_finite(path, "lip refinement model", arrays)
+        if not isinstance(meta, dict):
+            raise InputError(path, "damaged lip refinement model: its meta is not an object")
         if (meta.get("phones"), meta.get("visemes"), meta.get("emotions")) != (
                 list(PHONES), list(_VISEMES), list(EMOTIONS)):
             raise InputError(path, "made with another phone, viseme or emotion set: refit it")
+        with reading(path, "lip refinement model"):
+            return cls._from(meta, arrays, path)
+
+    @classmethod
+    def _from(cls, meta: dict, arrays: dict, path) -> LipRefiner:
         self = cls(**meta["params"])
         self.mean_, self.scale_, self.coef_, self.intercept_ = (arrays[k] for k in ("mean", "scale", "coef",
                                                                                    "intercept"))

@@ -439,15 +439,18 @@ class Synthesis:
         The graph search's result (path, costs).
     meta : dict
         JSON-serialisable: phones, path node ids, costs, emotion used (and classifier
-        probabilities), joins, smoothing cut-offs used, timings in seconds.
+        probabilities), joins, smoothing cut-offs used. The same input gives the same meta.
     curves : dict of str to ndarray
         The smoothed coefficient curves (n_frames, k) per group.
+    timings : dict of str to float
+        Seconds per step (logged; kept out of meta so that reruns are byte-identical).
     """
 
     track: Track
     search: Any
     meta: dict
     curves: dict[str, np.ndarray] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
@@ -457,20 +460,10 @@ def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
     return max(sorted(acc), key=acc.__getitem__)
 
 
-def _check_spans(spans: Sequence[Sequence[Any]] | None) -> list[Span] | None:
-    if spans is None:
-        return None
-    out = []
-    for s in spans:
-        if len(s) != 4:
-            raise InputError(None, f"a span is (start_s, end_s, emotion, intensity), got {list(s)!r}")
-        start, end, emo, level = float(s[0]), float(s[1]), str(s[2]), float(s[3])
-        if emo not in EMOTIONS:
-            raise InputError(None, f"unknown emotion {emo!r} in a span; known: {', '.join(EMOTIONS)}")
-        if not end > start or not 0 <= level <= 1:
-            raise InputError(None, f"bad span {list(s)!r}: need end > start and intensity in [0, 1]")
-        out.append((start, end, emo, level))
-    return out
+def _check_spans(spans: Sequence[Sequence[Any]] | None, *, duration_s: float) -> list[Span] | None:
+    from animepipe.checks import emotion_spans
+
+    return emotion_spans(spans, duration_s=duration_s, source=None)
 
 
 @dataclass(frozen=True)
@@ -549,7 +542,10 @@ def synthesize(
         raise InputError(None, f"intensity must lie in [0, 1], got {intensity}")
     if params.average_n < 1:
         raise InputError(None, f"synthesis.average_n must be >= 1, got {params.average_n}")
-    spans = _check_spans(spans)
+    from animepipe.checks import speech_audio
+
+    speech_audio(audio.samples, path=None)
+    spans = _check_spans(spans, duration_s=audio.duration)
     steps = ["phonemes", "prosody", "emotion", "search", "post-processing", "markers"]
     bar = None
     if progress:
@@ -591,8 +587,9 @@ def synthesize(
     meta = _meta(db, emo, table, result, post, params=params, config=cfg, name=name, n_frames=n_frames,
                  rate=rate, duration_s=mono.duration, path_emotion=path_emotion, applied=applied,
                  intensity=float(intensity), emotion=track.meta["emotion"])
-    meta["timings_s"] = timings
-    return Synthesis(track=track, search=result, meta=meta, curves=post.curves)
+    # run times go to the log (and the rule's benchmark file), not meta.json: reruns give the same bytes
+    log.info("%s: step times %s", name, ", ".join(f"{k} {v:.2f} s" for k, v in timings.items()))
+    return Synthesis(track=track, search=result, meta=meta, curves=post.curves, timings=timings)
 
 
 def _phonemes(mono: Audio, *, phones: pd.DataFrame | None, transcript: str | None, name: str, config: dict,

@@ -256,7 +256,8 @@ def test_synthesize_new_sentence(db):
         m["cost"]["n_jumps"] >= 1
         and m["joins"]["edge"] + m["joins"]["example"] + m["joins"]["extend"] == len(m["path"]) - 1
     )
-    assert set(m["timings_s"]) == {"phonemes", "prosody", "emotion", "search", "post-processing", "markers"}
+    steps = {"phonemes", "prosody", "emotion", "search", "post-processing", "markers"}
+    assert "timings_s" not in m and set(syn.timings) == steps  # run times stay out of meta.json
     json.dumps(m)  # meta is JSON-serialisable
     # better than the mean-pose baseline fitted on the same training set
     from animepipe.evaluation.baselines import MeanPoseBaseline
