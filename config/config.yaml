@@ -23,6 +23,12 @@ clean:
   # Ingest checks (issue 3): a capture that fails one is rejected with one line naming the file.
   frame_rate: 120            # the session's marker rate, Hz (null: any)
   max_av_mismatch_s: 0.1     # audio may be this much longer or shorter than the motion
+  # plausibility of the markers (animepipe.capture.plausibility): a face, in millimetres
+  min_face_mm: 30.0          # smaller: metres labelled mm, or every marker at one point
+  max_face_mm: 600.0         # larger: wrong units or scale
+  max_marker_distance_mm: 400.0   # one marker this far from the face's centre: a wrong marker
+  max_speed_mm_s: 20000.0    # a frame step faster than this is an impossible jump
+  max_jump_share: 0.05       # ... allowed in at most this share of a marker's frames
   silence_dbfs: -55          # audio quieter than this RMS level is "silent"
   max_clipped_share: 0.001   # share of samples at full scale above which audio is "clipped"
   min_audio_corr: 0.5        # WAV vs C3D audio channel: lowest cross-correlation that "agrees"

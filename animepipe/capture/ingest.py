@@ -9,6 +9,9 @@ raised as :class:`~animepipe.errors.InputError` naming the file and the problem:
 - the C3D: truncated or corrupt; a marker the config names but the file lacks; a marker missing
   in more than ``markers.max_gap_share`` of the frames; a frame rate other than the session's;
   NaN or infinite coordinates outside gaps (a gap is a frame where all three are NaN);
+  coordinates that cannot be a face in millimetres (:mod:`animepipe.capture.plausibility`: a
+  face smaller than ``clean.min_face_mm`` or larger than ``clean.max_face_mm``, a marker
+  farther than ``clean.max_marker_distance_mm`` from the others, frequent impossible jumps);
 - the audio: silent, clipped, or longer or shorter than the motion by more than
   ``clean.max_av_mismatch_s``; stereo is mixed down with a warning. When the C3D also carries
   the audio on an analog channel, the two are cross-correlated: the offset is reported (and the
@@ -48,6 +51,11 @@ class IngestParams:
     max_audio_offset_s: float = 0.5
     min_audio_corr: float = 0.5
     sync_audio: bool = True
+    min_face_mm: float = 30.0
+    max_face_mm: float = 600.0
+    max_marker_distance_mm: float = 400.0
+    max_speed_mm_s: float = 20000.0
+    max_jump_share: float = 0.05
 
     @classmethod
     def from_config(cls, cfg: dict) -> IngestParams:
@@ -134,6 +142,11 @@ def check_markers(track: Track, *, cfg: dict, params: IngestParams, path: str | 
             f"marker {names[worst]} is missing in {100 * share[worst]:.1f}% of the frames "
             f"(more than the configured {100 * params.max_gap_share:.1f}%)",
         )
+    from animepipe.capture.plausibility import check_plausible
+
+    check_plausible(x, names, rate=sel.rate, path=path, min_face_mm=params.min_face_mm,
+                    max_face_mm=params.max_face_mm, max_marker_distance_mm=params.max_marker_distance_mm,
+                    max_speed_mm_s=params.max_speed_mm_s, max_jump_share=params.max_jump_share)
     return Track(sel.markers, sel.rate, sel.names, groups=groups, units=sel.units, meta=dict(sel.meta))
 
 

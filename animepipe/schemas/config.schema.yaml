@@ -64,6 +64,11 @@ properties:
       max_audio_offset_s: {type: number, exclusiveMinimum: 0, default: 0.5, description: lag range searched by the cross-correlation, s}
       sync_audio: {type: boolean, default: true, description: shift the WAV onto the C3D clock by the measured offset}
       audio_rate: {type: integer, minimum: 8000, default: 16000, description: output audio rate, Hz}
+      min_face_mm: {type: number, minimum: 0, default: 30.0, description: "smallest plausible face (median bounding-box diagonal of the markers), mm: below, metres labelled mm or all markers at one point"}
+      max_face_mm: {type: number, exclusiveMinimum: 0, default: 600.0, description: "largest plausible face, mm: above, wrong units or scale"}
+      max_marker_distance_mm: {type: number, exclusiveMinimum: 0, default: 400.0, description: "farthest a marker may lie from the face's centre (median over frames), mm"}
+      max_speed_mm_s: {type: number, exclusiveMinimum: 0, default: 20000.0, description: "a marker step faster than this is an impossible jump, mm/s"}
+      max_jump_share: {type: number, minimum: 0, maximum: 1, default: 0.05, description: "largest share of a marker's frames with impossible jumps"}
       spline_max_gap_s: {type: number, minimum: 0, default: 0.05, description: gaps up to this long are spline-interpolated, s}
       local_predictors: {type: integer, minimum: 0, default: 10, description: "markers that move with a gap's marker, the inputs of its low-rank regression (0: whole-take PPCA only)"}
       max_gap_s: {type: number, exclusiveMinimum: 0, default: 1.0, description: longer gaps are counted in the QC row, s}
