@@ -61,11 +61,15 @@ def run_classify(args: argparse.Namespace) -> int:
             if "classifier" not in man["files"]:
                 raise InputError(Layout(args.db).manifest, "the database has no emotion classifier")
             verify(args.db, man)
+    from animepipe.checks import speech_audio
+
     model = EmotionClassifier.load(path)
     rows = []
     for path in args.audio:
+        audio = read_audio(path)
+        speech_audio(audio.samples, path=path)  # silence has no emotion to find
         try:
-            (p,) = model.predict_proba([read_audio(path)])
+            (p,) = model.predict_proba([audio])
         except InputError as exc:
             raise InputError(path, exc.message) from None
         rows.append({"file": path, "emotion": model.classes_[int(p.argmax())],

@@ -114,6 +114,8 @@ properties:
       pause_margin_db: {type: [number, "null"], minimum: 0, default: 10.0, description: "pause edges from the steepest level change to where the level is within this many dB of the pause (null: off)"}
       refine_landmarks: {type: boolean, default: true, description: "vowel-nasal, nasal-stop and plosive-fricative boundaries to their band-energy landmark"}
       min_hidden_pause_ms: {type: number, minimum: 0, default: 100.0, description: "quiet run across a word boundary that becomes a pause (0: off)"}
+      min_phone_rate: {type: number, minimum: 0, default: 4.0, description: "fewer speech phones per second of speech: warning 'transcript does not match the audio' (0: off)"}
+      max_phone_ms: {type: number, exclusiveMinimum: 0, default: 700.0, description: "a speech phone longer than this gives the same warning, ms"}
   prosody:
     type: object
     default: {}

@@ -99,6 +99,12 @@ DEFAULTS = {
     # (a stop's closure swallows the pause before it) becomes a pause: the text is aligned
     # again with an explicit pause there (0: off). Stop closures are shorter than 100 ms.
     "min_hidden_pause_ms": 100.0,
+    # A transcript of another (shorter) sentence still aligns: its few phones are stretched
+    # over the speech. Fewer speech phones per second of speech than this, or one speech phone
+    # longer than max_phone_ms, gives the warning "transcript does not match the audio" (read
+    # speech has 8-15 phones/s; 0 switches the check off).
+    "min_phone_rate": 4.0,
+    "max_phone_ms": 700.0,
 }
 
 _FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "[SPEECH]", "(NULL)"}
@@ -459,6 +465,8 @@ def align(audio: Audio, transcript: str | None, *, utterance: str = "", config: 
     if s["refine_landmarks"]:
         df = refine_landmarks(df, audio, window=float(s["refine_window_ms"]) / 1000.0)
     df.attrs["oov"] = oov
+    _warn_mismatch(df, where=where, min_rate=float(s["min_phone_rate"]),
+                   max_s=float(s["max_phone_ms"]) / 1000.0)
     limit = float(s["max_speech_in_pause_ms"]) / 1000.0
     if limit > 0:
         found = speech_in_pauses(audio, df, min_pause=limit)
@@ -784,6 +792,21 @@ def load_phones(path: str | os.PathLike) -> pd.DataFrame:
     return df
 
 
+def _warn_mismatch(df: pd.DataFrame, *, where: str | None, min_rate: float, max_s: float) -> None:
+    """Warn when a forced alignment looks like the transcript of another sentence: too few
+    speech phones per second of speech, or one stretched far beyond a phone's length."""
+    speech = df[df["phone"] != SILENCE]
+    if min_rate <= 0 or speech.empty:
+        return
+    dur = (speech["end"] - speech["start"]).to_numpy(dtype=np.float64)
+    rate = len(speech) / max(float(dur.sum()), 1e-6)
+    k = int(np.argmax(dur))
+    if rate < min_rate or dur[k] > max_s:
+        log.warning("%s: transcript does not match the audio? %.1f phones per second of speech "
+                    "(less than %g is doubtful), the longest %s lasts %.2f s", where or "audio", rate,
+                    min_rate, speech["phone"].iloc[k], dur[k])
+
+
 def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utterance: str,
                config: dict | None = None, textgrid_in: str | os.PathLike | None = None,
                phones: str | os.PathLike, textgrid: str | os.PathLike | None = None,
@@ -803,11 +826,13 @@ def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utteran
         when the track spans the audio.
     """
     from animepipe.audio import read_audio
+    from animepipe.checks import speech_audio
     from animepipe.io.textgrid import write_textgrid
     from animepipe.speech.prosody import prosody_features, save_prosody
     from animepipe.speech.prosody import settings as prosody_settings
 
     audio = read_audio(audio_path).mono()
+    speech_audio(audio.samples, path=audio_path)  # NaN or digital silence: nothing to align
     if textgrid_in is not None:
         table = table_from_textgrid(textgrid_in, utterance=utterance, duration=audio.duration)
         table.attrs["oov"] = {}
