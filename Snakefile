@@ -10,6 +10,8 @@ import yaml
 from snakemake.utils import min_version, validate
 
 from animepipe.atomic import write_text
+from animepipe.config import validate as validate_config
+from animepipe.errors import InputError
 from animepipe.layout import Layout
 
 min_version("9.0")
@@ -18,7 +20,11 @@ min_version("9.0")
 configfile: "config/config.yaml"
 
 
-validate(config, "data_schemas/config.schema.yaml")
+# One line naming the bad key and its section (snakemake's validate prints the whole schema).
+try:
+    validate_config(config, "config", source=", ".join(map(str, workflow.configfiles)) or "config")
+except InputError as exc:
+    sys.exit(f"error: {exc}")
 
 # Jobs call the `animepipe` CLI of the environment Snakemake itself runs in.
 shell.prefix(f'export PATH="{Path(sys.executable).parent}":"$PATH"; ')

@@ -8,7 +8,9 @@ options of one clip).
 
 from __future__ import annotations
 
+import logging
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,8 +18,29 @@ import pandas as pd
 
 from animepipe.errors import InputError
 
+log = logging.getLogger(__name__)
+
 #: the options a row may supply to ``animepipe synthesize``
 OPTIONS = ("transcript", "emotion", "intensity", "spans")
+
+#: a clip id: a folder name under R/clips (no path separators, no leading dot or dash);
+#: ``heldout-`` is the held-out recordings' prefix
+CLIP_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def row_problems(df: pd.DataFrame, sheet: str | os.PathLike) -> dict[int, str]:
+    """The rows a workflow cannot build, by row index: a bad clip id, no audio, a missing file."""
+    bad: dict[int, str] = {}
+    for i, (clip, audio) in enumerate(zip(df["clip"], df["audio"])):
+        where = f"row {i + 1} ({clip or '?'})"
+        if not CLIP_ID.fullmatch(clip) or clip.startswith("heldout-"):
+            bad[i] = f"{where}: clip id {clip!r} is not a plain name (letters, digits, '_', '.', '-'; " \
+                     "not heldout-...)"
+        elif not audio:
+            bad[i] = f"{where}: no audio file"
+        elif not Path(audio).is_file():
+            bad[i] = f"{where}: audio file {audio!r} does not exist"
+    return bad
 
 
 def read_batch_sheet(sheet: str | os.PathLike) -> pd.DataFrame:
@@ -62,10 +85,15 @@ def batch_table(
     Returns
     -------
     DataFrame
-        Columns clip, audio (paths usable from the workflow's folder).
+        Columns clip, audio (paths usable from the workflow's folder). Rows of ``sheet`` that
+        cannot be built (:func:`row_problems`) are logged as warnings and left out.
     """
     if sheet:
-        return read_batch_sheet(sheet)[["clip", "audio"]]
+        df = read_batch_sheet(sheet)
+        bad = row_problems(df, sheet)
+        for msg in bad.values():  # reported when the config is read; the other rows still build
+            log.warning("%s: %s: row left out", sheet, msg)
+        return df.drop(index=list(bad))[["clip", "audio"]].reset_index(drop=True)
     base = Path(default_sheet).parent
     clips = list(demo_clips)
     return pd.DataFrame({"clip": clips, "audio": [os.fspath(base / f"{c}.wav") for c in clips]})

@@ -831,25 +831,45 @@ def _num(v: Any) -> Any:
 def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) -> None:
     """Write ``outdir/motion.h5`` (Track), ``outdir/motion.c3d`` (with the audio) and ``meta.json``.
 
-    All three are written to temporary names first and renamed together at the end, so a
-    failure leaves none of them.
+    The clip folder is the unit: a new folder is built under a temporary name and renamed into
+    place complete; into an existing folder (which may hold a render or an export) the three
+    are written to temporary names and renamed together under a lock of the folder, so a
+    failure leaves none of them and two writers finishing at once leave one writer's set.
     """
-    import contextlib
+    import fcntl
     import json
+    import shutil
+    import tempfile
 
-    from animepipe.atomic import atomic_path
+    from animepipe.atomic import _DIR_MODE
     from animepipe.io.c3d import write_c3d
 
     out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(17, "exists and is not a folder", str(out))
     text = json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n"
-    with contextlib.ExitStack() as stack:
-        t_track = stack.enter_context(atomic_path(out / "motion.h5"))
-        t_c3d = stack.enter_context(atomic_path(out / "motion.c3d"))
-        t_meta = stack.enter_context(atomic_path(out / "meta.json"))
-        syn.track.save(t_track)
-        write_c3d(t_c3d, syn.track, audio=audio.mono())
-        t_meta.write_text(text, encoding="utf-8")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmpdir", dir=out.parent))
+    try:
+        syn.track.save(tmp / "motion.h5")
+        write_c3d(tmp / "motion.c3d", syn.track, audio=audio.mono())
+        (tmp / "meta.json").write_text(text, encoding="utf-8")
+        os.chmod(tmp, _DIR_MODE)
+        try:
+            os.rename(tmp, out)  # a new clip folder appears complete
+            return
+        except OSError:
+            if not out.is_dir():
+                raise
+        fd = os.open(out, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)  # writers finishing at once: one set, not a mix
+            for name in ("motion.h5", "motion.c3d", "meta.json"):
+                os.replace(tmp / name, out / name)
+        finally:
+            os.close(fd)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _json_default(o: Any) -> Any:

@@ -1,6 +1,8 @@
 # Lip-sync synthesis (paper sections 4.2-4.3) and the held-out regression (issue 6):
 # smoothing cut-offs and baselines learned from the database, one synthesis job per held-out
 # utterance and per batch clip, and the regression table against the recorded motion.
+# A clip's files are update() outputs: Snakemake keeps the last good clip while a rerun runs
+# and restores it when the rerun fails (a corrupt new WAV does not lose the earlier result).
 
 from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
 from animepipe.synthesis.batch import batch_table
@@ -146,9 +148,9 @@ rule synthesize_heldout:
         audio=L.audio(),
         phones=L.phones(),
     output:
-        motion=L.clip("motion.h5", "heldout-{utt}"),
-        c3d=L.clip("motion.c3d", "heldout-{utt}"),
-        meta=L.clip("meta.json", "heldout-{utt}"),
+        motion=update(L.clip("motion.h5", "heldout-{utt}")),
+        c3d=update(L.clip("motion.c3d", "heldout-{utt}")),
+        meta=update(L.clip("meta.json", "heldout-{utt}")),
     params:
         settings=settings("synthesis", "seed"),
         config=CFG_PATH,
@@ -177,9 +179,9 @@ rule synthesize_batch:
         sheet=BATCH_SHEET,
         audio=lambda wc: BATCH_AUDIO[wc.clip],
     output:
-        motion=L.clip("motion.h5"),
-        c3d=L.clip("motion.c3d"),
-        meta=L.clip("meta.json"),
+        motion=update(L.clip("motion.h5")),
+        c3d=update(L.clip("motion.c3d")),
+        meta=update(L.clip("meta.json")),
     wildcard_constraints:
         clip=r"(?!heldout-)[A-Za-z0-9][A-Za-z0-9_.-]*",
     params:
