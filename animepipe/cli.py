@@ -62,10 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _unraisable(hook_args) -> None:
+    """Errors in finalizers (h5py closing a file on a full disk) go to the debug log, not
+    stderr as tracebacks: the error that matters has already been raised."""
+    logging.getLogger("animepipe").debug("ignored in %r: %s", hook_args.object, hook_args.exc_value)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if not args.verbose:
+        sys.unraisablehook = _unraisable
     from animepipe.progress import use_bars
 
     use_bars(sys.stderr.isatty())  # a bar on a terminal, a few log lines in a rule's log

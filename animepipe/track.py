@@ -246,8 +246,15 @@ class Track:
 
     # -------------------------------------------------------------------- I/O
     def save(self, path: str | os.PathLike) -> None:
-        """Write to HDF5 atomically (layout in ``data_schemas/track.md``)."""
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        """Write to HDF5 atomically (layout in ``data_schemas/track.md``).
+
+        The file is built in memory and written in one go, so a full disk or a file-size
+        limit is one OSError (HDF5 failing inside its close would only print tracebacks).
+        """
+        import io
+
+        buf = io.BytesIO()
+        with h5py.File(buf, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["rate"] = float(self.rate)
             f.attrs["units"] = self.units
@@ -259,6 +266,8 @@ class Track:
                 g.create_dataset(name, data=np.array(labels, dtype=h5py.string_dtype()))
             if self.head is not None:
                 f.create_dataset("head", data=self.head)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Track:

@@ -52,7 +52,7 @@ def _spans(text: str | None):
         src = text
         try:
             text = Path(text).read_text(encoding="utf-8")
-        except OSError as exc:
+        except (OSError, UnicodeDecodeError) as exc:
             raise InputError(src, f"cannot read spans: {exc}") from None
     try:
         data = json.loads(text)

@@ -248,6 +248,8 @@ def read_overrides(path: str | os.PathLike | None, sets: Iterable[str] = ()) -> 
     if path:
         try:
             over = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+        except UnicodeDecodeError:
+            raise InputError(path, "cannot read config: not UTF-8 text") from None
         except (OSError, yaml.YAMLError) as exc:
             raise InputError(path, f"cannot read config: {exc}") from None
         if not isinstance(over, dict):

@@ -471,5 +471,5 @@ def read_binding(
 def _read_json(path: str | os.PathLike):
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
         raise InputError(path, f"cannot read JSON: {exc}") from None
