@@ -213,3 +213,66 @@ def test_batch_synthesis_through_slurm_equals_local(tiny_run, tmp_path):
         with h5py.File(a_path) as a, h5py.File(b_path) as b:
             np.testing.assert_array_equal(a["markers"][()], b["markers"][()])
             np.testing.assert_array_equal(a["head"][()], b["head"][()])
+
+
+def test_an_unknown_config_key_is_one_line_naming_it_and_its_section(tmp_path):
+    cfg = _config(tmp_path, clean__frobnicate=1)
+    r = _smk(cfg, "-n", check=False)
+    assert r.returncode != 0
+    out = r.stdout + r.stderr
+    lines = [ln for ln in out.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "clean" in lines[0] and "'frobnicate'" in lines[0], out[-2000:]
+    assert "additionalProperties" not in out and len(out.splitlines()) < 10  # not the whole schema
+
+
+def test_bad_batch_rows_are_reported_when_the_config_is_read_and_left_out(tmp_path):
+    (tmp_path / "good.wav").write_bytes(b"RIFF")  # only its existence matters for the DAG
+    sheet = tmp_path / "batch.tsv"
+    sheet.write_text("clip\taudio\nb_ok\tgood.wav\n../x\tgood.wav\nb_missing\tnope.wav\n")
+    cfg = _config(tmp_path, batch__sheet=str(sheet))
+    r = _smk(cfg, "-n")  # the DAG builds: no MissingInputException
+    out = r.stdout + r.stderr
+    assert "row 2 (../x)" in out and "row 3 (b_missing)" in out and "left out" in out
+    assert "clips/b_ok/motion.h5" in out and "b_missing/motion.h5" not in out
+
+
+def test_a_failed_rerun_keeps_the_earlier_good_clip(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    demo = tmp / "results" / "capture" / "demo"
+    wav = tmp_path / "speech.wav"
+    wav.write_bytes((demo / "clip_happy.wav").read_bytes())
+    sheet = tmp_path / "batch.tsv"
+    row = "clip\taudio\ttranscript\temotion\tintensity\nb_keep\tspeech.wav\t{}\thappy\t1.0\n"
+    sheet.write_text(row.format("My brother plays music by the big fountain."))
+    cfg = _config(tmp, batch__sheet=str(sheet))
+    clip = tmp / "results" / "clips" / "b_keep"
+    try:
+        _smk(cfg, str(clip / "motion.h5"))
+        before = {p.name: p.read_bytes() for p in clip.iterdir()}
+        wav.write_bytes(b"RIFF....WAVEfmt not really audio")  # the row's audio is now corrupt
+        r = _smk(cfg, str(clip / "motion.h5"), check=False)
+    finally:
+        _config(tmp)  # restore
+    assert r.returncode != 0
+    assert {p.name: p.read_bytes() for p in clip.iterdir()} == before, "the good clip was lost"
+    log = (tmp / "logs" / "synthesize" / "b_keep.log").read_text().strip().splitlines()
+    assert log[-1].startswith("error: ") and "speech.wav" in log[-1]
+
+
+def test_a_clean_rerun_gives_byte_identical_clip_folders(tiny_run):
+    tmp, cfg = tiny_run
+    clips = tmp / "results" / "clips"
+    clip = next(p for p in sorted(clips.iterdir())
+                if (p / "clip.mp4").is_file() and (p / "arkit.csv").is_file())
+
+    def files():
+        return {str(p.relative_to(clip)): p.read_bytes() for p in sorted(clip.rglob("*")) if p.is_file()}
+
+    before = files()
+    assert any(k.endswith(".exr") for k in before) or any(k.endswith(".png") for k in before)
+    targets = [str(clip / n) for n in ("meta.json", "clip.mp4", "arkit.csv")]
+    _smk(cfg, "--forcerun", "synthesize_batch", "synthesize_heldout", "render", "export", *targets)
+    after = files()
+    assert after.keys() == before.keys()
+    differ = [k for k in before if before[k] != after[k]]
+    assert not differ, differ
