@@ -272,8 +272,10 @@ class Track:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Track:
         """Read a track written by :meth:`save`."""
+        from animepipe.checks import reading
+
         try:
-            with h5py.File(path, "r") as f:
+            with reading(path, "HDF5 track"), h5py.File(path, "r") as f:
                 if f.attrs.get("format") != FORMAT:
                     raise InputError(path, f"not an animepipe track (format {f.attrs.get('format')!r})")
                 names = [s.decode() if isinstance(s, bytes) else s for s in f["names"][()]]

@@ -487,6 +487,27 @@ def test_a_bit_flip_under_a_manifest_is_named(dbcopy, db, tmp_path, capsys):
     _one_error(capsys, _synth(dbcopy, db["clip"], tmp_path / "out"), names=model, says="changed or damaged")
 
 
+@pytest.mark.parametrize("stage", ["render", "export"])
+@pytest.mark.parametrize("what", ["garbage", "no-names", "other-hdf5"])
+def test_render_and_export_of_a_damaged_motion_are_one_line(db, tmp_path, capsys, stage, what):
+    out = tmp_path / "clip"
+    assert _synth(db["path"], db["clip"], out) == 0
+    motion = out / "motion.h5"
+    if what == "garbage":
+        _damage(motion, "garbage")
+    elif what == "no-names":
+        with h5py.File(motion, "a") as f:
+            del f["names"]
+    else:
+        motion.write_bytes((db["path"] / "graph" / "curves.h5").read_bytes())
+    capsys.readouterr()
+    argv = [stage, str(motion), *(["--video", str(tmp_path / "c.mp4"), "--mesh", str(tmp_path / "f.obj"),
+                                   "--binding", str(tmp_path / "b.json")] if stage == "render" else
+                                  ["--rest", str(motion), "--arkit-csv", str(tmp_path / "a.csv")])]
+    _one_error(capsys, main(argv), names=motion)
+    assert not (tmp_path / "c.mp4").exists() and not (tmp_path / "a.csv").exists()
+
+
 # --------------------------------------------------------------------------- output faults
 def test_output_naming_an_existing_file(db, tmp_path, capsys):
     out = tmp_path / "taken"
