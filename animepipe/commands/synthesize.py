@@ -70,7 +70,12 @@ def _spans(text: str | None):
             except KeyError as exc:
                 raise InputError(src, f"a span lacks {exc}") from None
         out.append(s)
-    return out, src
+    return out
+
+
+def _spans_source(text: str) -> str:
+    """What an error about the spans names: their file, or the option for JSON text."""
+    return "--spans" if text.lstrip().startswith("[") else text
 
 
 def run_synthesize(args: argparse.Namespace) -> int:
@@ -78,6 +83,10 @@ def run_synthesize(args: argparse.Namespace) -> int:
     from animepipe.database.manifest import read_overrides
     from animepipe.synthesis.synthesize import Database, synthesize, write_synthesis
 
+    if Path(args.outdir).exists() and not Path(args.outdir).is_dir():
+        from animepipe.errors import InputError
+
+        raise InputError(args.outdir, "-o names a file: give a folder")  # before any work
     overrides = read_overrides(args.config, args.set) or None
     if args.sheet or args.clip:
         from animepipe.errors import InputError
@@ -100,8 +109,8 @@ def run_synthesize(args: argparse.Namespace) -> int:
     checks.speech_audio(audio.samples, path=args.audio)
     spans = None
     if args.spans is not None:
-        spans, src = _spans(args.spans)
-        spans = checks.emotion_spans(spans, duration_s=audio.duration, source=src)
+        spans = checks.emotion_spans(_spans(args.spans), duration_s=audio.duration,
+                                     source=_spans_source(args.spans))
     phones = None
     if args.phones:
         from animepipe.speech.align import load_phones

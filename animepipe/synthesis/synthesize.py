@@ -460,7 +460,7 @@ def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
     return max(sorted(acc), key=acc.__getitem__)
 
 
-def _check_spans(spans: Sequence[Sequence[Any]] | None, *, duration_s: float) -> list[Span] | None:
+def _check_spans(spans: Sequence[Sequence[Any]] | None, *, duration_s: float = np.inf) -> list[Span] | None:
     from animepipe.checks import emotion_spans
 
     return emotion_spans(spans, duration_s=duration_s, source=None)

@@ -136,7 +136,7 @@ def test_save_load_round_trip_predicts_the_same(tmp_path):
 def test_bad_model_file_and_bad_inputs_are_clear(tmp_path):
     bad = tmp_path / "refiner.npz"
     bad.write_bytes(b"not an npz")
-    with pytest.raises(InputError, match="not a lip refinement model"):
+    with pytest.raises(InputError, match="damaged lip refinement model"):
         LipRefiner.load(bad)
     ref = LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0]).fit(_samples(4))
     s = _samples(1)[0]
