@@ -247,10 +247,10 @@ def test_a_failed_rerun_keeps_the_earlier_good_clip(tiny_run, tmp_path):
     cfg = _config(tmp, batch__sheet=str(sheet))
     clip = tmp / "results" / "clips" / "b_keep"
     try:
-        _smk(cfg, str(clip / "motion.h5"))
+        _smk(cfg, "--keep-going", str(clip / "motion.h5"))  # (--configfile takes every value up to an option)
         before = {p.name: p.read_bytes() for p in clip.iterdir()}
         wav.write_bytes(b"RIFF....WAVEfmt not really audio")  # the row's audio is now corrupt
-        r = _smk(cfg, str(clip / "motion.h5"), check=False)
+        r = _smk(cfg, "--keep-going", str(clip / "motion.h5"), check=False)
     finally:
         _config(tmp)  # restore
     assert r.returncode != 0
@@ -271,7 +271,8 @@ def test_a_clean_rerun_gives_byte_identical_clip_folders(tiny_run):
     before = files()
     assert any(k.endswith(".exr") for k in before) or any(k.endswith(".png") for k in before)
     targets = [str(clip / n) for n in ("meta.json", "clip.mp4", "arkit.csv")]
-    _smk(cfg, "--forcerun", "synthesize_batch", "synthesize_heldout", "render", "export", *targets)
+    rules = ("synthesize_batch", "synthesize_heldout", "render", "export")
+    _smk(cfg, "--keep-going", *targets, "--forcerun", *rules)
     after = files()
     assert after.keys() == before.keys()
     differ = [k for k in before if before[k] != after[k]]
