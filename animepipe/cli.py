@@ -65,10 +65,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _unraisable(hook_args) -> None:
+    """Errors in finalizers (h5py closing a file on a full disk) go to the debug log, not
+    stderr as tracebacks: the error that matters has already been raised."""
+    logging.getLogger("animepipe").debug("ignored in %r: %s", hook_args.object, hook_args.exc_value)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if not args.verbose:
+        sys.unraisablehook = _unraisable
     from animepipe.progress import use_bars
 
     use_bars(sys.stderr.isatty())  # a bar on a terminal, a few log lines in a rule's log
@@ -77,6 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # output faults: -o naming a file, a read-only folder, a full disk, a file-size limit
+        if args.verbose:
+            raise
+        where = exc.filename or getattr(args, "outdir", None) or getattr(args, "output", None) or "(output)"
+        what = " ".join(str(exc.strerror or exc).split())
+        print(f"error: {where}: {what}", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

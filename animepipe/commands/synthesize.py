@@ -53,12 +53,12 @@ def _spans(text: str | None):
 
     if text is None:
         return None
-    src = None
+    src = "--spans"
     if not text.lstrip().startswith("["):
         src = text
         try:
             text = Path(text).read_text(encoding="utf-8")
-        except OSError as exc:
+        except (OSError, UnicodeDecodeError) as exc:
             raise InputError(src, f"cannot read spans: {exc}") from None
     try:
         data = json.loads(text)
@@ -69,6 +69,8 @@ def _spans(text: str | None):
     out = []
     for s in data:
         if isinstance(s, dict):
+            if not {"start", "end", "emotion"} <= set(s):
+                raise InputError(src, f"a span lacks {sorted({'start', 'end', 'emotion'} - set(s))}")
             try:
                 s = [s["start"], s["end"], s["emotion"], s.get("intensity", 1.0)]
             except KeyError as exc:
@@ -77,11 +79,20 @@ def _spans(text: str | None):
     return out
 
 
+def _spans_source(text: str) -> str:
+    """What an error about the spans names: their file, or the option for JSON text."""
+    return "--spans" if text.lstrip().startswith("[") else text
+
+
 def run_synthesize(args: argparse.Namespace) -> int:
     from animepipe.audio import read_audio
     from animepipe.database.manifest import read_overrides
     from animepipe.synthesis.synthesize import Database, synthesize, write_synthesis
 
+    if Path(args.outdir).exists() and not Path(args.outdir).is_dir():
+        from animepipe.errors import InputError
+
+        raise InputError(args.outdir, "-o names a file: give a folder")  # before any work
     overrides = read_overrides(args.config, args.set) or None
     if args.sheet and args.audio is None and not args.clip:
         return _run_batch(args, overrides)
@@ -108,12 +119,20 @@ def run_synthesize(args: argparse.Namespace) -> int:
         args.name = args.name or args.clip
     if args.intensity is None:
         args.intensity = 1.0
+    from animepipe import checks
+
     audio = read_audio(args.audio)
+    checks.speech_audio(audio.samples, path=args.audio)
+    spans = None
+    if args.spans is not None:
+        spans = checks.emotion_spans(_spans(args.spans), duration_s=audio.duration,
+                                     source=_spans_source(args.spans))
     phones = None
     if args.phones:
         from animepipe.speech.align import load_phones
 
         phones = load_phones(args.phones)
+        checks.phones_fit(phones, duration_s=audio.duration, path=args.phones)
     db = Database.load(args.db, config=overrides)
     name = args.name or Path(args.audio).stem
     syn = synthesize(
@@ -123,7 +142,7 @@ def run_synthesize(args: argparse.Namespace) -> int:
         phones=phones,
         emotion=args.emotion,
         intensity=args.intensity,
-        spans=_spans(args.spans),
+        spans=spans,
         progress=sys.stderr.isatty(),
         name=name,
     )

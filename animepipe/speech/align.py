@@ -144,10 +144,12 @@ def align_file(audio_path: str | os.PathLike, *, transcript: str | None, utteran
         when the track spans the audio.
     """
     from animepipe.audio import read_audio
+    from animepipe.checks import speech_audio
     from animepipe.io.textgrid import write_textgrid
     from animepipe.speech.prosody import prosody_features, save_prosody
 
     audio = read_audio(audio_path).mono()
+    speech_audio(audio.samples, path=audio_path)  # NaN or digital silence: nothing to align
     if textgrid_in is not None:
         table = table_from_textgrid(textgrid_in, utterance=utterance, duration=audio.duration)
         table.attrs["oov"] = {}

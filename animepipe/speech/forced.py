@@ -74,6 +74,12 @@ class AlignParams(Params):
     #: (a stop's closure swallows the pause before it) becomes a pause: the text is aligned
     #: again with an explicit pause there (0: off). Stop closures are shorter than 100 ms.
     min_hidden_pause_ms: float = 100.0
+    # A transcript of another (shorter) sentence still aligns: its few phones are stretched over
+    # the speech. Fewer speech phones per second of speech than this, or one speech phone longer
+    # than max_phone_ms, gives the warning "transcript does not match the audio" (read speech has
+    # 8-15 phones/s; 0 switches the check off).
+    min_phone_rate: float = 4.0
+    max_phone_ms: float = 700.0
     #: Without a transcript: "words" recognises words with the en-us language model and CMU
     #: dictionary, then aligns them (phone loop where that fails); "phones": the phone loop.
     recognizer: str = "words"
@@ -273,6 +279,8 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
     if s.refine_landmarks:
         df = refine_landmarks(df, audio, window=window)
     df.attrs["oov"] = oov
+    if check_pauses:  # a given transcript (recognised words are the audio's by construction)
+        _warn_mismatch(df, where=where, min_rate=s.min_phone_rate, max_s=s.max_phone_ms / 1000.0)
     limit = s.max_speech_in_pause_ms / 1000.0
     if check_pauses and limit > 0:
         found = speech_in_pauses(audio, df, min_pause=limit)
@@ -281,3 +289,18 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
             raise InputError(where, f"audio does not match the transcript: {run:.2f} s of voiced speech "
                                     f"in the pause at {a:.2f}-{b:.2f} s (words missing from the transcript?)")
     return df
+
+
+def _warn_mismatch(df: pd.DataFrame, *, where: str | None, min_rate: float, max_s: float) -> None:
+    """Warn when a forced alignment looks like the transcript of another sentence: too few
+    speech phones per second of speech, or one stretched far beyond a phone's length."""
+    speech = df[df["phone"] != SILENCE]
+    if min_rate <= 0 or speech.empty:
+        return
+    dur = (speech["end"] - speech["start"]).to_numpy(dtype=np.float64)
+    rate = len(speech) / max(float(dur.sum()), 1e-6)
+    k = int(np.argmax(dur))
+    if rate < min_rate or dur[k] > max_s:
+        log.warning("%s: transcript does not match the audio? %.1f phones per second of speech "
+                    "(less than %g is doubtful), the longest %s lasts %.2f s", where or "audio", rate,
+                    min_rate, speech["phone"].iloc[k], dur[k])

@@ -466,15 +466,18 @@ class Synthesis:
         The graph search's result (path, costs).
     meta : dict
         JSON-serialisable: phones, path node ids, costs, emotion used (and classifier
-        probabilities), joins, smoothing cut-offs used, timings in seconds.
+        probabilities), joins, smoothing cut-offs used. The same input gives the same meta.
     curves : dict of str to ndarray
         The smoothed coefficient curves (n_frames, k) per group.
+    timings : dict of str to float
+        Seconds per step (logged; kept out of meta so that reruns are byte-identical).
     """
 
     track: Track
     search: Any
     meta: dict
     curves: dict[str, np.ndarray] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
@@ -484,20 +487,10 @@ def _majority(labels: Sequence[str], weights: Sequence[int]) -> str:
     return max(sorted(acc), key=acc.__getitem__)
 
 
-def _check_spans(spans: Sequence[Sequence[Any]] | None) -> list[Span] | None:
-    if spans is None:
-        return None
-    out = []
-    for s in spans:
-        if len(s) != 4:
-            raise InputError(None, f"a span is (start_s, end_s, emotion, intensity), got {list(s)!r}")
-        start, end, emo, level = float(s[0]), float(s[1]), str(s[2]), float(s[3])
-        if emo not in EMOTIONS:
-            raise InputError(None, f"unknown emotion {emo!r} in a span; known: {', '.join(EMOTIONS)}")
-        if not end > start or not 0 <= level <= 1:
-            raise InputError(None, f"bad span {list(s)!r}: need end > start and intensity in [0, 1]")
-        out.append((start, end, emo, level))
-    return out
+def _check_spans(spans: Sequence[Sequence[Any]] | None, *, duration_s: float = np.inf) -> list[Span] | None:
+    from animepipe.checks import emotion_spans
+
+    return emotion_spans(spans, duration_s=duration_s, source=None)
 
 
 @dataclass(frozen=True)
@@ -576,7 +569,10 @@ def synthesize(
         raise InputError(None, f"intensity must lie in [0, 1], got {intensity}")
     if params.average_n < 1:
         raise InputError(None, f"synthesis.average_n must be >= 1, got {params.average_n}")
-    spans = _check_spans(spans)
+    from animepipe.checks import speech_audio
+
+    speech_audio(audio.samples, path=None)
+    spans = _check_spans(spans, duration_s=audio.duration)
     steps = ["phonemes", "prosody", "emotion", "search", "post-processing", "markers"]
     bar = None
     if progress:
@@ -618,8 +614,9 @@ def synthesize(
     meta = _meta(db, emo, table, result, post, params=params, config=cfg, name=name, n_frames=n_frames,
                  rate=rate, duration_s=mono.duration, path_emotion=path_emotion, applied=applied,
                  intensity=float(intensity), emotion=track.meta["emotion"])
-    meta["timings_s"] = timings
-    return Synthesis(track=track, search=result, meta=meta, curves=post.curves)
+    # run times go to the log (and the rule's benchmark file), not meta.json: reruns give the same bytes
+    log.info("%s: step times %s", name, ", ".join(f"{k} {v:.2f} s" for k, v in timings.items()))
+    return Synthesis(track=track, search=result, meta=meta, curves=post.curves, timings=timings)
 
 
 def _phonemes(mono: Audio, *, phones: pd.DataFrame | None, transcript: str | None, name: str, config: dict,
@@ -865,25 +862,45 @@ def _num(v: Any) -> Any:
 def write_synthesis(outdir: str | os.PathLike, syn: Synthesis, *, audio: Audio) -> None:
     """Write ``outdir/motion.h5`` (Track), ``outdir/motion.c3d`` (with the audio) and ``meta.json``.
 
-    All three are written to temporary names first and renamed together at the end, so a
-    failure leaves none of them.
+    The clip folder is the unit: a new folder is built under a temporary name and renamed into
+    place complete; into an existing folder (which may hold a render or an export) the three
+    are written to temporary names and renamed together under a lock of the folder, so a
+    failure leaves none of them and two writers finishing at once leave one writer's set.
     """
-    import contextlib
+    import fcntl
     import json
+    import shutil
+    import tempfile
 
-    from animepipe.atomic import atomic_path
+    from animepipe.atomic import _DIR_MODE
     from animepipe.io.c3d import write_c3d
 
     out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(17, "exists and is not a folder", str(out))
     text = json.dumps(syn.meta, indent=1, sort_keys=True, default=_json_default) + "\n"
-    with contextlib.ExitStack() as stack:
-        t_track = stack.enter_context(atomic_path(out / "motion.h5"))
-        t_c3d = stack.enter_context(atomic_path(out / "motion.c3d"))
-        t_meta = stack.enter_context(atomic_path(out / "meta.json"))
-        syn.track.save(t_track)
-        write_c3d(t_c3d, syn.track, audio=audio.mono())
-        t_meta.write_text(text, encoding="utf-8")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmpdir", dir=out.parent))
+    try:
+        syn.track.save(tmp / "motion.h5")
+        write_c3d(tmp / "motion.c3d", syn.track, audio=audio.mono())
+        (tmp / "meta.json").write_text(text, encoding="utf-8")
+        os.chmod(tmp, _DIR_MODE)
+        try:
+            os.rename(tmp, out)  # a new clip folder appears complete
+            return
+        except OSError:
+            if not out.is_dir():
+                raise
+        fd = os.open(out, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)  # writers finishing at once: one set, not a mix
+            for name in ("motion.h5", "motion.c3d", "meta.json"):
+                os.replace(tmp / name, out / name)
+        finally:
+            os.close(fd)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _json_default(o: Any) -> Any:
