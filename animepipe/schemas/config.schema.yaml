@@ -112,6 +112,12 @@ properties:
       recognizer: {type: string, enum: [words, phones], default: words, description: "without a transcript: words (en-us language model + CMU dictionary, then forced alignment of the words; phone loop where that fails) or phones (phone loop only)"}
       min_word_confidence: {type: number, minimum: 0, maximum: 1, default: 0.0, description: "word recognition whose mean word posterior is below this falls back to the phone loop (0: never)"}
       language_weight: {type: number, exclusiveMinimum: 0, default: 6.5, description: "word recognition: language model weight (pocketsphinx lw; 4 gave fewer word errors but about the same phone errors at twice the time)"}
+      word_max_hmms: {type: integer, minimum: -1, default: 3000, description: "word recognition: at most this many HMMs active per frame (pocketsphinx maxhmmpf; -1: no limit)"}
+      word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
+      recognized_alignment: {type: string, enum: [decoded, realign], default: decoded, description: "recognised words: phones aligned within the decoded words (one pass) or the text aligned again like a transcript"}
+      word_max_hmms: {type: integer, minimum: -1, default: 3000, description: "word recognition: at most this many HMMs active per frame (pocketsphinx maxhmmpf; -1: no limit)"}
+      word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
+      recognized_alignment: {type: string, enum: [decoded, realign], default: decoded, description: "recognised words: phones aligned within the decoded words (one pass) or the text aligned again like a transcript"}
   prosody:
     type: object
     default: {}

@@ -85,6 +85,17 @@ class AlignParams(Params):
     #: the phone error rate of the same 29 GRID/LRS2/CREMA-D/praatio clips only from 0.430 to
     #: 0.423 (bench align), at twice the decoding time.
     language_weight: float = 6.5
+    #: Word recognition: at most this many HMMs active per frame (pocketsphinx ``maxhmmpf``; the
+    #: model's 30000 is about real time on one core; -1: no limit). Measured in bench align
+    #: (README): the cut keeps the phone error rate and is the largest speed-up.
+    word_max_hmms: int = 3000
+    #: Word recognition: pocketsphinx's second, flat-lexicon pass (``fwdflat``): off, it cost
+    #: a fifth of the decoding time and gave no fewer phone errors.
+    word_fwdflat: bool = False
+    #: Recognised words: "decoded" aligns the phones within the recognition's own words and
+    #: pauses (one phone pass on the word decoder); "realign" aligns the recognised text again
+    #: from scratch like a transcript (word pass, phone passes with ``sub_frame_shifts``).
+    recognized_alignment: str = "decoded"
 
     @property
     def margin_db(self) -> float | None:
@@ -201,6 +212,15 @@ def _decode_align(dec, pcm: bytes, text: str, *, shifts: int = 1):
     dec.start_utt()
     dec.process_raw(pcm, full_utt=True)
     dec.end_utt()
+    return phone_passes(dec, pcm, shifts=shifts)
+
+
+def phone_passes(dec, pcm: bytes, *, shifts: int = 1):
+    """Phone alignment within the word sequence the decoder's last search found.
+
+    That search may be a word alignment (``set_align_text``) or a language-model decode: the
+    phones are aligned within its words and pauses. Segments as :func:`_decode_align` gives.
+    """
     runs = []
     for k in range(max(1, int(shifts))):
         delay = int(round(k * 160 / shifts))  # samples at 16 kHz; a frame is 160
@@ -226,6 +246,39 @@ def _decode_align(dec, pcm: bytes, text: str, *, shifts: int = 1):
 
 
 
+def refine_alignment(table: pd.DataFrame, audio: Audio, *, pcm: bytes, words: list[str],
+                     config: AlignParams, dec, utterance: str = "", where: str | None = None,
+                     shifts: int | None = None) -> pd.DataFrame:
+    """Hidden-pause realignment and the boundary refinements of an aligned phoneme table.
+
+    ``words`` are the table's words in order (all in ``dec``'s dictionary); ``dec`` the
+    forced-alignment decoder that realigns them with explicit pauses where
+    :func:`hidden_pauses` finds some, with ``shifts`` phone passes (default
+    ``sub_frame_shifts``).
+    """
+    s = config
+    offset, edge = s.time_offset_ms / 1000.0, s.edge_silence_ms / 1000.0
+    window = s.refine_window_ms / 1000.0
+    df = table
+    gaps = hidden_pauses(audio, df, min_pause=s.min_hidden_pause_ms / 1000.0)
+    if gaps:
+        # align again with explicit pauses there; keep the first result if that fails
+        marked = [w + (" <sil>" if k in gaps else "") for k, w in enumerate(words)]
+        try:
+            segs = _decode_align(dec, pcm, " ".join(marked),
+                                 shifts=int(s.sub_frame_shifts if shifts is None else shifts))
+            df = table_from_segments(segs, duration=audio.duration, utterance=utterance, offset=offset,
+                                     edge=edge)
+            log.info("%s: pauses hidden in phones after words %s", where, [words[k] for k in sorted(gaps)])
+        except RuntimeError as exc:
+            log.info("%s: alignment with explicit pauses failed (%s)", where, exc)
+    if s.refine_pauses:
+        df = refine_pauses(df, audio, window=window, margin_db=s.margin_db)
+    if s.refine_landmarks:
+        df = refine_landmarks(df, audio, window=window)
+    return df
+
+
 def force_align(audio: Audio, transcript: str, *, utterance: str = "",
                 config: AlignParams | dict | None = None, where: str | None = None,
                 check_pauses: bool = True) -> pd.DataFrame:
@@ -238,7 +291,6 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
     duration = audio.duration
     pcm = _pcm16(audio)
     offset, edge = s.time_offset_ms / 1000.0, s.edge_silence_ms / 1000.0
-    window = s.refine_window_ms / 1000.0
     words = normalize_text(transcript)
     if not words:
         raise InputError(where, f"transcript has no words to align: {transcript!r}")
@@ -258,20 +310,8 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
         raise InputError(where, "the decoder could not align the audio to the transcript "
                                 f"({len(words)} words, {duration:.2f} s): audio and text do not match?")
     df = table_from_segments(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
-    gaps = hidden_pauses(audio, df, min_pause=s.min_hidden_pause_ms / 1000.0)
-    if gaps:
-        # align again with explicit pauses there; keep the first result if that fails
-        marked = [w + (" <sil>" if k in gaps else "") for k, w in enumerate(words)]
-        try:
-            segs = _decode_align(dec, pcm, " ".join(marked), shifts=int(s.sub_frame_shifts))
-            df = table_from_segments(segs, duration=duration, utterance=utterance, offset=offset, edge=edge)
-            log.info("%s: pauses hidden in phones after words %s", where, [words[k] for k in sorted(gaps)])
-        except RuntimeError as exc:
-            log.info("%s: alignment with explicit pauses failed (%s)", where, exc)
-    if s.refine_pauses:
-        df = refine_pauses(df, audio, window=window, margin_db=s.margin_db)
-    if s.refine_landmarks:
-        df = refine_landmarks(df, audio, window=window)
+    df = refine_alignment(df, audio, pcm=pcm, words=words, config=s, dec=dec, utterance=utterance,
+                          where=where)
     df.attrs["oov"] = oov
     limit = s.max_speech_in_pause_ms / 1000.0
     if check_pauses and limit > 0:

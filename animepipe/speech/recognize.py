@@ -25,7 +25,17 @@ import pandas as pd
 from animepipe.audio import Audio
 from animepipe.errors import InputError
 from animepipe.speech.boundaries import refine_pauses
-from animepipe.speech.forced import _FILLERS, AlignParams, _fresh_features, _pcm16, align_params, force_align
+from animepipe.speech.forced import (
+    _FILLERS,
+    AlignParams,
+    _fresh_features,
+    _pcm16,
+    align_params,
+    decoder,
+    force_align,
+    phone_passes,
+    refine_alignment,
+)
 from animepipe.speech.phones import table_from_segments
 
 log = logging.getLogger(__name__)
@@ -37,14 +47,15 @@ _ALLPHONE: set[int] = set()  # decoders that have the phone-loop search
 def word_decoder(params: AlignParams):
     """One language-model decoder per process and setting (start-up about 0.5 s).
 
-    pocketsphinx's own beams (the aligner's wide ones make LM search far slower) and lattice
-    rescoring on, which gives the word posteriors.
+    pocketsphinx's own beams (the aligner's wide ones make LM search far slower), at most
+    ``word_max_hmms`` HMMs a frame, and lattice rescoring on, which gives the word posteriors.
     """
-    key = (bool(params.remove_noise), float(params.language_weight))
+    key = (bool(params.remove_noise), float(params.language_weight), int(params.word_max_hmms),
+           bool(params.word_fwdflat))
     if key not in _WORD_DECODERS:
         from pocketsphinx import Decoder
 
-        dec = Decoder(samprate=16000, lw=key[1], loglevel="FATAL")
+        dec = Decoder(samprate=16000, lw=key[1], maxhmmpf=key[2], fwdflat=key[3], loglevel="FATAL")
         if dec.config["remove_noise"] != key[0]:
             dec.config["remove_noise"] = key[0]  # as in align.decoder: applies after reinit_feat
             dec.reinit_feat()
@@ -61,10 +72,15 @@ def recognize_words(audio: Audio, *, config: dict | AlignParams | None = None) -
         Fillers and pauses dropped; pronunciation variants ("the(2)") as the plain word; times
         are decoder frame times (10 ms), posteriors in [0, 1].
     """
-    dec = word_decoder(align_params(config))
+    return _decode_words(word_decoder(align_params(config)), _pcm16(audio))
+
+
+def _decode_words(dec, pcm: bytes) -> list[tuple]:
+    """:func:`recognize_words` on 16-bit PCM; the decoder keeps the hypothesis for phone passes."""
+    dec.activate_search()  # the language model (a phone pass switches to state alignment)
     _fresh_features(dec)
     dec.start_utt()
-    dec.process_raw(_pcm16(audio), full_utt=True)
+    dec.process_raw(pcm, full_utt=True)
     dec.end_utt()
     if dec.hyp() is None:
         return []
@@ -128,7 +144,12 @@ def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams |
         return recognize_phones(audio, utterance=utterance, config=s)
     if s.recognizer != "words":
         raise InputError(where, f"align.recognizer must be 'words' or 'phones', got {s.recognizer!r}")
-    words = recognize_words(audio, config=s)
+    if s.recognized_alignment not in ("decoded", "realign"):
+        raise InputError(where, "align.recognized_alignment must be 'decoded' or 'realign', "
+                                f"got {s.recognized_alignment!r}")
+    pcm = _pcm16(audio)
+    dec = word_decoder(s)
+    words = _decode_words(dec, pcm)
     conf = sum(w[3] for w in words) / len(words) if words else 0.0
     reason = None
     if not words:
@@ -137,8 +158,12 @@ def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams |
         reason = f"mean word posterior {conf:.2f} < {s.min_word_confidence}"
     else:
         try:
-            df = force_align(audio, " ".join(w[0] for w in words), utterance=utterance, config=s,
-                             where=where, check_pauses=False)
+            if s.recognized_alignment == "decoded":
+                df = _align_decoded(audio, pcm, dec, [w[0] for w in words], config=s, utterance=utterance,
+                                    where=where)
+            else:
+                df = force_align(audio, " ".join(w[0] for w in words), utterance=utterance, config=s,
+                                 where=where, check_pauses=False)
         except InputError as exc:
             reason = f"the recognised words did not align ({exc.message})"
         else:
@@ -150,6 +175,30 @@ def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams |
             return df
     log.warning("%s: no transcript and %s: phone-loop recognition (lower quality)", where, reason)
     return recognize_phones(audio, utterance=utterance, config=s)
+
+
+def _align_decoded(audio: Audio, pcm: bytes, dec, words: list[str], *, config: AlignParams,
+                   utterance: str, where: str) -> pd.DataFrame:
+    """Phones within the words and pauses the language-model decode just found.
+
+    One phone pass on the word decoder (the word times are known: no word-alignment pass), in
+    the pronunciation variant the decoder chose; then the refinements of
+    :func:`~animepipe.speech.forced.force_align` (a hidden pause realigns the words with the
+    forced aligner, with one phone pass).
+    """
+    s = config
+    try:
+        segs = phone_passes(dec, pcm, shifts=1)
+    except RuntimeError as exc:
+        raise InputError(where, f"no phone alignment of the decoded words ({exc})") from exc
+    finally:
+        dec.activate_search()
+    df = table_from_segments(segs, duration=audio.duration, utterance=utterance,
+                             offset=s.time_offset_ms / 1000.0, edge=s.edge_silence_ms / 1000.0)
+    df = refine_alignment(df, audio, pcm=pcm, words=words, config=s, dec=decoder(s), utterance=utterance,
+                          where=where, shifts=1)
+    df.attrs["oov"] = {}
+    return df
 
 
 def _phone_confidence(table: pd.DataFrame, words: list[tuple]) -> list[float]:
