@@ -114,10 +114,14 @@ properties:
       language_weight: {type: number, exclusiveMinimum: 0, default: 6.5, description: "word recognition: language model weight (pocketsphinx lw; 4 gave fewer word errors but about the same phone errors at twice the time)"}
       word_max_hmms: {type: integer, minimum: -1, default: 3000, description: "word recognition: at most this many HMMs active per frame (pocketsphinx maxhmmpf; -1: no limit)"}
       word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
-      recognized_alignment: {type: string, enum: [decoded, realign], default: decoded, description: "recognised words: phones aligned within the decoded words (one pass) or the text aligned again like a transcript"}
+      recognized_alignment: {type: string, enum: [realign, decoded], default: realign, description: "recognised words: aligned again like a transcript, or phones aligned within the decoded words (one pass)"}
+      recognized_sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 1, description: "sub_frame_shifts of the alignment of recognised words"}
+      recognized_sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 1, description: "sub_frame_shifts of the alignment of recognised words"}
       word_max_hmms: {type: integer, minimum: -1, default: 3000, description: "word recognition: at most this many HMMs active per frame (pocketsphinx maxhmmpf; -1: no limit)"}
       word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
-      recognized_alignment: {type: string, enum: [decoded, realign], default: decoded, description: "recognised words: phones aligned within the decoded words (one pass) or the text aligned again like a transcript"}
+      recognized_alignment: {type: string, enum: [realign, decoded], default: realign, description: "recognised words: aligned again like a transcript, or phones aligned within the decoded words (one pass)"}
+      recognized_sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 1, description: "sub_frame_shifts of the alignment of recognised words"}
+      recognized_sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 1, description: "sub_frame_shifts of the alignment of recognised words"}
   prosody:
     type: object
     default: {}

@@ -92,10 +92,15 @@ class AlignParams(Params):
     #: Word recognition: pocketsphinx's second, flat-lexicon pass (``fwdflat``): off, it cost
     #: a fifth of the decoding time and gave no fewer phone errors.
     word_fwdflat: bool = False
-    #: Recognised words: "decoded" aligns the phones within the recognition's own words and
-    #: pauses (one phone pass on the word decoder); "realign" aligns the recognised text again
-    #: from scratch like a transcript (word pass, phone passes with ``sub_frame_shifts``).
-    recognized_alignment: str = "decoded"
+    #: Recognised words: "realign" aligns the recognised text again like a transcript (word
+    #: pass and phone passes on the aligner's decoder); "decoded" aligns the phones within the
+    #: recognition's own words and pauses (one phone pass on the word decoder: measured slower,
+    #: 0.053 against 0.040 CPU s per s of audio, and 1 point fewer boundaries within 20 ms of
+    #: the transcript's alignment).
+    recognized_alignment: str = "realign"
+    #: Recognised words: ``sub_frame_shifts`` of their alignment (a second phone pass cost 60 %
+    #: more alignment time and gave no more boundaries within 20 ms of the transcript's).
+    recognized_sub_frame_shifts: int = 1
 
     @property
     def margin_db(self) -> float | None:

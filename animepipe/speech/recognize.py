@@ -2,8 +2,13 @@
 
 ``recognizer: words`` (the default) decodes the words with the en-us trigram language model
 and CMU dictionary that the pocketsphinx wheel ships (nothing is downloaded), then aligns the
-recognised words with the forced aligner (:func:`animepipe.speech.align.force_align`, with all
-its boundary refinements). Each word gets its posterior probability from the decoder's
+recognised words like a transcript (``recognized_alignment: realign``,
+:func:`animepipe.speech.forced.force_align` with ``recognized_sub_frame_shifts`` phone passes
+and all its boundary refinements), or aligns the phones within the decoded words and pauses
+(``decoded``: one phone pass on the word decoder, no word pass; measured slower).
+The language-model search is most of the time (0.34 of 0.4 CPU s per s of audio);
+``word_max_hmms`` (pocketsphinx ``maxhmmpf``) and ``word_fwdflat`` trade its speed against
+accuracy (figures in the README). Each word gets its posterior probability from the decoder's
 lattice; each phone the posterior of its word (``attrs["confidence"]``). Where word
 recognition finds no words, the words' mean posterior is below ``min_word_confidence``, or the
 words cannot be aligned, the clip falls back to the phone loop.
@@ -16,6 +21,7 @@ selectable for comparison and speed (about 9x faster).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import re
@@ -162,7 +168,8 @@ def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams |
                 df = _align_decoded(audio, pcm, dec, [w[0] for w in words], config=s, utterance=utterance,
                                     where=where)
             else:
-                df = force_align(audio, " ".join(w[0] for w in words), utterance=utterance, config=s,
+                once = dataclasses.replace(s, sub_frame_shifts=s.recognized_sub_frame_shifts)
+                df = force_align(audio, " ".join(w[0] for w in words), utterance=utterance, config=once,
                                  where=where, check_pauses=False)
         except InputError as exc:
             reason = f"the recognised words did not align ({exc.message})"
