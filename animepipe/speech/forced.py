@@ -90,7 +90,7 @@ class AlignParams(Params):
     #: (README): the cut keeps the phone error rate and is the largest speed-up.
     word_max_hmms: int = 3000
     #: Word recognition: pocketsphinx's second, flat-lexicon pass (``fwdflat``): off, it cost
-    #: a fifth of the decoding time and gave no fewer phone errors.
+    #: a fifth of the decoding time and gave no fewer word errors (5 GRID/LRS2 clips, 46 words).
     word_fwdflat: bool = False
     #: Recognised words: "realign" aligns the recognised text again like a transcript (word
     #: pass and phone passes on the aligner's decoder); "decoded" aligns the phones within the
