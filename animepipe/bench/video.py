@@ -123,7 +123,9 @@ def _prepare(cap: Path, r: Path, *, cfg: dict) -> None:
                 tr.save(r / "recorded" / f"{u}.h5")
                 bridged.save(tp)
         if not Path(lr.prosody(u)).exists():
-            align_file(ap, transcript=row.transcript, utterance=u, config=cfg,
+            # no transcript (a clip of real2): recognized
+            text = row.transcript if isinstance(row.transcript, str) and row.transcript.strip() else None
+            align_file(ap, transcript=text, utterance=u, config=cfg,
                        phones=lr.phones(u), prosody=lr.prosody(u),
                        rate=tr.rate, n_frames=tr.n_frames)
 

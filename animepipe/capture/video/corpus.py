@@ -79,6 +79,15 @@ class Clip:
     speaker: str
 
 
+@dataclass
+class _Decoded:
+    """What :func:`build_capture` keeps of a decoded clip once it is tracked."""
+
+    rate: float
+    n_frames: int
+    audio: object
+
+
 def _safe(s: str) -> str:
     s = re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_.-")
     return s or "clip"
@@ -268,9 +277,11 @@ def build_capture(
             raise InputError(c.path, "no face found in any frame")
         markers[c.utterance] = m
         pose_points[c.utterance] = to_pipeline_axes(lm[:, list(POSE_LANDMARKS)]) * mm_per_px
-        videos[c.utterance] = video
         facts[c.utterance] = {"video_rate": video.rate, "video_frames": video.n_frames,
                               "tracked_share": float(ok.mean()), "mm_per_pixel": mm_per_px}
+        # the frames are not needed past tracking: a 1080p clip of 20 s holds gigabytes
+        videos[c.utterance] = _Decoded(rate=video.rate, n_frames=video.n_frames, audio=video.audio)
+        del lm, video
     norm_info: dict = {}
     if opts.normalise_speakers:
         markers, norm_info = normalise_speakers(markers, speakers={c.utterance: c.speaker for c in clips},

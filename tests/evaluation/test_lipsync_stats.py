@@ -1,0 +1,64 @@
+"""The statistics of ``animepipe bench lipsync``: lagged r, best lag, bootstrap interval, speaker folds."""
+
+import numpy as np
+import pytest
+
+from animepipe.bench.lipsync import best_lag, bootstrap_ci, lagged_r, speaker_folds
+
+
+def _curve(n=200, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.convolve(rng.standard_normal(n + 10), np.ones(5) / 5, mode="same")[5:n + 5]
+
+
+@pytest.mark.parametrize("delay", [-2, -1, 0, 1, 2])
+def test_best_lag_finds_the_delay_with_its_sign(delay):
+    a = _curve()
+    late = np.roll(a, delay)  # late[t + delay] == a[t]: synthesized `delay` frames late
+    lag, r = best_lag(lagged_r(a, late))
+    assert lag == delay
+    assert r == pytest.approx(1.0, abs=1e-6)
+
+
+def test_lagged_r_leaves_nan_frames_out_and_lag0_is_plain_pearson():
+    a, b = _curve(seed=1), _curve(seed=2)
+    rs = lagged_r(a, b)
+    assert rs[0] == pytest.approx(np.corrcoef(a, b)[0, 1])
+    a2 = a.copy()
+    a2[:10] = np.nan
+    assert lagged_r(a2, b)[0] == pytest.approx(np.corrcoef(a[10:], b[10:])[0, 1])
+
+
+def test_best_lag_prefers_the_smaller_lag_on_ties_and_handles_all_nan():
+    assert best_lag({-1: 0.5, 0: 0.5, 1: 0.5}) == (0, 0.5)
+    lag, r = best_lag({-1: float("nan"), 0: float("nan")})
+    assert lag == 0 and np.isnan(r)
+
+
+def test_bootstrap_interval_covers_the_mean_and_narrows_with_more_clips():
+    rng = np.random.default_rng(3)
+    few, many = rng.normal(0.4, 0.2, 10), rng.normal(0.4, 0.2, 400)
+    lo, hi = bootstrap_ci(few)
+    assert lo < np.mean(few) < hi
+    lo2, hi2 = bootstrap_ci(many)
+    assert lo2 < np.mean(many) < hi2
+    assert hi2 - lo2 < (hi - lo) / 3
+    # ~ +-1.96 standard errors
+    assert (hi2 - lo2) == pytest.approx(2 * 1.96 * np.std(many) / np.sqrt(len(many)), rel=0.2)
+
+
+def test_bootstrap_interval_ignores_nan_and_needs_two_values():
+    assert np.isnan(bootstrap_ci([0.3, float("nan")])).all()
+    assert bootstrap_ci([0.2, 0.4, float("nan")], seed=1) == bootstrap_ci([0.2, 0.4], seed=1)
+
+
+def test_speaker_folds_never_split_a_speaker():
+    speakers = {f"c{i}": f"s{i % 7}" for i in range(30)} | {f"d{i}": "big" for i in range(6)}
+    folds = speaker_folds(speakers, k=5)
+    assert len(folds) == 5
+    assert sorted(u for f in folds for u in f) == sorted(speakers)
+    for f in folds:
+        others = {speakers[u] for g in folds if g is not f for u in g}
+        assert not {speakers[u] for u in f} & others
+    sizes = [len(f) for f in folds]
+    assert max(sizes) - min(sizes) <= 6
