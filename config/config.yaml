@@ -24,7 +24,8 @@ clean:
   frame_rate: 120            # the session's marker rate, Hz (null: any)
   max_av_mismatch_s: 0.1     # audio may be this much longer or shorter than the motion
   silence_dbfs: -55          # audio quieter than this RMS level is "silent"
-  max_clipped_share: 0.001   # share of samples at full scale above which audio is "clipped"
+  max_clipped_share: 0.01    # share of samples at full scale above which audio is "clipped" (rejected)
+  warn_clipped_share: 0.001  # ... above which it is a warning (real broadcast speech: up to ~0.3 %)
   min_audio_corr: 0.5        # WAV vs C3D audio channel: lowest cross-correlation that "agrees"
   max_audio_offset_s: 0.5    # search range of that cross-correlation
   sync_audio: true           # shift the WAV onto the C3D clock by the measured offset

@@ -42,13 +42,13 @@ log = logging.getLogger(__name__)
 CORPORA = ("grid", "lrs2", "cremad")
 
 
-def real2_clips(folder: Path, *, cfg: dict, cache: Path) -> list:
+def real2_clips(folder: Path, *, cfg: dict, cache: Path, smallest: int | None = None) -> list:
     """The talking-face clips of ``real2/video`` (no transcripts), speakers from its ``clips.tsv``.
 
     Utterance ids ``real2_{source}_{stem}``, emotion neutral. The transcript is **recognized**
     (:func:`animepipe.speech.recognize.recognize_words`, cached in ``cache``: JSON clip ->
     words): the database aligns those words as it would a given transcript. A clip where
-    nothing is recognized is left out.
+    nothing is recognized is left out. ``smallest``: only that many clips, the smallest files.
     """
     import json
 
@@ -64,7 +64,10 @@ def real2_clips(folder: Path, *, cfg: dict, cache: Path) -> list:
         spk = dict(zip(df["file"], df["speaker"]))
     words = json.loads(cache.read_text()) if cache.exists() else {}
     out = []
-    for p in find_videos(folder):
+    paths = find_videos(folder)
+    if smallest is not None:
+        paths = sorted(sorted(paths, key=lambda p: p.stat().st_size)[:smallest])
+    for p in paths:
         rel = p.relative_to(folder).as_posix()
         utt = f"real2_{_safe('_'.join(p.parent.relative_to(folder).parts))}_{_safe(p.stem)}"
         if utt not in words:
@@ -81,7 +84,7 @@ def real2_clips(folder: Path, *, cfg: dict, cache: Path) -> list:
     return out
 
 
-def all_clips(shared: Path, *, cfg: dict, cache: Path) -> list:
+def all_clips(shared: Path, *, cfg: dict, cache: Path, quick: bool = False) -> list:
     """Every real clip: GRID, LRS2, CREMA-D of ``shared/real`` and ``shared/real2/video``."""
     from animepipe.capture.video.corpus import discover_clips
 
@@ -90,7 +93,7 @@ def all_clips(shared: Path, *, cfg: dict, cache: Path) -> list:
         if c.utterance.startswith("grid_"):
             c.speaker = grid_speaker(c.utterance)
     if (shared / "real2" / "video").is_dir():
-        clips += real2_clips(shared / "real2" / "video", cfg=cfg, cache=cache)
+        clips += real2_clips(shared / "real2" / "video", cfg=cfg, cache=cache, smallest=6 if quick else None)
     return clips
 
 
@@ -103,8 +106,9 @@ MIN_TRACKED = 0.5
 K_FOLDS = 5
 MAX_LAG = 2
 BOOTSTRAP = 2000
-#: as bench video: one GRID clip (brbk7n) has 0.3 % of its samples at full scale
-CLEAN_OVERRIDES = {"max_clipped_share": 0.02}
+#: none: the defaults now accept real broadcast speech (GRID brbk7n: 0.3 % of its samples at full
+#: scale is a warning, clean.warn_clipped_share; rejected above clean.max_clipped_share, 1 %)
+CLEAN_OVERRIDES: dict = {}
 METHODS = ("anime", "mean_pose", "acoustic_ridge", "refiner_without_graph")
 CONDITIONS = ("no_transcript", "transcript")
 GOALS = {"r0_no_transcript_grid_lrs2": 0.5, "mean_best_lag_frames_abs": 0.3}
@@ -461,12 +465,10 @@ def run(args) -> dict:
     with workdir(args.workdir) as root:
         wd = root / "lipsync"
         t0 = time.perf_counter()
-        clips = all_clips(shared, cfg=cfg, cache=wd / "real2_recognized_words.json")
+        clips = all_clips(shared, cfg=cfg, cache=wd / "real2_recognized_words.json", quick=args.quick)
         if args.quick:  # 2 clips of each real corpus, the 6 smallest files of real2
             pick = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k + "_")][:2]]
-            small = sorted((c for c in clips if c.utterance.startswith("real2_")),
-                           key=lambda c: c.path.stat().st_size)
-            clips = pick + small[:6]
+            clips = pick + [c for c in clips if c.utterance.startswith("real2_")]
         clips, dropped = _usable(clips, wd / "landmarks", cfg=cfg)
         t_track = time.perf_counter() - t0
         cap = wd / ("capture_quick" if args.quick else "capture")

@@ -9,7 +9,8 @@ raised as :class:`~animepipe.errors.InputError` naming the file and the problem:
 - the C3D: truncated or corrupt; a marker the config names but the file lacks; a marker missing
   in more than ``markers.max_gap_share`` of the frames; a frame rate other than the session's;
   NaN or infinite coordinates outside gaps (a gap is a frame where all three are NaN);
-- the audio: silent, clipped, or longer or shorter than the motion by more than
+- the audio: silent, clipped (more than ``clean.max_clipped_share`` of the samples at full
+  scale; above ``clean.warn_clipped_share`` a warning), or longer or shorter than the motion by more than
   ``clean.max_av_mismatch_s``; stereo is mixed down with a warning. When the C3D also carries
   the audio on an analog channel, the two are cross-correlated: the offset is reported (and the
   WAV shifted onto the motion's clock), and audio that does not match is rejected.
@@ -44,7 +45,8 @@ class IngestParams:
     max_av_mismatch_s: float = 0.1
     silence_dbfs: float = -55.0
     clip_level: float = 0.999
-    max_clipped_share: float = 0.001
+    max_clipped_share: float = 0.01
+    warn_clipped_share: float = 0.001
     max_audio_offset_s: float = 0.5
     min_audio_corr: float = 0.5
     sync_audio: bool = True
@@ -161,6 +163,12 @@ def check_audio(audio: Audio, *, params: IngestParams, path: str | os.PathLike) 
             f"clipped audio: {100 * clipped:.2f}% of the samples at full scale "
             f"(at most {100 * params.max_clipped_share:.2f}% allowed)",
         )
+    if clipped > params.warn_clipped_share:
+        # broadcast and webcam speech peaks at full scale now and then (GRID brbk7n: 0.3 % of
+        # its samples) and is still good speech: a warning, not a rejection
+        msg = f"{100 * clipped:.2f}% of the audio samples at full scale (some clipping)"
+        log.warning("%s: %s", path, msg)
+        warnings.append(msg)
     if audio.n_channels > 1:
         msg = f"{audio.n_channels}-channel audio mixed down to mono"
         log.warning("%s: %s", path, msg)

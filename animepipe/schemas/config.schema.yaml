@@ -59,7 +59,8 @@ properties:
       max_av_mismatch_s: {type: number, minimum: 0, default: 0.1, description: audio vs motion duration tolerance, s}
       silence_dbfs: {type: number, maximum: 0, default: -55, description: RMS level below which audio is silent, dBFS}
       clip_level: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.999, description: magnitude counted as full scale}
-      max_clipped_share: {type: number, minimum: 0, maximum: 1, default: 0.001, description: share of full-scale samples above which audio is clipped}
+      max_clipped_share: {type: number, minimum: 0, maximum: 1, default: 0.01, description: share of full-scale samples above which audio is clipped (rejected)}
+      warn_clipped_share: {type: number, minimum: 0, maximum: 1, default: 0.001, description: share of full-scale samples above which a warning is given}
       min_audio_corr: {type: number, minimum: -1, maximum: 1, default: 0.5, description: lowest WAV vs C3D-audio cross-correlation accepted}
       max_audio_offset_s: {type: number, exclusiveMinimum: 0, default: 0.5, description: lag range searched by the cross-correlation, s}
       sync_audio: {type: boolean, default: true, description: shift the WAV onto the C3D clock by the measured offset}

@@ -254,6 +254,19 @@ def test_clipped_audio(tmp_path, config, capsys):
     assert_rejected(cap, config, tmp_path, capsys, names=cap["wav"], says="clipped audio")
 
 
+def test_a_few_full_scale_peaks_warn_but_are_accepted(tmp_path, config, capsys, caplog):
+    """Real broadcast speech (GRID brbk7n: 0.3 % of samples at full scale) is not rejected."""
+    wav = speech(N / RATE).astype(np.float32)
+    wav = 0.5 * wav / np.abs(wav).max()
+    peaks = np.linspace(0, len(wav) - 1, int(0.003 * len(wav))).astype(int)
+    wav[peaks] = 1.0
+    cap = make_capture(tmp_path / "data", wav=wav, analog=False)
+    with caplog.at_level("WARNING"):
+        rc, err, outs = run_clean(cap, config, tmp_path / "out", capsys)
+    assert rc == 0, err
+    assert "full scale" in caplog.text
+
+
 def test_stereo_audio_is_mixed_down_with_a_warning(tmp_path, config, capsys, caplog):
     mono = speech(N / RATE)
     stereo = np.stack([mono, 0.5 * mono], axis=1)
