@@ -330,6 +330,9 @@ def _fit_fold_baselines(r: Path, train: list[str], *, model, tracks: dict, emoti
                               emotion=emo, group=u, prosody=x[:, 13:]))
     ridge = RidgeBaseline(context=10, stride=5).fit(feats, coeffs, groups=("lips", "upper"))
     refiner = LipRefiner.from_config(cfg, rate=float(tracks[train[0]].rate)).fit(samples)
+    # its fallback, "the synthesized lips as they are", would be a constant mouth here: the
+    # baseline is the regression itself (penalty and audio window still chosen by cross-validation)
+    refiner.identity_ = False
     return ridge, refiner
 
 
@@ -492,12 +495,8 @@ def run(args) -> dict:
         per = _evaluate(wd, r, cap, folds, cfg=cfg, sheet=sheet, speakers=speakers, emotion=emotion,
                         has_text=has_text, facts=facts, tag=tag)
         t_eval = time.perf_counter() - t0 - t_track - t_prep
-        curve = {"100": _summary(per, "anime_no_transcript_r0", ci=False)["mean"]}
-        for frac in (0.25, 0.5):
-            sub = _evaluate(wd, r, cap, folds, cfg=cfg, sheet=sheet, speakers=speakers, emotion=emotion,
-                            has_text=has_text, facts=facts, tag=f"{tag}_{int(frac * 100)}", fraction=frac,
-                            methods=("anime",), conditions=("no_transcript",))
-            curve[str(int(frac * 100))] = _summary(sub, "anime_no_transcript_r0", ci=False)["mean"]
+        pd.DataFrame([{"utterance": u, **per[u]} for u in utts]).to_csv(
+            wd / f"per_clip_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
         gl = ("grid", "lrs2")
         out: dict = {"clips": len(utts),
                      "clips_by_corpus": {k: sum(per[u]["corpus"] == k for u in utts)
@@ -537,17 +536,25 @@ def run(args) -> dict:
         out.update(_per_ver(r, [u for u in utts if has_text[u]]))
         rs = [v for v in rec_seconds.values() if np.isfinite(v)]
         out["seconds_recognition_per_clip"] = round(float(np.mean(rs)), 2) if rs else None
-        out["learning_curve_r0_no_transcript"] = curve
-        out["learning_curve_training_clips"] = {"25": "25 %", "50": "50 %", "100": "all"}
         out["clean_overrides"] = CLEAN_OVERRIDES
         out["goals"] = GOALS
         out["lag_sign"] = "positive: synthesized mouth later than the video"
         out["seconds_tracking"] = round(t_track, 1)
         out["seconds_capture_clean_align"] = round(t_prep, 1)
         out["seconds_evaluation"] = round(t_eval, 1)
-        out["seconds_total"] = round(time.perf_counter() - t0, 1)
         out["quick"] = bool(args.quick)
-        pd.DataFrame([{"utterance": u, **per[u]} for u in utts]).to_csv(
-            wd / f"per_clip_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
+        # written before the learning curve (its 10 smaller databases take a while)
+        (wd / f"figures_{tag}.json").write_text(json.dumps(out, indent=1, default=str))
+        curve = {"100": out["r0_no_transcript"]}
+        sizes = {"100": len(utts) - min(len(f) for f in folds)}
+        for frac in (0.5, 0.25):
+            sub = _evaluate(wd, r, cap, folds, cfg=cfg, sheet=sheet, speakers=speakers, emotion=emotion,
+                            has_text=has_text, facts=facts, tag=f"{tag}_{int(frac * 100)}", fraction=frac,
+                            methods=("anime",), conditions=("no_transcript",))
+            curve[str(int(frac * 100))] = _summary(sub, "anime_no_transcript_r0", ci=False)["mean"]
+            sizes[str(int(frac * 100))] = max(2, int(round(frac * sizes["100"])))
+        out["learning_curve_r0_no_transcript"] = {k: curve[k] for k in ("25", "50", "100") if k in curve}
+        out["learning_curve_training_clips_about"] = sizes
+        out["seconds_total"] = round(time.perf_counter() - t0, 1)
         (wd / f"figures_{tag}.json").write_text(json.dumps(out, indent=1, default=str))
         return out
