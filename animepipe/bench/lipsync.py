@@ -8,7 +8,7 @@ Every clip gets two phone tables: ``phones/`` (forced alignment of its transcrip
 one, else recognized: what a database is built from) and ``phones_rec/`` (recognized without
 the transcript, :mod:`animepipe.speech.recognize`: what a user without a transcript gives).
 
-Folds are grouped by **speaker** (``K_FOLDS`` groups, speakers dealt largest first to the
+Folds are grouped by **speaker** (``K_FOLDS`` = 3 groups, speakers dealt largest first to the
 lightest fold; LOSO is ~40 databases each with its lip refinement, too slow on 2 cores): a
 clip is never synthesized from a database that holds its speaker. Conditions per held-out clip:
 ``no_transcript`` (recognized phones) and ``transcript`` (its forced alignment; clips with a
@@ -103,7 +103,7 @@ def grid_speaker(utt: str) -> str:
 
 
 MIN_TRACKED = 0.5
-K_FOLDS = 5
+K_FOLDS = 3
 MAX_LAG = 2
 BOOTSTRAP = 2000
 #: none: the defaults now accept real broadcast speech (GRID brbk7n: 0.3 % of its samples at full
@@ -517,6 +517,11 @@ def run(args) -> dict:
             _put(out, f"mean_best_lag_frames_{cond}", lag)
             out[f"lip_error_over_mouth_width_{cond}"] = _summary(per, f"anime_{cond}_lip_error")["mean"]
             out[f"seconds_per_clip_{cond}"] = _summary(per, f"anime_{cond}_seconds", ci=False)["mean"]
+        # timing (cause 2): per corpus and per method, so a delay of the recordings themselves
+        # (every method late or early alike) is told apart from one of the synthesis
+        out["mean_best_lag_frames_by_corpus"] = {
+            m: {k: _summary(per, f"{m}_no_transcript_lag", corpora=(k,), ci=False)["mean"]
+                for k in (*CORPORA, "real2")} for m in METHODS}
         out["mean_best_lag_frames"] = out["mean_best_lag_frames_no_transcript"]
         out["mean_best_lag_frames_ci95"] = out["mean_best_lag_frames_no_transcript_ci95"]
         for m in METHODS[1:]:
