@@ -158,6 +158,18 @@ def bootstrap_ci(values, *, n_boot: int = BOOTSTRAP, seed: int = 0, level: float
     return [round(float(lo), 4), round(float(hi), 4)]
 
 
+def paired_difference(per: dict, a: str, b: str, *, corpora=None) -> dict:
+    """Mean per-clip difference ``a - b`` over the clips that have both, with its bootstrap interval.
+
+    The method and a baseline are scored on the same clips, so the interval of their difference
+    is much narrower than the two intervals of the means suggest (clip difficulty cancels).
+    """
+    d = [row[a] - row[b] for row in per.values()
+         if a in row and b in row and (corpora is None or row["corpus"] in corpora)]
+    d = [x for x in d if np.isfinite(x)]
+    return {"mean": round(float(np.mean(d)), 4) if d else float("nan"), "ci95": bootstrap_ci(d)}
+
+
 def speaker_folds(speakers: dict[str, str], *, k: int = K_FOLDS) -> list[list[str]]:
     """Clips in ``k`` folds with no speaker in two folds (largest speakers first, to the lightest fold)."""
     by: dict[str, list[str]] = {}
@@ -538,6 +550,12 @@ def run(args) -> dict:
                 out[f"baseline_{m}_lip_error_over_mouth_width_{cond}"] = _summary(
                     per, f"{m}_{cond}_lip_error", ci=False)["mean"]
                 out[f"baseline_{m}_seconds_per_clip_{cond}"] = _summary(per, f"{m}_{cond}_seconds")["mean"]
+        for m in METHODS[1:]:  # the method minus each baseline, clip by clip
+            for cond in CONDITIONS:
+                other = f"{m}_no_transcript_r0" if m == "acoustic_ridge" else f"{m}_{cond}_r0"
+                _put(out, f"anime_minus_{m}_r0_{cond}", paired_difference(per, f"anime_{cond}_r0", other))
+                _put(out, f"anime_minus_{m}_r0_{cond}_grid_lrs2",
+                     paired_difference(per, f"anime_{cond}_r0", other, corpora=gl))
         out.update(_per_ver(r, [u for u in utts if has_text[u]]))
         rs = [v for v in rec_seconds.values() if np.isfinite(v)]
         out["seconds_recognition_per_clip"] = round(float(np.mean(rs)), 2) if rs else None

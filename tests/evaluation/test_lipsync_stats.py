@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from animepipe.bench.lipsync import best_lag, bootstrap_ci, lagged_r, speaker_folds
+from animepipe.bench.lipsync import best_lag, bootstrap_ci, lagged_r, paired_difference, speaker_folds
 
 
 def _curve(n=200, seed=0):
@@ -62,3 +62,20 @@ def test_speaker_folds_never_split_a_speaker():
         assert not {speakers[u] for u in f} & others
     sizes = [len(f) for f in folds]
     assert max(sizes) - min(sizes) <= 6
+
+
+def test_paired_difference_is_clip_by_clip_and_narrower_than_the_means():
+    rng = np.random.default_rng(4)
+    hard = rng.uniform(0, 0.8, 40)  # clip difficulty, shared by both methods
+    per = {f"c{i}": {"corpus": "grid" if i % 2 else "lrs2", "a": h + 0.05 + rng.normal(0, 0.01),
+                     "b": h + rng.normal(0, 0.01)} for i, h in enumerate(hard)}
+    per["c0"]["a"] = float("nan")
+    got = paired_difference(per, "a", "b")
+    assert got["mean"] == pytest.approx(0.05, abs=0.01)
+    lo, hi = got["ci95"]
+    assert 0 < lo < 0.05 < hi and hi - lo < 0.02
+    a_lo, a_hi = bootstrap_ci([r["a"] for r in per.values()])
+    assert a_hi - a_lo > 5 * (hi - lo)
+    only = paired_difference(per, "a", "b", corpora=("grid",))
+    want = np.mean([r["a"] - r["b"] for r in per.values() if r["corpus"] == "grid"])
+    assert only["mean"] == pytest.approx(want, abs=1e-4)
