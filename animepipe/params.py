@@ -121,6 +121,14 @@ class Params:
         return dataclasses.replace(self, **changes)
 
 
+def known_fields(cls: type, sec: dict) -> dict[str, Any]:
+    """The entries of ``sec`` that are fields of the dataclass ``cls``: for settings classes that
+    share one config section (``clean`` holds both the ingest and the cleaning settings), each
+    takes its own keys and leaves the others'."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in sec.items() if k in names}
+
+
 def _params_type(hint: Any) -> type[Params] | None:
     for t in (hint, *typing.get_args(hint)):
         if isinstance(t, type) and issubclass(t, Params):

@@ -34,6 +34,7 @@ from animepipe.audio import Audio, read_audio
 from animepipe.capture.sheet import sheet_row
 from animepipe.config import marker_groups
 from animepipe.errors import InputError
+from animepipe.params import known_fields
 from animepipe.track import Track
 
 log = logging.getLogger(__name__)
@@ -65,8 +66,7 @@ class IngestParams:
         sec = dict(cfg.get("clean", {}))
         if "max_gap_share" in cfg.get("markers", {}):  # a marker-set fact, so it lives under markers
             sec["max_gap_share"] = cfg["markers"]["max_gap_share"]
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in sec.items() if k in names})
+        return cls(**known_fields(cls, sec))
 
 
 @dataclass

@@ -19,7 +19,7 @@ import numpy as np
 
 from animepipe.capture.clean import filter as flt
 from animepipe.capture.clean import gaps, rigid, swaps
-from animepipe.params import section
+from animepipe.params import known_fields, section
 from animepipe.track import Track, interp_gaps
 
 log = logging.getLogger(__name__)
@@ -54,9 +54,7 @@ class CleanParams:
 
     @classmethod
     def from_config(cls, cfg: dict) -> CleanParams:
-        sec = dict(cfg.get("clean", {}))
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in sec.items() if k in names})
+        return cls(**known_fields(cls, cfg.get("clean", {})))
 
 
 @dataclass
