@@ -678,3 +678,28 @@ def test_a_transcript_of_another_sentence_warns(caplog):
         table = align(audio, "hello", path=wav)
     assert list(table["phone"]) and any("transcript does not match the audio" in r.getMessage()
                                         for r in caplog.records)
+
+
+def test_a_german_transcript_with_the_english_model_warns(caplog):
+    pytest.importorskip("pocketsphinx")
+    from helpers import SHARED
+
+    wav = SHARED / "alignment" / "praatio" / "mary.wav"
+    if not wav.is_file():
+        pytest.skip(f"reference data not found at {wav}")
+    from animepipe.audio import read_audio
+    from animepipe.errors import InputError
+    from animepipe.speech.align import align
+
+    audio = read_audio(wav).mono().resample(16000)
+    with caplog.at_level("WARNING"):
+        align(audio, "mary had a little lamb", path=wav)
+    assert not any("not English" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        try:
+            align(audio, "Maria hatte ein kleines Lämmchen, weiß wie Schnee", path=wav)
+        except InputError:
+            pass  # the warning names the likely cause even when the alignment then fails
+    said = [r.getMessage() for r in caplog.records if "not English" in r.getMessage()]
+    assert said and "mary.wav" in said[0] and "lammchen" in said[0] and "weiss" in said[0]

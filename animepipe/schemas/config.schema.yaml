@@ -120,6 +120,7 @@ properties:
       language_weight: {type: number, exclusiveMinimum: 0, default: 6.5, description: "word recognition: language model weight (pocketsphinx lw; 4 gave fewer word errors but about the same phone errors at twice the time)"}
       min_phone_rate: {type: number, minimum: 0, default: 4.0, description: "fewer speech phones per second of speech: warning 'transcript does not match the audio' (0: off)"}
       max_phone_ms: {type: number, exclusiveMinimum: 0, default: 700.0, description: "a speech phone longer than this gives the same warning, ms"}
+      max_foreign_share: {type: number, minimum: 0, maximum: 1, default: 0.3, description: "a transcript with more than this share of words missing from the CMU dictionary or spelled with non-English letters: warning 'transcript is not English?' (1: off)"}
       word_max_hmms: {type: integer, minimum: -1, default: 3000, description: "word recognition: at most this many HMMs active per frame (pocketsphinx maxhmmpf; -1: no limit)"}
       word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
       recognized_alignment: {type: string, enum: [realign, decoded], default: realign, description: "recognised words: aligned again like a transcript, or phones aligned within the decoded words (one pass)"}

@@ -80,6 +80,11 @@ class AlignParams(Params):
     # 8-15 phones/s; 0 switches the check off).
     min_phone_rate: float = 4.0
     max_phone_ms: float = 700.0
+    #: A transcript of which more than this share of words is missing from the CMU dictionary or
+    #: spelled with non-English letters is probably not English (the acoustic model is en-us):
+    #: warning "transcript is not English?" (1 switches it off). English sentences of the
+    #: shared corpora: at most 1 word in 6 (names); German: about half.
+    max_foreign_share: float = 0.3
     #: Without a transcript: "words" recognises words with the en-us language model and CMU
     #: dictionary, then aligns them (phone loop where that fails); "phones": the phone loop.
     recognizer: str = "words"
@@ -306,6 +311,7 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
     if not words:
         raise InputError(where, f"transcript has no words to align: {transcript!r}")
     oov = pronunciations(words, config=s, where=where)
+    _warn_foreign(transcript, words, oov, where=where, max_share=s.max_foreign_share)
     text = " ".join(words)
     segs = None
     for wide in (False, True):
@@ -334,6 +340,24 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
             raise InputError(where, f"audio does not match the transcript: {run:.2f} s of voiced speech "
                                     f"in the pause at {a:.2f}-{b:.2f} s (words missing from the transcript?)")
     return df
+
+
+def _warn_foreign(transcript: str, words: list[str], oov: dict[str, str], *, where: str | None,
+                  max_share: float) -> None:
+    """Warn when a transcript looks like another language than the acoustic model's."""
+    if max_share >= 1 or not words:
+        return
+    from animepipe.speech.textnorm import foreign_words
+
+    odd = {w for w in words if w in oov}
+    for raw in foreign_words(transcript):
+        odd.update(normalize_text(raw))
+    n = sum(w in odd for w in words)
+    if n / len(words) > max_share:
+        shown = ", ".join(sorted(odd)[:6]) + (", ..." if len(odd) > 6 else "")
+        log.warning("%s: transcript is not English? %d of %d words are not in the en-us dictionary "
+                    "or use non-English letters (%s); the acoustic model is en-us", where or "audio",
+                    n, len(words), shown)
 
 
 def _warn_mismatch(df: pd.DataFrame, *, where: str | None, min_rate: float, max_s: float) -> None:

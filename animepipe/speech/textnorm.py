@@ -31,6 +31,25 @@ ABBREVIATIONS = {
 #: Abbreviations expanded only when written with a period (``no.`` but not ``no``).
 _NEED_PERIOD = {"no", "st", "min", "mar", "jan", "sun", "sat", "wed", "dec", "ft", "hr", "sep"}
 
+#: Latin letters that NFKD does not decompose (``Straße`` is "strasse", not "stra e")
+_LIGATURES = str.maketrans({"ß": "ss", "ẞ": "SS", "æ": "ae", "Æ": "AE", "œ": "oe", "Œ": "OE",
+                            "ø": "o", "Ø": "O", "ł": "l", "Ł": "L", "đ": "d", "Đ": "D",
+                            "þ": "th", "Þ": "Th", "ð": "d", "Ð": "D", "ı": "i"})
+
+
+def foreign_words(text: str) -> list[str]:
+    """The words of ``text`` written with letters English spelling does not use (``läuft``).
+
+    Returns
+    -------
+    list of str
+        Those words as written, in order (a doubtful-language hint: names such as ``Zoë`` occur
+        in English text too).
+    """
+    tokens = re.findall(r"[^\W\d_]+(?:'[^\W\d_]+)*", unicodedata.normalize("NFC", text))
+    return [w for w in tokens if not w.isascii()]
+
+
 _SYMBOLS = {"&": " and ", "@": " at ", "+": " plus ", "=": " equals ", "%": " percent ",
             "#": " number "}
 _CURRENCY = {"$": ("dollar", "dollars", "cent", "cents"), "£": ("pound", "pounds", "penny", "pence"),
@@ -144,7 +163,7 @@ def normalize_text(text: str) -> list[str]:
     >>> " ".join(normalize_text("Dr. Smith paid $3.50 on May 2nd, 1999!"))
     'doctor smith paid three dollars fifty cents on may second nineteen ninety nine'
     """
-    t = unicodedata.normalize("NFKD", text)
+    t = unicodedata.normalize("NFKD", text.translate(_LIGATURES))
     t = "".join(c for c in t if not unicodedata.combining(c))
     t = t.replace("\u2019", "'").replace("\u2018", "'").replace("`", "'")
     t = re.sub(r"[\u2013\u2014]", " ", t)

@@ -64,3 +64,14 @@ def test_output_is_dictionary_form():
         assert w == w.lower()
         assert all(c.isalpha() or c == "'" for c in w), w
         assert not w.startswith("'") and not w.endswith("'")
+
+
+def test_letters_nfkd_does_not_split_are_transliterated():
+    assert normalize_text("Straße, Ærø, Łódź") == ["strasse", "aero", "lodz"]
+
+
+def test_foreign_words_are_the_non_english_spellings():
+    from animepipe.speech.textnorm import foreign_words
+
+    assert foreign_words("Der Hund läuft über die Straße") == ["läuft", "über", "Straße"]
+    assert foreign_words("Kids are talking by the door, don't they?") == []
