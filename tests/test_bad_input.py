@@ -193,6 +193,43 @@ def test_an_empty_optional_c3d_cell_is_the_default_file_not_nan(tmp_path):
     assert list(read_sheet(sheet)["c3d"]) == ["u1.c3d"]
 
 
+@pytest.mark.parametrize("row,says", [
+    ("u2\ts1\thi\tbored\t1\ttrain", "row 2 (u2): unknown emotion 'bored'"),
+    ("u2\ts1\thi\tsad\tone\ttrain", "row 2 (u2): take 'one' is not an integer"),
+    ("u2\ts1\thi\tsad\t1\ttrain\tnope.c3d", "row 2 (u2): file 'nope.c3d' does not exist"),
+    ("u2\ts1\thi\tsad\t1\ttrain\t../u1.c3d", "lies outside the data folder"),
+    ("u1\ts1\thi\tsad\t2\ttrain", "utterance 'u1' appears twice"),
+])
+def test_a_bad_session_row_is_reported_and_left_out(tmp_path, caplog, row, says):
+    from animepipe.capture.sheet import read_sheet, session_rows
+
+    folder = tmp_path / "cap"
+    folder.mkdir()
+    for name in ("u1.c3d", "u1.wav", "u2.wav", "u3.c3d", "u3.wav"):
+        (folder / name).write_bytes(b"")
+    (tmp_path / "u1.c3d").write_bytes(b"")
+    sheet = folder / "sessions.tsv"
+    sheet.write_text(f"{SHEET_HEAD}\tc3d\nu1\ts1\thi\tsad\t1\ttrain\t\n{row}\n"
+                     "u3\ts1\thi\thappy\t1\theldout\t\n")
+    with caplog.at_level("WARNING"):
+        df = session_rows(sheet)
+    kept = ["u3"] if "twice" in says else ["u1", "u3"]
+    assert list(df["utterance"]) == kept
+    said = [r.getMessage() for r in caplog.records]
+    assert any(says in m and "left out" in m and str(sheet) in m for m in said), said
+    with pytest.raises(InputError, match="row 2|appears twice"):  # validate's reading: an error
+        read_sheet(sheet, check_files=True)
+
+
+def test_a_session_sheet_without_a_usable_row_is_an_error(tmp_path):
+    from animepipe.capture.sheet import session_rows
+
+    sheet = tmp_path / "sessions.tsv"
+    sheet.write_text(f"{SHEET_HEAD}\nu1\ts1\thi\tsad\t1\ttrain\n")  # u1.c3d, u1.wav missing
+    with pytest.raises(InputError, match="no usable rows"):
+        session_rows(sheet)
+
+
 BATCH_HEAD = "clip\taudio\ttranscript\temotion\tintensity"
 
 
@@ -572,6 +609,37 @@ def test_a_file_size_limit_is_one_line_and_keeps_the_earlier_clip(db, tmp_path, 
     assert len(lines) == 1 and "too large" in lines[0].lower(), r.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     _no_leftovers(tmp_path)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real file system of 2 MiB (tmpfs; needs root and a kernel that lets the sandbox mount)."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small file system needs root")
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_a_full_disk_is_one_line_and_keeps_the_earlier_clip(db, small_disk, capsys):
+    out = small_disk / "out"
+    assert _synth(db["path"], db["clip"], out) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
+    # leave room for a part of a clip only: the rerun runs out of space while writing it
+    (small_disk / "filler").write_bytes(b"\0" * max(0, free - sum(map(len, before.values())) // 3))
+    capsys.readouterr()
+    rc = _synth(db["path"], db["clip"], out, "--name", "again")
+    line = _one_error(capsys, rc, names=small_disk)
+    assert "space" in line.lower(), line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    _no_leftovers(small_disk)
 
 
 # ------------------------------------------------------------------------ impossible captures

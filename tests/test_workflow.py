@@ -288,3 +288,28 @@ def test_a_clean_rerun_gives_byte_identical_clip_folders(tiny_run):
     assert after.keys() == before.keys()
     differ = [k for k in before if before[k] != after[k]]
     assert not differ, differ
+
+
+def test_bad_session_rows_are_reported_when_the_config_is_read_and_left_out(tmp_path):
+    cap = tmp_path / "capture"
+    cap.mkdir()
+    head = "utterance\tsentence\ttranscript\temotion\ttake\tsplit\n"
+    rows = ["a1\ts1\thello there\tneutral\t1\ttrain", "a2\ts1\thello there\thappy\t1\ttrain",
+            "a3\ts1\thello there\tjoyful\t1\ttrain",  # unknown emotion
+            "a4\ts1\thello there\tsad\t1\theldout",  # its C3D is missing
+            "a5\ts1\thello there\tsad\t2\theldout"]
+    (cap / "sessions.tsv").write_text(head + "\n".join(rows) + "\n")
+    for u in ("a1", "a2", "a3", "a5"):
+        (cap / f"{u}.c3d").write_bytes(b"")  # only their existence matters for the DAG
+    for u in ("a1", "a2", "a3", "a4", "a5"):
+        (cap / f"{u}.wav").write_bytes(b"")
+    (cap / "face").mkdir()
+    for name in ("rest.h5", "face_markers.json", "face.obj"):  # the face the clips render on
+        (cap / "face" / name).write_bytes(b"")
+    cfg = _config(tmp_path, capture__source="folder", capture__folder=str(cap))
+    r = _smk(cfg, "-n")  # the DAG builds
+    out = r.stdout + r.stderr
+    assert "row 3 (a3): unknown emotion 'joyful'" in out and "row 4 (a4): file 'a4.c3d'" in out
+    assert out.count("left out") >= 2
+    assert all(f"tracks/{u}.h5" in out for u in ("a1", "a2", "a5"))
+    assert "tracks/a3.h5" not in out and "tracks/a4.h5" not in out

@@ -1,14 +1,16 @@
 """The session sheet: one row per recorded utterance (``data_schemas/sessions.schema.yaml``).
 
-The one reader of the sheet: :func:`read_sheet` checks every row (``animepipe validate`` and
-every stage that needs the whole session), :func:`sheet_row` only one utterance's row (the
-clean stage, so that one bad row fails only its own utterance). Both give the same checks and
-messages for a row.
+The one reader of the sheet: :func:`read_sheet` checks every row (``animepipe validate``: the
+first bad row is an error), :func:`session_rows` the rows a build can use (the workflow, when
+it reads the config, and every stage that needs the whole session: a bad row, or one whose files
+are missing, is reported and left out, and the rest builds), :func:`sheet_row` only one
+utterance's row (the clean stage). All give the same checks and messages for a row.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -19,15 +21,24 @@ from animepipe.config import load_schema
 from animepipe.errors import InputError
 from animepipe.vocab import EMOTIONS
 
+log = logging.getLogger(__name__)
+
 COLUMNS = ["utterance", "sentence", "transcript", "emotion", "take", "split"]
 
 
-def read_sheet(path: str | os.PathLike, *, check_files: bool = False) -> pd.DataFrame:
+def read_sheet(path: str | os.PathLike, *, check_files: bool = False,
+               bad_rows: str = "raise") -> pd.DataFrame:
     """Read and validate a session sheet TSV.
 
     Every row is checked against the schema; the first bad row raises :class:`InputError`
     naming the sheet, the row number (1 = first data row) and the field. With
     ``check_files`` the capture and audio files must exist inside the sheet's folder.
+
+    Parameters
+    ----------
+    bad_rows : {"raise", "skip"}
+        ``"skip"``: a bad row (and every row of an utterance named twice) is logged as a warning
+        and left out instead; a sheet without any good row still raises.
 
     Returns
     -------
@@ -35,26 +46,55 @@ def read_sheet(path: str | os.PathLike, *, check_files: bool = False) -> pd.Data
         One row per utterance, sheet order: :data:`COLUMNS` (``take`` as int), any optional
         columns, and ``c3d`` / ``wav`` (file names; ``{utterance}.c3d`` / ``.wav`` by default).
     """
+    if bad_rows not in ("raise", "skip"):
+        raise ValueError(f"bad_rows must be 'raise' or 'skip', not {bad_rows!r}")
     path = Path(path)
     df = _read_table(path)
-    rows = [_check_row(path, rec, i) for i, rec in enumerate(df.to_dict("records"), start=1)]
-    out = pd.DataFrame(rows)
-    if out.empty:
+    if df.empty:
         raise InputError(path, "session sheet has no rows")
-    dup = out["utterance"][out["utterance"].duplicated()]
-    if len(dup):
-        raise InputError(path, f"utterance {dup.iloc[0]!r} appears twice")
-    for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
-        if col not in out:
-            out[col] = out["utterance"] + ext
-        # rows without the optional cell are NaN here (never the file "nan")
-        cell = out[col].fillna("").astype(str)
-        out[col] = cell.where(cell.astype(bool), out["utterance"] + ext)
-    if check_files:
-        for rec in out.to_dict("records"):
-            for col in ("c3d", "wav"):
-                capture_file(path, rec[col])
+    skip = bad_rows == "skip"
+    rows, left_out = [], []
+    for i, rec in enumerate(df.to_dict("records"), start=1):
+        try:
+            rows.append(_with_files(path, _check_row(path, rec, i), i, check_files))
+        except InputError as exc:
+            if not skip:
+                raise
+            left_out.append(exc.message)
+    out = pd.DataFrame(rows)
+    if not out.empty:
+        twice = out["utterance"].duplicated(keep=False)
+        if twice.any():
+            name = out["utterance"][twice].iloc[0]
+            if not skip:
+                raise InputError(path, f"utterance {name!r} appears twice")
+            left_out += [f"utterance {u!r} appears twice" for u in dict.fromkeys(out["utterance"][twice])]
+            out = out[~twice].reset_index(drop=True)
+    for msg in left_out:  # reported when the workflow reads its config; the other rows still build
+        log.warning("%s: %s: left out", path, msg)
+    if out.empty:
+        raise InputError(path, "session sheet has no usable rows" if left_out else "session sheet has no rows")
     return out
+
+
+def session_rows(path: str | os.PathLike) -> pd.DataFrame:
+    """The rows of a session sheet that a build can use: :func:`read_sheet` with the files
+    checked and bad rows reported (warnings) and left out. The workflow and every stage that
+    reads the whole session use this, so they agree on the utterances."""
+    return read_sheet(path, check_files=True, bad_rows="skip")
+
+
+def _with_files(path: Path, rec: dict[str, Any], number: int, check: bool) -> dict[str, Any]:
+    """``rec`` with its c3d and wav file names (``{utterance}.c3d`` / ``.wav`` where the optional
+    cell is empty, never the file "nan"); with ``check`` they must exist."""
+    for col, ext in (("c3d", ".c3d"), ("wav", ".wav")):
+        rec[col] = rec.get(col) or f"{rec['utterance']}{ext}"
+        if check:
+            try:
+                capture_file(path, rec[col])
+            except InputError as exc:
+                raise InputError(path, f"row {number} ({rec['utterance']}): {exc.message}") from None
+    return rec
 
 
 def sheet_row(sheet: str | os.PathLike, utterance: str) -> dict[str, Any]:

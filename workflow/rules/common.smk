@@ -17,10 +17,11 @@ def _session_table():
         from animepipe.capture.simulate import plan
 
         return plan(preset=cap["preset"], seed=config["seed"])
-    from animepipe.capture.sheet import read_sheet
+    from animepipe.capture.sheet import session_rows
 
+    # a bad row, or one whose files are missing, is reported here and left out: the rest builds
     sheet = L.capture_sheet(capture=cap["folder"])
-    df = read_sheet(sheet)
+    df = session_rows(sheet)
     validate(df, "../../data_schemas/sessions.schema.yaml")
     return df
 
