@@ -18,6 +18,7 @@ from animepipe.errors import InputError
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "make the demo capture session (C3D + WAV + session sheet)"),
     "validate": ("validate", "check a config and a session sheet against data_schemas/"),
+    "session": ("validate", "the session sheet's usable rows: bad rows reported and left out"),
     "clean": ("clean", "ingest one capture (C3D + WAV) and clean it: gaps, noise, swaps, head motion"),
     "qc-table": ("clean", "gather per-utterance QC rows into one table"),
     "align": ("align", "forced phoneme alignment and RASTA-PLP prosody for one utterance"),

@@ -89,6 +89,12 @@ class Layout:
         """A capture folder's session sheet (``sessions.tsv``); default the simulated one."""
         return str(Path(capture or self.capture, "sessions.tsv"))
 
+    @property
+    def session(self) -> str:
+        """The session as built (``session.tsv``): the capture sheet's usable rows, which the
+        stages after cleaning read (:func:`animepipe.capture.sheet.write_session`)."""
+        return self._p("session.tsv")
+
     def capture_c3d(self, utt: str = "{utt}", *, capture: str | os.PathLike | None = None) -> str:
         return str(Path(capture or self.capture, f"{utt}.c3d"))
 

@@ -219,6 +219,9 @@ def test_a_bad_session_row_is_reported_and_left_out(tmp_path, caplog, row, says)
     assert any(says in m and "left out" in m and str(sheet) in m for m in said), said
     with pytest.raises(InputError, match="row 2|appears twice"):  # validate's reading: an error
         read_sheet(sheet, check_files=True)
+    # the session as built: what the stages after cleaning read (strictly)
+    assert main(["session", str(sheet), "-o", str(tmp_path / "session.tsv")]) == 0
+    assert list(read_sheet(tmp_path / "session.tsv")["utterance"]) == kept
 
 
 def test_a_session_sheet_without_a_usable_row_is_an_error(tmp_path):
@@ -618,7 +621,8 @@ def small_disk(tmp_path):
         pytest.skip("mounting a small file system needs root")
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)],
+                       capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
     try:

@@ -313,3 +313,4 @@ def test_bad_session_rows_are_reported_when_the_config_is_read_and_left_out(tmp_
     assert out.count("left out") >= 2
     assert all(f"tracks/{u}.h5" in out for u in ("a1", "a2", "a5"))
     assert "tracks/a3.h5" not in out and "tracks/a4.h5" not in out
+    assert "results/session.tsv" in out  # the session as built, read by the stages after cleaning

@@ -22,10 +22,11 @@ from animepipe.bench._util import workdir
 from animepipe.errors import InputError
 
 
-def _snakemake(checkout: Path, results: Path, *extra: str) -> tuple[float, str]:
+def _snakemake(checkout: Path, results: Path, *config: str) -> tuple[float, str]:
     scratch = results.parent
+    # one --config list: a second --config replaces the first
     cmd = [str(Path(sys.executable).parent / "snakemake"), "--cores", "2", "--config",
-           f"results={results}", f"logs={scratch / 'logs'}", f"benchmarks={scratch / 'benchmarks'}", *extra]
+           f"results={results}", f"logs={scratch / 'logs'}", f"benchmarks={scratch / 'benchmarks'}", *config]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=checkout, capture_output=True, text=True)
     dt = time.perf_counter() - t0
@@ -40,7 +41,7 @@ def run(args) -> dict:
         raise InputError(checkout, "bench workflow runs in a checkout: no Snakefile in the working directory")
     with workdir(args.workdir) as wd:
         results = (wd / "results").resolve()
-        extra = ("--config", "capture={source: simulate, preset: tiny}") if args.quick else ()
+        extra = ("capture={source: simulate, preset: tiny}",) if args.quick else ()
         demo_s, log = _snakemake(checkout, results, *extra)
         m = re.search(r"(\d+) of (\d+) steps \(100%\) done", log)
         noop_s, log2 = _snakemake(checkout, results, *extra)

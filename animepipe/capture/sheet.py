@@ -73,7 +73,7 @@ def read_sheet(path: str | os.PathLike, *, check_files: bool = False,
     for msg in left_out:  # reported when the workflow reads its config; the other rows still build
         log.warning("%s: %s: left out", path, msg)
     if out.empty:
-        raise InputError(path, "session sheet has no usable rows" if left_out else "session sheet has no rows")
+        raise InputError(path, f"session sheet has no {'usable ' if left_out else ''}rows")
     return out
 
 
@@ -82,6 +82,20 @@ def session_rows(path: str | os.PathLike) -> pd.DataFrame:
     checked and bad rows reported (warnings) and left out. The workflow and every stage that
     reads the whole session use this, so they agree on the utterances."""
     return read_sheet(path, check_files=True, bad_rows="skip")
+
+
+def write_session(sheet: str | os.PathLike, out: str | os.PathLike) -> int:
+    """Write the session as built (:func:`session_rows` of ``sheet``) to ``out`` (TSV, atomic).
+
+    The stages after cleaning read this table, not the capture folder's sheet, so that they use
+    the utterances the workflow planned. The capture file columns are dropped: those stages read
+    the cleaned tracks and audio, never the capture files. Returns the number of utterances.
+    """
+    from animepipe.atomic import write_text
+
+    df = session_rows(sheet).drop(columns=["c3d", "wav"])
+    write_text(out, df.to_csv(sep="\t", index=False, lineterminator="\n"))
+    return len(df)
 
 
 def _with_files(path: Path, rec: dict[str, Any], number: int, check: bool) -> dict[str, Any]:

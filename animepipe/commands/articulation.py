@@ -42,9 +42,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config) if args.config else None
     train = None
     if args.sheet:
-        from animepipe.capture.sheet import session_rows
+        from animepipe.capture.sheet import read_sheet
 
-        df = session_rows(args.sheet)
+        df = read_sheet(args.sheet)
         train = list(df.loc[df["split"] == "train", "utterance"])
     vopts = VideoParams.from_config(cfg, whole=True)
     margin = getattr(args, "bridge_margin_s", vopts.bridge_margin_s)

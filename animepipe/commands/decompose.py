@@ -15,13 +15,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
     from animepipe.commands.graph import load_tracks
     from animepipe.config import load_config
     from animepipe.database.decompose import MotionModel
 
     cfg = load_config(args.config)
-    sheet = session_rows(args.sheet)
+    sheet = read_sheet(args.sheet)
     tracks = load_tracks(args.tracks, sheet=sheet, sheet_path=args.sheet)
     opts = cfg["decompose"]
     model = MotionModel(variance=opts["variance"], seed=cfg["seed"], max_ica_iter=opts["max_ica_iter"],

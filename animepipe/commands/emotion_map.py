@@ -17,14 +17,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from animepipe.atomic import write_text
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
     from animepipe.config import load_config
     from animepipe.emotion.maps import annotate, mapper_from_config, split_report, training_sets
     from animepipe.errors import InputError
     from animepipe.track import Track
 
     cfg = load_config(args.config)
-    sheet = session_rows(args.sheet)
+    sheet = read_sheet(args.sheet)
     tracks = [Track.load(p) for p in args.tracks]
     train = annotate(tracks, sheet, sources=args.tracks, split="train")
     mapper = mapper_from_config(cfg)

@@ -16,9 +16,9 @@ def _split(sheet: str | None, utts: list[str] | None, split: str) -> list[str]:
         from animepipe.errors import InputError
 
         raise InputError(None, f"give the {split} utterances or a session sheet")
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
 
-    df = session_rows(sheet)
+    df = read_sheet(sheet)
     return list(df.loc[df["split"] == split, "utterance"])
 
 

@@ -48,7 +48,7 @@ def load_tracks(paths, *, sheet, sheet_path=None) -> dict:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
     from animepipe.config import load_config
     from animepipe.database.decompose import MotionModel
     from animepipe.database.graph import build_graph
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.speech.prosody import load_prosody
 
     cfg = load_config(args.config)
-    sheet = session_rows(args.sheet)
+    sheet = read_sheet(args.sheet)
     model = MotionModel.load(args.model)
     tracks = load_tracks(args.tracks, sheet=sheet, sheet_path=args.sheet)
     phones = {_utt(p): load_phones(p) for p in args.phones}

@@ -213,12 +213,12 @@ def add_arguments_refine_fit(p: argparse.ArgumentParser) -> None:
 
 
 def run_refine_fit(args: argparse.Namespace) -> int:
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
     from animepipe.config import load_config
     from animepipe.synthesis.refine_fit import fit_refiner
 
     cfg = load_config(args.config) if args.config else None
-    ref = fit_refiner(args.db, sheet=session_rows(args.sheet), config=cfg, tracks_dir=args.tracks_dir)
+    ref = fit_refiner(args.db, sheet=read_sheet(args.sheet), config=cfg, tracks_dir=args.tracks_dir)
     ref.save(args.output)
     log.info("refinement: alpha %g chosen; cross-validated lip RMSE %s", ref.alpha_, ref.cv_rmse_)
     print(json.dumps({"alpha": ref.alpha_, "cv_rmse": ref.cv_rmse_, "frames": ref.n_frames_}))

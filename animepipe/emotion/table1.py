@@ -83,9 +83,9 @@ def load_sheet_audio(sheet: str | os.PathLike, audio_dir: str | os.PathLike, *,
     -------
     utterances, audios, emotions : lists, sheet order
     """
-    from animepipe.capture.sheet import session_rows
+    from animepipe.capture.sheet import read_sheet
 
-    df = session_rows(sheet)
+    df = read_sheet(sheet)
     if split is not None:
         df = df[df["split"] == split]
     if df.empty:

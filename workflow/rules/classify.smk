@@ -4,7 +4,7 @@
 
 rule classify_fit:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         audio=expand(L.audio(), utt=TRAIN),
     output:
         model=L.db("classifier"),
@@ -29,7 +29,7 @@ rule classify_fit:
 
 rule table1:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         audio=expand(L.audio(), utt=UTTS),
     output:
         table=L.classify("table1.tsv"),

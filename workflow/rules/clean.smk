@@ -77,3 +77,27 @@ rule qc_table:
 
 
 add_targets(L.qc_table)
+
+
+# The session as built: the sheet's usable rows (the ones planned above). The stages after
+# cleaning read it instead of the capture folder's sheet, so that a bad row left out of the
+# plan is left out of the database too.
+rule session:
+    input:
+        SHEET,
+    output:
+        L.session,
+    params:
+        planned=" ".join(UTTS),  # a row that becomes usable (its file appears) re-plans and reruns
+    conda:
+        ENV
+    log:
+        f"{LOGS}/session.log",
+    benchmark:
+        f"{BENCH}/session.tsv"
+    threads: 1
+    resources:
+        mem_mb=500,
+        runtime=5,
+    shell:
+        "animepipe session {input:q} -o {output:q} > {log:q} 2>&1"

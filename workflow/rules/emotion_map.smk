@@ -4,7 +4,7 @@
 
 rule emotion_map:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         tracks=expand(L.track(), utt=TRAIN),
     output:
         model=L.db("emotion_maps"),

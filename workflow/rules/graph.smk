@@ -7,7 +7,7 @@ import json
 
 rule decompose:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         tracks=expand(database_track(), utt=TRAIN),
     output:
         model=L.db("model"),
@@ -32,7 +32,7 @@ rule decompose:
 
 rule graph:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         model=L.db("model"),
         tracks=expand(database_track(), utt=TRAIN),
         phones=expand(L.phones(), utt=TRAIN),

@@ -89,7 +89,7 @@ rule manifest:
 rule refine_fit:
     input:
         unpack(lambda wc: database_files(R)),
-        sheet=SHEET,
+        sheet=L.session,
         audio=expand(L.audio(), utt=TRAIN),
         phones=expand(L.phones(), utt=TRAIN),
         tracks=expand(database_track(), utt=TRAIN),
@@ -117,7 +117,7 @@ rule refine_fit:
 
 rule baselines:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         model=L.db("model"),
         tracks=expand(database_track(), utt=TRAIN),
         phones=expand(L.phones(), utt=TRAIN),
@@ -253,7 +253,7 @@ for _k, _chunk in enumerate(CHUNKS):
 
 rule evaluate:
     input:
-        sheet=SHEET,
+        sheet=L.session,
         model=L.db("model"),
         baselines=L.db("baselines"),
         tracks=expand(L.track(), utt=HELDOUT),

@@ -88,7 +88,7 @@ if database_tracks_dir() != L.tracks_dir:
 
     rule normalise_articulation:
         input:
-            sheet=SHEET,
+            sheet=L.session,
             speakers=L.speakers(capture=CAPTURE),
             tracks=expand(L.track(), utt=TRAIN),
             captures=_DB_CAPTURES,
