@@ -55,6 +55,7 @@ include: "workflow/rules/emotion_map.smk"
 include: "workflow/rules/synthesis.smk"
 include: "workflow/rules/render.smk"
 include: "workflow/rules/export.smk"
+include: "workflow/rules/preview.smk"
 include: "workflow/rules/regression.smk"
 include: "workflow/rules/video.smk"
 
@@ -64,6 +65,7 @@ SHOWCASE = CLIPS + [f"heldout-{u}" for u in HELDOUT[: config["render"].get("held
 add_targets(
     *expand(L.clip("clip.mp4"), clip=SHOWCASE),
     *expand(L.clip("arkit.csv"), clip=SHOWCASE),
+    *expand(L.clip("preview.html"), clip=SHOWCASE),
 )
 
 

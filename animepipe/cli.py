@@ -42,6 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "normalise-articulation": ("articulation", "scale each training speaker's lip motion to the median's"),
     "export": ("export", "export blendshape weights (ARKit CSV, glTF) and marker CSV"),
     "export-bind": ("export", "place the markers on the ICT-FaceKit rig, calibrated on training motion"),
+    "preview": ("preview", "a self-contained HTML page playing a clip's glTF with its audio"),
     "report-figures": ("report", "the report's alignment example and graph-search path figures"),
     "regress": ("regress", "compare regression metrics with the reference table"),
     "bench": ("bench", "run one benchmark and print its figures as JSON"),

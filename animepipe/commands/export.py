@@ -22,10 +22,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arkit-csv", help="weights as a Live Link Face CSV")
     p.add_argument("--glb", help="binary glTF with the mesh, morph targets and the weight animation")
     p.add_argument("--markers-csv", help="marker trajectories as CSV")
+    p.add_argument("--audio", help="the clip's audio: the weights (CSV, glTF) span its length, "
+                   "the last pose held (default: the motion's length)")
     p.add_argument("--stats", help="also write the figures (fit residual, timing) as JSON here")
 
 
 def run(args: argparse.Namespace) -> int:
+    from animepipe.audio import read_audio
     from animepipe.commands import print_stats
     from animepipe.config import load_config
     from animepipe.errors import InputError
@@ -45,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         cfg["rig_dir"] = args.rig_dir
     if not (args.arkit_csv or args.glb or args.markers_csv):
         raise InputError(None, "nothing to write: give --arkit-csv, --glb and/or --markers-csv")
+    duration_s = read_audio(args.audio).duration if args.audio else None
     motion = in_rest_frame(Track.load(args.motion), args.rest)
     rig, binding, rest = load_rig(
         cfg,
@@ -65,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         arkit_csv=args.arkit_csv,
         glb=args.glb,
         markers_csv=args.markers_csv,
+        duration_s=duration_s,
     )
     print_stats(stats, args.stats)
     return 0

@@ -73,6 +73,32 @@ def group_residuals(error: np.ndarray, names: list[str], groups: dict[str, list[
     return out
 
 
+def to_duration(
+    weights: np.ndarray, head: np.ndarray, *, fps: float, duration_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frames at ``fps`` spanning ``duration_s``: the last pose held, or frames past it cut.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (n, n_shapes)
+    head : ndarray, shape (n, 4, 4)
+    fps : float
+        Frame rate, Hz.
+    duration_s : float
+        The audio's length, s.
+
+    Returns
+    -------
+    weights : ndarray, shape (m, n_shapes)
+    head : ndarray, shape (m, 4, 4)
+        ``m = floor(duration_s * fps) + 1``: frame ``k`` at ``k / fps``, the last within one
+        frame of the audio's end.
+    """
+    m = int(np.floor(float(duration_s) * fps + 1e-9)) + 1
+    idx = np.minimum(np.arange(m), len(weights) - 1)
+    return weights[idx], head[idx]
+
+
 def export_clip(
     *,
     motion,
@@ -83,11 +109,13 @@ def export_clip(
     arkit_csv=None,
     glb=None,
     markers_csv=None,
+    duration_s: float | None = None,
 ) -> dict:
     """Solve a clip's weights and write the requested files; returns the figures.
 
     ``arkit_csv`` holds the ARKit columns for an ARKit rig, or the rig's own shape names in
-    the same layout otherwise.
+    the same layout otherwise. With ``duration_s`` (the clip's audio length, s) the weights
+    (CSV and glTF alike) span the audio: :func:`to_duration`.
     """
     import time
 
@@ -95,6 +123,8 @@ def export_clip(
     weights, head, times, solver = solve_clip(motion=motion, rig=rig, binding=binding, rest=rest, cfg=cfg)
     solve_s = time.perf_counter() - t0
     fps = float(cfg["fps"] or motion.rate)
+    if duration_s is not None:
+        weights, head = to_duration(weights, head, fps=fps, duration_s=duration_s)
     use_head = head if cfg["head_motion"] and motion.head is not None else None
     if arkit_csv is not None:
         if all(n in ARKIT_52 for n in rig.names):
@@ -117,6 +147,7 @@ def export_clip(
     out = {
         "frames": int(len(weights)),
         "fps": fps,
+        "duration_s": round((len(weights) - 1) / fps, 6),
         "shapes": len(rig.names),
         "rig": rig.meta.get("rig"),
         "markers": len(binding.names),

@@ -1,7 +1,8 @@
 """A rig and its weight animation as binary glTF 2.0 (``.glb``).
 
 The mesh in metres, its morph targets as sparse accessors, one animation of the weights at the
-export frame rate, plus the head's rotation.
+export frame rate, plus the head's rotation. The file passes the Khronos glTF validator with no
+errors and no warnings (``web/validate.mjs``; tests/preview checks it).
 """
 
 from __future__ import annotations
@@ -13,6 +14,11 @@ import numpy as np
 from animepipe.atomic import atomic_path
 from animepipe.errors import InputError
 from animepipe.export.rig import METRES_PER_UNIT, Rig
+
+#: The one material: a matte skin tone (glTF's default material is fully metallic, which
+#: renders black without an environment map), double-sided so that the inside of an open
+#: mouth or a cut-off neck is not see-through.
+SKIN_RGBA = [0.80, 0.62, 0.55, 1.0]
 
 #: Morph-target offsets below this (metres) are left out of the sparse accessors: 10 um, far
 #: below what any renderer shows, and it halves the ICT head's file.
@@ -32,7 +38,8 @@ def write_glb(
 
     The mesh is in metres; each shape is a sparse morph target (only the vertices it moves);
     ``mesh.extras.targetNames`` names them; one animation drives the node's ``weights``
-    (LINEAR, at ``fps``) and, with ``head``, its rotation relative to the clip's mean pose.
+    (LINEAR, keys at ``k / fps``; ``animations[0].extras.fps`` gives the rate) and, with
+    ``head``, its rotation relative to the clip's mean pose.
 
     Returns
     -------
@@ -87,6 +94,7 @@ def write_glb(
         if not len(moved):
             moved = np.array([0], dtype=np.uint32)
         a = g.Accessor(
+            byteOffset=None,  # no bufferView: the validator rejects a byteOffset without one
             componentType=g.FLOAT,
             count=rig.mesh.n_vertices,
             type=g.VEC3,
@@ -100,7 +108,14 @@ def write_glb(
         )
         accessors.append(a)
         targets.append({"POSITION": len(accessors) - 1})
-    prim = g.Primitive(attributes=attrs, indices=idx, targets=targets, mode=g.TRIANGLES)
+    prim = g.Primitive(attributes=attrs, indices=idx, targets=targets, mode=g.TRIANGLES, material=0)
+    skin = g.Material(
+        name="skin",
+        pbrMetallicRoughness=g.PbrMetallicRoughness(
+            baseColorFactor=SKIN_RGBA, metallicFactor=0.0, roughnessFactor=0.6
+        ),
+        doubleSided=True,
+    )
     mesh = g.Mesh(
         name=name, primitives=[prim], weights=[0.0] * len(rig.names), extras={"targetNames": list(rig.names)}
     )
@@ -123,10 +138,13 @@ def write_glb(
         scenes=[g.Scene(nodes=[0])],
         nodes=[g.Node(mesh=0, name=name)],
         meshes=[mesh],
+        materials=[skin],
         accessors=accessors,
         bufferViews=views,
         buffers=[g.Buffer(byteLength=len(blob))],
-        animations=[g.Animation(name="speech", samplers=samplers, channels=channels)],
+        animations=[
+            g.Animation(name="speech", samplers=samplers, channels=channels, extras={"fps": float(fps)})
+        ],
     )
     gltf.set_binary_blob(bytes(blob))
     with atomic_path(path, suffix=".glb") as tmp:

@@ -1,6 +1,6 @@
 # Export for animation tools (issue 12, not in the paper): per clip, ARKit-52 blendshape weights
 # as a Live Link Face CSV, a glTF binary with the rig's mesh, morph targets and the weight
-# animation, and the marker trajectories as CSV.
+# animation, and the marker trajectories as CSV. The weights span the clip's audio (--audio).
 # Rig (config export.rig): the ICT-FaceKit head in export.rig_dir, or, without it, the demo face
 # with shapes from the database's PCA modes ({R}/models/pca_ica.npz).
 # On the ICT rig the markers' places are calibrated once on the training tracks (export_bind:
@@ -52,6 +52,7 @@ rule export:
     input:
         unpack(lambda wc: EXPORT_INPUTS),
         motion=L.clip("motion.h5"),
+        audio=lambda wc: clip_audio(wc.clip),
     output:
         csv=L.clip("arkit.csv"),
         glb=L.clip("{clip}.glb"),
@@ -73,5 +74,5 @@ rule export:
         runtime=10,
     shell:
         "OMP_NUM_THREADS={threads} animepipe export --config {params.config:q} {input.motion:q} {params.rig} "
-        "--arkit-csv {output.csv:q} --glb {output.glb:q} --markers-csv {output.markers:q} "
+        "--audio {input.audio:q} --arkit-csv {output.csv:q} --glb {output.glb:q} --markers-csv {output.markers:q} "
         "--stats {output.stats:q} > {log:q} 2>&1"
