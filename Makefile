@@ -5,9 +5,11 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 CORES  ?= 2
-DEBIAN_PKGS := libegl1 libegl-mesa0 libgl1-mesa-dri
+# EGL + Mesa for the renderer; Node.js for the preview's viewer bundle and the glTF validator
+# (web/); Chromium for the preview's browser test
+DEBIAN_PKGS := libegl1 libegl-mesa0 libgl1-mesa-dri nodejs chromium
 
-.PHONY: demo test lint install sysdeps bench clean-results slurm-test
+.PHONY: demo test lint install sysdeps web bench clean-results slurm-test
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,9 +18,18 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/python -m pip install -q --no-deps mediapipe==0.10.14
 	touch $@
 
-install: $(BIN)/.installed sysdeps
+install: $(BIN)/.installed sysdeps web
 
-# Headless OpenGL (EGL + Mesa llvmpipe) for the renderer; installed only when missing.
+# The preview's viewer (three.js + GLTFLoader, esbuild) and the Khronos glTF validator, from the
+# lockfile; then the bundle rebuilt into the package (animepipe/preview/viewer.min.js: committed,
+# so that `pip install .` needs no Node; tests/preview checks it matches a fresh build).
+web: web/node_modules/.installed
+web/node_modules/.installed: web/package.json web/package-lock.json | sysdeps
+	@command -v npm >/dev/null || { echo "npm not found: the preview bundle and glTF validator need Node.js"; exit 1; }
+	cd web && npm ci --no-audit --no-fund --loglevel=error && node build.mjs
+	touch $@
+
+# Debian packages (DEBIAN_PKGS); installed only when missing.
 sysdeps:
 	@missing=""; for p in $(DEBIAN_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

@@ -185,7 +185,10 @@ def write_preview(
         raise InputError(audio, "audio has no samples")
     if abs(sound.duration - anim["duration_s"]) > 0.25:
         log.warning(
-            "%s: the animation lasts %.2f s, the audio %.2f s", os.fspath(glb), anim["duration_s"], sound.duration
+            "%s: the animation lasts %.2f s, the audio %.2f s",
+            os.fspath(glb),
+            anim["duration_s"],
+            sound.duration,
         )
     wav = wav_bytes(sound)
     name = title or os.path.splitext(os.path.basename(os.fspath(glb)))[0]

@@ -178,7 +178,8 @@ class Chromium:
         page = next((t for t in targets if t["type"] == "page"), None)
         if page is None:
             page = {"targetId": self.send("Target.createTarget", {"url": "about:blank"})["targetId"]}
-        return self.send("Target.attachToTarget", {"targetId": page["targetId"], "flatten": True})["sessionId"]
+        attached = self.send("Target.attachToTarget", {"targetId": page["targetId"], "flatten": True})
+        return attached["sessionId"]
 
     def evaluate(self, session: str, expression: str, *, timeout_s: float | None = None):
         """Evaluate JavaScript in the page (promises awaited) and return its JSON value."""
@@ -283,7 +284,8 @@ def check_preview(
         b.send("Page.navigate", {"url": page.as_uri()}, session=s)
         # wait for the page's own handle, then for it to be ready
         deadline = time.monotonic() + timeout_s
-        while not b.evaluate(s, "typeof window.animepipePreview === 'object' && document.readyState === 'complete'"):
+        loaded = "typeof window.animepipePreview === 'object' && document.readyState === 'complete'"
+        while not b.evaluate(s, loaded):
             if time.monotonic() > deadline:
                 raise BrowserError(f"{page}: the page did not load in {timeout_s:g} s")
             time.sleep(0.05)
