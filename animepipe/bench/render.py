@@ -9,7 +9,8 @@ at 120 Hz and rendered at 30 fps.
 Figures: ``render_fps`` (deform, draw, read back; median of three runs, ``render_fps_best``
 the fastest), ``frames_to_disk_fps`` (the same plus PNG and EXR writes on the writer pool),
 ``clip_fps`` (frames, H.264 video and contact sheet), ``mapping_ms_per_frame`` (the RBF
-product per frame), ``mapping_fit_s`` (precomputing it), and the GL renderer string.
+product per frame), ``mapping_fit_s`` (precomputing it), and the GL renderer string; and the
+preview's (:mod:`animepipe.bench._preview`): ``preview_loads_ok``, ``gltf_validator_errors``, ...
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 
 import numpy as np
 
+from animepipe.bench._preview import preview_figures
 from animepipe.bench._util import shared_data, workdir
 from animepipe.layout import capture_layout
 
@@ -166,6 +168,9 @@ def run(args) -> dict:
             video=tmp / "clip.mp4",
             contact=tmp / "contact.png",
         )
+        preview = preview_figures(
+            face=face, shapes=shapes, motion=motion, audio=audio, cfg=cfg, tmp=tmp, root=root
+        )
     n = runs[0]["frames"]
     return {
         "mesh": mesh_name,
@@ -191,4 +196,5 @@ def run(args) -> dict:
         "gl_renderer": runs[0]["gl_renderer"],
         "goal_render_fps": 100,
         "goal_frames_to_disk_fps": 30,
+        **preview,
     }
