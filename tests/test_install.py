@@ -179,6 +179,12 @@ def test_installed_package_runs_outside_the_checkout(site, database, tmp_path):
     arkit = (work / "arkit.csv").read_text().splitlines()
     assert len(arkit) > 10 and arkit[0].startswith("Timecode,") and "lips_pc01_pos" in arkit[0]
     assert (work / "clip.glb").stat().st_size > 0
+    # its preview page: the viewer bundle is package data (no web/ or Node needed)
+    r = _installed(site, work, "-m", "animepipe", "preview", "clip.glb", "--audio", "novel.wav",
+                   "--out", "preview.html")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    page = (work / "preview.html").read_text()
+    assert "window.animepipePreview" in page and "data:audio/wav;base64," in page
     r = _installed(site, work, "-m", "animepipe", "render", "clip/motion.h5", *mesh,
                    "--contact", "contact.png")
     if r.returncode == 3:  # no OpenGL here: the renderer says so in one line (tests/render skips too)

@@ -161,7 +161,7 @@ def test_changing_one_stage_reruns_only_what_depends_on_it(tiny_run):
     tmp, _ = tiny_run
     cfg = _config(tmp, render__fps=24)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
-    assert planned and planned <= {"render", "export", "all"}, planned
+    assert planned and planned <= {"render", "export", "preview", "all"}, planned
     cfg = _config(tmp, classify__C=2.0)
     planned = _planned_rules(_smk(cfg, "-n").stdout)
     # the classifier feeds synthesis (clips without a given emotion), so clips follow; upstream not

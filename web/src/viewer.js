@@ -71,7 +71,7 @@ function frameCamera(camera, controls, object) {
   const size = box.getSize(new Vector3());
   const center = box.getCenter(new Vector3());
   const radius = Math.max(size.x, size.y, size.z) || 1;
-  const dist = (0.6 * radius) / Math.tan((camera.fov * Math.PI) / 360);
+  const dist = (0.5 * radius) / Math.tan((camera.fov * Math.PI) / 360);
   camera.near = radius / 100;
   camera.far = radius * 100;
   camera.position.set(center.x + 0.15 * dist, center.y + 0.05 * dist, center.z + dist);
