@@ -9,7 +9,7 @@ CORES  ?= 2
 # (web/); Chromium for the preview's browser test
 DEBIAN_PKGS := libegl1 libegl-mesa0 libgl1-mesa-dri nodejs chromium
 
-.PHONY: demo test lint install sysdeps web bench clean-results slurm-test
+.PHONY: demo test lint install sysdeps web bundle bench clean-results slurm-test
 
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,14 +20,18 @@ $(BIN)/.installed: pyproject.toml
 
 install: $(BIN)/.installed sysdeps web
 
-# The preview's viewer (three.js + GLTFLoader, esbuild) and the Khronos glTF validator, from the
-# lockfile; then the bundle rebuilt into the package (animepipe/preview/viewer.min.js: committed,
-# so that `pip install .` needs no Node; tests/preview checks it matches a fresh build).
+# The preview's viewer tooling (three.js + GLTFLoader, esbuild) and the Khronos glTF validator,
+# from the lockfile. The bundle itself, animepipe/preview/viewer.min.js, is committed (so that
+# `pip install .` needs no Node); `make bundle` rebuilds it after a change to web/, and
+# tests/preview checks that the committed one equals a fresh build.
 web: web/node_modules/.installed
 web/node_modules/.installed: web/package.json web/package-lock.json | sysdeps
 	@command -v npm >/dev/null || { echo "npm not found: the preview bundle and glTF validator need Node.js"; exit 1; }
-	cd web && npm ci --no-audit --no-fund --loglevel=error && node build.mjs
+	cd web && npm ci --no-audit --no-fund --loglevel=error
 	touch $@
+
+bundle: web
+	node web/build.mjs
 
 # Debian packages (DEBIAN_PKGS); installed only when missing.
 sysdeps:

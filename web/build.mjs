@@ -33,7 +33,7 @@ if (process.argv.includes("--check")) {
     committed = "";
   }
   if (committed !== code) {
-    console.error(`error: ${out} differs from a fresh build of web/src (run: make web)`);
+    console.error(`error: ${out} differs from a fresh build of web/src (run: make bundle)`);
     process.exit(1);
   }
   console.log(`${out}: matches a fresh build (${code.length} bytes)`);

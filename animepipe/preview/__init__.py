@@ -76,7 +76,7 @@ def viewer_script() -> str:
     try:
         return resources.files(__name__).joinpath(VIEWER).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError(None, f"the package lacks animepipe/preview/{VIEWER}: run make web") from None
+        raise InputError(None, f"the package lacks animepipe/preview/{VIEWER}: run make bundle") from None
 
 
 def glb_animation(path: str | os.PathLike) -> dict:
