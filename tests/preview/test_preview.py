@@ -154,6 +154,23 @@ def test_preview_plays_in_headless_chromium_with_the_csv_weights(clip, tmp_path)
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
+def test_a_page_that_cannot_play_is_reported(clip, tmp_path):
+    """The browser check fails where it should: a glTF without morph targets stops the viewer."""
+    if find_chromium() is None:
+        pytest.skip("Chromium not installed (apt-get install chromium; make install does)")
+    import pygltflib
+
+    g = pygltflib.GLTF2.load_binary(str(clip["glb"]))
+    g.meshes[0].primitives[0].targets = []
+    g.meshes[0].weights = None
+    g.meshes[0].extras = {}
+    g.save_binary(str(tmp_path / "flat.glb"))
+    write_preview(tmp_path / "flat.html", glb=tmp_path / "flat.glb", audio=clip["audio"])
+    r = check_preview(tmp_path / "flat.html", times=[0.1], play_s=0.2)
+    assert not r["ok"] and r["info"] is None
+    assert any("no mesh with morph targets" in e for e in r["page_errors"]), r
+
+
 def test_committed_viewer_bundle_matches_a_fresh_build():
     if shutil.which("node") is None:
         pytest.skip("node not found (Debian package nodejs)")
