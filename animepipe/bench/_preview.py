@@ -119,4 +119,5 @@ def preview_figures(*, face, shapes: dict, motion, audio, cfg: dict, tmp: Path, 
     )
     out["preview_console_errors"] = len(r["console_errors"]) + len(r["page_errors"])
     out["preview_requests"] = len(r["requests"])
+    out["preview_clock"] = r["clock"]
     return out

@@ -264,6 +264,8 @@ def check_preview(
         ``info`` (the page's ready value: names, duration, fps, frames, audioDuration, ...),
         ``console_errors``, ``console_warnings`` and ``requests`` (off-page URLs) as lists,
         ``played_s`` (animation time reached after playing ``play_s``), ``frames_drawn``,
+        ``clock`` ("audio": the animation followed the audio's playback time; "wall": it could
+        not play the audio),
         ``weights_moved`` (whether the weights shown after playing differ from those at 0),
         ``weights`` (one ``{name: weight}`` per time in ``times``), ``page_errors``, ``ok``
         (loaded, drew frames, played, no console or page error, no off-page request).
@@ -290,7 +292,8 @@ def check_preview(
             if time.monotonic() > deadline:
                 raise BrowserError(f"{page}: the page did not load in {timeout_s:g} s")
             time.sleep(0.05)
-        out: dict = {"info": None, "played_s": 0.0, "frames_drawn": 0, "weights": [], "weights_moved": False}
+        out: dict = {"info": None, "played_s": 0.0, "frames_drawn": 0, "clock": None, "weights": [],
+                     "weights_moved": False}  # fmt: skip
         try:
             out["info"] = b.evaluate(s, "window.animepipePreview.ready", timeout_s=timeout_s)
         except BrowserError as exc:
@@ -301,6 +304,7 @@ def check_preview(
             time.sleep(play_s)
             out["played_s"] = b.evaluate(s, "window.animepipePreview.time()")
             out["frames_drawn"] = b.evaluate(s, "window.animepipePreview.framesDrawn()")
+            out["clock"] = b.evaluate(s, "window.animepipePreview.clock()")
             out["weights_moved"] = b.evaluate(s, "window.animepipePreview.weights()") != w0
             if screenshot is not None:
                 import base64

@@ -144,6 +144,7 @@ def test_preview_plays_in_headless_chromium_with_the_csv_weights(clip, tmp_path)
     assert info["audioDuration"] == pytest.approx(read_audio(clip["audio"]).duration, abs=1e-3)
     # it played: time went on, frames were drawn, the face moved
     assert r["played_s"] > 0.1 and r["frames_drawn"] >= 2 and r["weights_moved"]
+    assert r["clock"] == "audio"  # the animation followed the audio's playback time
     # the mouth's morph weights in the browser are the CSV's, at a frame and between two
     at = [np.array([w[n] for n in names]) for w in r["weights"]]
     np.testing.assert_allclose(at[0], jaw[k], atol=1e-4)

@@ -11,6 +11,7 @@
 //   weightsAt(t)   {target name: morph weight} at time t (the shown time is kept)
 //   weights()      the same at the shown time
 //   framesDrawn()  frames rendered so far
+//   clock()        "audio" (the animation follows audio.currentTime) or "wall" (no playable audio)
 //   errors         messages of errors caught on the page
 
 import {
@@ -235,6 +236,7 @@ async function start() {
       return out;
     },
     framesDrawn: () => drawn,
+    clock: () => (useWall ? "wall" : "audio"),
   });
   return {
     names,
