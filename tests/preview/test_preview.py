@@ -139,6 +139,8 @@ def test_preview_plays_in_headless_chromium_with_the_csv_weights(clip, tmp_path)
     r = check_preview(clip["page"], times=times, play_s=1.0, screenshot=tmp_path / "page.png")
     assert r["console_errors"] == [] and r["page_errors"] == [] and r["requests"] == []
     assert r["ok"], r
+    # three.js loads the glTF without a warning (the GL driver's own performance notes aside)
+    assert not [w for w in r["console_warnings"] if "GL Driver Message" not in w], r["console_warnings"]
     info = r["info"]
     assert info["fps"] == fps and info["frames"] == len(csv)
     assert info["audioDuration"] == pytest.approx(read_audio(clip["audio"]).duration, abs=1e-3)
