@@ -124,6 +124,15 @@ def export_clip(
     solve_s = time.perf_counter() - t0
     fps = float(cfg["fps"] or motion.rate)
     if duration_s is not None:
+        motion_s = (motion.n_frames - 1) / motion.rate
+        if abs(duration_s - motion_s) > 0.25:
+            import logging
+
+            logging.getLogger(__name__).warning(
+                "the audio lasts %.2f s, the motion %.2f s: the weights follow the audio",
+                duration_s,
+                motion_s,
+            )
         weights, head = to_duration(weights, head, fps=fps, duration_s=duration_s)
     use_head = head if cfg["head_motion"] and motion.head is not None else None
     if arkit_csv is not None:
