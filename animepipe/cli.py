@@ -37,6 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emotion-real-fit": ("emotion_real", "refit the real-speech emotion classifier on a RAVDESS folder"),
     "emotion-real": ("emotion_real", "emotion of real speech files by the real-speech classifier"),
     "render": ("render", "map a motion onto a face mesh and render frames, video and contact sheet"),
+    "ict-asset": ("render", "rebuild the shipped ICT-FaceKit head asset from an ICT-FaceKit folder"),
     "track-video": ("track_video", "track face landmarks in a talking-face video into a capture"),
     "video-corpus": ("track_video", "a capture session (sheet, C3D, WAV) from a folder of face videos"),
     "normalise-articulation": ("articulation", "scale each training speaker's lip motion to the median's"),

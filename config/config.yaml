@@ -164,7 +164,9 @@ classify:
 render:
   # Paper section 7: markers bound to a face mesh at rest, region-wise RBF mapping, headless
   # OpenGL (moderngl + EGL). Every key and its default: data_schemas/config.schema.yaml.
-  mesh: null               # user face OBJ; null: the demo face (R/capture/face/face.obj)
+  head: ict                # ict: the ICT-FaceKit head shipped with animepipe (solved blendshape weights,
+                           # mouth cavity, teeth, tongue, eyes); procedural: the demo face R/capture/face/face.obj
+  mesh: null               # user face OBJ (overrides head)
   binding: null            # its marker binding JSON (markers -> vertices, vertex regions)
   rest: null               # one-frame track of marker rest positions; null: the demo face's rest.h5
   fps: 30                  # video frame rate; the 120 Hz motion is resampled
@@ -182,8 +184,8 @@ render:
 export:
   # Blendshape weights for animation tools (not in the paper): ARKit-52 on the ICT-FaceKit rig
   # (Live Link Face CSV + glTF with morph targets), or PCA-mode shapes of the demo face.
-  rig: auto                # ict when rig_dir exists, else pca
-  rig_dir: ../shared/data/meshes/ict_facekit
+  rig: auto                # ict: the ICT-FaceKit head (rig_dir, else the one shipped with animepipe); pca: demo-face PCA shapes
+  rig_dir: null            # an ICT-FaceKit folder; null: animepipe/render/data/ict_head.npz (the same head, float16 shapes)
   fps: 60                  # Live Link Face rate
   smoothness: 1.0          # temporal smoothness of the bounded least-squares solve
   rigid_groups: [head]     # markers fixed to the skull: no shape moves them (head coordinates)

@@ -357,9 +357,10 @@ def load_rig(
 ):
     """The rig the config asks for, and the markers placed on it.
 
-    ``export.rig``: ``ict`` (``export.rig_dir``), ``pca`` (the demo face ``mesh_path`` +
-    ``binding_path`` with shapes from the PCA model ``pca_path``) or ``auto`` (ict when the
-    rig folder exists, else pca).
+    ``export.rig``: ``ict`` (the ICT-FaceKit head of ``export.rig_dir``, or the one shipped with
+    the package when that is null), ``pca`` (the demo face ``mesh_path`` + ``binding_path``
+    with shapes from the PCA model ``pca_path``) or ``auto`` (ict: from ``rig_dir`` when that
+    folder exists, else the shipped head).
 
     ``rig_binding``: a calibrated binding (``animepipe export-bind``, JSON) used for the ict
     rig instead of the geometric one; it must place every marker of ``names``.
@@ -377,7 +378,10 @@ def load_rig(
     # relative to the working directory, like the rest of the config's paths
     rig_dir = Path(cfg["rig_dir"]) if cfg.get("rig_dir") else None
     if kind == "auto":
-        kind = "ict" if rig_dir is not None and (rig_dir / "expression_deltas.npz").is_file() else "pca"
+        kind = "ict"
+        if rig_dir is not None and not (rig_dir / "expression_deltas.npz").is_file():
+            log.info("no ICT-FaceKit folder at %s: the head shipped with animepipe", rig_dir)
+            rig_dir = None
     if rest_path is None:
         raise InputError(None, "the marker rest positions (--rest) are needed")
     rest_track = Track.load(rest_path)
@@ -386,7 +390,7 @@ def load_rig(
     rest = rest_track.markers[0, [rpos[n] for n in names]]
     rigid = [n for g in cfg.get("rigid_groups", ["head"]) for n in rest_track.groups.get(g, [])]
     if kind == "ict":
-        if rig_dir is None or not rig_dir.is_dir():
+        if rig_dir is not None and not rig_dir.is_dir():
             raise InputError(rig_dir, "ICT-FaceKit rig folder not found (export.rig_dir)")
         rig = load_ict_rig(rig_dir, hide=cfg["hide"])
         if rig_binding is not None:

@@ -21,7 +21,7 @@ class ExportParams(Params):
     (``landmarks``: marker label -> rig vertex) and the binding's calibration radius (mm)."""
 
     rig: str = "auto"
-    rig_dir: str | None = "../shared/data/meshes/ict_facekit"
+    rig_dir: str | None = None
     fps: float | None = 60
     smoothness: float = 1.0
     ridge: float = 0.001

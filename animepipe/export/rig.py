@@ -60,42 +60,44 @@ def arkit_name(ict: str) -> str:
     return ict
 
 
-def load_ict_rig(folder: str | os.PathLike, *, hide: list[str] | None = None) -> Rig:
+def load_ict_rig(folder: str | os.PathLike | None = None, *, hide: list[str] | None = None) -> Rig:
     """The ICT-FaceKit head with its ARKit-named expression shapes (cm).
 
     Parameters
     ----------
-    folder : path-like
-        Holding ``generic_neutral_mesh.obj`` and ``expression_deltas.npz``.
+    folder : path-like, optional
+        Holding ``generic_neutral_mesh.obj`` and ``expression_deltas.npz``; None: the head
+        shipped with the package (:mod:`animepipe.render.ict`, float16 offsets).
     hide : list of str, optional
         Material name patterns whose triangles are left out (e.g. the transparent eye overlays).
+
+    Notes
+    -----
+    Either way the mouth cavity, eye sockets, pupils, irises and eye whites are materials of
+    their own (:func:`animepipe.render.ict.split_materials`).
     """
     import fnmatch
 
-    from animepipe.render.mesh import read_obj
+    from animepipe.render.ict import asset_path, load_asset, read_source
 
-    folder = Path(folder)
-    mesh = read_obj(folder / "generic_neutral_mesh.obj")
-    try:
-        z = np.load(folder / "expression_deltas.npz", allow_pickle=False)
-    except OSError as exc:
-        raise InputError(folder / "expression_deltas.npz", f"cannot read shapes: {exc}") from None
+    if folder is None:
+        mesh, keys, all_deltas = load_asset()
+        source = f"shipped ({asset_path().name})"
+    else:
+        folder = Path(folder)
+        if not (folder / "generic_neutral_mesh.obj").is_file():
+            raise InputError(folder, "no generic_neutral_mesh.obj: not an ICT-FaceKit folder")
+        mesh, keys, all_deltas = read_source(folder)
+        source = str(folder)
     shapes: dict[str, np.ndarray] = {}
-    with z:
-        for key in z.files:
-            name = arkit_name(key)
-            if key.startswith("identity"):
-                continue
-            if name in ("browInnerUpLeft", "browInnerUpRight", "cheekPuffLeft", "cheekPuffRight"):
-                name = name.replace("Left", "").replace("Right", "")  # ARKit has one shape for both sides
-            if name not in ARKIT_52:
-                continue
-            d = np.asarray(z[key], dtype=np.float32)
-            if d.shape != mesh.vertices.shape:
-                raise InputError(
-                    folder / "expression_deltas.npz", f"shape {key} is {d.shape}, mesh {mesh.vertices.shape}"
-                )
-            shapes[name] = shapes[name] + d if name in shapes else d
+    for i, key in enumerate(keys):
+        name = arkit_name(key)
+        if name in ("browInnerUpLeft", "browInnerUpRight", "cheekPuffLeft", "cheekPuffRight"):
+            name = name.replace("Left", "").replace("Right", "")  # ARKit has one shape for both sides
+        if name not in ARKIT_52:
+            continue
+        d = np.asarray(all_deltas[i], dtype=np.float32)
+        shapes[name] = shapes[name] + d if name in shapes else d
     names = [n for n in ARKIT_52 if n in shapes]
     if hide:
         keep = np.ones(mesh.n_triangles, dtype=bool)
@@ -109,7 +111,7 @@ def load_ict_rig(folder: str | os.PathLike, *, hide: list[str] | None = None) ->
         names=names,
         deltas=np.stack([shapes[n] for n in names]),
         units="cm",
-        meta={"source": str(folder), "rig": "ICT-FaceKit"},
+        meta={"source": source, "rig": "ICT-FaceKit"},
     )
 
 

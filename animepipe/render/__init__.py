@@ -148,19 +148,26 @@ def prepare_motion(
     return np.ascontiguousarray(m, dtype=np.float32), model, times
 
 
-def _camera(face: Face, model: np.ndarray, cfg: dict):
-    """A fixed camera in front of the face's mean pose over the clip."""
+def _camera(face, model: np.ndarray, cfg: dict):
+    """A fixed camera in front of the face's mean pose over the clip (a Face or a RigHead)."""
     from scipy.spatial.transform import Rotation
 
     from animepipe.render.gl import frame_camera
+    from animepipe.render.head import RigHead
 
     cam = cfg["camera"]
     rot = Rotation.from_matrix(model[:, :3, :3]).mean().as_matrix()
     trans = model[:, :3, 3].mean(axis=0)
-    if cam["frame"] == "markers":
-        pts = face.binding.points(face.mesh.vertices)
+    forward, up = np.asarray(cam["forward"], float), np.asarray(cam["up"], float)
+    if isinstance(face, RigHead):
+        # the config's axes are the motion's head axes; the rig's differ by the binding's rotation
+        axes, mm_per_unit = face.binding.rotation, face.rig.mm_per_unit
+        forward, up = axes @ forward, axes @ up
+        markers = face.marker_points(face.mesh.vertices)
     else:
-        pts = face.mesh.vertices[face.mesh.used_vertices()]
+        mm_per_unit = face.binding.mm_per_unit
+        markers = face.binding.points(face.mesh.vertices)
+    pts = markers if cam["frame"] == "markers" else face.mesh.vertices[face.mesh.used_vertices()]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = (lo + hi) / 2
     radius = float(np.linalg.norm(pts - centre, axis=1).max())
@@ -168,14 +175,14 @@ def _camera(face: Face, model: np.ndarray, cfg: dict):
     return frame_camera(
         center=rot @ centre + trans,
         radius=radius,
-        forward=rot @ np.asarray(cam["forward"], float),
-        up=rot @ np.asarray(cam["up"], float),
+        forward=rot @ forward,
+        up=rot @ up,
         fov_deg=float(cam["fov_deg"]),
         aspect=cfg["width"] / cfg["height"],
         azimuth_deg=float(cam["azimuth_deg"]),
         elevation_deg=float(cam["elevation_deg"]),
         margin=float(cam["margin"]),
-        distance=None if dist is None else dist / face.binding.mm_per_unit,
+        distance=None if dist is None else dist / mm_per_unit,
     )
 
 
@@ -197,8 +204,9 @@ def make_rbf(face: Face, cfg: dict):
     return rbf.fit(face.mesh.vertices, face.binding)
 
 
-def make_renderer(face: Face, model: np.ndarray, cfg: dict, *, linear: bool, ctx=None):
-    """A :class:`~animepipe.render.gl.Renderer` set up from the config's ``render`` section."""
+def make_renderer(face, model: np.ndarray, cfg: dict, *, linear: bool, ctx=None):
+    """A :class:`~animepipe.render.gl.Renderer` set up from the config's ``render`` section
+    (``face``: a :class:`Face` or a :class:`~animepipe.render.head.RigHead`)."""
     from animepipe.render.frames import read_image
     from animepipe.render.gl import Renderer
 
@@ -245,8 +253,10 @@ def render_clip(
     ----------
     motion : Track
         Markers in head coordinates, mm, with ``head`` (identity when absent).
-    face : Face
-        From :func:`load_face`.
+    face : Face or RigHead
+        From :func:`load_face` (region-wise RBF mapping, paper section 7), or a rig from
+        :func:`animepipe.render.head.load_rig_head` (solved blendshape weights; the motion
+        must then be in the rest pose's head frame, :func:`animepipe.export.in_rest_frame`).
     cfg : dict
         The config's ``render`` section (defaults filled).
     audio : Audio, optional
@@ -260,7 +270,8 @@ def render_clip(
     -------
     dict
         ``frames``, ``fps``, ``duration_s``, ``seconds``, ``render_fps`` (frames per second of
-        the whole loop), ``mapping_ms_per_frame``, ``gl_renderer``, ``markers``.
+        the whole loop), ``mapping_ms_per_frame``, ``gl_renderer``, ``markers``, ``head``
+        (``mesh`` or ``rig``), and for a rig ``solve_residual_mm``.
     """
     from threadpoolctl import threadpool_limits
 
@@ -282,14 +293,34 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
     from animepipe.atomic import atomic_dir
     from animepipe.render.video import VideoWriter, contact_indices, contact_sheet, thumbnail
 
+    from animepipe.render.head import RigHead, ShapeBlender, solve_frames
+
     t0 = time.perf_counter()
     fps = float(cfg["fps"])
-    disp, model, times = prepare_motion(motion, face, fps=fps, head_motion=cfg["head_motion"])
-    rbf = make_rbf(face, cfg)
+    extra: dict = {}
+    if isinstance(face, RigHead):
+        weights, model, times, resid = solve_frames(face, motion, fps=fps, head_motion=cfg["head_motion"])
+        blend = ShapeBlender(face.rig, used=weights.max(axis=0) > 0)
+
+        def deform(j, out):
+            return blend(weights[j], out)
+
+        n_markers = len(face.binding.names)
+        extra = {"head": "rig", "rig": face.rig.meta.get("rig"), "solve_residual_mm": round(resid, 4)}
+    else:
+        disp, model, times = prepare_motion(motion, face, fps=fps, head_motion=cfg["head_motion"])
+        rbf = make_rbf(face, cfg)
+        scratch = np.empty((len(rbf.active_), 3), dtype=np.float32)
+
+        def deform(j, out):
+            return rbf.deform_into(disp[j], out, scratch)
+
+        n_markers = face.binding.n_markers
+        extra = {"head": "mesh"}
     png = frames_dir is not None and "png" in cfg["formats"]
     exr = frames_dir is not None and "exr" in cfg["formats"]
     renderer = make_renderer(face, model, cfg, linear=exr)
-    n = len(disp)
+    n = len(times)
     cells = (
         set(contact_indices(n, cfg["contact"]["columns"] * cfg["contact"]["rows"]).tolist())
         if contact
@@ -301,7 +332,6 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
     srgb = np.empty((n_slots, h, w, 3), dtype=np.uint8)
     lin = np.empty((n_slots, h, w, 3), dtype=np.float16) if exr else None
     verts = np.empty((face.mesh.n_vertices, 3), dtype=np.float32)
-    scratch = np.empty((len(rbf.active_), 3), dtype=np.float32)
     pending: list[list] = [[] for _ in range(n_slots)]
     map_s = 0.0
     vw = None
@@ -327,7 +357,7 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
                         _wait(p)
                     pending[s] = []
                     tm = time.perf_counter()
-                    rbf.deform_into(disp[j], verts, scratch)
+                    deform(j, verts)
                     map_s += time.perf_counter() - tm
                     renderer.draw(verts, model[j])
                     renderer.read_srgb(srgb[s])
@@ -369,7 +399,8 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
         "render_fps": round(n / loop_s, 2) if loop_s > 0 else None,
         "mapping_ms_per_frame": round(1000 * map_s / max(n, 1), 3),
         "gl_renderer": gl_name,
-        "markers": face.binding.n_markers,
+        "markers": n_markers,
+        **extra,
     }
 
 

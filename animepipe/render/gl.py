@@ -327,8 +327,9 @@ class Renderer:
         self.width, self.height = int(width), int(height)
         self.linear = bool(linear)
         self.mesh = mesh
-        self._normals = NormalCalculator(mesh.triangles, mesh.n_vertices)
         self._build_geometry(mesh, material, texture is not None)
+        # normals of the drawn triangles only (hidden overlays neither shade nor cost)
+        self._normals = NormalCalculator(mesh.triangles[self._shown], mesh.n_vertices)
         self._build_program(camera, lights, ambient, material, texture is not None)
         self._build_targets(samples, background)
         self._texture = None
@@ -376,6 +377,7 @@ class Renderer:
         self._vbo_static = ctx.buffer(np.hstack([vcolor[self.source].astype(np.float32), uvf]).tobytes())
         self._ibo = ctx.buffer(np.ascontiguousarray(rtris[shown], dtype=np.int32).tobytes())
         self.n_triangles = int(shown.sum())
+        self._shown = shown
 
     def _build_program(
         self, camera: Camera, lights: list[dict], ambient, material: dict, textured: bool

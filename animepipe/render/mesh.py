@@ -146,6 +146,7 @@ class NormalCalculator:
         rows = self.triangles.T.ravel()
         cols = np.tile(np.arange(m), 3)
         self._gather = sp.csr_matrix((np.ones(3 * m, dtype=np.float32), (rows, cols)), shape=(n_vertices, m))
+        self._t0, self._t1, self._t2 = (np.ascontiguousarray(self.triangles[:, k]) for k in range(3))
 
     def __call__(self, vertices: np.ndarray) -> np.ndarray:
         """Unit normals, shape (n_vertices, 3), float32 (zero for unused vertices).
@@ -155,8 +156,14 @@ class NormalCalculator:
         vertices : ndarray, shape (n_vertices, 3)
         """
         v = np.asarray(vertices, dtype=np.float32)
-        a, b, c = v[self.triangles[:, 0]], v[self.triangles[:, 1]], v[self.triangles[:, 2]]
-        face = np.cross(b - a, c - a)  # length = twice the area: the area weighting
+        a = v[self._t0]
+        e1 = v[self._t1] - a
+        e2 = v[self._t2] - a
+        # the cross product written out: np.cross makes several temporaries per call
+        face = np.empty_like(e1)
+        face[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+        face[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+        face[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # length = twice the area: the weighting
         n = self._gather @ face
         length = np.sqrt(np.einsum("ij,ij->i", n, n))
         length[length == 0] = 1.0

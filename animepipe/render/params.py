@@ -60,8 +60,11 @@ class MaterialParams(Params):
     shininess: float = 24
     colors: dict[str, list[float]] = field(default_factory=lambda: {
         "*Teeth*": [0.92, 0.89, 0.8], "*Gums*": [0.7, 0.32, 0.32], "*Sclera*": [0.93, 0.93, 0.9],
-        "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08]})
-    hide: tuple[str, ...] = ("*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*")
+        "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08],
+        "*MouthSocket*": [0.17, 0.05, 0.05], "*EyeSocket*": [0.12, 0.06, 0.05],
+        "*EyeWhite*": [0.9, 0.88, 0.85], "*Pupil*": [0.03, 0.03, 0.03]})
+    hide: tuple[str, ...] = ("*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*", "*Cornea*", "*EyeBack*",
+                             "*EyeSocket*")
 
 
 @dataclass(frozen=True)
@@ -85,9 +88,12 @@ class ContactParams(Params):
 @section("render")
 @dataclass(frozen=True)
 class RenderParams(Params):
-    """Config section ``render``: the face (paths; None: the demo face), frame size in pixels,
-    rate in frames per second, formats and their compression, and the nested parts."""
+    """Config section ``render``: the head (``ict``: the shipped ICT-FaceKit head driven by
+    solved blendshape weights; ``procedural``: the demo corpus's own face, region-wise RBF), a
+    user face (paths; overrides ``head``), frame size in pixels, rate in frames per second,
+    formats and their compression, and the nested parts."""
 
+    head: str = "ict"
     mesh: str | None = None
     binding: str | None = None
     regions: str | None = None
@@ -106,12 +112,12 @@ class RenderParams(Params):
     head_motion: bool = True
     shading: str = "gouraud"
     cull: bool = True
-    samples: int = 0
+    samples: int = 4
     camera: CameraParams = field(default_factory=CameraParams)
     lights: tuple[dict, ...] = LIGHTS
     ambient: float = 0.06
     material: MaterialParams = field(default_factory=MaterialParams)
     texture: str | None = None
-    background: tuple[float, float, float] = (0.11, 0.11, 0.13)
+    background: tuple[float, float, float] = (0.42, 0.43, 0.45)
     video: VideoEncodeParams = field(default_factory=VideoEncodeParams)
     contact: ContactParams = field(default_factory=ContactParams)

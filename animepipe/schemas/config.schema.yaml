@@ -325,7 +325,8 @@ properties:
     additionalProperties: false
     description: mapping motion onto a face mesh and rendering frames, video, contact sheet (animepipe.render)
     properties:
-      mesh: {type: [string, "null"], default: null, description: "user face OBJ (null: the demo face R/capture/face/face.obj)"}
+      head: {type: string, enum: [ict, procedural], default: ict, description: "without a user mesh: ict (the ICT-FaceKit head shipped with animepipe, solved blendshape weights) or procedural (the demo face R/capture/face/face.obj, region-wise RBF)"}
+      mesh: {type: [string, "null"], default: null, description: "user face OBJ (overrides head; null: render.head)"}
       binding: {type: [string, "null"], default: null, description: "marker binding JSON of that mesh"}
       regions: {type: [string, "null"], default: null, description: "separate vertex-region JSON (else the binding's)"}
       rest: {type: [string, "null"], default: null, description: "one-frame track of marker rest positions"}
@@ -367,7 +368,7 @@ properties:
       head_motion: {type: boolean, default: true, description: apply the rigid head motion}
       shading: {type: string, enum: [gouraud, phong], default: gouraud}
       cull: {type: boolean, default: true, description: skip back faces (oriented meshes)}
-      samples: {type: integer, enum: [0, 2, 4, 8], default: 0, description: MSAA samples}
+      samples: {type: integer, enum: [0, 2, 4, 8], default: 4, description: MSAA samples (anti-aliasing)}
       camera:
         type: object
         default: {}
@@ -409,15 +410,17 @@ properties:
             type: object
             additionalProperties: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3}
             default: {"*Teeth*": [0.92, 0.89, 0.8], "*Gums*": [0.7, 0.32, 0.32], "*Sclera*": [0.93, 0.93, 0.9],
-                      "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08]}
+                      "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08],
+                      "*MouthSocket*": [0.17, 0.05, 0.05], "*EyeSocket*": [0.12, 0.06, 0.05],
+                      "*EyeWhite*": [0.9, 0.88, 0.85], "*Pupil*": [0.03, 0.03, 0.03]}
             description: "sRGB colour per OBJ material name pattern (usemtl)"
           hide:
             type: array
             items: {type: string}
-            default: ["*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*"]
-            description: material name patterns not drawn
+            default: ["*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*", "*Cornea*", "*EyeBack*", "*EyeSocket*"]
+            description: "material name patterns not drawn (the ICT-FaceKit head's: animepipe.render.ict.split_materials)"
       texture: {type: [string, "null"], default: null, description: "sRGB image for the mesh's UVs"}
-      background: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [0.11, 0.11, 0.13]}
+      background: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [0.42, 0.43, 0.45], description: "sRGB backdrop (neutral grey)"}
       video:
         type: object
         default: {}
@@ -440,8 +443,8 @@ properties:
     additionalProperties: false
     description: blendshape weights (ARKit CSV, glTF) and marker CSV (animepipe.export)
     properties:
-      rig: {type: string, enum: [auto, ict, pca], default: auto, description: "ict: the ICT-FaceKit head; pca: the demo face with PCA-mode shapes; auto: ict when rig_dir exists"}
-      rig_dir: {type: [string, "null"], default: ../shared/data/meshes/ict_facekit, description: "ICT-FaceKit folder (generic_neutral_mesh.obj, expression_deltas.npz)"}
+      rig: {type: string, enum: [auto, ict, pca], default: auto, description: "ict: the ICT-FaceKit head; pca: the demo face with PCA-mode shapes; auto: ict (rig_dir when it exists, else the shipped head)"}
+      rig_dir: {type: [string, "null"], default: null, description: "ICT-FaceKit folder (generic_neutral_mesh.obj, expression_deltas.npz); null: the head shipped with animepipe (animepipe/render/data/ict_head.npz)"}
       fps: {type: [number, "null"], exclusiveMinimum: 0, maximum: 240, default: 60, description: "weights per second (null: the motion's rate)"}
       smoothness: {type: number, minimum: 0, default: 1.0, description: "weight of the squared frame-to-frame weight change (mm^2)"}
       ridge: {type: number, minimum: 0, default: 0.001}

@@ -1,8 +1,8 @@
 # Export for animation tools (issue 12, not in the paper): per clip, ARKit-52 blendshape weights
 # as a Live Link Face CSV, a glTF binary with the rig's mesh, morph targets and the weight
 # animation, and the marker trajectories as CSV.
-# Rig (config export.rig): the ICT-FaceKit head in export.rig_dir, or, without it, the demo face
-# with shapes from the database's PCA modes ({R}/models/pca_ica.npz).
+# Rig (config export.rig): the ICT-FaceKit head (export.rig_dir, or, when null or absent, the one
+# shipped with animepipe), or (rig: pca) the demo face with shapes from the database's PCA modes ({R}/models/pca_ica.npz).
 # On the ICT rig the markers' places are calibrated once on the training tracks (export_bind:
 # each marker moves at most export.calibrate_mm to where the rig's shapes reproduce its motion).
 # Which clips are exported is up to the Snakefile: request {R}/clips/{clip}/arkit.csv.
@@ -10,8 +10,7 @@
 _XCFG = config["export"]
 _XRIG = _XCFG["rig"]
 if _XRIG == "auto":
-    _rig_dir = Path(_XCFG["rig_dir"] or "")
-    _XRIG = "ict" if _XCFG["rig_dir"] and (_rig_dir / "expression_deltas.npz").is_file() else "pca"
+    _XRIG = "ict"  # export.rig_dir, or the ICT-FaceKit head shipped with animepipe
 
 EXPORT_INPUTS = {"rest": L.face("rest.h5", capture=CAPTURE)}
 if _XRIG == "ict":

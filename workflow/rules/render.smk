@@ -1,7 +1,9 @@
 # Rendering (paper section 7): one job per clip maps the clip's motion onto the face mesh and
 # writes numbered PNG/EXR frames, an H.264 MP4 with the clip's audio and a contact sheet.
-# The face is the demo corpus's own ({CAPTURE}/face/) unless config render.mesh / render.binding
-# name a user mesh (render.rest optional: without it the mesh at the bound points is the rest pose).
+# The face is the ICT-FaceKit head shipped with animepipe (render.head: ict, solved blendshape
+# weights), or the demo corpus's own ({CAPTURE}/face/, render.head: procedural), unless config
+# render.mesh / render.binding name a user mesh (render.rest optional: without it the mesh at the
+# bound points is the rest pose).
 # The clip's audio is {R}/clips/{clip}/audio.wav, put there by the synthesis stage.
 # Which clips are rendered is up to the Snakefile: request {R}/clips/{clip}/clip.mp4.
 
@@ -12,6 +14,12 @@ if _RCFG.get("mesh"):
         RENDER_FACE["rest"] = _RCFG["rest"]
     if _RCFG.get("regions"):
         RENDER_FACE["regions"] = _RCFG["regions"]
+elif _RCFG.get("head", "ict") == "ict":
+    # the ICT-FaceKit head shipped with animepipe, through the export's rig binding (calibrated
+    # on the training takes by export_bind unless export.calibrate_mm is 0)
+    RENDER_FACE = {"rest": L.face("rest.h5", capture=CAPTURE)}
+    if float(config["export"].get("calibrate_mm") or 0) > 0:
+        RENDER_FACE["rig-binding"] = L.db("rig_binding")
 else:
     RENDER_FACE = {
         "mesh": L.face("face.obj", capture=CAPTURE),
@@ -33,7 +41,7 @@ rule render:
                        category="Clips", subcategory="{clip}"),
         stats=L.clip("render.json"),
     params:
-        settings=settings("render"),
+        settings=settings("render") if "mesh" in RENDER_FACE else settings("render", "export"),
         config=CFG_PATH,
         face=lambda wc, input: option_args(input, RENDER_FACE),
     conda:
