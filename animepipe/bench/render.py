@@ -10,6 +10,17 @@ Figures: ``render_fps`` (deform, draw, read back; median of three runs, ``render
 the fastest), ``frames_to_disk_fps`` (the same plus PNG and EXR writes on the writer pool),
 ``clip_fps`` (frames, H.264 video and contact sheet), ``mapping_ms_per_frame`` (the RBF
 product per frame), ``mapping_fit_s`` (precomputing it), and the GL renderer string.
+
+The default head (issue 21): the demo face's markers, moved by its own controls (speech-like
+jaw up to 14 degrees, blinks, smile, head motion), rendered on the ICT-FaceKit head shipped
+with the package through solved blendshape weights, as ``animepipe render`` does by default:
+``frames_to_disk_fps_default_head`` (PNG + EXR to disk, the config's anti-aliasing),
+``holes_in_mouth_region`` (backdrop pixels inside the projected outer lip contour at the
+widest mouth opening, :func:`animepipe.render.head.mouth_holes`; ``_procedural``: the same on
+today's procedural head), and the mouth-opening agreement of the two mappings onto the ICT
+head, solved blendshape weights (``lip_gap_*_blendshape``, the default) and the paper's
+region-wise RBF from the same binding (``lip_gap_*_rbf``): correlation, RMS difference (mm)
+and gain of the mesh's lip gap against the markers'.
 """
 
 from __future__ import annotations
@@ -128,12 +139,78 @@ def _motion(face, shapes, *, seconds: float):
     return Track(markers, rate, face.binding.names, head=head)
 
 
+def _controls(seconds: float, rate: float) -> dict:
+    """Demo-face control curves: speech-like jaw (degrees), blinks, smile, brow."""
+    t = np.arange(int(seconds * rate)) / rate
+    jaw = 14.0 * (0.5 * (1 - np.cos(2 * np.pi * 3.7 * t))) * (0.45 + 0.55 * np.abs(np.sin(2 * np.pi * 0.23 * t)))
+    blink = np.exp(-((((t % 2.7) - 1.3) / 0.06) ** 2))
+    return {"jaw": jaw, "blink": blink, "smile": 0.4 + 0.4 * np.sin(2 * np.pi * 0.2 * t),
+            "brow_raise": 0.3 + 0.3 * np.sin(2 * np.pi * 0.45 * t)}  # fmt: skip
+
+
+def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
+    """Frames to disk, mouth holes and lip-gap agreement of the shipped ICT head (module doc)."""
+    from scipy.spatial.transform import Rotation
+
+    from animepipe.capture.simulate.face import build_face
+    from animepipe.capture.simulate.session import write_face
+    from animepipe.render import load_face, render_clip
+    from animepipe.render.head import compare_mappings, load_rig_head, mouth_holes
+    from animepipe.track import Track
+
+    model = build_face()
+    where = tmp / "default_head"
+    write_face(where, model)
+    made = capture_layout(where)
+    rate = 120.0
+    ctrl = _controls(seconds, rate)
+    markers = model.deform(ctrl)
+    n = len(markers)
+    t = np.arange(n) / rate
+    head = np.tile(np.eye(4), (n, 1, 1))
+    ang = np.stack([3 * np.sin(2 * np.pi * 0.4 * t), 6 * np.sin(2 * np.pi * 0.25 * t), 2 * np.sin(2 * np.pi * 0.6 * t)],
+                   axis=1)  # fmt: skip
+    head[:, :3, :3] = Rotation.from_euler("xyz", ang, degrees=True).as_matrix()
+    head[:, :3, 3] = np.stack([3 * np.sin(2 * np.pi * 0.2 * t), 1600 + 2 * np.sin(2 * np.pi * 0.3 * t), 0 * t], axis=1)
+    motion = Track(markers, rate, model.marker_names, head=head, groups=model.groups)
+    rig_head = load_rig_head(export_cfg=full["export"], rest_path=made.face("rest.h5"), names=motion.names)
+    c0 = time.process_time()
+    disk = render_clip(motion=motion, face=rig_head, cfg=cfg, frames_dir=where / "frames")
+    disk_cpu = time.process_time() - c0
+    holes = mouth_holes(motion=motion, face=rig_head, cfg=cfg)
+    procedural = load_face(
+        mesh_path=made.face("face.obj"), binding_path=made.face("face_markers.json"),
+        rest_path=made.face("rest.h5"), names=motion.names, cfg=cfg,
+    )  # fmt: skip
+    holes_proc = mouth_holes(motion=motion, face=procedural, cfg=cfg)
+    regions = {r: procedural.binding.region_markers(r) for r in procedural.binding.regions}
+    cmp = compare_mappings(motion=motion, head=rig_head, cfg=cfg, marker_regions=regions)
+    return {
+        "default_head": f"ICT-FaceKit (shipped), {rig_head.rig.mesh.n_triangles} triangles, solved blendshape weights",
+        "frames_to_disk_fps_default_head": disk["render_fps"],
+        "frames_to_disk_cpu_ms_per_frame_default_head": round(1000 * disk_cpu / disk["frames"], 2),
+        "default_head_frames": disk["frames"],
+        "holes_in_mouth_region": holes["holes"],
+        "mouth_region_pixels": holes["mouth_pixels"],
+        "mouth_test_frame": holes["frame"],
+        "mouth_test_lip_gap_mm": holes["lip_gap_mm"],
+        "holes_in_mouth_region_procedural": holes_proc["holes"],
+        "default_head_solve_residual_mm": disk.get("solve_residual_mm"),
+        "lip_gap_marker_max_mm": cmp["marker_max_mm"],
+        **{f"lip_gap_{k}_{m}": v for m in ("blendshape", "rbf") for k, v in cmp[m].items()},
+        "better_mapping": "blendshape" if cmp["blendshape"]["rms_mm"] <= cmp["rbf"]["rms_mm"] else "rbf",
+        "goal_frames_to_disk_fps_default_head": 30,
+        "goal_holes_in_mouth_region": 0,
+    }
+
+
 def run(args) -> dict:
     from animepipe.audio import Audio
     from animepipe.config import load_config
     from animepipe.render import make_rbf, render_clip
 
-    cfg = json.loads(json.dumps(load_config(args.config)["render"]))
+    full = json.loads(json.dumps(load_config(args.config)))
+    cfg = full["render"]
     cfg.update(width=640, height=480)
     seconds = 2.0 if args.quick else 10.0
     root = shared_data(args.shared)
@@ -166,6 +243,7 @@ def run(args) -> dict:
             video=tmp / "clip.mp4",
             contact=tmp / "contact.png",
         )
+        default = _default_head(tmp, cfg, full, seconds=seconds)
     n = runs[0]["frames"]
     return {
         "mesh": mesh_name,
@@ -191,4 +269,5 @@ def run(args) -> dict:
         "gl_renderer": runs[0]["gl_renderer"],
         "goal_render_fps": 100,
         "goal_frames_to_disk_fps": 30,
+        **default,
     }

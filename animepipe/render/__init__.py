@@ -26,7 +26,7 @@ from animepipe.progress import progress
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Face", "load_face", "prepare_motion", "render_clip", "make_rbf", "make_renderer"]
+__all__ = ["Face", "Mapping", "load_face", "make_rbf", "make_renderer", "map_motion", "prepare_motion", "render_clip"]
 
 
 @dataclass
@@ -230,11 +230,80 @@ def make_renderer(face, model: np.ndarray, cfg: dict, *, linear: bool, ctx=None)
         background=cfg["background"],
         texture=texture,
         samples=cfg["samples"],
+        fxaa=cfg.get("fxaa", False),
         linear=linear,
         shading=cfg["shading"],
         cull=cfg["cull"],
         ctx=ctx,
     )
+
+
+@dataclass
+class Mapping:
+    """A motion mapped onto a face, ready to draw frame after frame.
+
+    Attributes
+    ----------
+    deform : callable
+        ``deform(j, out)`` writes frame j's vertices (shape (n_vertices, 3), float32, mesh units,
+        head coordinates) into ``out`` and returns it.
+    model : ndarray, shape (n_video, 4, 4)
+        Head-to-world transforms, mesh units.
+    times : ndarray, shape (n_video,)
+        Seconds.
+    names : list of str
+        The bound markers.
+    points : callable
+        ``points(vertices)``: the bound markers' places on a deformed mesh, shape (n_markers, 3),
+        mesh units.
+    mm_per_unit : float
+    n_vertices : int
+    stats : dict
+        ``head`` (``mesh`` or ``rig``), and for a rig ``rig`` and ``solve_residual_mm``.
+    """
+
+    deform: object
+    model: np.ndarray
+    times: np.ndarray
+    names: list
+    points: object
+    mm_per_unit: float
+    n_vertices: int
+    stats: dict
+
+
+def map_motion(motion, face, cfg: dict) -> Mapping:
+    """Prepare a motion for drawing on a :class:`Face` (region-wise RBF) or a
+    :class:`~animepipe.render.head.RigHead` (solved blendshape weights), at ``cfg["fps"]``."""
+    from animepipe.render.head import RigHead, ShapeBlender, solve_frames
+
+    fps = float(cfg["fps"])
+    if isinstance(face, RigHead):
+        weights, model, times, resid = solve_frames(
+            face, motion, fps=fps, head_motion=cfg["head_motion"], lid_blinks=cfg.get("lid_blinks", True)
+        )
+        blend = ShapeBlender(face.rig, used=weights.max(axis=0) > 0)
+
+        def deform(j, out):
+            return blend(weights[j], out)
+
+        return Mapping(
+            deform=deform, model=model, times=times, names=list(face.binding.names),
+            points=face.marker_points, mm_per_unit=face.rig.mm_per_unit, n_vertices=face.mesh.n_vertices,
+            stats={"head": "rig", "rig": face.rig.meta.get("rig"), "solve_residual_mm": round(resid, 4)},
+        )  # fmt: skip
+    disp, model, times = prepare_motion(motion, face, fps=fps, head_motion=cfg["head_motion"])
+    rbf = make_rbf(face, cfg)
+    scratch = np.empty((len(rbf.active_), 3), dtype=np.float32)
+
+    def deform(j, out):
+        return rbf.deform_into(disp[j], out, scratch)
+
+    return Mapping(
+        deform=deform, model=model, times=times, names=list(face.binding.names),
+        points=face.binding.points, mm_per_unit=face.binding.mm_per_unit, n_vertices=face.mesh.n_vertices,
+        stats={"head": "mesh"},
+    )  # fmt: skip
 
 
 def render_clip(
@@ -293,30 +362,10 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
     from animepipe.atomic import atomic_dir
     from animepipe.render.video import VideoWriter, contact_indices, contact_sheet, thumbnail
 
-    from animepipe.render.head import RigHead, ShapeBlender, solve_frames
-
     t0 = time.perf_counter()
     fps = float(cfg["fps"])
-    extra: dict = {}
-    if isinstance(face, RigHead):
-        weights, model, times, resid = solve_frames(face, motion, fps=fps, head_motion=cfg["head_motion"])
-        blend = ShapeBlender(face.rig, used=weights.max(axis=0) > 0)
-
-        def deform(j, out):
-            return blend(weights[j], out)
-
-        n_markers = len(face.binding.names)
-        extra = {"head": "rig", "rig": face.rig.meta.get("rig"), "solve_residual_mm": round(resid, 4)}
-    else:
-        disp, model, times = prepare_motion(motion, face, fps=fps, head_motion=cfg["head_motion"])
-        rbf = make_rbf(face, cfg)
-        scratch = np.empty((len(rbf.active_), 3), dtype=np.float32)
-
-        def deform(j, out):
-            return rbf.deform_into(disp[j], out, scratch)
-
-        n_markers = face.binding.n_markers
-        extra = {"head": "mesh"}
+    mapping = map_motion(motion, face, cfg)
+    deform, model, times = mapping.deform, mapping.model, mapping.times
     png = frames_dir is not None and "png" in cfg["formats"]
     exr = frames_dir is not None and "exr" in cfg["formats"]
     renderer = make_renderer(face, model, cfg, linear=exr)
@@ -331,7 +380,7 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
     n_slots = int(cfg["threads"]) + 3
     srgb = np.empty((n_slots, h, w, 3), dtype=np.uint8)
     lin = np.empty((n_slots, h, w, 3), dtype=np.float16) if exr else None
-    verts = np.empty((face.mesh.n_vertices, 3), dtype=np.float32)
+    verts = np.empty((mapping.n_vertices, 3), dtype=np.float32)
     pending: list[list] = [[] for _ in range(n_slots)]
     map_s = 0.0
     vw = None
@@ -399,8 +448,8 @@ def _render_clip(*, motion, face: Face, cfg: dict, audio, frames_dir, video, con
         "render_fps": round(n / loop_s, 2) if loop_s > 0 else None,
         "mapping_ms_per_frame": round(1000 * map_s / max(n, 1), 3),
         "gl_renderer": gl_name,
-        "markers": n_markers,
-        **extra,
+        "markers": len(mapping.names),
+        **mapping.stats,
     }
 
 

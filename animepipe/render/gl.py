@@ -26,6 +26,7 @@ INSTALL_HINT = (
 )
 
 MAX_LIGHTS = 8
+_GL_SRGB8_ALPHA8 = 0x8C43
 
 
 class GLUnavailable(RuntimeError):
@@ -265,6 +266,79 @@ void main() {
 """
 
 
+# FXAA (after Lottes's FXAA 3.11 "console" variant): one full-screen pass that blends each
+# pixel along the local edge direction found from the luma of its four diagonal neighbours;
+# on llvmpipe it costs a few ms a frame where 4x MSAA doubles the whole draw. Both images get
+# the same blend (chosen on the sRGB one, mixed in linear light), so the EXR stays the PNG's
+# linear twin.
+_FXAA_VERTEX = """
+#version 330
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);  // one triangle covering the screen
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+
+_FXAA_FRAGMENT = """
+#version 330
+#define LINEAR %(linear)d
+uniform sampler2D u_srgb;
+uniform sampler2D u_lin;
+uniform vec2 u_texel;
+uniform ivec2 u_last;
+layout(location = 0) out vec4 out_srgb;
+layout(location = 1) out vec4 out_linear;
+const float REDUCE_MIN = 1.0 / 128.0;
+const float REDUCE_MUL = 1.0 / 8.0;
+const float SPAN_MAX = 8.0;
+float luma(vec3 c) { return dot(c, vec3(0.299, 0.587, 0.114)); }
+vec3 enc(vec3 c) {
+    c = clamp(c, 0.0, 1.0);
+    return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
+}
+float at(ivec2 p) { return luma(enc(texelFetch(u_srgb, clamp(p, ivec2(0), u_last), 0).rgb)); }
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    vec3 m = enc(texelFetch(u_srgb, p, 0).rgb);
+    float lm = luma(m);
+    float lnw = at(p + ivec2(-1, -1)), lne = at(p + ivec2(1, -1));
+    float lsw = at(p + ivec2(-1, 1)), lse = at(p + ivec2(1, 1));
+    float lmin = min(lm, min(min(lnw, lne), min(lsw, lse)));
+    float lmax = max(lm, max(max(lnw, lne), max(lsw, lse)));
+    if (lmax - lmin < max(1.0 / 24.0, lmax * 0.125)) {  // no edge here: keep the pixel
+        out_srgb = vec4(m, 1.0);
+#if LINEAR
+        out_linear = vec4(texelFetch(u_lin, p, 0).rgb, 1.0);
+#else
+        out_linear = vec4(0.0);
+#endif
+        return;
+    }
+    vec2 uv = gl_FragCoord.xy * u_texel;
+    vec2 dir = vec2(-((lnw + lne) - (lsw + lse)), (lnw + lsw) - (lne + lse));
+    float reduce = max((lnw + lne + lsw + lse) * 0.25 * REDUCE_MUL, REDUCE_MIN);
+    float rcp_min = 1.0 / (min(abs(dir.x), abs(dir.y)) + reduce);
+    dir = clamp(dir * rcp_min, -SPAN_MAX, SPAN_MAX) * u_texel;
+    vec2 a0 = uv + dir * (1.0 / 3.0 - 0.5), a1 = uv + dir * (2.0 / 3.0 - 0.5);
+    vec2 b0 = uv - dir * 0.5, b1 = uv + dir * 0.5;
+    // the taps are linear light (an sRGB texture): the PNG and the EXR get the same mix
+    vec3 ra = 0.5 * (texture(u_srgb, a0).rgb + texture(u_srgb, a1).rgb);
+    vec3 rb = 0.5 * ra + 0.25 * (texture(u_srgb, b0).rgb + texture(u_srgb, b1).rgb);
+    float lb = luma(enc(rb));
+    bool use_a = (lb < lmin) || (lb > lmax);
+    out_srgb = vec4(enc(use_a ? ra : rb), 1.0);
+#if LINEAR
+    // (edge pixels of the EXR mix light clipped to 1, as the PNG's)
+    vec3 la = 0.5 * (min(texture(u_lin, a0).rgb, 1.0) + min(texture(u_lin, a1).rgb, 1.0));
+    vec3 lbv = 0.5 * la + 0.25 * (min(texture(u_lin, b0).rgb, 1.0) + min(texture(u_lin, b1).rgb, 1.0));
+    out_linear = vec4(use_a ? la : lbv, 1.0);
+#else
+    out_linear = vec4(0.0);
+#endif
+}
+"""
+
+
 class Renderer:
     """Draws one mesh topology, frame after frame, into an offscreen framebuffer.
 
@@ -290,6 +364,8 @@ class Renderer:
         sRGB texture image, top row first; needs a mesh with UVs.
     samples : int
         MSAA samples (0 = none).
+    fxaa : bool
+        Anti-alias with one FXAA pass after drawing (cheap on a CPU renderer; combines with MSAA).
     linear : bool
         Also render the linear half-float image (for EXR).
     shading : str
@@ -313,6 +389,7 @@ class Renderer:
         background=(0.1, 0.1, 0.12),
         texture: np.ndarray | None = None,
         samples: int = 0,
+        fxaa: bool = False,
         linear: bool = False,
         shading: str = "gouraud",
         cull: bool = True,
@@ -331,6 +408,7 @@ class Renderer:
         # normals of the drawn triangles only (hidden overlays neither shade nor cost)
         self._normals = NormalCalculator(mesh.triangles[self._shown], mesh.n_vertices)
         self._build_program(camera, lights, ambient, material, texture is not None)
+        self.fxaa = bool(fxaa)
         self._build_targets(samples, background)
         self._texture = None
         if texture is not None:
@@ -423,8 +501,35 @@ class Renderer:
         self._srgb = ctx.texture(size, 4, dtype="f1")
         self._lin = ctx.texture(size, 4, dtype="f2") if self.linear else None
         resolved = [self._srgb] + ([self._lin] if self.linear else [])
-        self._depth = ctx.depth_renderbuffer(size)
-        self._fbo_out = ctx.framebuffer(color_attachments=resolved, depth_attachment=self._depth)
+        self._fxaa = None
+        if self.fxaa:
+            # draw (and resolve MSAA) into scene textures; the FXAA pass writes the read-back ones
+            # GL_SRGB8_ALPHA8: the shader's encoded values are stored as they are (no
+            # GL_FRAMEBUFFER_SRGB), and sampling decodes them before filtering, so the FXAA taps
+            # mix linear light as the EXR's do
+            scene = [ctx.texture(size, 4, dtype="f1", internal_format=_GL_SRGB8_ALPHA8)]
+            scene += [ctx.texture(size, 4, dtype="f2")] if self.linear else []
+            for t in scene:
+                t.repeat_x = t.repeat_y = False
+            self._scene = scene
+            self._fbo_out = ctx.framebuffer(color_attachments=resolved)
+            self._depth = ctx.depth_renderbuffer(size)
+            self._fbo_scene = ctx.framebuffer(color_attachments=scene, depth_attachment=self._depth)
+            prog = ctx.program(
+                vertex_shader=_FXAA_VERTEX, fragment_shader=_FXAA_FRAGMENT % {"linear": int(self.linear)}
+            )
+            prog["u_texel"].value = (1.0 / self.width, 1.0 / self.height)
+            prog["u_last"].value = (self.width - 1, self.height - 1)
+            prog["u_srgb"].value = 1
+            if self.linear:
+                prog["u_lin"].value = 2
+            self._fxaa = (prog, ctx.vertex_array(prog, []))
+            drawn = scene
+        else:
+            self._depth = ctx.depth_renderbuffer(size)
+            self._fbo_out = ctx.framebuffer(color_attachments=resolved, depth_attachment=self._depth)
+            self._fbo_scene = self._fbo_out
+            drawn = resolved
         self._ms = None
         if samples > 0:
             ms = [ctx.renderbuffer(size, 4, samples=samples, dtype="f1")]
@@ -434,8 +539,8 @@ class Renderer:
             self._ms = ctx.framebuffer(color_attachments=ms, depth_attachment=self._ms_depth)
             # one-attachment views for resolving each image (a blit resolves attachment 0)
             self._ms_views = [ctx.framebuffer(color_attachments=[a]) for a in ms]
-            self._out_views = [ctx.framebuffer(color_attachments=[t]) for t in resolved]
-        target = self._ms or self._fbo_out
+            self._out_views = [ctx.framebuffer(color_attachments=[t]) for t in drawn]
+        target = self._ms or self._fbo_scene
         self._target = target
         bg_srgb = np.clip(np.asarray(background, dtype=np.float64), 0, 1)
         bg_lin = srgb_to_linear(bg_srgb)
@@ -495,6 +600,15 @@ class Renderer:
         if self._ms is not None:
             for src, dst in zip(self._ms_views, self._out_views):
                 ctx.copy_framebuffer(dst, src)
+        if self._fxaa is not None:
+            prog, vao = self._fxaa
+            ctx.disable(ctx.DEPTH_TEST | ctx.CULL_FACE)
+            for unit, tex in enumerate(self._scene, start=1):
+                tex.use(unit)
+            self._fbo_out.use()
+            vao.render(mode=ctx.TRIANGLES, vertices=3)
+            if self._texture is not None:
+                self._texture.use(0)
 
     def read_srgb(self, out: np.ndarray) -> np.ndarray:
         """Read the 8-bit sRGB image into ``out`` (shape (height, width, 3), uint8, rows top-down)."""
@@ -515,5 +629,8 @@ class Renderer:
         """Free the GL objects (the context too, when this renderer made it)."""
         for obj in (self._vao, self._prog, self._vbo_pos, self._vbo_nrm, self._vbo_static, self._ibo):
             obj.release()
+        if self._fxaa is not None:
+            for obj in self._fxaa:
+                obj.release()
         if self._own_ctx:
             self.ctx.release()

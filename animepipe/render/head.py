@@ -80,7 +80,51 @@ def load_rig_head(
     return RigHead(rig=rig, binding=binding, rest=np.asarray(rest, dtype=np.float64), export_cfg=export_cfg)
 
 
-def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True):
+#: Upper and lower eyelid markers per side, and the rig shape that closes that eye.
+LIDS = {"Left": ("LID_UP_L", "LID_LO_L", "eyeBlinkLeft"), "Right": ("LID_UP_R", "LID_LO_R", "eyeBlinkRight")}
+
+
+def lid_closure_weights(head: RigHead, disp: np.ndarray) -> dict[str, np.ndarray]:
+    """Blink weights from the eyelid markers' gap: the share of the rig's full blink it closes.
+
+    The markers sit on the lids' surface, so their gap does not reach 0 on a closed eye (the
+    demo face's full blink closes 7.7 of its 11 mm), and a least-squares solve, which also
+    weighs the directions the two faces' lids move in differently, leaves the eye partly open.
+    The gap is scale-free across faces: a lid gap that closes by ``c`` motion mm gives the
+    blink weight ``c * scale / C`` with ``C`` the closure of the bound points under the rig's
+    blink shape at full weight (rig mm), clipped to [0, 1].
+
+    Parameters
+    ----------
+    head : RigHead
+    disp : ndarray, shape (n_frames, n_markers, 3)
+        Displacements of ``head.binding.names`` from the rest pose, motion mm.
+
+    Returns
+    -------
+    dict
+        Blink shape name -> weights, shape (n_frames,), for each side whose markers and shape exist.
+    """
+    b, rig = head.binding, head.rig
+    pos = {n: i for i, n in enumerate(b.names)}
+    out = {}
+    pts = np.einsum("mj,mjd->md", b.bary, rig.mesh.vertices[b.vertex_ids]) * rig.mm_per_unit
+    for up, lo, shape in LIDS.values():
+        if up not in pos or lo not in pos or shape not in rig.names:
+            continue
+        i, k = pos[up], pos[lo]
+        d = rig.deltas[rig.names.index(shape)]
+        moved = np.einsum("mj,mjd->md", b.bary[[i, k]], d[b.vertex_ids[[i, k]]]) * rig.mm_per_unit
+        full = np.linalg.norm(pts[i] - pts[k]) - np.linalg.norm(pts[i] + moved[0] - pts[k] - moved[1])
+        if full <= 0:
+            continue
+        rest = np.linalg.norm(head.rest[i] - head.rest[k])
+        gap = np.linalg.norm((head.rest[i] + disp[:, i]) - (head.rest[k] + disp[:, k]), axis=1)
+        out[shape] = np.clip((rest - gap) * b.scale / full, 0.0, 1.0)
+    return out
+
+
+def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True, lid_blinks: bool = True):
     """Shape weights and head transforms of a motion at the video rate.
 
     Parameters
@@ -91,6 +135,9 @@ def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True)
     fps : float
     head_motion : bool
         False: every frame uses the clip's mean head pose.
+    lid_blinks : bool
+        The blink weights from the eyelid markers' gap (:func:`lid_closure_weights`) instead of
+        the solve's.
 
     Returns
     -------
@@ -109,10 +156,16 @@ def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True)
 
     if motion.n_frames == 0:
         raise InputError(None, "the motion has no frames")
+    from animepipe.render.deform import rest_displacements
+
     cfg = dict(head.export_cfg, fps=fps)
     weights, hm, times, solver = solve_clip(
         motion=motion, rig=head.rig, binding=head.binding, rest=head.rest, cfg=cfg
     )
+    if lid_blinks:
+        disp, _, _ = rest_displacements(motion, head.binding.names, head.rest, fps=fps)
+        for shape, w in lid_closure_weights(head, disp).items():
+            weights[:, head.rig.names.index(shape)] = w[: len(weights)]
     if not head_motion:
         mean = np.eye(4)
         mean[:3, :3] = Rotation.from_matrix(hm[:, :3, :3]).mean().as_matrix()
@@ -138,7 +191,7 @@ class ShapeBlender:
         keep = np.ones(len(rig.names), bool) if used is None else np.asarray(used, bool)
         self.keep = np.nonzero(keep)[0]
         self.neutral = np.ascontiguousarray(rig.mesh.vertices, dtype=np.float32).reshape(-1)
-        self.deltas = np.ascontiguousarray(rig.deltas[self.keep], dtype=np.float32).reshape(len(self.keep), -1)
+        self.deltas = np.ascontiguousarray(rig.deltas[self.keep], dtype=np.float32).reshape(len(self.keep), len(self.neutral))
 
     def __call__(self, weights: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write neutral + weights . offsets into ``out`` (shape (n_vertices, 3), float32)."""
@@ -160,3 +213,252 @@ def lip_gaps(points_upper: np.ndarray, points_lower: np.ndarray) -> np.ndarray:
     ndarray, shape (n_frames,)
     """
     return np.linalg.norm(np.asarray(points_upper) - np.asarray(points_lower), axis=-1)
+
+
+#: The outer lip contour markers of the demo face: their hull on the image is the mouth region.
+LIP_CONTOUR = ("LIP_CORNER_R", "LIP_U3_R", "LIP_U2_R", "LIP_U1_R", "LIP_U0", "LIP_U1_L", "LIP_U2_L", "LIP_U3_L",
+               "LIP_CORNER_L", "LIP_L3_L", "LIP_L2_L", "LIP_L1_L", "LIP_L0", "LIP_L1_R", "LIP_L2_R", "LIP_L3_R")
+
+#: A backdrop colour no part of a face is painted (sRGB), for finding holes.
+HOLE_BACKGROUND = (1.0, 0.0, 1.0)
+
+
+def mapped_lip_gaps(mapping) -> np.ndarray:
+    """The mouth opening on the mapped mesh: distance of the lip-centre markers' places, mm.
+
+    Parameters
+    ----------
+    mapping : animepipe.render.Mapping
+
+    Returns
+    -------
+    ndarray, shape (n_video,)
+    """
+    pos = {n: i for i, n in enumerate(mapping.names)}
+    if not all(n in pos for n in LIP_PAIR):
+        raise ValueError(f"the motion lacks the lip-centre markers {LIP_PAIR}")
+    a, b = pos[LIP_PAIR[0]], pos[LIP_PAIR[1]]
+    verts = np.empty((mapping.n_vertices, 3), dtype=np.float32)
+    out = np.empty(len(mapping.times))
+    for j in range(len(out)):
+        p = mapping.points(mapping.deform(j, verts))
+        out[j] = np.linalg.norm(p[a] - p[b]) * mapping.mm_per_unit
+    return out
+
+
+def mouth_holes(*, motion, face, cfg: dict, frame: int | None = None, ctx=None) -> dict:
+    """Pixels of the mouth region where the backdrop shows through, at the widest mouth opening.
+
+    The frame is drawn on a backdrop of a colour no part of the face has
+    (:data:`HOLE_BACKGROUND`); the mouth region is the convex hull of the outer lip contour
+    markers' places (:data:`LIP_CONTOUR`) projected into the image; a hole is a pixel inside it
+    within 24/255 of the backdrop in every channel (anti-aliased border pixels that are mostly
+    face do not count).
+
+    Parameters
+    ----------
+    motion : Track
+    face : Face or RigHead
+    cfg : dict
+        The config's ``render`` section.
+    frame : int, optional
+        Video frame to test (default: the one with the widest lip gap on the mapped mesh).
+    ctx : moderngl.Context, optional
+
+    Returns
+    -------
+    dict
+        ``frame``, ``lip_gap_mm`` (mapped mesh), ``mouth_pixels`` (inside the region),
+        ``holes`` (backdrop pixels inside it), and ``image`` (the frame, (h, w, 3) uint8) and
+        ``mask`` (the region, (h, w) bool) for pictures.
+    """
+    from matplotlib.path import Path as MplPath
+    from scipy.spatial import ConvexHull
+
+    from animepipe.render import make_renderer, map_motion
+
+    mapping = map_motion(motion, face, cfg)
+    n_v = mapping.n_vertices
+    gaps = mapped_lip_gaps(mapping)
+    j = int(np.argmax(gaps)) if frame is None else int(frame)
+    verts = mapping.deform(j, np.empty((n_v, 3), dtype=np.float32))
+    pos = {n: i for i, n in enumerate(mapping.names)}
+    idx = [pos[n] for n in LIP_CONTOUR if n in pos]
+    if len(idx) < 3:
+        raise ValueError("the motion lacks the outer lip contour markers")
+    c = dict(cfg, background=list(HOLE_BACKGROUND))
+    r = make_renderer(face, mapping.model, c, linear=False, ctx=ctx)
+    try:
+        h, w = int(c["height"]), int(c["width"])
+        img = np.empty((h, w, 3), dtype=np.uint8)
+        r.draw(verts, mapping.model[j])
+        r.read_srgb(img)
+        vp = r.camera.projection(w / h) @ r.camera.view() @ mapping.model[j]
+    finally:
+        r.release()
+    pts = mapping.points(verts)[idx]
+    clip = np.c_[pts, np.ones(len(pts))] @ vp.T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    xy = np.c_[(ndc[:, 0] + 1) / 2 * w, (ndc[:, 1] + 1) / 2 * h]  # pixel units, rows top-down
+    hull = xy[ConvexHull(xy).vertices]
+    yy, xx = np.mgrid[0:h, 0:w]
+    centres = np.c_[xx.ravel() + 0.5, yy.ravel() + 0.5]
+    mask = MplPath(hull).contains_points(centres).reshape(h, w)
+    bg = np.round(np.asarray(HOLE_BACKGROUND) * 255).astype(int)
+    is_bg = (np.abs(img.astype(int) - bg) <= 24).all(axis=-1)
+    return {
+        "frame": j,
+        "lip_gap_mm": round(float(gaps[j]), 3),
+        "mouth_pixels": int(mask.sum()),
+        "holes": int((mask & is_bg).sum()),
+        "image": img,
+        "mask": mask,
+    }
+
+
+#: Lip markers left out of the mapping when comparing mappings (:func:`compare_mappings`).
+HELD_OUT = ("LIP_U0", "LIP_L0", "LIP_UI_0", "LIP_LI_0")
+
+
+def _subset(head: RigHead, drop) -> RigHead:
+    from dataclasses import replace
+
+    keep = [i for i, n in enumerate(head.binding.names) if n not in set(drop)]
+    b = head.binding
+    sub = replace(
+        b, names=[b.names[i] for i in keep], vertex_ids=b.vertex_ids[keep], bary=b.bary[keep],
+        rigid=None if b.rigid is None else np.asarray(b.rigid)[keep],
+    )  # fmt: skip
+    return RigHead(rig=head.rig, binding=sub, rest=head.rest[keep], export_cfg=head.export_cfg)
+
+
+def compare_mappings(*, motion, head: RigHead, cfg: dict, marker_regions: dict, held_out=HELD_OUT) -> dict:
+    """Which mapping onto the rig follows the markers' mouth opening: blendshapes or RBF.
+
+    The lip-centre markers (``held_out``) are left out of both mappings (a mapping that
+    interpolates its markers reproduces them exactly, which says nothing); each then maps the
+    motion of the other markers onto the rig mesh, and the mesh's gap between the held-out
+    upper and lower lip-centre places (their bound points) is compared with the markers' gap:
+    opening = gap minus rest gap, in the markers' millimetres.
+
+    - ``blendshape``: weights solved from the remaining markers (:func:`solve_frames`);
+    - ``rbf``: the paper's region-wise RBF on the rig's mesh from the same binding
+      (:func:`rbf_face_on_rig`).
+
+    Parameters
+    ----------
+    motion : Track
+        In the rest pose's head frame, mm.
+    head : RigHead
+    cfg : dict
+        The config's ``render`` section.
+    marker_regions : dict of str to list of str
+        Region -> marker labels for the RBF.
+    held_out : sequence of str
+        The first two are the gap's upper and lower markers.
+
+    Returns
+    -------
+    dict
+        Per mapping (``blendshape``, ``rbf``): ``r`` (correlation of the openings),
+        ``rms_mm``, ``gain`` (least-squares slope of the mesh's opening on the markers'),
+        ``mesh_max_mm``; and ``marker_max_mm``.
+    """
+    from animepipe.render import map_motion
+    from animepipe.render.deform import rest_displacements
+
+    fps = float(cfg["fps"])
+    full = head.binding
+    pos = {n: i for i, n in enumerate(full.names)}
+    up, lo = pos[held_out[0]], pos[held_out[1]]
+    disp, _, _ = rest_displacements(motion, [held_out[0], held_out[1]], head.rest[[up, lo]], fps=fps)
+    gap = np.linalg.norm((head.rest[up] + disp[:, 0]) - (head.rest[lo] + disp[:, 1]), axis=1)
+    marker = gap - np.linalg.norm(head.rest[up] - head.rest[lo])
+    probe_ids, probe_w = full.vertex_ids[[up, lo]], full.bary[[up, lo]]
+
+    def mesh_opening(mapping) -> np.ndarray:
+        verts = np.empty((mapping.n_vertices, 3), dtype=np.float32)
+        rest = np.einsum("mj,mjd->md", probe_w, head.rig.mesh.vertices[probe_ids])
+        g0 = np.linalg.norm(rest[0] - rest[1])
+        out = np.empty(len(mapping.times))
+        for j in range(len(out)):
+            v = mapping.deform(j, verts)
+            p = np.einsum("mj,mjd->md", probe_w, v[probe_ids])
+            out[j] = np.linalg.norm(p[0] - p[1]) - g0
+        return out * head.rig.mm_per_unit / full.scale
+
+    sub = _subset(head, held_out)
+    rbf_face = rbf_face_on_rig(sub, marker_regions={
+        r: [n for n in names if n not in set(held_out)] for r, names in marker_regions.items()}, cfg=cfg)
+    openings = {
+        "blendshape": mesh_opening(map_motion(motion, sub, cfg)),
+        "rbf": mesh_opening(map_motion(motion_on_rig(motion, sub, rbf_face), rbf_face, cfg)),
+    }
+    out: dict = {"marker_max_mm": round(float(marker.max()), 3)}
+    for name, y in openings.items():
+        n = min(len(marker), len(y))
+        x, y = marker[:n], y[:n]
+        r = float(np.corrcoef(x, y)[0, 1]) if x.std() > 0 and y.std() > 0 else float("nan")
+        out[name] = {
+            "r": round(r, 4),
+            "rms_mm": round(float(np.sqrt(np.mean((x - y) ** 2))), 3),
+            "gain": round(float(np.dot(x, y) / np.dot(x, x)), 3) if np.dot(x, x) > 0 else float("nan"),
+            "mesh_max_mm": round(float(y.max()), 3),
+        }
+    return out
+
+
+def rbf_face_on_rig(head: RigHead, *, marker_regions: dict, cfg: dict):
+    """The paper's mapping on the rig's mesh: markers at their rig binding, region-wise RBF.
+
+    For comparing with the blendshape route (:func:`lip_gap_agreement`): a
+    :class:`animepipe.render.Face` on ``head.rig.mesh`` whose markers sit where the rig binding
+    puts them and drive the regions ``marker_regions`` names (each vertex joins the region of
+    its nearest marker). Its rest pose is in rig millimetres; :func:`motion_on_rig` carries a
+    motion there.
+
+    Parameters
+    ----------
+    head : RigHead
+    marker_regions : dict of str to list of str
+        Region -> marker labels (e.g. the demo face's binding, :meth:`Binding.region_markers`).
+    cfg : dict
+        The config's ``render`` section (RBF blend band).
+    """
+    from animepipe.render import Face
+    from animepipe.render.bind import make_binding
+
+    b = head.binding
+    vm = {n: {"vertices": [int(v) for v in b.vertex_ids[i]], "weights": [float(w) for w in b.bary[i]]}
+          for i, n in enumerate(b.names)}
+    binding = make_binding(
+        mesh=head.rig.mesh, names=list(b.names), vertex_markers=vm, marker_regions=marker_regions,
+        units=head.rig.units, blend_mm=float(cfg["rbf"]["blend_mm"]),
+    )  # fmt: skip
+    return Face(mesh=head.rig.mesh, binding=binding, rest=binding.points(head.rig.mesh.vertices) * head.rig.mm_per_unit)
+
+
+def motion_on_rig(motion, head: RigHead, face):
+    """A motion's marker displacements carried onto a :func:`rbf_face_on_rig` face (rig mm).
+
+    Parameters
+    ----------
+    motion : Track
+        In the rest pose's head frame, mm.
+    head : RigHead
+    face : Face
+        From :func:`rbf_face_on_rig`.
+    """
+    from animepipe.track import Track, interp_gaps
+
+    pos = {n: i for i, n in enumerate(motion.names)}
+    names = list(face.binding.names)
+    m = interp_gaps(motion.markers[:, [pos[n] for n in names]])
+    hpos = {n: i for i, n in enumerate(head.binding.names)}
+    rest = head.rest[[hpos[n] for n in names]]
+    markers = face.rest[None] + head.binding.to_rig(m - rest[None])
+    hm = None
+    if motion.head is not None:
+        hm = motion.head.copy()
+        hm[:, :3, :3] = hm[:, :3, :3] @ head.binding.rotation.T
+    return Track(markers, motion.rate, names, head=hm)

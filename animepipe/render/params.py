@@ -94,6 +94,7 @@ class RenderParams(Params):
     formats and their compression, and the nested parts."""
 
     head: str = "ict"
+    lid_blinks: bool = True
     mesh: str | None = None
     binding: str | None = None
     regions: str | None = None
@@ -112,7 +113,8 @@ class RenderParams(Params):
     head_motion: bool = True
     shading: str = "gouraud"
     cull: bool = True
-    samples: int = 4
+    samples: int = 0
+    fxaa: bool = True
     camera: CameraParams = field(default_factory=CameraParams)
     lights: tuple[dict, ...] = LIGHTS
     ambient: float = 0.06

@@ -326,6 +326,7 @@ properties:
     description: mapping motion onto a face mesh and rendering frames, video, contact sheet (animepipe.render)
     properties:
       head: {type: string, enum: [ict, procedural], default: ict, description: "without a user mesh: ict (the ICT-FaceKit head shipped with animepipe, solved blendshape weights) or procedural (the demo face R/capture/face/face.obj, region-wise RBF)"}
+      lid_blinks: {type: boolean, default: true, description: "ict head: blink weights from the eyelid markers' gap closure (share of the rig's full blink) instead of the solve's"}
       mesh: {type: [string, "null"], default: null, description: "user face OBJ (overrides head; null: render.head)"}
       binding: {type: [string, "null"], default: null, description: "marker binding JSON of that mesh"}
       regions: {type: [string, "null"], default: null, description: "separate vertex-region JSON (else the binding's)"}
@@ -368,7 +369,8 @@ properties:
       head_motion: {type: boolean, default: true, description: apply the rigid head motion}
       shading: {type: string, enum: [gouraud, phong], default: gouraud}
       cull: {type: boolean, default: true, description: skip back faces (oriented meshes)}
-      samples: {type: integer, enum: [0, 2, 4, 8], default: 4, description: MSAA samples (anti-aliasing)}
+      samples: {type: integer, enum: [0, 2, 4, 8], default: 0, description: "MSAA samples (0: none; on llvmpipe 2 or 4 double the draw time)"}
+      fxaa: {type: boolean, default: true, description: "anti-aliasing by one FXAA pass after drawing (a few ms a frame)"}
       camera:
         type: object
         default: {}
