@@ -142,7 +142,8 @@ def _motion(face, shapes, *, seconds: float):
 def _controls(seconds: float, rate: float) -> dict:
     """Demo-face control curves: speech-like jaw (degrees), blinks, smile, brow."""
     t = np.arange(int(seconds * rate)) / rate
-    jaw = 14.0 * (0.5 * (1 - np.cos(2 * np.pi * 3.7 * t))) * (0.45 + 0.55 * np.abs(np.sin(2 * np.pi * 0.23 * t)))
+    syllables = 0.5 * (1 - np.cos(2 * np.pi * 3.7 * t))
+    jaw = 14.0 * syllables * (0.45 + 0.55 * np.abs(np.sin(2 * np.pi * 0.23 * t)))
     blink = np.exp(-((((t % 2.7) - 1.3) / 0.06) ** 2))
     return {"jaw": jaw, "blink": blink, "smile": 0.4 + 0.4 * np.sin(2 * np.pi * 0.2 * t),
             "brow_raise": 0.3 + 0.3 * np.sin(2 * np.pi * 0.45 * t)}  # fmt: skip
@@ -168,10 +169,12 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
     n = len(markers)
     t = np.arange(n) / rate
     head = np.tile(np.eye(4), (n, 1, 1))
-    ang = np.stack([3 * np.sin(2 * np.pi * 0.4 * t), 6 * np.sin(2 * np.pi * 0.25 * t), 2 * np.sin(2 * np.pi * 0.6 * t)],
-                   axis=1)  # fmt: skip
+    ang = np.stack([3 * np.sin(2 * np.pi * 0.4 * t), 6 * np.sin(2 * np.pi * 0.25 * t),
+                    2 * np.sin(2 * np.pi * 0.6 * t)], axis=1)  # fmt: skip
     head[:, :3, :3] = Rotation.from_euler("xyz", ang, degrees=True).as_matrix()
-    head[:, :3, 3] = np.stack([3 * np.sin(2 * np.pi * 0.2 * t), 1600 + 2 * np.sin(2 * np.pi * 0.3 * t), 0 * t], axis=1)
+    head[:, :3, 3] = np.stack(
+        [3 * np.sin(2 * np.pi * 0.2 * t), 1600 + 2 * np.sin(2 * np.pi * 0.3 * t), 0 * t], axis=1
+    )
     motion = Track(markers, rate, model.marker_names, head=head, groups=model.groups)
     rig_head = load_rig_head(export_cfg=full["export"], rest_path=made.face("rest.h5"), names=motion.names)
     c0 = time.process_time()
@@ -186,7 +189,8 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
     regions = {r: procedural.binding.region_markers(r) for r in procedural.binding.regions}
     cmp = compare_mappings(motion=motion, head=rig_head, cfg=cfg, marker_regions=regions)
     return {
-        "default_head": f"ICT-FaceKit (shipped), {rig_head.rig.mesh.n_triangles} triangles, solved blendshape weights",
+        "default_head": f"ICT-FaceKit (shipped), {rig_head.rig.mesh.n_triangles} triangles, "
+        "solved blendshape weights",
         "frames_to_disk_fps_default_head": disk["render_fps"],
         "frames_to_disk_cpu_ms_per_frame_default_head": round(1000 * disk_cpu / disk["frames"], 2),
         "default_head_frames": disk["frames"],

@@ -16,8 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="without a mesh: ict (the ICT-FaceKit head shipped with animepipe, driven by solved "
                    "blendshape weights; needs --rest) or procedural (give the demo face's --mesh/--binding); "
                    "default: config render.head")
-    p.add_argument("--rig-binding", help="ict head: the markers' calibrated places on it (animepipe export-bind); "
-                   "default: the geometric binding")
+    p.add_argument("--rig-binding", help="ict head: the markers' calibrated places on it "
+                   "(animepipe export-bind); default: the geometric binding")
     p.add_argument("--mesh", help="face mesh OBJ (default: config render.mesh)")
     p.add_argument("--binding", help="marker binding JSON of the mesh (default: config render.binding)")
     p.add_argument(
@@ -104,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_arguments_ict_asset(p: argparse.ArgumentParser) -> None:
-    p.add_argument("folder", help="ICT-FaceKit folder (generic_neutral_mesh.obj, expression_deltas.npz, LICENSE)")
+    p.add_argument("folder", help="ICT-FaceKit folder (generic_neutral_mesh.obj, expression_deltas.npz, "
+                   "LICENSE)")
     p.add_argument("--out", help="npz to write (default: the package's animepipe/render/data/ict_head.npz)")
 
 

@@ -26,7 +26,8 @@ from animepipe.progress import progress
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Face", "Mapping", "load_face", "make_rbf", "make_renderer", "map_motion", "prepare_motion", "render_clip"]
+__all__ = ["Face", "Mapping", "load_face", "make_rbf", "make_renderer", "map_motion", "prepare_motion",
+           "render_clip"]
 
 
 @dataclass

@@ -191,7 +191,8 @@ class ShapeBlender:
         keep = np.ones(len(rig.names), bool) if used is None else np.asarray(used, bool)
         self.keep = np.nonzero(keep)[0]
         self.neutral = np.ascontiguousarray(rig.mesh.vertices, dtype=np.float32).reshape(-1)
-        self.deltas = np.ascontiguousarray(rig.deltas[self.keep], dtype=np.float32).reshape(len(self.keep), len(self.neutral))
+        d = np.ascontiguousarray(rig.deltas[self.keep], dtype=np.float32)
+        self.deltas = d.reshape(len(self.keep), len(self.neutral))
 
     def __call__(self, weights: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write neutral + weights . offsets into ``out`` (shape (n_vertices, 3), float32)."""
@@ -216,8 +217,9 @@ def lip_gaps(points_upper: np.ndarray, points_lower: np.ndarray) -> np.ndarray:
 
 
 #: The outer lip contour markers of the demo face: their hull on the image is the mouth region.
-LIP_CONTOUR = ("LIP_CORNER_R", "LIP_U3_R", "LIP_U2_R", "LIP_U1_R", "LIP_U0", "LIP_U1_L", "LIP_U2_L", "LIP_U3_L",
-               "LIP_CORNER_L", "LIP_L3_L", "LIP_L2_L", "LIP_L1_L", "LIP_L0", "LIP_L1_R", "LIP_L2_R", "LIP_L3_R")
+LIP_CONTOUR = ("LIP_CORNER_R", "LIP_U3_R", "LIP_U2_R", "LIP_U1_R", "LIP_U0", "LIP_U1_L", "LIP_U2_L",
+               "LIP_U3_L", "LIP_CORNER_L", "LIP_L3_L", "LIP_L2_L", "LIP_L1_L", "LIP_L0", "LIP_L1_R",
+               "LIP_L2_R", "LIP_L3_R")
 
 #: A backdrop colour no part of a face is painted (sRGB), for finding holes.
 HOLE_BACKGROUND = (1.0, 0.0, 1.0)
@@ -435,7 +437,8 @@ def rbf_face_on_rig(head: RigHead, *, marker_regions: dict, cfg: dict):
         mesh=head.rig.mesh, names=list(b.names), vertex_markers=vm, marker_regions=marker_regions,
         units=head.rig.units, blend_mm=float(cfg["rbf"]["blend_mm"]),
     )  # fmt: skip
-    return Face(mesh=head.rig.mesh, binding=binding, rest=binding.points(head.rig.mesh.vertices) * head.rig.mm_per_unit)
+    rest = binding.points(head.rig.mesh.vertices) * head.rig.mm_per_unit
+    return Face(mesh=head.rig.mesh, binding=binding, rest=rest)
 
 
 def motion_on_rig(motion, head: RigHead, face):

@@ -105,7 +105,8 @@ def split_materials(mesh: Mesh) -> Mesh:
 
     lo, hi = POLYGONS["mouth_socket"]
     tm[(p >= lo) & (p < hi)] = material("M_MouthSocket")
-    tm[(p >= POLYGONS["eye_socket_left"][0]) & (p < POLYGONS["eye_socket_right"][1])] = material("M_EyeSocket")
+    lo, hi = POLYGONS["eye_socket_left"][0], POLYGONS["eye_socket_right"][1]
+    tm[(p >= lo) & (p < hi)] = material("M_EyeSocket")
     centroid = mesh.vertices[mesh.triangles].mean(axis=1)
     back = material("M_EyeBack")
     for side in ("Left", "Right"):

@@ -63,8 +63,8 @@ class MaterialParams(Params):
         "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08],
         "*MouthSocket*": [0.17, 0.05, 0.05], "*EyeSocket*": [0.12, 0.06, 0.05],
         "*EyeWhite*": [0.9, 0.88, 0.85], "*Pupil*": [0.03, 0.03, 0.03]})
-    hide: tuple[str, ...] = ("*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*", "*Cornea*", "*EyeBack*",
-                             "*EyeSocket*")
+    hide: tuple[str, ...] = ("*Lacrimal*", "*EyeBlend*", "*EyeOcclusion*", "*EyeLashes*", "*Cornea*",
+                             "*EyeBack*", "*EyeSocket*")
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ blendshape weights; its mouth (cavity, teeth, tongue), eyes and eyelids; the FXA
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -88,14 +89,15 @@ def test_shipped_asset_is_compact_and_loads_without_shared():
     assert jaw.shape == (rig.mesh.n_vertices, 3)
 
 
-@pytest.mark.skipif(not (ICT / "generic_neutral_mesh.obj").is_file(), reason=f"ICT-FaceKit not found at {ICT}")
+@pytest.mark.skipif(not (ICT / "generic_neutral_mesh.obj").is_file(),
+                    reason=f"ICT-FaceKit not found at {ICT}")
 def test_shipped_asset_matches_the_ict_facekit_source(tmp_path):
     info = build_asset(ICT, tmp_path / "ict_head.npz")
     assert info["max_error_mm"] < 0.02 and (tmp_path / "ICT-FaceKit-LICENSE").is_file()
     with np.load(tmp_path / "ict_head.npz") as new, np.load(asset_path()) as shipped:
         assert sorted(new.files) == sorted(shipped.files)
         for k in new.files:
-            assert np.array_equal(new[k], shipped[k]), f"{k}: the shipped asset is stale (animepipe ict-asset)"
+            assert np.array_equal(new[k], shipped[k]), f"{k}: the shipped asset is stale (ict-asset)"
     src = load_ict_rig(ICT)
     ship = load_ict_rig(None)
     assert src.names == ship.names and src.mesh.materials == ship.mesh.materials
@@ -164,15 +166,16 @@ def test_cli_renders_the_shipped_head_by_default_without_shared(demo, tmp_path):
     motion.save(tmp_path / "m.h5")
     work = tmp_path / "work"  # no ../shared beside it; the package's default config
     work.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "ANIMEPIPE_SHARED_DATA": str(tmp_path / "none")}
     r = subprocess.run(
-        [sys.executable, "-m", "animepipe", "render", str(tmp_path / "m.h5"), "--rest", str(made.face("rest.h5")),
-         "--contact", "c.png"],
-        capture_output=True, text=True, cwd=work, timeout=300,
-        env={**__import__("os").environ, "PYTHONPATH": str(ROOT), "ANIMEPIPE_SHARED_DATA": str(tmp_path / "none")},
+        [sys.executable, "-m", "animepipe", "render", str(tmp_path / "m.h5"),
+         "--rest", str(made.face("rest.h5")), "--contact", "c.png"],
+        capture_output=True, text=True, cwd=work, timeout=300, env=env,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     stats = json.loads(r.stdout.strip().splitlines()[-1])
-    assert stats["head"] == "rig" and stats["rig"] == "ICT-FaceKit" and Path(work / "c.png").stat().st_size > 0
+    assert stats["head"] == "rig" and stats["rig"] == "ICT-FaceKit"
+    assert Path(work / "c.png").stat().st_size > 0
     r = subprocess.run(
         [sys.executable, "-m", "animepipe", "render", str(tmp_path / "m.h5"), "--contact", "d.png"],
         capture_output=True, text=True, cwd=work, timeout=120,
