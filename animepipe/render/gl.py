@@ -297,6 +297,16 @@ vec3 enc(vec3 c) {
     return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
 }
 float at(ivec2 p) { return luma(enc(texelFetch(u_srgb, clamp(p, ivec2(0), u_last), 0).rgb)); }
+#if LINEAR
+vec3 lin_at(ivec2 p) { return min(texelFetch(u_lin, clamp(p, ivec2(0), u_last), 0).rgb, 1.0); }
+vec3 lin_tap(vec2 uv) {
+    vec2 q = uv / u_texel - 0.5;
+    ivec2 i = ivec2(floor(q));
+    vec2 f = q - floor(q);
+    return mix(mix(lin_at(i), lin_at(i + ivec2(1, 0)), f.x),
+               mix(lin_at(i + ivec2(0, 1)), lin_at(i + ivec2(1, 1)), f.x), f.y);
+}
+#endif
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec3 m = enc(texelFetch(u_srgb, p, 0).rgb);
@@ -328,9 +338,10 @@ void main() {
     bool use_a = (lb < lmin) || (lb > lmax);
     out_srgb = vec4(enc(use_a ? ra : rb), 1.0);
 #if LINEAR
-    // (edge pixels of the EXR mix light clipped to 1, as the PNG's)
-    vec3 la = 0.5 * (min(texture(u_lin, a0).rgb, 1.0) + min(texture(u_lin, a1).rgb, 1.0));
-    vec3 lbv = 0.5 * la + 0.25 * (min(texture(u_lin, b0).rgb, 1.0) + min(texture(u_lin, b1).rgb, 1.0));
+    // edge pixels of the EXR mix light clipped to 1, as the PNG's (bilinear taps by hand: the
+    // clip must come before the filter)
+    vec3 la = 0.5 * (lin_tap(a0) + lin_tap(a1));
+    vec3 lbv = 0.5 * la + 0.25 * (lin_tap(b0) + lin_tap(b1));
     out_linear = vec4(use_a ? la : lbv, 1.0);
 #else
     out_linear = vec4(0.0);

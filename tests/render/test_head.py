@@ -202,8 +202,8 @@ def test_fxaa_softens_edges_and_keeps_png_and_exr_twins(demo, head, full):
         r.release()
         out[fxaa] = srgb.astype(float)
         diff = np.abs(srgb_to_linear(srgb / 255.0) - np.minimum(lin.astype(float), 1.0)).max(axis=-1)
-        # FXAA mixes both images alike, except where an edge meets light above 1 (the PNG clips)
-        assert np.percentile(diff, 99.5) < 0.03 and (diff.max() < 0.01 or fxaa)
+        # FXAA mixes both images alike, in linear light clipped to 1 as the PNG's
+        assert diff.max() < 0.015
     a, b = out[False], out[True]
     changed = np.abs(a - b).max(axis=-1) > 2
     assert 0 < changed.mean() < 0.1  # only edge pixels move
