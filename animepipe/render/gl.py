@@ -26,7 +26,6 @@ INSTALL_HINT = (
 )
 
 MAX_LIGHTS = 8
-_GL_SRGB8_ALPHA8 = 0x8C43
 
 
 class GLUnavailable(RuntimeError):
@@ -267,10 +266,10 @@ void main() {
 
 
 # FXAA (after Lottes's FXAA 3.11 "console" variant): one full-screen pass that blends each
-# pixel along the local edge direction found from the luma of its four diagonal neighbours;
-# on llvmpipe it costs a few ms a frame where 4x MSAA doubles the whole draw. Both images get
-# the same blend (chosen on the sRGB one, mixed in linear light), so the EXR stays the PNG's
-# linear twin.
+# pixel along the local edge direction found from the luma of its four diagonal neighbours
+# (sRGB-encoded values, as FXAA is meant for); pixels without an edge are passed through. On
+# llvmpipe it costs a few ms a frame where 4x MSAA doubles the whole draw. An edge pixel of
+# the EXR is the PNG's decoded, so the EXR stays the PNG's linear twin.
 _FXAA_VERTEX = """
 #version 330
 void main() {
@@ -292,24 +291,11 @@ const float REDUCE_MIN = 1.0 / 128.0;
 const float REDUCE_MUL = 1.0 / 8.0;
 const float SPAN_MAX = 8.0;
 float luma(vec3 c) { return dot(c, vec3(0.299, 0.587, 0.114)); }
-vec3 enc(vec3 c) {
-    c = clamp(c, 0.0, 1.0);
-    return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
-}
-float at(ivec2 p) { return luma(enc(texelFetch(u_srgb, clamp(p, ivec2(0), u_last), 0).rgb)); }
-#if LINEAR
-vec3 lin_at(ivec2 p) { return min(texelFetch(u_lin, clamp(p, ivec2(0), u_last), 0).rgb, 1.0); }
-vec3 lin_tap(vec2 uv) {
-    vec2 q = uv / u_texel - 0.5;
-    ivec2 i = ivec2(floor(q));
-    vec2 f = q - floor(q);
-    return mix(mix(lin_at(i), lin_at(i + ivec2(1, 0)), f.x),
-               mix(lin_at(i + ivec2(0, 1)), lin_at(i + ivec2(1, 1)), f.x), f.y);
-}
-#endif
+vec3 dec(vec3 c) { return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(0.04045, c)); }
+float at(ivec2 p) { return luma(texelFetch(u_srgb, clamp(p, ivec2(0), u_last), 0).rgb); }
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
-    vec3 m = enc(texelFetch(u_srgb, p, 0).rgb);
+    vec3 m = texelFetch(u_srgb, p, 0).rgb;
     float lm = luma(m);
     float lnw = at(p + ivec2(-1, -1)), lne = at(p + ivec2(1, -1));
     float lsw = at(p + ivec2(-1, 1)), lse = at(p + ivec2(1, 1));
@@ -331,18 +317,15 @@ void main() {
     dir = clamp(dir * rcp_min, -SPAN_MAX, SPAN_MAX) * u_texel;
     vec2 a0 = uv + dir * (1.0 / 3.0 - 0.5), a1 = uv + dir * (2.0 / 3.0 - 0.5);
     vec2 b0 = uv - dir * 0.5, b1 = uv + dir * 0.5;
-    // the taps are linear light (an sRGB texture): the PNG and the EXR get the same mix
     vec3 ra = 0.5 * (texture(u_srgb, a0).rgb + texture(u_srgb, a1).rgb);
     vec3 rb = 0.5 * ra + 0.25 * (texture(u_srgb, b0).rgb + texture(u_srgb, b1).rgb);
-    float lb = luma(enc(rb));
-    bool use_a = (lb < lmin) || (lb > lmax);
-    out_srgb = vec4(enc(use_a ? ra : rb), 1.0);
+    float lb = luma(rb);
+    vec3 c = ((lb < lmin) || (lb > lmax)) ? ra : rb;
+    out_srgb = vec4(c, 1.0);
 #if LINEAR
-    // edge pixels of the EXR mix light clipped to 1, as the PNG's (bilinear taps by hand: the
-    // clip must come before the filter)
-    vec3 la = 0.5 * (lin_tap(a0) + lin_tap(a1));
-    vec3 lbv = 0.5 * la + 0.25 * (lin_tap(b0) + lin_tap(b1));
-    out_linear = vec4(use_a ? la : lbv, 1.0);
+    // an edge pixel of the EXR is the PNG's, decoded (clipped to 1, 8 bits): filtering the
+    // unclipped image would let highlights bleed across the edge
+    out_linear = vec4(dec(c), 1.0);
 #else
     out_linear = vec4(0.0);
 #endif
@@ -515,10 +498,7 @@ class Renderer:
         self._fxaa = None
         if self.fxaa:
             # draw (and resolve MSAA) into scene textures; the FXAA pass writes the read-back ones
-            # GL_SRGB8_ALPHA8: the shader's encoded values are stored as they are (no
-            # GL_FRAMEBUFFER_SRGB), and sampling decodes them before filtering, so the FXAA taps
-            # mix linear light as the EXR's do
-            scene = [ctx.texture(size, 4, dtype="f1", internal_format=_GL_SRGB8_ALPHA8)]
+            scene = [ctx.texture(size, 4, dtype="f1")]
             scene += [ctx.texture(size, 4, dtype="f2")] if self.linear else []
             for t in scene:
                 t.repeat_x = t.repeat_y = False
