@@ -186,6 +186,21 @@ def test_installed_package_runs_outside_the_checkout(site, database, tmp_path):
     else:
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
         assert (work / "contact.png").stat().st_size > 0
+        # and onto the ICT-FaceKit head the wheel carries (the default head, no ../shared): a
+        # motion of the demo face (whose markers the rig's landmarks name), its jaw opening
+        from animepipe.capture.simulate.face import build_face
+        from animepipe.capture.simulate.session import write_face
+        from animepipe.track import Track
+
+        demo = build_face()
+        write_face(work / "demo", demo)
+        jaw = 12.0 * np.sin(np.linspace(0, np.pi, 60)) ** 2
+        Track(demo.deform({"jaw": jaw}), 120.0, demo.marker_names, groups=demo.groups).save(work / "jaw.h5")
+        r = _installed(site, work, "-m", "animepipe", "render", "jaw.h5", "--rest", "demo/face/rest.h5",
+                       "--contact", "contact_ict.png")
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+        assert json.loads(r.stdout.strip().splitlines()[-1])["rig"] == "ICT-FaceKit"
+        assert (work / "contact_ict.png").stat().st_size > 0
 
     # classify: an SVM fitted here, applied by the installed package
     from animepipe.config import load_config
