@@ -210,3 +210,23 @@ def test_fxaa_softens_edges_and_keeps_png_and_exr_twins(demo, head, full):
     # along the edges the steps between neighbours are smaller
     step = lambda x: np.abs(np.diff(x, axis=1)).max(axis=-1)[changed[:, 1:]].mean()  # noqa: E731
     assert step(b) < step(a)
+
+
+def test_teeth_tongue_and_cavity_follow_the_jaw(demo, head, full):
+    _, motion, controls, t = demo
+    mapping = map_motion(motion, head, full["render"])
+    j = int(round(t[np.argmax(controls["jaw"])] * full["render"]["fps"]))
+    rest = head.mesh.vertices
+    moved = mapping.deform(j, np.empty((mapping.n_vertices, 3), np.float32)) - rest
+    dy = {}
+    for part in ("teeth", "gums_tongue", "mouth_socket"):
+        lo, hi = VERTICES[part]
+        idx = np.arange(lo, hi)
+        low = idx[rest[idx, 1] < np.median(rest[idx, 1])]
+        high = idx[rest[idx, 1] >= np.median(rest[idx, 1])]
+        dy[part] = (10 * moved[low, 1].mean(), 10 * moved[high, 1].mean())  # mm
+    # the lower half of each part drops with the jaw (14 degrees: ~2 cm at the chin), the upper stays
+    for part, (low, high) in dy.items():
+        assert low < -4.0 and abs(high) < 0.5 * abs(low), (part, dy)
+    # and every vertex stays finite and near its place (no vertex flies off)
+    assert np.isfinite(moved).all() and np.abs(moved).max() < 5.0  # cm
