@@ -20,7 +20,12 @@ widest mouth opening, :func:`animepipe.render.head.mouth_holes`; ``_procedural``
 today's procedural head), and the mouth-opening agreement of the two mappings onto the ICT
 head, solved blendshape weights (``lip_gap_*_blendshape``, the default) and the paper's
 region-wise RBF from the same binding (``lip_gap_*_rbf``): correlation, RMS difference (mm)
-and gain of the mesh's lip gap against the markers'.
+and gain of the mesh's opening against the markers', the lip-centre markers held out of both
+(:func:`animepipe.render.head.compare_mappings`); and, per mapping, the share of the open eyes
+still visible at a full blink (``eye_visible_at_blink_*``), how far the lower teeth drop and
+bend at the widest opening (``lower_teeth_drop_mm_*``, ``lower_teeth_bend_mm_*``: RMS from
+their best rigid motion; the lower teeth: those the rig's jawOpen moves) and the mouth's holes
+there.
 """
 
 from __future__ import annotations
@@ -155,8 +160,17 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
 
     from animepipe.capture.simulate.face import build_face
     from animepipe.capture.simulate.session import write_face
-    from animepipe.render import load_face, render_clip
-    from animepipe.render.head import compare_mappings, load_rig_head, mouth_holes
+    from animepipe.render import load_face, map_motion, render_clip
+    from animepipe.render.head import (
+        compare_mappings,
+        eye_pixels,
+        load_rig_head,
+        motion_on_rig,
+        mouth_holes,
+        rbf_face_on_rig,
+        rigid_distortion_mm,
+    )
+    from animepipe.render.ict import VERTICES
     from animepipe.track import Track
 
     model = build_face()
@@ -188,6 +202,32 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
     holes_proc = mouth_holes(motion=motion, face=procedural, cfg=cfg)
     regions = {r: procedural.binding.region_markers(r) for r in procedural.binding.regions}
     cmp = compare_mappings(motion=motion, head=rig_head, cfg=cfg, marker_regions=regions)
+    # what else each mapping does to the head: the eyes a full blink leaves visible, the lower
+    # teeth's bending at the widest opening, holes there
+    rbf_face = rbf_face_on_rig(rig_head, marker_regions=regions, cfg=cfg)
+    rbf_motion = motion_on_rig(motion, rig_head, rbf_face)
+    fps = float(cfg["fps"])
+    blink = np.interp(np.arange(int(seconds * fps)) / fps, t, ctrl["blink"])
+    closed = int(np.argmax(blink))
+    opened = int(np.argmin(np.abs(np.arange(len(blink)) - closed + 0.6 * fps)))  # 0.6 s before
+    wide = holes["frame"]
+    lo, hi = VERTICES["teeth"]
+    teeth = np.arange(lo, hi)
+    rest = rig_head.mesh.vertices
+    jaw = np.linalg.norm(rig_head.rig.deltas[rig_head.rig.names.index("jawOpen")][teeth], axis=1)
+    lower_teeth = teeth[jaw > 0.5]  # the teeth the rig's jaw carries (cm at full opening)
+    routes = {}
+    for name, (f, m) in {"blendshape": (rig_head, motion), "rbf": (rbf_face, rbf_motion)}.items():
+        eyes = eye_pixels(motion=m, face=f, cfg=cfg, frames=[opened, closed])
+        mapping = map_motion(m, f, cfg)
+        verts = mapping.deform(wide, np.empty((mapping.n_vertices, 3), np.float32))
+        moved = verts[lower_teeth] - rest[lower_teeth]
+        routes[name] = {
+            "eye_visible_at_blink": round(eyes[1] / max(eyes[0], 1), 3),
+            "lower_teeth_drop_mm": round(float(-moved[:, 1].mean() * mapping.mm_per_unit), 3),
+            "lower_teeth_bend_mm": round(rigid_distortion_mm(mapping, lower_teeth, rest, wide), 3),
+            "holes_in_mouth_region": mouth_holes(motion=m, face=f, cfg=cfg, frame=wide)["holes"],
+        }
     return {
         "default_head": f"ICT-FaceKit (shipped), {rig_head.rig.mesh.n_triangles} triangles, "
         "solved blendshape weights",
@@ -202,7 +242,8 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
         "default_head_solve_residual_mm": disk.get("solve_residual_mm"),
         "lip_gap_marker_max_mm": cmp["marker_max_mm"],
         **{f"lip_gap_{k}_{m}": v for m in ("blendshape", "rbf") for k, v in cmp[m].items()},
-        "better_mapping": "blendshape" if cmp["blendshape"]["rms_mm"] <= cmp["rbf"]["rms_mm"] else "rbf",
+        "lip_gap_closer": "blendshape" if cmp["blendshape"]["rms_mm"] <= cmp["rbf"]["rms_mm"] else "rbf",
+        **{f"{k}_{m}": v for m, figs in routes.items() for k, v in figs.items()},
         "goal_frames_to_disk_fps_default_head": 30,
         "goal_holes_in_mouth_region": 0,
     }

@@ -465,3 +465,71 @@ def motion_on_rig(motion, head: RigHead, face):
         hm = motion.head.copy()
         hm[:, :3, :3] = hm[:, :3, :3] @ head.binding.rotation.T
     return Track(markers, motion.rate, names, head=hm)
+
+
+#: Material patterns of the visible eye (what a closed lid hides).
+EYE_MATERIALS = ("*EyeWhite*", "*Iris*", "*Pupil*", "*Sclera*")
+
+
+def eye_pixels(*, motion, face, cfg: dict, frames, ctx=None) -> list[int]:
+    """Pixels of the eyes visible in given video frames (flat colours, no lighting).
+
+    The eyes' materials (:data:`EYE_MATERIALS`) are drawn pure green, the rest black, on a
+    black backdrop; a pixel counts when it is green. On a closed eye the lid hides them.
+
+    Parameters
+    ----------
+    motion : Track
+    face : Face or RigHead
+    cfg : dict
+        The config's ``render`` section.
+    frames : sequence of int
+        Video frames.
+    ctx : moderngl.Context, optional
+
+    Returns
+    -------
+    list of int, one per frame
+    """
+    import json
+
+    from animepipe.render import make_renderer, map_motion
+
+    c = json.loads(json.dumps(cfg))
+    c.update(lights=[], ambient=1.0, background=[0, 0, 0], fxaa=False, samples=0)
+    colours = {"*": [0.0, 0.0, 0.0], **{p: [0.0, 1.0, 0.0] for p in EYE_MATERIALS}}
+    c["material"].update(color=[0, 0, 0], colors=colours, specular=0.0)
+    mapping = map_motion(motion, face, c)
+    r = make_renderer(face, mapping.model, c, linear=False, ctx=ctx)
+    img = np.empty((c["height"], c["width"], 3), np.uint8)
+    verts = np.empty((mapping.n_vertices, 3), np.float32)
+    out = []
+    try:
+        for j in frames:
+            r.draw(mapping.deform(int(j), verts), mapping.model[int(j)])
+            r.read_srgb(img)
+            out.append(int(((img[..., 1] > 200) & (img[..., 0] < 50)).sum()))
+    finally:
+        r.release()
+    return out
+
+
+def rigid_distortion_mm(mapping, vertices: np.ndarray, rest: np.ndarray, frame: int) -> float:
+    """How far a part that should move rigidly (the lower teeth) bends: RMS distance, mm, of its
+    mapped vertices from the best rigid motion of its rest shape (Kabsch).
+
+    Parameters
+    ----------
+    mapping : animepipe.render.Mapping
+    vertices : ndarray of int
+        The part's vertex indices.
+    rest : ndarray, shape (n_vertices, 3)
+        Rest positions, mesh units.
+    frame : int
+    """
+    from animepipe.track import kabsch
+
+    v = mapping.deform(int(frame), np.empty((mapping.n_vertices, 3), np.float32))[vertices].astype(np.float64)
+    src = rest[vertices]
+    rot, trans, _ = kabsch(src, v)
+    return float(np.sqrt(((src @ rot.T + trans - v) ** 2).sum(axis=1).mean()) * mapping.mm_per_unit)

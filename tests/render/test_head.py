@@ -17,7 +17,7 @@ from animepipe.config import load_config
 from animepipe.export import load_ict_rig
 from animepipe.render import map_motion, render_clip
 from animepipe.render.gl import GLUnavailable, create_context
-from animepipe.render.head import load_rig_head, mouth_holes
+from animepipe.render.head import eye_pixels, load_rig_head, mouth_holes
 from animepipe.render.ict import VERTICES, asset_path, build_asset, load_asset
 from animepipe.track import Track
 
@@ -122,26 +122,13 @@ def test_an_open_mouth_shows_no_background(demo, head, full):
 def test_eyelids_close_on_a_blink(demo, head, full):
     _gl()
     _, motion, controls, t = demo
-    cfg = json.loads(json.dumps(full["render"]))
-    mapping = map_motion(motion, head, cfg)
-    # flat colours: eyes pure green, everything else black, no lighting
-    green = {"*EyeWhite*": [0, 1, 0], "*Iris*": [0, 1, 0], "*Pupil*": [0, 1, 0]}
-    cfg.update(lights=[], ambient=1.0, background=[0, 0, 0], fxaa=False)
-    cfg["material"].update(color=[0, 0, 0], colors=dict({"*": [0, 0, 0]}, **green), specular=0.0)
-    from animepipe.render import make_renderer
-
-    r = make_renderer(head, mapping.model, cfg, linear=False)
-    img = np.empty((cfg["height"], cfg["width"], 3), np.uint8)
-    verts = np.empty((mapping.n_vertices, 3), np.float32)
-    seen = []
-    for when in (0.15, float(t[np.argmax(controls["blink"])])):
-        j = int(round(when * cfg["fps"]))
-        r.draw(mapping.deform(j, verts), mapping.model[j])
-        r.read_srgb(img)
-        seen.append(int(((img[..., 1] > 200) & (img[..., 0] < 50)).sum()))
-    r.release()
-    open_px, closed_px = seen
-    assert open_px > 100 and closed_px < 0.05 * open_px, seen
+    closed = int(round(t[np.argmax(controls["blink"])] * full["render"]["fps"]))
+    open_px, closed_px = eye_pixels(motion=motion, face=head, cfg=full["render"], frames=[4, closed])
+    assert open_px > 100 and closed_px < 0.05 * open_px, (open_px, closed_px)
+    # the solve alone leaves the lids part open (the markers' gap never reaches 0)
+    cfg = dict(full["render"], lid_blinks=False)
+    _, solved_px = eye_pixels(motion=motion, face=head, cfg=cfg, frames=[4, closed])
+    assert solved_px > closed_px
 
 
 def test_render_clip_on_the_default_head(demo, head, full, tmp_path):
