@@ -413,7 +413,7 @@ properties:
             additionalProperties: {type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3}
             default: {"*Teeth*": [0.92, 0.89, 0.8], "*Gums*": [0.7, 0.32, 0.32], "*Sclera*": [0.93, 0.93, 0.9],
                       "*Iris*": [0.28, 0.2, 0.14], "*mouth*": [0.3, 0.08, 0.08], "*cavity*": [0.3, 0.08, 0.08],
-                      "*MouthSocket*": [0.17, 0.05, 0.05], "*EyeSocket*": [0.12, 0.06, 0.05],
+                      "*GumsTongue*": [0.42, 0.15, 0.15], "*MouthSocket*": [0.17, 0.05, 0.05], "*EyeSocket*": [0.12, 0.06, 0.05],
                       "*EyeWhite*": [0.9, 0.88, 0.85], "*Pupil*": [0.03, 0.03, 0.03]}
             description: "sRGB colour per OBJ material name pattern (usemtl)"
           hide:
