@@ -92,7 +92,7 @@ def lid_closure_weights(head: RigHead, disp: np.ndarray) -> dict[str, np.ndarray
     weighs the directions the two faces' lids move in differently, leaves the eye partly open.
     The gap is scale-free across faces: a lid gap that closes by ``c`` motion mm gives the
     blink weight ``c * scale / C`` with ``C`` the closure of the bound points under the rig's
-    blink shape at full weight (rig mm), clipped to [0, 1].
+    blink shape at full weight (rig mm, the mean of both sides), clipped to [0, 1].
 
     Parameters
     ----------
@@ -107,8 +107,8 @@ def lid_closure_weights(head: RigHead, disp: np.ndarray) -> dict[str, np.ndarray
     """
     b, rig = head.binding, head.rig
     pos = {n: i for i, n in enumerate(b.names)}
-    out = {}
     pts = np.einsum("mj,mjd->md", b.bary, rig.mesh.vertices[b.vertex_ids]) * rig.mm_per_unit
+    sides = {}
     for up, lo, shape in LIDS.values():
         if up not in pos or lo not in pos or shape not in rig.names:
             continue
@@ -116,12 +116,16 @@ def lid_closure_weights(head: RigHead, disp: np.ndarray) -> dict[str, np.ndarray
         d = rig.deltas[rig.names.index(shape)]
         moved = np.einsum("mj,mjd->md", b.bary[[i, k]], d[b.vertex_ids[[i, k]]]) * rig.mm_per_unit
         full = np.linalg.norm(pts[i] - pts[k]) - np.linalg.norm(pts[i] + moved[0] - pts[k] - moved[1])
-        if full <= 0:
-            continue
-        rest = np.linalg.norm(head.rest[i] - head.rest[k])
-        gap = np.linalg.norm((head.rest[i] + disp[:, i]) - (head.rest[k] + disp[:, k]), axis=1)
-        out[shape] = np.clip((rest - gap) * b.scale / full, 0.0, 1.0)
-    return out
+        if full > 0:
+            rest = np.linalg.norm(head.rest[i] - head.rest[k])
+            gap = np.linalg.norm((head.rest[i] + disp[:, i]) - (head.rest[k] + disp[:, k]), axis=1)
+            sides[shape] = (rest - gap, full)
+    if not sides:
+        return {}
+    # one full closure for both eyes: a calibrated binding places the two sides' lid markers
+    # differently, which must not make one eye blink harder than the other
+    full = float(np.mean([f for _, f in sides.values()]))
+    return {shape: np.clip(closing * b.scale / full, 0.0, 1.0) for shape, (closing, _) in sides.items()}
 
 
 def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True, lid_blinks: bool = True):
