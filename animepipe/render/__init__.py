@@ -281,7 +281,8 @@ def map_motion(motion, face, cfg: dict) -> Mapping:
     fps = float(cfg["fps"])
     if isinstance(face, RigHead):
         weights, model, times, resid = solve_frames(
-            face, motion, fps=fps, head_motion=cfg["head_motion"], lid_blinks=cfg.get("lid_blinks", True)
+            face, motion, fps=fps, head_motion=cfg["head_motion"], lid_blinks=cfg.get("lid_blinks", True),
+            fixed_gaze=cfg.get("fixed_gaze", True),
         )
         blend = ShapeBlender(face.rig, used=weights.max(axis=0) > 0)
 

@@ -128,7 +128,16 @@ def lid_closure_weights(head: RigHead, disp: np.ndarray) -> dict[str, np.ndarray
     return {shape: np.clip(closing * b.scale / full, 0.0, 1.0) for shape, (closing, _) in sides.items()}
 
 
-def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True, lid_blinks: bool = True):
+#: Shapes that turn the eyeballs: face markers do not see the gaze (the solve would turn the eyes
+#: to fit the lids' motion), so by default the rendered eyes look straight ahead.
+GAZE_SHAPES = ("eyeLookDownLeft", "eyeLookDownRight", "eyeLookInLeft", "eyeLookInRight", "eyeLookOutLeft",
+               "eyeLookOutRight", "eyeLookUpLeft", "eyeLookUpRight")
+
+
+def solve_frames(
+    head: RigHead, motion, *, fps: float, head_motion: bool = True, lid_blinks: bool = True,
+    fixed_gaze: bool = True,
+):  # fmt: skip
     """Shape weights and head transforms of a motion at the video rate.
 
     Parameters
@@ -142,6 +151,8 @@ def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True,
     lid_blinks : bool
         The blink weights from the eyelid markers' gap (:func:`lid_closure_weights`) instead of
         the solve's.
+    fixed_gaze : bool
+        Leave the eyeball shapes (:data:`GAZE_SHAPES`) out of the solve (their weights 0).
 
     Returns
     -------
@@ -153,19 +164,25 @@ def solve_frames(head: RigHead, motion, *, fps: float, head_motion: bool = True,
     residual_mm : float
         Mean marker distance of the solved weights, motion mm.
     """
+    from dataclasses import replace
+
     from scipy.spatial.transform import Rotation
 
     from animepipe.errors import InputError
     from animepipe.export.clip import solve_clip
+    from animepipe.render.deform import rest_displacements
 
     if motion.n_frames == 0:
         raise InputError(None, "the motion has no frames")
-    from animepipe.render.deform import rest_displacements
-
     cfg = dict(head.export_cfg, fps=fps)
-    weights, hm, times, solver = solve_clip(
-        motion=motion, rig=head.rig, binding=head.binding, rest=head.rest, cfg=cfg
+    rig = head.rig
+    keep = [i for i, n in enumerate(rig.names) if not (fixed_gaze and n in GAZE_SHAPES)]
+    sub = replace(rig, names=[rig.names[i] for i in keep], deltas=rig.deltas[keep])
+    solved, hm, times, solver = solve_clip(
+        motion=motion, rig=sub, binding=head.binding, rest=head.rest, cfg=cfg
     )
+    weights = np.zeros((len(solved), len(rig.names)), dtype=solved.dtype)
+    weights[:, keep] = solved
     if lid_blinks:
         disp, _, _ = rest_displacements(motion, head.binding.names, head.rest, fps=fps)
         for shape, w in lid_closure_weights(head, disp).items():

@@ -96,6 +96,7 @@ class RenderParams(Params):
 
     head: str = "ict"
     lid_blinks: bool = True
+    fixed_gaze: bool = True
     mesh: str | None = None
     binding: str | None = None
     regions: str | None = None

@@ -327,6 +327,7 @@ properties:
     properties:
       head: {type: string, enum: [ict, procedural], default: ict, description: "without a user mesh: ict (the ICT-FaceKit head shipped with animepipe, solved blendshape weights) or procedural (the demo face R/capture/face/face.obj, region-wise RBF)"}
       lid_blinks: {type: boolean, default: true, description: "ict head: blink weights from the eyelid markers' gap closure (share of the rig's full blink) instead of the solve's"}
+      fixed_gaze: {type: boolean, default: true, description: "ict head: the eyes look ahead (the eyeLook shapes left out of the solve: face markers do not see the gaze)"}
       mesh: {type: [string, "null"], default: null, description: "user face OBJ (overrides head; null: render.head)"}
       binding: {type: [string, "null"], default: null, description: "marker binding JSON of that mesh"}
       regions: {type: [string, "null"], default: null, description: "separate vertex-region JSON (else the binding's)"}
