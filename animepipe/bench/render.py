@@ -16,12 +16,12 @@ jaw up to 14 degrees, blinks, smile, head motion), rendered on the ICT-FaceKit h
 with the package through solved blendshape weights, as ``animepipe render`` does by default:
 ``frames_to_disk_fps_default_head`` (PNG + EXR to disk, the config's anti-aliasing),
 ``holes_in_mouth_region`` (backdrop pixels inside the projected outer lip contour at the
-widest mouth opening, :func:`animepipe.render.head.mouth_holes`; ``_procedural``: the same on
+widest mouth opening, :func:`animepipe.render.measure.mouth_holes`; ``_procedural``: the same on
 today's procedural head), and the mouth-opening agreement of the two mappings onto the ICT
 head, solved blendshape weights (``lip_gap_*_blendshape``, the default) and the paper's
 region-wise RBF from the same binding (``lip_gap_*_rbf``): correlation, RMS difference (mm)
 and gain of the mesh's opening against the markers', the lip-centre markers held out of both
-(:func:`animepipe.render.head.compare_mappings`); and, per mapping, the share of the open eyes
+(:func:`animepipe.render.measure.compare_mappings`); and, per mapping, the share of the open eyes
 still visible at a full blink (``eye_visible_at_blink_*``), how far the lower teeth drop and
 bend at the widest opening (``lower_teeth_drop_mm_*``, ``lower_teeth_bend_mm_*``: RMS from
 their best rigid motion; the lower teeth: those the rig's jawOpen moves) and the mouth's holes
@@ -161,16 +161,16 @@ def _default_head(tmp, cfg: dict, full: dict, *, seconds: float) -> dict:
     from animepipe.capture.simulate.face import build_face
     from animepipe.capture.simulate.session import write_face
     from animepipe.render import load_face, map_motion, render_clip
-    from animepipe.render.head import (
+    from animepipe.render.head import load_rig_head
+    from animepipe.render.ict import VERTICES
+    from animepipe.render.measure import (
         compare_mappings,
         eye_pixels,
-        load_rig_head,
         motion_on_rig,
         mouth_holes,
         rbf_face_on_rig,
         rigid_distortion_mm,
     )
-    from animepipe.render.ict import VERTICES
     from animepipe.track import Track
 
     model = build_face()

@@ -17,8 +17,9 @@ from animepipe.config import load_config
 from animepipe.export import load_ict_rig
 from animepipe.render import map_motion, render_clip
 from animepipe.render.gl import GLUnavailable, create_context
-from animepipe.render.head import eye_pixels, load_rig_head, mouth_holes
+from animepipe.render.head import load_rig_head
 from animepipe.render.ict import VERTICES, asset_path, build_asset, load_asset
+from animepipe.render.measure import eye_pixels, mouth_holes
 from animepipe.track import Track
 
 ICT = SHARED / "meshes" / "ict_facekit"
