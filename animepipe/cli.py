@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "qc-table": ("clean", "gather per-utterance QC rows into one table"),
     "align": ("align", "forced phoneme alignment and RASTA-PLP prosody for one utterance"),
     "transcribe": ("transcribe", "recognise words and phones of audio without a transcript (TSV + TextGrid)"),
+    "articulation-fit": ("articulation_fit", "fit the simulator's articulation to tracked real faces"),
     "decompose": ("decompose", "fit PCA (95%%) + FastICA per motion group on the training tracks"),
     "graph": ("graph", "build the Anime Graph (node table + curves) from tracks and alignments"),
     "manifest": ("manifest", "describe a built database: settings, versions and model-file hashes"),

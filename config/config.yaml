@@ -10,6 +10,7 @@ capture:
   source: simulate         # simulate: make the demo session; folder: use captures in `folder`
   preset: demo             # simulator size: tiny (tests), demo (make demo), paper (benchmarks)
   folder: null             # with source: folder, a folder holding sessions.tsv, {utt}.c3d, {utt}.wav
+  articulation: hand       # simulator articulation: hand (hand-set targets) | calibrated (fitted on real faces, issue 23)
 
 markers:
   # Motion groups by marker label: exact labels or fnmatch patterns (paper section 3.2).
@@ -111,6 +112,7 @@ synthesis:
     min_cutoff_hz: 1.0     # floor of the learned cut-offs
     passband_gain: 0.95    # filter gain at the cut-off (the cut-off is the top of the kept band)
   min_gap_s: 0.02          # a gap between phonemes longer than this becomes silence
+  prosody_norm: none       # utterance: clip prosody standardised, moved to the database's mean/spread (real speech; issue 23)
   refine:                  # extension (animepipe.synthesis.refine): learned correction of the synthesized lips
     enabled: true          # R/models/refiner.npz from leave-one-sentence-out synthesis of the training takes
     synth_context_s: 0.1   # ridge inputs: synthesized lip components +-0.1 s (every 1/30 s),

@@ -86,12 +86,7 @@ def real2_clips(folder: Path, *, cfg: dict, cache: Path, smallest: int | None = 
 
 def all_clips(shared: Path, *, cfg: dict, cache: Path, quick: bool = False) -> list:
     """Every real clip: GRID, LRS2, CREMA-D of ``shared/real`` and ``shared/real2/video``."""
-    from animepipe.capture.video.corpus import discover_clips
-
-    clips = [c for c in discover_clips(shared / "real", config=cfg) if c.utterance.split("_")[0] in CORPORA]
-    for c in clips:
-        if c.utterance.startswith("grid_"):
-            c.speaker = grid_speaker(c.utterance)
+    clips = _real_only(shared, cfg=cfg)
     if (shared / "real2" / "video").is_dir():
         clips += real2_clips(shared / "real2" / "video", cfg=cfg, cache=cache, smallest=6 if quick else None)
     return clips
@@ -106,9 +101,10 @@ MIN_TRACKED = 0.5
 K_FOLDS = 3
 MAX_LAG = 2
 BOOTSTRAP = 2000
-#: none: the defaults now accept real broadcast speech (GRID brbk7n: 0.3 % of its samples at full
-#: scale is a warning, clean.warn_clipped_share; rejected above clean.max_clipped_share, 1 %)
-CLEAN_OVERRIDES: dict = {}
+#: the defaults accept real broadcast speech (GRID brbk7n: 0.3 % of its samples at full scale is a
+#: warning, clean.warn_clipped_share; rejected above clean.max_clipped_share, 1 %); one clip of
+#: real2 (liveportrait driving d12) has 1.11 % at full scale: accepted here, a warning in its log
+CLEAN_OVERRIDES: dict = {"max_clipped_share": 0.02}
 METHODS = ("anime", "mean_pose", "acoustic_ridge", "refiner_without_graph")
 CONDITIONS = ("no_transcript", "transcript")
 GOALS = {"r0_no_transcript_grid_lrs2": 0.5, "mean_best_lag_frames_abs": 0.3}
@@ -377,6 +373,51 @@ def _clip_figures(ratio_mp: np.ndarray, pred, rec, *, vrate: float) -> dict:
     return {"r0": rs[0], "rbest2": rb, "lag": float(lag), "lip_error": err}
 
 
+def _clip_figures_ratio(ratio_mp: np.ndarray, pred, *, vrate: float) -> dict:
+    """r at lag 0, best r within +-MAX_LAG video frames and its lag (a track of any marker set
+    with the inner-lip and corner markers: the demo databases' simulated face)."""
+    from animepipe.bench.video import _video_ratio
+
+    rs = lagged_r(ratio_mp, _video_ratio(pred, vrate, len(ratio_mp)))
+    lag, rb = best_lag(rs)
+    return {"r0": rs[0], "rbest2": rb, "lag": float(lag)}
+
+
+def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
+    """The JSON keys of the demo-database conditions (:mod:`animepipe.bench._demo_db`)."""
+    from animepipe.bench._demo_db import AUDIO_VARIANTS, DEMO_UTTERANCES
+
+    gl = ("grid", "lrs2")
+    out: dict = {}
+    for key, cond in (("demo_db", "no_transcript"), ("demo_db", "transcript"),
+                      ("demo_db_uncalibrated", "no_transcript"),
+                      *((f"demo_db_{v}", "no_transcript") for v in AUDIO_VARIANTS)):
+        for fig in ("r0", "rbest2"):
+            _put(out, f"{key}_{fig}_{cond}", _summary(per, f"{key}_{cond}_{fig}"))
+            _put(out, f"{key}_{fig}_{cond}_grid_lrs2", _summary(per, f"{key}_{cond}_{fig}", corpora=gl))
+        out[f"{key}_mean_best_lag_frames_{cond}"] = _summary(per, f"{key}_{cond}_lag", ci=False)["mean"]
+        out[f"{key}_clips_{cond}"] = _summary(per, f"{key}_{cond}_r0", ci=False)["clips"]
+        out[f"{key}_seconds_per_clip_{cond}"] = _summary(per, f"{key}_{cond}_seconds", ci=False)["mean"]
+    unc = out["demo_db_uncalibrated_r0_no_transcript"]
+    out["demo_db_calibrated_over_uncalibrated_r0_no_transcript"] = (
+        round(out["demo_db_r0_no_transcript"] / unc, 3) if unc and np.isfinite(unc) and unc > 0 else None)
+    _put(out, "demo_db_minus_uncalibrated_r0_no_transcript",
+         paired_difference(per, "demo_db_no_transcript_r0", "demo_db_uncalibrated_no_transcript_r0"))
+    for v in AUDIO_VARIANTS:
+        _put(out, f"demo_db_{v}_minus_demo_db_r0_no_transcript",
+             paired_difference(per, f"demo_db_{v}_no_transcript_r0", "demo_db_no_transcript_r0"))
+    out["demo_db_sentences"] = DEMO_UTTERANCES // 5
+    out["demo_db_utterances"] = DEMO_UTTERANCES
+    out["demo_db_note"] = (f"reduced demo corpus: the demo preset's first {DEMO_UTTERANCES} utterances "
+                           f"({DEMO_UTTERANCES // 5} sentences x 5 emotions; the train split builds the "
+                           "database); articulation calibrated per fold on the other folds' speakers")
+    keep = ("clips", "speakers", "mean_r", "simulator_mean_r", "simulator_mean_r_hand", "lead_s",
+            "theta_scale", "anticipation")
+    out["demo_db_fold_tables"] = {str(i): {k: t[k] for k in keep} for i, t in tables.items()}
+    out["demo_db_goals"] = {"calibrated_over_uncalibrated": 2.0, "demo_db_r0_transcript_grid_lrs2": 0.45}
+    return out
+
+
 def _evaluate(wd: Path, r: Path, cap: Path, folds, *, cfg, sheet, speakers, emotion, has_text,
               facts, tag: str, fraction: float = 1.0, methods=METHODS, conditions=CONDITIONS) -> dict:
     """Per clip, condition and method: the figures of :func:`_clip_figures` and seconds."""
@@ -458,14 +499,58 @@ def _put(out: dict, key: str, s: dict) -> None:
     out[key], out[f"{key}_ci95"] = s["mean"], s["ci95"]
 
 
+def prepare_real(shared: Path, wd: Path, *, cfg: dict, quick: bool = False,
+                 corpora: tuple[str, ...] | None = None) -> tuple[Path, Path, dict]:
+    """Track, capture, clean and align the real clips into ``wd`` (every step cached).
+
+    ``wd/landmarks/{u}.npz`` (MediaPipe), the video capture ``wd/capture[_quick|_<corpora>]``,
+    ``wd/R[...]``: cleaned tracks, audio and ``phones/`` (forced alignment of the transcript,
+    else recognized). ``corpora``: only those of ``grid, lrs2, cremad, real2`` (a subset:
+    capture and R folders of their own). Returns (capture folder, R folder, clips left out
+    for want of a face).
+    """
+    from animepipe.bench.video import _prepare
+    from animepipe.capture.video.corpus import build_capture
+    from animepipe.layout import capture_layout
+
+    cfg = {**cfg, "clean": {**cfg["clean"], **CLEAN_OVERRIDES}}
+    want = corpora or (*CORPORA, "real2")
+    if "real2" in want:
+        clips = all_clips(shared, cfg=cfg, cache=wd / "real2_recognized_words.json", quick=quick)
+    else:  # no recognition of real2's clips
+        clips = _real_only(shared, cfg=cfg)
+    clips = [c for c in clips if c.utterance.split("_")[0] in want]
+    if quick:  # 2 clips of each real corpus, the 6 smallest files of real2
+        pick = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k + "_")][:2]]
+        clips = pick + [c for c in clips if c.utterance.startswith("real2_")]
+    clips, dropped = _usable(clips, wd / "landmarks", cfg=cfg)
+    suffix = "_quick" if quick else ("" if corpora is None else "_" + "_".join(corpora))
+    cap = wd / f"capture{suffix}"
+    if not Path(capture_layout(cap).capture_sheet()).exists():
+        build_capture(clips, cap, config={**cfg, "video": {**cfg.get("video", {}), "heldout_every": 0}},
+                      cache_dir=wd / "landmarks")
+    r = wd / f"R{suffix}"
+    _prepare(cap, r, cfg=cfg)  # phones/: forced alignment of the transcript, else recognized
+    return cap, r, dropped
+
+
+def _real_only(shared: Path, *, cfg: dict) -> list:
+    """The clips of ``shared/real`` (GRID, LRS2, CREMA-D), GRID's speakers set."""
+    from animepipe.capture.video.corpus import discover_clips
+
+    clips = [c for c in discover_clips(shared / "real", config=cfg) if c.utterance.split("_")[0] in CORPORA]
+    for c in clips:
+        if c.utterance.startswith("grid_"):
+            c.speaker = grid_speaker(c.utterance)
+    return clips
+
+
 def run(args) -> dict:
     import json
 
     from animepipe.bench._util import workdir
-    from animepipe.bench.video import _prepare
     from animepipe.capture.sheet import read_sheet
     from animepipe.capture.video import mediapipe_available
-    from animepipe.capture.video.corpus import build_capture
     from animepipe.config import load_config
     from animepipe.errors import InputError
     from animepipe.layout import capture_layout
@@ -480,18 +565,8 @@ def run(args) -> dict:
     with workdir(args.workdir) as root:
         wd = root / "lipsync"
         t0 = time.perf_counter()
-        clips = all_clips(shared, cfg=cfg, cache=wd / "real2_recognized_words.json", quick=args.quick)
-        if args.quick:  # 2 clips of each real corpus, the 6 smallest files of real2
-            pick = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k + "_")][:2]]
-            clips = pick + [c for c in clips if c.utterance.startswith("real2_")]
-        clips, dropped = _usable(clips, wd / "landmarks", cfg=cfg)
-        t_track = time.perf_counter() - t0
-        cap = wd / ("capture_quick" if args.quick else "capture")
-        if not Path(capture_layout(cap).capture_sheet()).exists():
-            build_capture(clips, cap, config={**cfg, "video": {**cfg.get("video", {}), "heldout_every": 0}},
-                          cache_dir=wd / "landmarks")
-        r = wd / ("R_quick" if args.quick else "R")
-        _prepare(cap, r, cfg=cfg)  # phones/: forced alignment of the transcript, else recognized
+        cap, r, dropped = prepare_real(shared, wd, cfg=cfg, quick=args.quick)
+        t_track = 0.0  # tracking is inside the preparation now (cached per clip)
         rec_seconds = _align_all(cap, r, cfg=cfg)
         t_prep = time.perf_counter() - t0 - t_track
         sheet = read_sheet(capture_layout(cap).capture_sheet())
@@ -504,6 +579,24 @@ def run(args) -> dict:
         speakers = {u: str(facts[u]["speaker"]) for u in utts}
         folds = speaker_folds(speakers)
         tag = "quick" if args.quick else "full"
+        part = getattr(args, "part", "all")
+        demo: dict = {}
+        if part in ("all", "demo"):
+            from animepipe.bench._demo_db import evaluate_demo
+
+            per_demo, tables = evaluate_demo(wd, r, folds, cfg=cfg, speakers=speakers, has_text=has_text,
+                                             facts=facts)
+            pd.DataFrame([{"utterance": u, **per_demo[u]} for u in utts if u in per_demo]).to_csv(
+                wd / f"per_clip_demo_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
+            demo = _demo_figures(per_demo, tables, utts=utts)
+            if part == "demo":
+                out = {"clips": len(utts), "clips_with_transcript": sum(has_text.values()),
+                       "speakers": len(set(speakers.values())),
+                       "folds": f"{len(folds)} folds grouped by speaker",
+                       "left_out_no_face": dropped, **demo, "quick": bool(args.quick),
+                       "seconds_total": round(time.perf_counter() - t0, 1)}
+                (wd / f"figures_demo_{tag}.json").write_text(json.dumps(out, indent=1, default=str))
+                return out
         per = _evaluate(wd, r, cap, folds, cfg=cfg, sheet=sheet, speakers=speakers, emotion=emotion,
                         has_text=has_text, facts=facts, tag=tag)
         t_eval = time.perf_counter() - t0 - t_track - t_prep
@@ -565,6 +658,7 @@ def run(args) -> dict:
         out["seconds_tracking"] = round(t_track, 1)
         out["seconds_capture_clean_align"] = round(t_prep, 1)
         out["seconds_evaluation"] = round(t_eval, 1)
+        out.update(demo)
         out["quick"] = bool(args.quick)
         # written before the learning curve (its 10 smaller databases take a while)
         (wd / f"figures_{tag}.json").write_text(json.dumps(out, indent=1, default=str))

@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the shared reference data (meshes, real recordings; default: %(default)s)")
     p.add_argument("--db", default="results", metavar="DIR",
                    help="bench speed: the built database (default: %(default)s; absent: the tiny preset)")
+    p.add_argument("--part", choices=["all", "demo", "video"], default="all",
+                   help="bench lipsync: all conditions, only the demo-database ones (issue 23), or all but "
+                        "those (default: %(default)s)")
     p.add_argument("--against", metavar="DIR", help="bench speed: also run the clip processes with the code "
                    "of this checkout (e.g. the commit before a change), in the same run")
 

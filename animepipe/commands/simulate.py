@@ -12,6 +12,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=2005, help="session seed (default: %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="worker processes (default: %(default)s)")
     p.add_argument("--limit", type=int, default=None, help="only the first N utterances of the plan")
+    p.add_argument("--articulation", default="hand", choices=["hand", "calibrated"],
+                   help="hand-set articulation, or the table fitted on tracked real faces "
+                        "(default: %(default)s)")
     p.add_argument("-o", "--output", required=True, help="output folder (replaced atomically)")
 
 
@@ -19,6 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from animepipe.capture.simulate import simulate_session
 
     summary = simulate_session(args.output, preset=args.preset, seed=args.seed,
-                               threads=max(1, args.threads), limit=args.limit)
+                               threads=max(1, args.threads), limit=args.limit,
+                               articulation=args.articulation)
     print(json.dumps(summary))
     return 0

@@ -31,6 +31,7 @@ properties:
       source: {type: string, enum: [simulate, folder], default: simulate}
       preset: {type: string, enum: [tiny, demo, paper], default: demo}
       folder: {type: [string, "null"], default: null}
+      articulation: {type: string, enum: [hand, calibrated], default: hand, description: "simulator articulation: hand-set targets, or the table fitted on tracked real faces (capture/simulate/data/articulation.json)"}
   markers:
     type: object
     default: {}
@@ -197,6 +198,7 @@ properties:
       cross_emotion: {type: boolean, default: false, description: "extension: candidates of every emotion, each node moved to the wanted emotion's per-coefficient mean and spread (animepipe.synthesis.synthesize.emotion_view); false: the wanted emotion's nodes (paper)"}
       cross_emotion_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups taken from the cross-emotion search; the others come from the wanted emotion's own nodes (the paper's search)"}
       emotion_classifier: {type: string, enum: [real_speech, database], default: real_speech, description: "without a given emotion: the shipped real-speech classifier (unseen speakers) or the database's SVM (models/svm.h5, the paper's Table I model of the capture's voice)"}
+      prosody_norm: {type: string, enum: [none, utterance], default: none, description: "utterance: the clip's prosody features standardised over the clip and moved to the database's mean and spread before they are compared with it (issue 23)"}
       average_n: {type: integer, minimum: 1, maximum: 32, default: 1, description: "extension: mean of the n node sequences of lowest min-marginal cost per phoneme (1: the single searched path, paper)"}
       average_groups: {type: array, items: {type: string, enum: [lips, upper, head]}, default: [lips], description: "groups averaged by average_n; the others keep the searched path's curves"}
       average_temperature: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "weights exp(-(min-marginal - path cost) / T) for the averaged sequences; null: equal weights"}

@@ -135,6 +135,11 @@ class SynthesisParams(Params):
         SVM (``models/svm.h5``: the paper's Table I reproduction, trained on the capture's voice).
     min_gap_s : float
         A gap between phonemes longer than this (s) becomes silence.
+    prosody_norm : {"none", "utterance"}
+        ``utterance``: the clip's prosody features (RASTA-PLP) are standardised over the clip
+        and moved to the database's mean and spread per coefficient before the audio cost,
+        the warping and the refinement compare them with the database's (another voice than
+        the capture's compares like with like); ``none``: as they are (the paper).
     """
 
     search: SearchParams = field(default_factory=SearchParams)
@@ -151,6 +156,7 @@ class SynthesisParams(Params):
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
     min_gap_s: float = 0.02
     emotion_classifier: str = "real_speech"
+    prosody_norm: str = "none"
     refine: RefineParams = field(default_factory=RefineParams)
     baselines: BaselinesParams = field(default_factory=BaselinesParams)
     evaluate: EvaluateParams = field(default_factory=EvaluateParams)

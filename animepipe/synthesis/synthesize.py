@@ -597,6 +597,8 @@ def synthesize(
     from animepipe.speech.prosody import prosody_features
 
     feats = prosody_features(mono, frame_rate=rate, n_frames=n_frames, config=cfg)
+    if params.prosody_norm == "utterance":
+        feats = normalise_prosody(feats, db.graph)
     targets = [feats[s:e] for s, e in zip(table["start_frame"], table["end_frame"])]
     t = tick("prosody", t)
     emo = _choose_emotion(db, mono, emotion=emotion, intensity=float(intensity), spans=spans, params=params)
@@ -617,6 +619,23 @@ def synthesize(
     # run times go to the log (and the rule's benchmark file), not meta.json: reruns give the same bytes
     log.info("%s: step times %s", name, ", ".join(f"{k} {v:.2f} s" for k, v in timings.items()))
     return Synthesis(track=track, search=result, meta=meta, curves=post.curves, timings=timings)
+
+
+def normalise_prosody(feats: np.ndarray, graph: Any) -> np.ndarray:
+    """The clip's prosody features standardised over the clip, then moved to the database's
+    mean and standard deviation per coefficient (``synthesis.prosody_norm: utterance``).
+
+    feats : ndarray, shape (n_frames, n_coeffs); returns the same shape.
+    """
+    from animepipe.database.graph import PROSODY
+
+    ref = np.asarray(graph.curve(PROSODY), dtype=np.float64)
+    x = np.asarray(feats, dtype=np.float64)
+    if len(x) < 2 or len(ref) < 2:
+        return feats
+    sd = x.std(0)
+    z = (x - x.mean(0)) / np.where(sd > 1e-12, sd, 1.0)
+    return (z * ref.std(0) + ref.mean(0)).astype(np.asarray(feats).dtype)
 
 
 def _phonemes(mono: Audio, *, phones: pd.DataFrame | None, transcript: str | None, name: str, config: dict,

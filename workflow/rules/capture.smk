@@ -21,6 +21,7 @@ if config["capture"]["source"] == "simulate":
             demo_wav=expand(L.demo("{clip}.wav"), clip=DEMO_CLIPS),
         params:
             preset=config["capture"]["preset"],
+            articulation=config["capture"].get("articulation", "hand"),
             seed=config["seed"],
             outdir=lambda wildcards, output: os.path.dirname(output.sheet),
         conda:
@@ -34,7 +35,7 @@ if config["capture"]["source"] == "simulate":
             mem_mb=4000,
             runtime=30,
         shell:
-            "animepipe simulate --preset {params.preset} --seed {params.seed} "
+            "animepipe simulate --preset {params.preset} --seed {params.seed} --articulation {params.articulation} "
             "--threads {threads} -o {params.outdir:q} > {log:q} 2>&1"
 
     add_targets(L.capture_sheet())

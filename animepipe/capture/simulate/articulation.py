@@ -119,7 +119,8 @@ def _targets(seg: Segment) -> tuple[np.ndarray, np.ndarray]:
 
 
 def articulate(segments: list[Segment], times: np.ndarray, *, style: Style, rng: np.random.Generator,
-               amplitude: float = 1.0, lead: float = 0.02) -> dict[str, np.ndarray]:
+               amplitude: float = 1.0, lead: float = 0.02,
+               calibration: dict | None = None) -> dict[str, np.ndarray]:
     """Cohen-Massaro coarticulation of the articulatory controls.
 
     Parameters
@@ -136,12 +137,21 @@ def articulate(segments: list[Segment], times: np.ndarray, *, style: Style, rng:
         Per-take scale of the jaw opening.
     lead : float
         How far (s) the visible gesture leads the sound.
+    calibration : dict, optional
+        An articulation table fitted on tracked real faces
+        (:mod:`animepipe.capture.simulate.calibrate`): the jaw follows its per-phone opening
+        targets and dominance (mm, turned into degrees by the face's opening per degree), and
+        every control its timing (``lead_s``, ``theta_scale``, ``anticipation``; ``lead`` is
+        then a per-take jitter around ``lead_s``). None: the hand-set model.
 
     Returns
     -------
     dict of str to ndarray, shape (n_frames,)
         One curve per control in :data:`ARTIC` (``jaw`` in degrees).
     """
+    if calibration is not None:
+        return _articulate_calibrated(segments, times, style=style, rng=rng, amplitude=amplitude,
+                                      jitter=lead - 0.025, table=calibration)
     n_seg = len(segments)
     tgt = np.zeros((n_seg, len(ARTIC)))
     alpha = np.zeros((n_seg, len(ARTIC)))
@@ -161,6 +171,49 @@ def articulate(segments: list[Segment], times: np.ndarray, *, style: Style, rng:
     for k, name in enumerate(ARTIC):
         w = alpha[:, k:k + 1] * dom
         out[name] = (w * tgt[:, k:k + 1]).sum(0) / np.maximum(w.sum(0), 1e-12)
+    return out
+
+
+def _articulate_calibrated(segments: list[Segment], times: np.ndarray, *, style: Style,
+                           rng: np.random.Generator, amplitude: float, jitter: float,
+                           table: dict) -> dict[str, np.ndarray]:
+    """:func:`articulate` with a fitted table: jaw from the fitted opening, fitted timing."""
+    from animepipe.capture.simulate.calibrate import dominance, jaw_matching, opening_curve
+
+    n_seg = len(segments)
+    tab = {**table, "lead_s": float(table["lead_s"]) + float(jitter)}
+    tab["theta_scale"] = float(table["theta_scale"]) * style.theta_scale * rng.uniform(0.9, 1.1)
+    segs = [(s.phone, s.start, s.end) for s in segments]
+    opening = opening_curve(segs, times, table=tab, rng=rng, stress=[s.stress for s in segments])
+    out = {}
+    tgt = np.zeros((n_seg, len(ARTIC)))
+    alpha = np.zeros((n_seg, len(ARTIC)))
+    for i, seg in enumerate(segments):
+        tgt[i], alpha[i] = _targets(seg)
+    tgt[:, 2:6] *= rng.uniform(0.9, 1.1, (n_seg, 4))
+    ones = {v: 1.0 for v in tab["alpha"]}
+    dom = dominance(segs, times, alpha=ones, lead=tab["lead_s"], theta_scale=tab["theta_scale"],
+                    anticipation=float(tab["anticipation"]))
+    for k, name in enumerate(ARTIC[1:], start=1):
+        w = alpha[:, k:k + 1] * dom
+        out[name] = (w * tgt[:, k:k + 1]).sum(0) / np.maximum(w.sum(0), 1e-12)
+    # the jaw makes the face's gap over width follow the calibrated opening, the other controls as they are
+    return {"jaw": jaw_matching(opening * style.jaw_scale * amplitude, out), **out}
+
+
+def apply_asymmetry(markers: np.ndarray, rest: np.ndarray, *, names: list[str], lips: list[str],
+                    asymmetry: float, half_width: float = 26.5) -> np.ndarray:
+    """Scale the lip markers' motion by ``1 + asymmetry * x / half_width`` (x: head coordinates,
+    subject's left positive): one side of the mouth moves more than the other.
+
+    markers : ndarray, shape (n_frames, n_markers, 3), head coordinates (mm); rest : (n_markers, 3).
+    """
+    if not asymmetry:
+        return markers
+    sel = np.array([n in set(lips) for n in names])
+    gain = 1.0 + float(asymmetry) * np.clip(rest[:, 0] / half_width, -1.0, 1.0)
+    out = markers.copy()
+    out[:, sel] = rest[None, sel] + (markers[:, sel] - rest[None, sel]) * gain[None, sel, None]
     return out
 
 

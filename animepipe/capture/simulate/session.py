@@ -15,6 +15,7 @@ Layout of the output folder (``data_schemas/capture.md``)::
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -68,8 +69,26 @@ def frame_energy(samples: np.ndarray, per_frame: int, n_frames: int) -> np.ndarr
     return np.clip((db + 55.0) / 40.0, 0.0, 1.0)
 
 
-def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
+#: simulated speakers of a calibrated session (each utterance is one of them, by its id)
+N_SPEAKERS = 8
+
+
+def speaker_of(utt: str, *, seed: int, table: dict) -> tuple[int, object]:
+    """(index, traits) of the simulated speaker saying ``utt`` in a calibrated session: the
+    speaker by the utterance id, its traits drawn (seeded) from the real tracks' spread."""
+    from animepipe.capture.simulate.calibrate import draw_speaker
+
+    k = int(np.random.default_rng(stable_seed(seed, "speaker-of", utt)).integers(N_SPEAKERS))
+    return k, draw_speaker(table, np.random.default_rng(stable_seed(seed, "speaker", str(k))))
+
+
+def render_utterance(row: dict, *, seed: int, face: FaceModel, articulation: dict | None = None) -> dict:
     """Simulate one utterance in memory.
+
+    ``articulation``: a calibration table (:mod:`animepipe.capture.simulate.calibrate`): the
+    calibrated articulation, and the utterance said by one of :data:`N_SPEAKERS` simulated
+    speakers whose jaw amplitude, speaking rate and lip asymmetry come from the spread of the
+    real tracks. None: the hand-set articulation, one speaker.
 
     Returns
     -------
@@ -80,6 +99,10 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     utt, emotion = row["utterance"], row["emotion"]
     rng = np.random.default_rng(stable_seed(seed, "utterance", utt))
     prosody = tts.take_prosody(emotion, rng)
+    traits = None
+    if articulation is not None:
+        spk, traits = speaker_of(utt, seed=seed, table=articulation)
+        prosody = dataclasses.replace(prosody, rate_wpm=int(round(prosody.rate_wpm * traits.rate)))
     speech, events = tts.speak(row["transcript"], prosody, rate=None)
     # voice quality at espeak's own rate (fewer samples), then up to the capture rate
     voiced = tts.voice_quality(speech.samples, speech.rate, emotion, rng)
@@ -104,14 +127,18 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
     style = art.STYLES[emotion]
     intensity = float(rng.uniform(0.8, 1.2))
     amplitude = float(rng.uniform(0.9, 1.1))
-    controls = art.articulate(segs, times, style=style, rng=rng, amplitude=amplitude,
-                              lead=float(rng.uniform(0.01, 0.04)))
+    controls = art.articulate(segs, times, style=style, rng=rng,
+                              amplitude=amplitude * (traits.amplitude if traits else 1.0),
+                              lead=float(rng.uniform(0.01, 0.04)), calibration=articulation)
     for name, curve in art.expression(segs, times, emotion=emotion, style=style, intensity=intensity,
                                       rng=rng, rate=RATE).items():
         controls[name] = controls.get(name, 0.0) + curve
     blink, blink_times = art.blinks(times, style=style, rng=rng)
     controls["blink"] = np.clip(controls.get("blink", 0.0) + blink, 0.0, 1.0)
     head_markers = face.deform(controls)
+    if traits is not None:
+        head_markers = art.apply_asymmetry(head_markers, face.marker_rest, names=face.marker_names,
+                                           lips=face.groups["lips"], asymmetry=traits.asymmetry)
     head = art.head_motion(segs, times, energy, emotion=emotion, style=style, rng=rng, rate=RATE)
     world = np.matmul(head_markers, head[:, :3, :3].transpose(0, 2, 1)) + head[:, None, :3, 3]
     observed, record = defects.inject(world, names=face.marker_names, groups=face.groups,
@@ -121,6 +148,9 @@ def render_utterance(row: dict, *, seed: int, face: FaceModel) -> dict:
             "prosody": prosody.__dict__, "expression_intensity": round(intensity, 4),
             "jaw_amplitude": round(amplitude, 4), "blinks": [round(t, 4) for t in blink_times],
             "speech_start": round(k0 / AUDIO_RATE, 6), **record}
+    if traits is not None:
+        meta["articulation"] = "calibrated"
+        meta["speaker"] = {"index": spk, **{k: round(v, 4) for k, v in dataclasses.asdict(traits).items()}}
     return {"pcm": pcm, "phones": phones, "head_markers": head_markers, "head": head, "world": world,
             "observed": observed, "meta": meta, "n_frames": n_frames}
 
@@ -132,13 +162,14 @@ def phones_tsv(utt: str, phones: list[tuple]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_utterance(row: dict, *, seed: int, outdir: str | os.PathLike) -> tuple[str, float]:
+def write_utterance(row: dict, *, seed: int, outdir: str | os.PathLike,
+                    articulation: dict | None = None) -> tuple[str, float]:
     """Simulate one utterance and write its files into ``outdir``; returns (utt, seconds of audio)."""
     from animepipe.io.c3d import write_c3d
 
     out = Path(outdir)
     face = build_face()
-    sim = render_utterance(row, seed=seed, face=face)
+    sim = render_utterance(row, seed=seed, face=face, articulation=articulation)
     utt = row["utterance"]
     names, groups = face.marker_names, face.groups
     audio = Audio(sim["pcm"].astype(np.float32) / 32768.0, AUDIO_RATE)
@@ -158,8 +189,8 @@ def write_utterance(row: dict, *, seed: int, outdir: str | os.PathLike) -> tuple
 
 def _worker(args: tuple) -> tuple[str, float]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    row, seed, outdir = args
-    return write_utterance(row, seed=seed, outdir=outdir)
+    row, seed, outdir, articulation = args
+    return write_utterance(row, seed=seed, outdir=outdir, articulation=articulation)
 
 
 def write_face(outdir: str | os.PathLike, face: FaceModel) -> None:
@@ -196,7 +227,7 @@ def sheet_tsv(rows: list[dict]) -> str:
 
 
 def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threads: int = 1,
-                     limit: int | None = None) -> dict:
+                     limit: int | None = None, articulation: str | dict = "hand") -> dict:
     """Write the whole session of ``preset`` into ``outdir`` (replaced atomically).
 
     Parameters
@@ -208,6 +239,9 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         Worker processes (libespeak-ng is not re-entrant, so parallelism is by process).
     limit : int, optional
         Only the first ``limit`` utterances of the plan (benchmark subsets).
+    articulation : {"hand", "calibrated"} or dict
+        ``hand``: the hand-set articulation; ``calibrated``: the committed table fitted on
+        tracked real faces (``capture/simulate/data/articulation.json``); a dict: that table.
 
     Returns
     -------
@@ -215,6 +249,15 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         utterances, minutes (of audio), markers, seconds (wall clock).
     """
     t0 = time.perf_counter()
+    if isinstance(articulation, str):
+        if articulation not in ("hand", "calibrated"):
+            raise ValueError(f"unknown articulation {articulation!r}; known: hand, calibrated")
+        if articulation == "calibrated":
+            from animepipe.capture.simulate.calibrate import load_table
+
+            articulation = load_table()
+        else:
+            articulation = None
     rows = plan_rows(preset)
     if limit is not None:
         rows = rows[:limit]
@@ -223,7 +266,7 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         raise ValueError(f"preset {preset!r} lacks emotions {missing}")
     face = build_face()
     with atomic_dir(outdir) as tmp:
-        jobs = [(r, int(seed), os.fspath(tmp)) for r in rows]
+        jobs = [(r, int(seed), os.fspath(tmp), articulation) for r in rows]
         if threads > 1 and len(jobs) > 1:
             import multiprocessing as mp
 
