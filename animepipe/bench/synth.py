@@ -65,19 +65,23 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     from animepipe.track import Track
 
     seed = int(cfg["seed"])
-    capture = root / f"{preset}-{seed}" / "capture"
-    r = root / f"{preset}-{seed}" / "R"
+    # capture.articulation (issue 23): the calibrated simulator's session is cached apart
+    articulation = cfg.get("capture", {}).get("articulation", "hand")
+    name = f"{preset}-{seed}" + ("" if articulation == "hand" else f"-{articulation}")
+    capture = root / name / "capture"
+    r = root / name / "R"
     lay = Layout(r, capture_folder=capture)
     t0 = time.perf_counter()
     if not Path(lay.capture_sheet()).exists():
-        simulate_session(capture, preset=preset, seed=seed, threads=2)
+        simulate_session(capture, preset=preset, seed=seed, threads=2, articulation=articulation)
     sheet = read_sheet(lay.capture_sheet())
     try:
         from animepipe.capture.clean.job import clean_utterance
     except ImportError:  # pragma: no cover - the clean stage is part of the package
         clean_utterance = None
     source = {
-        "capture": f"animepipe.capture.simulate preset {preset}, seed {seed}",
+        "capture": f"animepipe.capture.simulate preset {preset}, seed {seed}"
+                   + ("" if articulation == "hand" else f", articulation {articulation}"),
         "tracks": "clean stage (clean_utterance)"
         if clean_utterance
         else "simulator truth (head coordinates)",
