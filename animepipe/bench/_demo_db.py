@@ -2,8 +2,9 @@
 
 Per speaker fold of ``bench lipsync`` (the same folds): the articulation is calibrated
 (:func:`animepipe.capture.simulate.calibrate.fit`) on the tracked clips of every speaker
-*outside* the fold, a reduced demo session is simulated with that table (the demo preset's
-first :data:`DEMO_UTTERANCES` utterances, its train split; ``demo_db_sentences`` in the JSON),
+*outside* the fold, a reduced demo session is simulated with that table (every train sentence
+of the demo preset in :data:`DEMO_EMOTIONS` emotions, :func:`demo_utterances`;
+``demo_db_sentences`` in the JSON),
 cleaned, aligned and built into a database as the workflow would (motion model, graph,
 smoother, lip refinement), and every clip of the fold is synthesized from it without its
 transcript (recognized phones) and with it. The uncalibrated condition is one database of
@@ -29,8 +30,20 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-#: the demo preset's first utterances: 8 sentences x 5 emotions (7 sentences of its train split)
-DEMO_UTTERANCES = 40
+#: the reduced demo corpus: every train sentence of the demo preset (24) in two emotions, neutral
+#: and one other in turn (the first 40 utterances, 8 sentences, lacked phones such as SH)
+DEMO_EMOTIONS = 2
+
+
+def demo_utterances() -> list[str]:
+    """The reduced demo corpus's utterances (take 1 of each train sentence: neutral + one other)."""
+    from animepipe.capture.simulate.corpus import plan_rows
+    from animepipe.vocab import EMOTIONS
+
+    rows = [r for r in plan_rows("demo") if r["split"] == "train" and int(r["take"]) == 1]
+    sentences = sorted({r["sentence"] for r in rows})
+    want = {(s, e) for k, s in enumerate(sentences) for e in ("neutral", EMOTIONS[1 + k % 4])}
+    return [r["utterance"] for r in rows if (r["sentence"], r["emotion"]) in want]
 #: synthesis variants per clip of the calibrated databases, no transcript (name -> overrides)
 AUDIO_VARIANTS = {"audio_off": {"search": {"weights": [100.0, 1.0, 0.0]}},
                   "prosody_norm": {"prosody_norm": "utterance"}}
@@ -64,7 +77,8 @@ def demo_database(wd: Path, *, table: dict | None, tag: str, cfg: dict, seed: in
     from animepipe.layout import capture_layout
 
     base = wd / "demo_db" / tag
-    stamp = json.dumps({"table": table, "utterances": DEMO_UTTERANCES, "seed": int(seed)}, sort_keys=True)
+    utts = demo_utterances()
+    stamp = json.dumps({"table": table, "utterances": utts, "seed": int(seed)}, sort_keys=True)
     done = base / "stamp.json"
     db = base / "db"
     if done.exists() and done.read_text() == stamp and (db / "inputs.json").exists():
@@ -73,7 +87,7 @@ def demo_database(wd: Path, *, table: dict | None, tag: str, cfg: dict, seed: in
         shutil.rmtree(base)
     base.mkdir(parents=True)
     cap, r = base / "capture", base / "R"
-    simulate_session(cap, preset="demo", seed=int(seed), threads=2, limit=DEMO_UTTERANCES,
+    simulate_session(cap, preset="demo", seed=int(seed), threads=2, only=utts,
                      articulation=table if table is not None else "hand")
     _prepare(cap, r, cfg=cfg)
     sheet = read_sheet(capture_layout(cap).capture_sheet())

@@ -385,7 +385,7 @@ def _clip_figures_ratio(ratio_mp: np.ndarray, pred, *, vrate: float) -> dict:
 
 def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     """The JSON keys of the demo-database conditions (:mod:`animepipe.bench._demo_db`)."""
-    from animepipe.bench._demo_db import AUDIO_VARIANTS, DEMO_UTTERANCES
+    from animepipe.bench._demo_db import AUDIO_VARIANTS, DEMO_EMOTIONS, demo_utterances
 
     gl = ("grid", "lrs2")
     out: dict = {}
@@ -406,11 +406,13 @@ def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     for v in AUDIO_VARIANTS:
         _put(out, f"demo_db_{v}_minus_demo_db_r0_no_transcript",
              paired_difference(per, f"demo_db_{v}_no_transcript_r0", "demo_db_no_transcript_r0"))
-    out["demo_db_sentences"] = DEMO_UTTERANCES // 5
-    out["demo_db_utterances"] = DEMO_UTTERANCES
-    out["demo_db_note"] = (f"reduced demo corpus: the demo preset's first {DEMO_UTTERANCES} utterances "
-                           f"({DEMO_UTTERANCES // 5} sentences x 5 emotions; the train split builds the "
-                           "database); articulation calibrated per fold on the other folds' speakers")
+    n = len(demo_utterances())
+    out["demo_db_sentences"] = n // DEMO_EMOTIONS
+    out["demo_db_utterances"] = n
+    out["demo_db_note"] = (f"reduced demo corpus: the demo preset's {n // DEMO_EMOTIONS} train sentences x "
+                           f"{DEMO_EMOTIONS} emotions (neutral + one other in turn), take 1 ({n} utterances; "
+                           "the full demo: 120 train utterances); articulation calibrated per fold on the "
+                           "other folds' speakers; synthesized without an emotion preference")
     keep = ("clips", "speakers", "mean_r", "simulator_mean_r", "simulator_mean_r_hand", "lead_s",
             "theta_scale", "anticipation")
     out["demo_db_fold_tables"] = {str(i): {k: t[k] for k in keep} for i, t in tables.items()}

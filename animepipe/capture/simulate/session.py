@@ -227,7 +227,8 @@ def sheet_tsv(rows: list[dict]) -> str:
 
 
 def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threads: int = 1,
-                     limit: int | None = None, articulation: str | dict = "hand") -> dict:
+                     limit: int | None = None, articulation: str | dict = "hand",
+                     only: list[str] | None = None) -> dict:
     """Write the whole session of ``preset`` into ``outdir`` (replaced atomically).
 
     Parameters
@@ -242,6 +243,8 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
     articulation : {"hand", "calibrated"} or dict
         ``hand``: the hand-set articulation; ``calibrated``: the committed table fitted on
         tracked real faces (``capture/simulate/data/articulation.json``); a dict: that table.
+    only : list of str, optional
+        Only these utterances of the plan (benchmark subsets; unknown ids are an error).
 
     Returns
     -------
@@ -259,10 +262,15 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         else:
             articulation = None
     rows = plan_rows(preset)
+    if only is not None:
+        unknown = sorted(set(only) - {r["utterance"] for r in rows})
+        if unknown:
+            raise ValueError(f"utterances not in preset {preset!r}: {', '.join(unknown[:5])}")
+        rows = [r for r in rows if r["utterance"] in set(only)]
     if limit is not None:
         rows = rows[:limit]
     missing = sorted(set(EMOTIONS) - {r["emotion"] for r in rows})
-    if missing and limit is None:
+    if missing and limit is None and only is None:
         raise ValueError(f"preset {preset!r} lacks emotions {missing}")
     face = build_face()
     with atomic_dir(outdir) as tmp:
