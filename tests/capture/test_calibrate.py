@@ -171,3 +171,14 @@ def test_committed_table_agrees_with_the_command(shared_data, tmp_path):
         assert main(["articulation-fit", "--shared", str(shared_data), "--workdir", full,
                      "--config", str(root / "config" / "config.yaml"), "-o", str(out)]) == 0
         assert out.read_text() == cal.TABLE.read_text()
+
+
+def test_speakers_are_seeded_and_can_be_switched_off():
+    from animepipe.capture.simulate.calibrate import SpeakerTraits
+    from animepipe.capture.simulate.session import speaker_of
+
+    t = cal.load_table()
+    a = [speaker_of(f"u{i}", seed=1, table=t) for i in range(20)]
+    assert a == [speaker_of(f"u{i}", seed=1, table=t) for i in range(20)]
+    assert len({k for k, _ in a}) > 2 and len({s.amplitude for _, s in a}) > 2
+    assert speaker_of("u0", seed=1, table={**t, "speaker_variety": False}) == (0, SpeakerTraits())

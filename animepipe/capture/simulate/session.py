@@ -76,9 +76,11 @@ N_SPEAKERS = 8
 def speaker_of(utt: str, *, seed: int, table: dict) -> tuple[int, object]:
     """(index, traits) of the simulated speaker saying ``utt`` in a calibrated session: the
     speaker by the utterance id, its traits drawn (seeded) from the real tracks' spread."""
-    from animepipe.capture.simulate.calibrate import draw_speaker
+    from animepipe.capture.simulate.calibrate import SpeakerTraits, draw_speaker
 
     k = int(np.random.default_rng(stable_seed(seed, "speaker-of", utt)).integers(N_SPEAKERS))
+    if table.get("speaker_variety", True) is False:  # the calibrated motion, one speaker
+        return 0, SpeakerTraits()
     return k, draw_speaker(table, np.random.default_rng(stable_seed(seed, "speaker", str(k))))
 
 
