@@ -99,11 +99,13 @@ def demo_database(wd: Path, *, table: dict | None, tag: str, cfg: dict, seed: in
 
 
 def evaluate_demo(wd: Path, r: Path, folds: list[list[str]], *, cfg: dict, speakers: dict, has_text: dict,
-                  facts: dict) -> tuple[dict, dict]:
+                  facts: dict, figures) -> tuple[dict, dict]:
     """(per clip: ``demo_db_{cond}_{r0,rbest2,lag,seconds}``, ``demo_db_uncalibrated_no_transcript_*``
-    and the audio variants ``demo_db_{variant}_no_transcript_*``; the fold -> table fitted)."""
+    and the audio variants ``demo_db_{variant}_no_transcript_*``; the fold -> table fitted).
+
+    ``figures(tracked_ratio, track, vrate=...)``: a clip's figures (``bench lipsync``'s own).
+    """
     from animepipe.audio import read_audio
-    from animepipe.bench.lipsync import _clip_figures_ratio
     from animepipe.bench.video import _with_synthesis
     from animepipe.capture.video.landmarks import mouth_open_ratio
     from animepipe.layout import Layout
@@ -121,7 +123,7 @@ def evaluate_demo(wd: Path, r: Path, folds: list[list[str]], *, cfg: dict, speak
         pred = synthesize(read_audio(lr.audio(u)), db=db, phones=phones, emotion=None,
                           config=_with_synthesis(cfg, overrides or {}), name=u).track
         row = per.setdefault(u, {"corpus": u.split("_")[0], "speaker": speakers[u]})
-        for k, v in _clip_figures_ratio(ratio_mp, pred, vrate=float(facts[u]["video_rate"])).items():
+        for k, v in figures(ratio_mp, pred, vrate=float(facts[u]["video_rate"])).items():
             row[f"{key}_{cond}_{k}"] = v
         row[f"{key}_{cond}_seconds"] = time.perf_counter() - t0
 

@@ -587,7 +587,7 @@ def run(args) -> dict:
             from animepipe.bench._demo_db import evaluate_demo
 
             per_demo, tables = evaluate_demo(wd, r, folds, cfg=cfg, speakers=speakers, has_text=has_text,
-                                             facts=facts)
+                                             facts=facts, figures=_clip_figures_ratio)
             pd.DataFrame([{"utterance": u, **per_demo[u]} for u in utts if u in per_demo]).to_csv(
                 wd / f"per_clip_demo_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
             demo = _demo_figures(per_demo, tables, utts=utts)

@@ -35,7 +35,7 @@ def _synthetic_clips(*, lead: float, theta_scale: float, anticipation: float, n:
         segs.append(("sil", t, t + 0.4))
         rate = 30.0
         times = np.arange(int((t + 0.4) * rate)) / rate
-        clean = cal.opening_curve(segs, times, table=table)
+        clean = art.opening_curve(segs, times, table=table)
         y = 0.7 * (1 + 0.3 * c / n) * clean + 2.0 + rng.normal(0, 0.2, len(times))
         y[rng.random(len(y)) < 0.05] = np.nan  # frames without a face
         clips.append(cal.RealClip(utterance=f"u{c}", speaker=f"s{c % 4}", opening=y, rate=rate, segments=segs,
@@ -99,7 +99,7 @@ def test_jaw_matching_gives_the_wanted_opening():
     n = 50
     want = np.linspace(0.0, 15.0, n)
     ctl = {"round": np.linspace(0, 1, n), "spread": np.linspace(0.5, 0, n), "closure": np.full(n, 0.2)}
-    jaw = cal.jaw_matching(want, ctl)
+    jaw = art.jaw_matching(want, ctl)
     m = face.deform({**ctl, "jaw": jaw})
     rest = face.marker_rest
     ratio = np.linalg.norm(m[:, iu] - m[:, il], axis=-1) / np.linalg.norm(m[:, cl] - m[:, cr], axis=-1)

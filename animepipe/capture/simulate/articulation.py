@@ -9,11 +9,12 @@ lower lip to teeth on /f v/) win over weak ones (/h/, /k/). All times are second
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from animepipe.vocab import PHONE_TO_VISEME, SILENCE
+from animepipe.vocab import PHONE_TO_VISEME, SILENCE, normalize_phone
 
 #: controls articulated by phones (the rest are expression)
 ARTIC = ("jaw", "closure", "round", "spread", "labiodental", "upper_lip_raise")
@@ -174,12 +175,99 @@ def articulate(segments: list[Segment], times: np.ndarray, *, style: Style, rng:
     return out
 
 
+#: the simulated face's rest mouth width (LIP_CORNER_L to LIP_CORNER_R), mm
+SIM_MOUTH_WIDTH_MM = 53.0
+
+
+def _viseme(p: str) -> str:
+    return PHONE_TO_VISEME.get(p, "silence")
+
+
+def dominance(segments: list, times: np.ndarray, *, alpha: dict, lead: float, theta_scale: float,
+              anticipation: float) -> np.ndarray:
+    """Normalised dominance weights, shape (n_segments, n_frames) (columns sum to 1)."""
+    if not segments:
+        return np.zeros((0, len(times)))
+    mid = np.array([0.5 * (s + e) for _, s, e in segments]) - lead
+    dur = np.array([max(e - s, 0.03) for _, s, e in segments])
+    theta = theta_scale * np.clip(1.6 / dur, 10.0, 40.0)
+    a = np.array([alpha[_viseme(p)] for p, _, _ in segments])
+    dt = times[None, :] - mid[:, None]
+    rate = np.where(dt < 0, anticipation * theta[:, None], theta[:, None])
+    w = a[:, None] * np.exp(-rate * np.abs(dt))
+    return w / np.maximum(w.sum(0, keepdims=True), 1e-300)
+
+
+def opening_curve(segments: list, times: np.ndarray, *, table: dict, rng: np.random.Generator | None = None,
+                  stress: list[int] | None = None) -> np.ndarray:
+    """The calibrated opening (mm, >= 0) of a phone sequence at ``times`` (s), shape (n_frames,).
+
+    ``rng``: per-phone target jitter (+-10 %), as the hand-set model has.
+    """
+    segs = [(normalize_phone(p), s, e) for p, s, e in segments]
+    d = dominance(segs, times, alpha=table["alpha"], lead=table["lead_s"], theta_scale=table["theta_scale"],
+                  anticipation=table["anticipation"])
+    vt, pt = table["viseme_opening_mm"], table["phone_opening_mm"]
+    t = np.array([pt.get(p, vt[_viseme(p)]) for p, _, _ in segs])
+    if stress is not None:
+        vowel = np.array([_viseme(p) in ("open", "rounded", "spread") and p not in ("W", "Y")
+                          for p, _, _ in segs])
+        t = np.where(vowel, t * np.array([{2: 1.15, 1: 1.0, 0: 0.8}.get(int(s), 1.0) for s in stress]), t)
+    if rng is not None:
+        t = t * rng.uniform(0.9, 1.1, len(t))
+    return np.clip(t @ d, 0.0, None) if len(t) else np.zeros(len(times))
+
+
+def jaw_for_opening(opening: np.ndarray) -> np.ndarray:
+    """Jaw angle (degrees) that opens the simulated face's inner lips (LIP_UI_0 - LIP_LI_0) by
+    ``opening`` mm over its rest gap (lips unsealed, no other control)."""
+    grid, gain = _jaw_opening_curve()
+    return np.interp(np.asarray(opening, float), gain, grid)
+
+
+def jaw_matching(opening: np.ndarray, controls: dict[str, np.ndarray]) -> np.ndarray:
+    """Jaw angle (degrees) per frame that gives the simulated face the mouth opening ``opening``
+    (mm; the inner-lip gap over mouth width of the table's units) with the other controls as
+    they are: rounding and spreading change the mouth width, closure and the labiodental
+    gesture the lips, so the jaw makes up the rest and the face's gap-over-width follows the
+    calibrated curve. Shape (n_frames,).
+    """
+    from animepipe.capture.simulate.face import build_face
+
+    face = build_face()
+    names = list(face.marker_names)
+    sel = [names.index(n) for n in ("LIP_UI_0", "LIP_LI_0", "LIP_CORNER_L", "LIP_CORNER_R")]
+    vert = face.marker_vertex[sel]
+    others = {k: v for k, v in controls.items() if k != "jaw"}
+    m = face.deform(others, vertices=vert) if others else face.deform({"jaw": np.zeros(len(opening))},
+                                                                       vertices=vert)
+    gap0 = np.linalg.norm(m[:, 0] - m[:, 1], axis=-1)
+    width = np.linalg.norm(m[:, 2] - m[:, 3], axis=-1)
+    rest = face.vertices[vert]
+    rest_gap, rest_width = np.linalg.norm(rest[0] - rest[1]), np.linalg.norm(rest[2] - rest[3])
+    want = (rest_gap + np.asarray(opening, float)) / rest_width * width
+    follow = 1.0 - np.asarray(controls.get("closure", 0.0), float) * float(face.lip_seal[vert[1]])
+    return jaw_for_opening(np.maximum(want - gap0, 0.0) / np.maximum(follow, 0.2))
+
+
+@functools.lru_cache(maxsize=1)
+def _jaw_opening_curve() -> tuple[np.ndarray, np.ndarray]:
+    """(jaw degrees, inner-lip opening mm over rest) of the simulated face, 0..40 degrees."""
+    from animepipe.capture.simulate.face import build_face
+
+    face = build_face()
+    names = list(face.marker_names)
+    iu, il = names.index("LIP_UI_0"), names.index("LIP_LI_0")
+    grid = np.linspace(0.0, 40.0, 161)
+    m = face.deform({"jaw": grid})
+    gap = np.linalg.norm(m[:, iu] - m[:, il], axis=-1)
+    return grid, np.maximum.accumulate(gap - gap[0])
+
+
 def _articulate_calibrated(segments: list[Segment], times: np.ndarray, *, style: Style,
                            rng: np.random.Generator, amplitude: float, jitter: float,
                            table: dict) -> dict[str, np.ndarray]:
     """:func:`articulate` with a fitted table: jaw from the fitted opening, fitted timing."""
-    from animepipe.capture.simulate.calibrate import dominance, jaw_matching, opening_curve
-
     n_seg = len(segments)
     tab = {**table, "lead_s": float(table["lead_s"]) + float(jitter)}
     tab["theta_scale"] = float(table["theta_scale"]) * style.theta_scale * rng.uniform(0.9, 1.1)
