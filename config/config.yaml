@@ -11,6 +11,7 @@ capture:
   preset: demo             # simulator size: tiny (tests), demo (make demo), paper (benchmarks)
   folder: null             # with source: folder, a folder holding sessions.tsv, {utt}.c3d, {utt}.wav
   articulation: hand       # simulator articulation: hand (hand-set targets) | calibrated (fitted on real faces, issue 23)
+  speaker_variety: false   # calibrated: 8 simulated speakers drawn from the real spread (false: one speaker)
 
 markers:
   # Motion groups by marker label: exact labels or fnmatch patterns (paper section 3.2).

@@ -13,6 +13,10 @@ today's hand-set simulator, the same reduced session, scored on every clip. Figu
 inner-lip gap over mouth width) against the tracked one, as the other conditions. Each
 session, database and fold table is cached under ``<workdir>/lipsync/demo_db``.
 
+The headline calibrated databases are said by one simulated speaker; ``demo_db_speaker_variety``:
+the same table with the utterances said by speakers drawn from the real tracks' spread of
+amplitude, rate and asymmetry (the table's ``speaker_variety``).
+
 Also per clip (calibrated databases, no transcript): the audio cost switched off
 (``search.weights`` third term 0) and the prosody features normalised per utterance
 (``synthesis.prosody_norm: utterance``), to measure whether the audio term helps on real speech.
@@ -131,12 +135,18 @@ def evaluate_demo(wd: Path, r: Path, folds: list[list[str]], *, cfg: dict, speak
     for i, held in enumerate(folds):
         held_spk = {speakers[u] for u in held}
         tables[i] = table = _table_for(wd, held_spk, tag=f"f{i}")
-        db = Database.load(demo_database(wd, table=table, tag=f"calibrated_f{i}", cfg=cfg, seed=seed),
+        # the calibrated motion said by one simulated speaker (the headline condition), and by
+        # speakers drawn from the real spread (``speaker_variety``)
+        db = Database.load(demo_database(wd, table={**table, "speaker_variety": False},
+                                         tag=f"calibrated_novariety_f{i}", cfg=cfg, seed=seed),
                            config=cfg, emotion_maps=False, classifier=False, manifest=False)
+        dbv = Database.load(demo_database(wd, table=table, tag=f"calibrated_f{i}", cfg=cfg, seed=seed),
+                            config=cfg, emotion_maps=False, classifier=False, manifest=False)
         for u in held:
-            score(db, u, "no_transcript", "demo_db")
-            if has_text[u]:
-                score(db, u, "transcript", "demo_db")
+            for key, d in (("demo_db", db), ("demo_db_speaker_variety", dbv)):
+                score(d, u, "no_transcript", key)
+                if has_text[u]:
+                    score(d, u, "transcript", key)
             for name, ov in AUDIO_VARIANTS.items():
                 score(db, u, "no_transcript", f"demo_db_{name}", ov)
             log.info("demo f%d %s: %s", i, u,

@@ -390,6 +390,7 @@ def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     gl = ("grid", "lrs2")
     out: dict = {}
     for key, cond in (("demo_db", "no_transcript"), ("demo_db", "transcript"),
+                      ("demo_db_speaker_variety", "no_transcript"), ("demo_db_speaker_variety", "transcript"),
                       ("demo_db_uncalibrated", "no_transcript"),
                       *((f"demo_db_{v}", "no_transcript") for v in AUDIO_VARIANTS)):
         for fig in ("r0", "rbest2"):
@@ -403,6 +404,8 @@ def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
         round(out["demo_db_r0_no_transcript"] / unc, 3) if unc and np.isfinite(unc) and unc > 0 else None)
     _put(out, "demo_db_minus_uncalibrated_r0_no_transcript",
          paired_difference(per, "demo_db_no_transcript_r0", "demo_db_uncalibrated_no_transcript_r0"))
+    _put(out, "demo_db_speaker_variety_minus_demo_db_r0_no_transcript",
+         paired_difference(per, "demo_db_speaker_variety_no_transcript_r0", "demo_db_no_transcript_r0"))
     for v in AUDIO_VARIANTS:
         _put(out, f"demo_db_{v}_minus_demo_db_r0_no_transcript",
              paired_difference(per, f"demo_db_{v}_no_transcript_r0", "demo_db_no_transcript_r0"))
@@ -412,7 +415,9 @@ def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     out["demo_db_note"] = (f"reduced demo corpus: the demo preset's {n // DEMO_EMOTIONS} train sentences x "
                            f"{DEMO_EMOTIONS} emotions (neutral + one other in turn), take 1 ({n} utterances; "
                            "the full demo: 120 train utterances); articulation calibrated per fold on the "
-                           "other folds' speakers; synthesized without an emotion preference")
+                           "other folds' speakers, said by one simulated speaker (demo_db_speaker_variety_*: "
+                           "8 speakers drawn from the real spread); synthesized without an emotion "
+                           "preference")
     keep = ("clips", "speakers", "mean_r", "simulator_mean_r", "simulator_mean_r_hand", "lead_s",
             "theta_scale", "anticipation")
     out["demo_db_fold_tables"] = {str(i): {k: t[k] for k in keep} for i, t in tables.items()}

@@ -67,13 +67,16 @@ def build_demo_db(root: Path, *, cfg: dict, config_path: str, preset: str) -> tu
     seed = int(cfg["seed"])
     # capture.articulation (issue 23): the calibrated simulator's session is cached apart
     articulation = cfg.get("capture", {}).get("articulation", "hand")
+    variety = bool(cfg.get("capture", {}).get("speaker_variety", False)) and articulation != "hand"
     name = f"{preset}-{seed}" + ("" if articulation == "hand" else f"-{articulation}")
+    name += "-speakers" if variety else ""
     capture = root / name / "capture"
     r = root / name / "R"
     lay = Layout(r, capture_folder=capture)
     t0 = time.perf_counter()
     if not Path(lay.capture_sheet()).exists():
-        simulate_session(capture, preset=preset, seed=seed, threads=2, articulation=articulation)
+        simulate_session(capture, preset=preset, seed=seed, threads=2, articulation=articulation,
+                         speaker_variety=variety)
     sheet = read_sheet(lay.capture_sheet())
     try:
         from animepipe.capture.clean.job import clean_utterance

@@ -15,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--articulation", default="hand", choices=["hand", "calibrated"],
                    help="hand-set articulation, or the table fitted on tracked real faces "
                         "(default: %(default)s)")
+    p.add_argument("--speaker-variety", action="store_true",
+                   help="calibrated: several simulated speakers drawn from the real tracks' spread")
     p.add_argument("-o", "--output", required=True, help="output folder (replaced atomically)")
 
 
@@ -23,6 +25,6 @@ def run(args: argparse.Namespace) -> int:
 
     summary = simulate_session(args.output, preset=args.preset, seed=args.seed,
                                threads=max(1, args.threads), limit=args.limit,
-                               articulation=args.articulation)
+                               articulation=args.articulation, speaker_variety=args.speaker_variety)
     print(json.dumps(summary))
     return 0

@@ -32,6 +32,7 @@ properties:
       preset: {type: string, enum: [tiny, demo, paper], default: demo}
       folder: {type: [string, "null"], default: null}
       articulation: {type: string, enum: [hand, calibrated], default: hand, description: "simulator articulation: hand-set targets, or the table fitted on tracked real faces (capture/simulate/data/articulation.json)"}
+      speaker_variety: {type: boolean, default: false, description: "calibrated: utterances said by 8 simulated speakers drawn from the real tracks' spread of amplitude, rate and asymmetry (bench lipsync: worse for the database than one speaker)"}
   markers:
     type: object
     default: {}

@@ -136,10 +136,13 @@ def test_calibrated_session_varies_speakers_and_is_deterministic(tmp_path):
     from animepipe.capture.simulate import simulate_session
     from animepipe.track import Track
 
-    a, b, h = tmp_path / "a", tmp_path / "b", tmp_path / "h"
+    a, b, h, one = tmp_path / "a", tmp_path / "b", tmp_path / "h", tmp_path / "one"
     for out, mode in ((a, "calibrated"), (b, "calibrated"), (h, "hand")):
-        simulate_session(out, preset="tiny", seed=5, limit=4, articulation=mode)
+        simulate_session(out, preset="tiny", seed=5, limit=4, articulation=mode, speaker_variety=True)
+    simulate_session(one, preset="tiny", seed=5, limit=4, articulation="calibrated")
     assert _digest(a) == _digest(b) != _digest(h)
+    assert _digest(one) not in (_digest(a), _digest(h))
+    assert {Track.load(p).meta["speaker"]["index"] for p in (one / "truth").glob("*[0-9].h5")} == {0}
     metas = [Track.load(p).meta for p in sorted((a / "truth").glob("*[0-9].h5"))]
     assert all(m["articulation"] == "calibrated" for m in metas)
     spk = [m["speaker"] for m in metas]

@@ -22,6 +22,7 @@ if config["capture"]["source"] == "simulate":
         params:
             preset=config["capture"]["preset"],
             articulation=config["capture"].get("articulation", "hand"),
+            variety="--speaker-variety " if config["capture"].get("speaker_variety") else "",
             seed=config["seed"],
             outdir=lambda wildcards, output: os.path.dirname(output.sheet),
         conda:
@@ -35,7 +36,7 @@ if config["capture"]["source"] == "simulate":
             mem_mb=4000,
             runtime=30,
         shell:
-            "animepipe simulate --preset {params.preset} --seed {params.seed} --articulation {params.articulation} "
+            "animepipe simulate --preset {params.preset} --seed {params.seed} --articulation {params.articulation} {params.variety}"
             "--threads {threads} -o {params.outdir:q} > {log:q} 2>&1"
 
     add_targets(L.capture_sheet())

@@ -52,11 +52,12 @@ def plan(*, preset: str, seed: int) -> pd.DataFrame:
 
 def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threads: int = 1,
                      limit: int | None = None, articulation: str | dict = "hand",
-                     only: list[str] | None = None) -> dict:
+                     only: list[str] | None = None, speaker_variety: bool = False) -> dict:
     """Make the capture session of a preset in ``outdir`` (replaced atomically).
 
     ``threads`` worker processes; ``limit``: only the plan's first N utterances; ``only``:
-    only those utterance ids;
+    only those utterance ids; ``speaker_variety``: calibrated utterances said by several simulated
+    speakers drawn from the real spread;
     ``articulation``: ``hand``, ``calibrated`` (the committed table fitted on real faces) or a
     table (dict). Returns a
     summary dict: utterances, minutes (of audio), markers, seconds.
@@ -64,4 +65,4 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
     from animepipe.capture.simulate.session import simulate_session as _run
 
     return _run(outdir, preset=preset, seed=seed, threads=threads, limit=limit, articulation=articulation,
-                only=only)
+                only=only, speaker_variety=speaker_variety)

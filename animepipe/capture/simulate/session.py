@@ -230,7 +230,7 @@ def sheet_tsv(rows: list[dict]) -> str:
 
 def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threads: int = 1,
                      limit: int | None = None, articulation: str | dict = "hand",
-                     only: list[str] | None = None) -> dict:
+                     only: list[str] | None = None, speaker_variety: bool = False) -> dict:
     """Write the whole session of ``preset`` into ``outdir`` (replaced atomically).
 
     Parameters
@@ -247,6 +247,10 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         tracked real faces (``capture/simulate/data/articulation.json``); a dict: that table.
     only : list of str, optional
         Only these utterances of the plan (benchmark subsets; unknown ids are an error).
+    speaker_variety : bool
+        With ``articulation="calibrated"``: the utterances said by :data:`N_SPEAKERS` simulated
+        speakers drawn from the real tracks' spread (False: one speaker, the table's mean).
+        A table passed as a dict says it itself (``speaker_variety``, default true).
 
     Returns
     -------
@@ -260,7 +264,7 @@ def simulate_session(outdir: str | os.PathLike, *, preset: str, seed: int, threa
         if articulation == "calibrated":
             from animepipe.capture.simulate.calibrate import load_table
 
-            articulation = load_table()
+            articulation = {**load_table(), "speaker_variety": bool(speaker_variety)}
         else:
             articulation = None
     rows = plan_rows(preset)
