@@ -507,19 +507,20 @@ def _put(out: dict, key: str, s: dict) -> None:
 
 
 def prepare_real(shared: Path, wd: Path, *, cfg: dict, quick: bool = False,
-                 corpora: tuple[str, ...] | None = None) -> tuple[Path, Path, dict]:
+                 corpora: tuple[str, ...] | None = None) -> tuple[Path, Path, dict, float]:
     """Track, capture, clean and align the real clips into ``wd`` (every step cached).
 
     ``wd/landmarks/{u}.npz`` (MediaPipe), the video capture ``wd/capture[_quick|_<corpora>]``,
     ``wd/R[...]``: cleaned tracks, audio and ``phones/`` (forced alignment of the transcript,
     else recognized). ``corpora``: only those of ``grid, lrs2, cremad, real2`` (a subset:
     capture and R folders of their own). Returns (capture folder, R folder, clips left out
-    for want of a face).
+    for want of a face, seconds of clip discovery and tracking).
     """
     from animepipe.bench.video import _prepare
     from animepipe.capture.video.corpus import build_capture
     from animepipe.layout import capture_layout
 
+    t0 = time.perf_counter()
     cfg = {**cfg, "clean": {**cfg["clean"], **CLEAN_OVERRIDES}}
     want = corpora or (*CORPORA, "real2")
     if "real2" in want:
@@ -531,6 +532,7 @@ def prepare_real(shared: Path, wd: Path, *, cfg: dict, quick: bool = False,
         pick = [c for k in CORPORA for c in [c for c in clips if c.utterance.startswith(k + "_")][:2]]
         clips = pick + [c for c in clips if c.utterance.startswith("real2_")]
     clips, dropped = _usable(clips, wd / "landmarks", cfg=cfg)
+    t_track = time.perf_counter() - t0
     suffix = "_quick" if quick else ("" if corpora is None else "_" + "_".join(corpora))
     cap = wd / f"capture{suffix}"
     if not Path(capture_layout(cap).capture_sheet()).exists():
@@ -538,7 +540,7 @@ def prepare_real(shared: Path, wd: Path, *, cfg: dict, quick: bool = False,
                       cache_dir=wd / "landmarks")
     r = wd / f"R{suffix}"
     _prepare(cap, r, cfg=cfg)  # phones/: forced alignment of the transcript, else recognized
-    return cap, r, dropped
+    return cap, r, dropped, t_track
 
 
 def _real_only(shared: Path, *, cfg: dict) -> list:
@@ -572,8 +574,7 @@ def run(args) -> dict:
     with workdir(args.workdir) as root:
         wd = root / "lipsync"
         t0 = time.perf_counter()
-        cap, r, dropped = prepare_real(shared, wd, cfg=cfg, quick=args.quick)
-        t_track = 0.0  # tracking is inside the preparation now (cached per clip)
+        cap, r, dropped, t_track = prepare_real(shared, wd, cfg=cfg, quick=args.quick)
         rec_seconds = _align_all(cap, r, cfg=cfg)
         t_prep = time.perf_counter() - t0 - t_track
         sheet = read_sheet(capture_layout(cap).capture_sheet())
@@ -588,6 +589,7 @@ def run(args) -> dict:
         tag = "quick" if args.quick else "full"
         part = getattr(args, "part", "all")
         demo: dict = {}
+        t_demo = time.perf_counter()
         if part in ("all", "demo"):
             from animepipe.bench._demo_db import evaluate_demo
 
@@ -596,6 +598,7 @@ def run(args) -> dict:
             pd.DataFrame([{"utterance": u, **per_demo[u]} for u in utts if u in per_demo]).to_csv(
                 wd / f"per_clip_demo_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
             demo = _demo_figures(per_demo, tables, utts=utts)
+            demo["seconds_demo_db"] = round(time.perf_counter() - t_demo, 1)
             if part == "demo":
                 out = {"clips": len(utts), "clips_with_transcript": sum(has_text.values()),
                        "speakers": len(set(speakers.values())),
@@ -606,7 +609,7 @@ def run(args) -> dict:
                 return out
         per = _evaluate(wd, r, cap, folds, cfg=cfg, sheet=sheet, speakers=speakers, emotion=emotion,
                         has_text=has_text, facts=facts, tag=tag)
-        t_eval = time.perf_counter() - t0 - t_track - t_prep
+        t_eval = time.perf_counter() - t0 - t_track - t_prep - demo.get("seconds_demo_db", 0.0)
         pd.DataFrame([{"utterance": u, **per[u]} for u in utts]).to_csv(
             wd / f"per_clip_{tag}.tsv", sep="\t", index=False, float_format="%.4f")
         gl = ("grid", "lrs2")

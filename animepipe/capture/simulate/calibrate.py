@@ -416,7 +416,7 @@ def fit_real(shared: Path, wd: Path, *, cfg: dict, corpora: tuple[str, ...] | No
         raise InputError(Path(shared) / "real", "real clips missing")
     if not mediapipe_available():
         raise InputError(None, "articulation-fit needs mediapipe 0.10.14: pip install -e '.[video]'")
-    cap, r, _ = prepare_real(Path(shared), Path(wd), cfg=cfg, corpora=corpora)
+    cap, r, _, _ = prepare_real(Path(shared), Path(wd), cfg=cfg, corpora=corpora)
     table = fit(clips_from_workdir(Path(wd), capture=cap, r=r))
     table["corpora"] = list(corpora) if corpora else ["grid", "lrs2", "cremad", "real2"]
     return table
