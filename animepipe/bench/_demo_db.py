@@ -2,8 +2,8 @@
 
 Per speaker fold of ``bench lipsync`` (the same folds): the articulation is calibrated
 (:func:`animepipe.capture.simulate.calibrate.fit`) on the tracked clips of every speaker
-*outside* the fold, a reduced demo session is simulated with that table (every train sentence
-of the demo preset in :data:`DEMO_EMOTIONS` emotions, :func:`demo_utterances`;
+*outside* the fold, a reduced demo session is simulated with that table (47 of the demo
+preset's 120 train utterances, 41 sentences, :func:`demo_utterances`;
 ``demo_db_sentences`` in the JSON),
 cleaned, aligned and built into a database as the workflow would (motion model, graph,
 smoother, lip refinement), and every clip of the fold is synthesized from it without its
@@ -34,13 +34,15 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-#: the reduced demo corpus: every train sentence of the demo preset (24) in two emotions, neutral
-#: and one other in turn (the first 40 utterances, 8 sentences, lacked phones such as SH)
+#: the reduced demo corpus (:func:`demo_utterances`): 47 utterances of 41 sentences (the first
+#: 40 utterances of the plan, 8 sentences in 5 emotions, lacked phones such as SH)
 DEMO_EMOTIONS = 2
 
 
 def demo_utterances() -> list[str]:
-    """The reduced demo corpus's utterances (take 1 of each train sentence: neutral + one other)."""
+    """The reduced demo corpus: the first takes of the demo preset's train utterances whose
+    emotion is neutral or the sentence's turn of the other four (sentence k, in sorted order:
+    ``EMOTIONS[1 + k % 4]``); most train sentences of the demo preset have one emotion only."""
     from animepipe.capture.simulate.corpus import plan_rows
     from animepipe.vocab import EMOTIONS
 

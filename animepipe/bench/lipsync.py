@@ -385,7 +385,8 @@ def _clip_figures_ratio(ratio_mp: np.ndarray, pred, *, vrate: float) -> dict:
 
 def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     """The JSON keys of the demo-database conditions (:mod:`animepipe.bench._demo_db`)."""
-    from animepipe.bench._demo_db import AUDIO_VARIANTS, DEMO_EMOTIONS, demo_utterances
+    from animepipe.bench._demo_db import AUDIO_VARIANTS, demo_utterances
+    from animepipe.capture.simulate.corpus import plan_rows
 
     gl = ("grid", "lrs2")
     out: dict = {}
@@ -409,12 +410,14 @@ def _demo_figures(per: dict, tables: dict, *, utts: list[str]) -> dict:
     for v in AUDIO_VARIANTS:
         _put(out, f"demo_db_{v}_minus_demo_db_r0_no_transcript",
              paired_difference(per, f"demo_db_{v}_no_transcript_r0", "demo_db_no_transcript_r0"))
-    n = len(demo_utterances())
-    out["demo_db_sentences"] = n // DEMO_EMOTIONS
+    sentence = {r["utterance"]: r["sentence"] for r in plan_rows("demo")}
+    chosen = demo_utterances()
+    n, n_s = len(chosen), len({sentence[u] for u in chosen})
+    out["demo_db_sentences"] = n_s
     out["demo_db_utterances"] = n
-    out["demo_db_note"] = (f"reduced demo corpus: the demo preset's {n // DEMO_EMOTIONS} train sentences x "
-                           f"{DEMO_EMOTIONS} emotions (neutral + one other in turn), take 1 ({n} utterances; "
-                           "the full demo: 120 train utterances); articulation calibrated per fold on the "
+    out["demo_db_note"] = (f"reduced demo corpus: {n} of the demo preset's 120 train utterances ({n_s} "
+                           "sentences: first takes, neutral or the sentence's turn of the other emotions); "
+                           "articulation calibrated per fold on the "
                            "other folds' speakers, said by one simulated speaker (demo_db_speaker_variety_*: "
                            "8 speakers drawn from the real spread); synthesized without an emotion "
                            "preference")

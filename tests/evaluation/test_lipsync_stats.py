@@ -79,3 +79,46 @@ def test_paired_difference_is_clip_by_clip_and_narrower_than_the_means():
     only = paired_difference(per, "a", "b", corpora=("grid",))
     want = np.mean([r["a"] - r["b"] for r in per.values() if r["corpus"] == "grid"])
     assert only["mean"] == pytest.approx(want, abs=1e-4)
+
+
+def test_demo_corpus_is_first_takes_of_train_utterances_covering_many_sentences():
+    from animepipe.bench._demo_db import demo_utterances
+    from animepipe.capture.simulate.corpus import plan_rows
+
+    rows = {r["utterance"]: r for r in plan_rows("demo")}
+    utts = demo_utterances()
+    assert utts == demo_utterances() and len(set(utts)) == len(utts)
+    assert all(rows[u]["split"] == "train" and int(rows[u]["take"]) == 1 for u in utts)
+    assert len({rows[u]["sentence"] for u in utts}) >= 40
+    assert len({rows[u]["emotion"] for u in utts}) == 5
+
+
+def test_demo_figures_carry_the_issue_keys():
+    from animepipe.bench._demo_db import AUDIO_VARIANTS
+    from animepipe.bench.lipsync import _demo_figures
+
+    rng = np.random.default_rng(0)
+    per = {}
+    for i in range(12):
+        corpus = ("grid", "lrs2", "real2")[i % 3]
+        row = {"corpus": corpus, "speaker": f"s{i}"}
+        base = rng.uniform(0.2, 0.6)
+        keys = (("demo_db", 0.1), ("demo_db_speaker_variety", 0.0), ("demo_db_uncalibrated", -0.1),
+                *((f"demo_db_{v}", 0.05) for v in AUDIO_VARIANTS))
+        for key, bump in keys:
+            for cond in ("no_transcript", "transcript"):
+                with_text = key in ("demo_db", "demo_db_speaker_variety")
+                if cond == "transcript" and (corpus == "real2" or not with_text):
+                    continue
+                row.update({f"{key}_{cond}_r0": base + bump, f"{key}_{cond}_rbest2": base + bump + 0.02,
+                            f"{key}_{cond}_lag": 0.0, f"{key}_{cond}_seconds": 0.1})
+        per[f"u{i}"] = row
+    t = {"clips": 3, "speakers": 2, "mean_r": 0.5, "simulator_mean_r": 0.4, "simulator_mean_r_hand": 0.3,
+         "lead_s": 0.02, "theta_scale": 1.0, "anticipation": 0.8}
+    out = _demo_figures(per, {0: t}, utts=list(per))
+    for k in ("demo_db_r0_no_transcript", "demo_db_r0_transcript_grid_lrs2",
+              "demo_db_uncalibrated_r0_no_transcript", "demo_db_sentences"):
+        assert k in out
+    assert out["demo_db_minus_uncalibrated_r0_no_transcript"] == pytest.approx(0.2, abs=1e-3)
+    assert out["demo_db_calibrated_over_uncalibrated_r0_no_transcript"] > 1
+    assert out["demo_db_clips_transcript"] == 8
