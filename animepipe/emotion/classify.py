@@ -260,13 +260,54 @@ def _pct(m: np.ndarray, q, axis=1) -> np.ndarray:
     return np.percentile(m, q, axis=axis).ravel()
 
 
-def best_descriptors(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class SpeechAnalysis:
+    """The frame analysis that the ``best`` and the real-speech features share (every 10 ms).
+
+    Attributes
+    ----------
+    spec : ndarray, shape (513, n_frames)
+        Power spectrogram (1024-sample Hann frames, :func:`animepipe.emotion.spectra.power_spectrogram`).
+    edb : ndarray, shape (n_frames,)
+        Frame energy, dB.
+    active : ndarray of bool, shape (n_frames,)
+        Frames within 40 dB of the loudest.
+    logmel : ndarray, shape (40, n_frames)
+        Log-mel band power, dB.
+    f0, periodicity : ndarray, shape (n_pitch_frames,)
+        :func:`pitch_track`.
+    """
+
+    spec: np.ndarray
+    edb: np.ndarray
+    active: np.ndarray
+    logmel: np.ndarray
+    f0: np.ndarray
+    periodicity: np.ndarray
+
+
+def speech_analysis(x: np.ndarray) -> SpeechAnalysis:
+    """:class:`SpeechAnalysis` of mono 16 kHz samples ``x``, shape (n_samples,)."""
+    from animepipe.emotion import spectra
+
+    spec = spectra.power_spectrogram(x, n_fft=_N_FFT, hop=_HOP)
+    edb = 10 * np.log10(spec.sum(axis=0) + 1e-10)
+    active = edb > edb.max() - _ACTIVE_DB
+    logmel = spectra.log_mel(spec, rate=RATE, n_mels=_N_MELS, fmax=RATE / 2)
+    f0, per = pitch_track(x)
+    return SpeechAnalysis(spec=spec, edb=edb, active=active, logmel=logmel, f0=f0, periodicity=per)
+
+
+def best_descriptors(x: np.ndarray, *,
+                     analysis: SpeechAnalysis | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Utterance statistics and speech frames for the ``best`` feature set.
 
     Parameters
     ----------
     x : ndarray, shape (n_samples,)
         Mono samples at 16 kHz.
+    analysis : SpeechAnalysis, optional
+        :func:`speech_analysis` of ``x`` when the caller has it already.
 
     Returns
     -------
@@ -282,21 +323,17 @@ def best_descriptors(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     frames : ndarray, shape (n_speech_frames, 40)
         MFCC and delta-MFCC of the speech frames, for the Fisher vector.
     """
-    import librosa
+    from animepipe.emotion import spectra
 
-    xf = np.asarray(x, dtype=np.float32)
-    spec = np.abs(librosa.stft(xf, n_fft=_N_FFT, hop_length=_HOP)).astype(np.float64) ** 2
-    edb = 10 * np.log10(spec.sum(axis=0) + 1e-10)
-    active = edb > edb.max() - _ACTIVE_DB
+    an = speech_analysis(x) if analysis is None else analysis
+    spec, edb, active, logmel = an.spec, an.edb, an.active, an.logmel
     where = np.flatnonzero(active)
     region = slice(where[0], where[-1] + 1)
-    mel = librosa.feature.melspectrogram(S=spec, sr=RATE, n_mels=_N_MELS, fmax=RATE / 2)
-    logmel = librosa.power_to_db(mel, ref=1.0, amin=1e-10, top_db=None)
-    mfcc = librosa.feature.mfcc(S=logmel, n_mfcc=_N_MFCC)
+    mfcc = spectra.mfcc(logmel, n_mfcc=_N_MFCC)
     width = 9 if spec.shape[1] >= 9 else (spec.shape[1] // 2) * 2 + 1
-    d_mfcc = librosa.feature.delta(mfcc, width=max(width, 3), mode="nearest")
-    dd_mfcc = librosa.feature.delta(mfcc, order=2, width=max(width, 3), mode="nearest")
-    d_mel = librosa.feature.delta(logmel, width=5 if spec.shape[1] >= 5 else 3, mode="nearest")
+    d_mfcc = spectra.delta(mfcc, width=max(width, 3))
+    dd_mfcc = spectra.delta(mfcc, order=2, width=max(width, 3))
+    d_mel = spectra.delta(logmel, width=5 if spec.shape[1] >= 5 else 3)
 
     lm, mf = logmel[:, region], mfcc[:, region]
     thirds = np.array_split(np.arange(mf.shape[1]), 3)
@@ -306,7 +343,7 @@ def best_descriptors(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         np.concatenate([mf[:, p].mean(1) if p.size else mf.mean(1) for p in thirds]),
     ]
 
-    f0, per = pitch_track(x)
+    f0, per = an.f0, an.periodicity
     n = min(f0.shape[0], spec.shape[1])
     f0, per = f0[:n], per[:n]
     in_region = np.zeros(n, bool)

@@ -23,14 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from animepipe.emotion.classify import (
-    _ACTIVE_DB,
     _HOP,
-    _N_FFT,
-    _N_MELS,
     _VOICED,
     RATE,
+    SpeechAnalysis,
     best_descriptors,
-    pitch_track,
+    speech_analysis,
 )
 
 #: Columns of :func:`real_features`: the ``best`` statistics, then :func:`relative_features`.
@@ -51,29 +49,26 @@ def _runs(mask: np.ndarray) -> list[int]:
     return (np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).tolist()
 
 
-def relative_features(x: np.ndarray) -> np.ndarray:
+def relative_features(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> np.ndarray:
     """Within-utterance relative features of one clip (see the module notes).
 
     Parameters
     ----------
     x : ndarray, shape (n_samples,)
         Mono samples at 16 kHz.
+    analysis : SpeechAnalysis, optional
+        :func:`~animepipe.emotion.classify.speech_analysis` of ``x`` when the caller has it.
 
     Returns
     -------
     ndarray, shape (97,)
     """
-    import librosa
-
-    xf = np.asarray(x, dtype=np.float32)
-    spec = np.abs(librosa.stft(xf, n_fft=_N_FFT, hop_length=_HOP)).astype(np.float64) ** 2
-    edb = 10 * np.log10(spec.sum(axis=0) + 1e-10)
-    active = edb > edb.max() - _ACTIVE_DB
+    an = speech_analysis(x) if analysis is None else analysis
+    spec, edb, active = an.spec, an.edb, an.active
     where = np.flatnonzero(active)
     region = np.zeros_like(active)
     region[where[0]:where[-1] + 1] = True
-    mel = librosa.feature.melspectrogram(S=spec, sr=RATE, n_mels=_N_MELS, fmax=RATE / 2)
-    logmel = librosa.power_to_db(mel, ref=1.0, amin=1e-10, top_db=None)[:, active]
+    logmel = an.logmel[:, active]
     shape = logmel.mean(1) - logmel.mean()
 
     freqs = np.linspace(0, RATE / 2, spec.shape[0])
@@ -93,7 +88,7 @@ def relative_features(x: np.ndarray) -> np.ndarray:
     spectral = sum((_stats5(v) for v in (centroid / 1000, spread / 1000, flat, rolloff / 1000, slope, alpha,
                                          hammarberg)), [])
 
-    f0, per = pitch_track(x)
+    f0, per = an.f0, an.periodicity
     n = min(f0.shape[0], spec.shape[1])
     f0, per, act, reg = f0[:n], per[:n], active[:n], region[:n]
     voiced = act & (per > _VOICED)
@@ -127,6 +122,10 @@ def relative_features(x: np.ndarray) -> np.ndarray:
 
 
 def real_features(x: np.ndarray) -> np.ndarray:
-    """The ``best`` statistics and :func:`relative_features` of one clip, shape (507,)."""
-    stats, _ = best_descriptors(x)
-    return np.concatenate([stats, relative_features(x)])
+    """The ``best`` statistics and :func:`relative_features` of one clip, shape (507,).
+
+    One :func:`~animepipe.emotion.classify.speech_analysis` serves both.
+    """
+    an = speech_analysis(x)
+    stats, _ = best_descriptors(x, analysis=an)
+    return np.concatenate([stats, relative_features(x, analysis=an)])
