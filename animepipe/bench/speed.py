@@ -10,8 +10,8 @@ and the session sheet's transcripts):
   ``animepipe synthesize clip.wav --db DB -o OUT`` process (interpreter start, imports, the
   database opened, every step, the outputs written), with ``--transcript`` and without
   (phone recognition); ``wall_s_*`` the wall clock, ``peak_rss_mb_*`` the process's peak
-  memory, ``share_*`` each part's share of the wall clock (the steps of ``meta.json``'s
-  ``timings_s``; ``other``: interpreter start, imports, opening the database, writing);
+  memory, ``share_*`` each part's share of the wall clock (the step times the process logs,
+  :func:`step_times`; ``other``: interpreter start, imports, opening the database, writing);
 - ``startup_s``: wall clock of a process that imports the synthesis package and opens the
   database (interpreter start included), the best of three;
 - ``batch100_rtf_no_transcript``: audio seconds / wall clock of one ``animepipe synthesize
@@ -133,7 +133,7 @@ def _env(code: Path | None) -> dict:
 
 
 def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int, str]:
-    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, stderr's tail)."""
+    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, its stderr)."""
     import tempfile
 
     with tempfile.TemporaryFile() as err:
@@ -143,8 +143,8 @@ def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int
         wall = time.perf_counter() - t0
         p.returncode = os.waitstatus_to_exitcode(status)
         err.seek(0)
-        tail = err.read()[-2000:].decode(errors="replace")
-    return wall, ru.ru_maxrss / 1024.0, p.returncode, tail
+        text = err.read().decode(errors="replace")
+    return wall, ru.ru_maxrss / 1024.0, p.returncode, text
 
 
 def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path, out: Path,
@@ -155,12 +155,24 @@ def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path
         cmd[5:5] = ["--transcript", transcript]
     wall, rss, rc, err = run_process(cmd, code=code)
     if rc != 0:
-        raise RuntimeError(f"synthesize failed ({rc}): {err}")
-    timings = json.loads((out / "meta.json").read_text())["timings_s"]
+        raise RuntimeError(f"synthesize failed ({rc}): {err[-2000:]}")
+    timings = step_times(err)
     shares = {k: float(timings.get(k, 0.0)) / wall for k in PARTS}
     shares["other"] = max(0.0, 1.0 - sum(shares.values()))
     return {"wall_s": round(wall, 3), "rtf": round(duration / wall, 2), "peak_rss_mb": round(rss, 1),
             "share": {k: round(v, 3) for k, v in shares.items()}}
+
+
+def step_times(log_text: str) -> dict[str, float]:
+    """The step times of the last ``<name>: step times phonemes 0.12 s, ...`` line of a
+    synthesize process's log (meta.json holds no run times: reruns give the same bytes)."""
+    import re
+
+    lines = [ln for ln in log_text.splitlines() if ": step times " in ln]
+    if not lines:
+        return {}
+    return {m.group(1): float(m.group(2))
+            for m in re.finditer(r"([A-Za-z-]+) ([0-9.]+) s", lines[-1].split(": step times ", 1)[1])}
 
 
 def startup_seconds(db: Path, *, code: Path | None, repeat: int = 3) -> float:
@@ -171,7 +183,7 @@ def startup_seconds(db: Path, *, code: Path | None, repeat: int = 3) -> float:
     for _ in range(repeat):
         wall, _, rc, err = run_process([sys.executable, "-c", src], code=code)
         if rc != 0:
-            raise RuntimeError(f"start-up failed: {err}")
+            raise RuntimeError(f"start-up failed: {err[-2000:]}")
         best = wall if best is None else min(best, wall)
     return float(best)
 
@@ -238,7 +250,7 @@ def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int 
     best = None
     for _ in range(repeat):
         syn = synthesize(audio, db=big, phones=phones, name="speed")
-        s = float(syn.meta["timings_s"]["search"])
+        s = float(syn.timings["search"])
         best = s if best is None else min(best, s)
     scale = 10.0 / audio.duration
     return {"search_s_10s_10x_graph": round(best * scale, 4),
@@ -287,7 +299,7 @@ def run(args) -> dict:
                "--db", str(db), "-o", str(work / "batch")]
         wall, rss, rc, err = run_process(cmd, code=code_self)
         if rc != 0:
-            raise RuntimeError(f"batch failed ({rc}): {err}")
+            raise RuntimeError(f"batch failed ({rc}): {err[-2000:]}")
         fig["batch100_rtf_no_transcript"] = round(total / wall, 2)
         fig["batch_clips"], fig["batch_audio_s"], fig["batch_wall_s"] = n, round(total, 1), round(wall, 2)
         fig["batch_peak_rss_mb"] = round(rss, 1)

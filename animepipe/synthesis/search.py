@@ -99,7 +99,7 @@ import numpy as np
 import pandas as pd
 
 from animepipe.database.graph import PROSODY, AnimeGraph, phone_curves
-from animepipe.dtw import dtw_costs_flat, njit
+from animepipe.dtw import dtw_costs_flat, njit, prange
 from animepipe.synthesis.params import SearchParams
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
 
@@ -162,6 +162,8 @@ class SearchProblem:
     first: np.ndarray | None = None
     extra: list[np.ndarray] | None = None
     _trans: dict = field(default_factory=dict, repr=False)
+    _trees: dict = field(default_factory=dict, repr=False, init=False)
+    _fwd: tuple | None = field(default=None, repr=False, init=False)
 
     def __post_init__(self) -> None:
         if self.last is None:
@@ -401,11 +403,13 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
 # --------------------------------------------------------------------------- methods
 @njit(cache=True, nogil=True)
 def _jump_step(best_sorted, order, last, first, w1, w2):
-    """Best jump into each target: min over states a of best[a] + w1 + w2 * RMS(last[a], first[b]).
+    """Best jump into each target by a plain scan (the reference of :func:`_jump_step_tree`).
 
-    States come sorted by cost (``best_sorted``, ``order`` = their candidate indices, ``last`` in
-    that order), so the scan for a target stops at the first state that cannot win even with a
-    zero jump cost. Returns (value (K_b,), winning candidate index (K_b,)).
+    min over states a of best[a] + w1 + w2 * RMS(last[a], first[b]). States come sorted by cost
+    (``best_sorted``, ``order`` = their candidate indices, ``last`` in that order), so the scan
+    for a target stops at the first state that cannot win even with a zero jump cost. Returns
+    (value (K_b,), winning candidate index (K_b,)); of equal values the first state in that
+    order wins.
     """
     n_a, k = last.shape
     n_b = first.shape[0]
@@ -432,34 +436,272 @@ def _jump_step(best_sorted, order, last, first, w1, w2):
     return val, arg
 
 
-def _exact(problem: SearchProblem) -> np.ndarray:
-    """Viterbi over the candidate chain; returns the candidate index per step.
+#: rows per leaf of the jump step's k-d tree
+_LEAF = 64
 
-    Per step, jumps come from :func:`_jump_step` (a compiled scan that stops early, exact
-    because jump costs are non-negative) and graph edges (cost 0) are then checked for every
-    target, so no candidate x candidate matrix is built.
+
+@njit(cache=True, nogil=True)
+def _kd_tree(pts, leaf_size):
+    """k-d tree over the rows of ``pts`` (n, k): median splits of the widest side.
+
+    Returns ``perm`` (n,) (node ``j`` holds rows ``perm[start[j]:end[j]]``), per node its
+    bounding box ``lo``, ``hi`` (m, k), ``start``, ``end``, children ``left``, ``right`` (-1 for
+    a leaf), and per leaf its centre ``cen`` (m, k, the mean row) and per slot q the distance
+    ``rho[q]`` of row ``perm[q]`` from its leaf's centre.
     """
+    n, k = pts.shape
+    cap = 2 * (n // max(leaf_size // 2, 1) + 1) + 1
+    perm = np.arange(n)
+    lo = np.empty((cap, k))
+    hi = np.empty((cap, k))
+    start = np.empty(cap, np.int64)
+    end = np.empty(cap, np.int64)
+    left = np.full(cap, -1, np.int64)
+    right = np.full(cap, -1, np.int64)
+    m = 1
+    start[0], end[0] = 0, n
+    stack = np.empty(cap, np.int64)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        s, e = start[node], end[node]
+        for d in range(k):
+            a = pts[perm[s], d]
+            b = a
+            for q in range(s + 1, e):
+                v = pts[perm[q], d]
+                a = min(a, v)
+                b = max(b, v)
+            lo[node, d] = a
+            hi[node, d] = b
+        if e - s <= leaf_size:
+            continue
+        wd = 0
+        for d in range(1, k):
+            if hi[node, d] - lo[node, d] > hi[node, wd] - lo[node, wd]:
+                wd = d
+        if hi[node, wd] <= lo[node, wd]:
+            continue  # all rows equal: one leaf
+        sub = perm[s:e].copy()
+        o = np.argsort(pts[sub, wd], kind="mergesort")
+        perm[s:e] = sub[o]
+        mid = (s + e) // 2
+        left[node], right[node] = m, m + 1
+        start[m], end[m], start[m + 1], end[m + 1] = s, mid, mid, e
+        stack[top], stack[top + 1] = m, m + 1
+        top += 2
+        m += 2
+    cen = np.zeros((m, k))
+    rho = np.zeros(n)
+    for node in range(m):
+        if left[node] >= 0:
+            continue
+        s, e = start[node], end[node]
+        for q in range(s, e):
+            for d in range(k):
+                cen[node, d] += pts[perm[q], d]
+        for d in range(k):
+            cen[node, d] /= e - s
+        for q in range(s, e):
+            t2 = 0.0
+            for d in range(k):
+                t = pts[perm[q], d] - cen[node, d]
+                t2 += t * t
+            rho[q] = np.sqrt(t2)
+    return perm, lo[:m], hi[:m], start[:m], end[:m], left[:m], right[:m], cen[:m], rho
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_bound(base, lo, hi, node, y, b, w2, inv_k):
+    """``base + w2 * RMS distance`` from target row ``y[b]`` to the node's box: a lower bound,
+    in floating point too (each rounded step is monotone), of the value of every row in it."""
+    s = 0.0
+    for d in range(y.shape[1]):
+        if y[b, d] < lo[node, d]:
+            t = lo[node, d] - y[b, d]
+            s += t * t
+        elif y[b, d] > hi[node, d]:
+            t = y[b, d] - hi[node, d]
+            s += t * t
+    return base + w2 * np.sqrt(s * inv_k)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _jump_step_tree(best, pts, targets, w1, w2, perm, lo, hi, start, end, left, right, cen, rho):
+    """:func:`_jump_step`'s values and winners (bit for bit, ties included) by branch and bound.
+
+    Per target, a depth-first walk of the states' k-d tree (:func:`_kd_tree` of ``pts``, the
+    states' rows in candidate order; ``best`` their costs) skips a subtree whose bound (least
+    cost in it + the jump cost to its box) exceeds the best value found; in a leaf, its rows
+    are taken in order of ``best - c * rho`` (c = w2 / sqrt(k)): by the triangle inequality
+    ``best[a] + w1 + c * (|y - centre| - rho[a])`` bounds row a's value from below, so the scan
+    stops at the first row whose bound exceeds the best value by more than rounding could
+    (a relative 1e-9). A row is taken over an equal value only when it comes earlier in the
+    order of ``best`` (stable), as in the plain scan. Targets run in parallel.
+    """
+    n_a, k = pts.shape
+    n_b = targets.shape[0]
+    m = lo.shape[0]
+    order = np.argsort(best, kind="mergesort")
+    rank = np.empty(n_a, np.int64)
+    for q in range(n_a):
+        rank[order[q]] = q
+    inv_k = 1.0 / k
+    cc = w2 * np.sqrt(inv_k)
+    lperm = perm.copy()
+    key = np.empty(n_a)
+    minb = np.empty(m)
+    for node in range(m - 1, -1, -1):  # children come after their parent
+        if left[node] < 0:
+            s, e = start[node], end[node]
+            kk = np.empty(e - s)
+            mb = np.inf
+            for q in range(e - s):
+                kk[q] = best[perm[s + q]] - cc * rho[s + q]
+                mb = min(mb, best[perm[s + q]])
+            o = np.argsort(kk, kind="mergesort")
+            for q in range(e - s):
+                lperm[s + q] = perm[s + o[q]]
+                key[s + q] = kk[o[q]]
+            minb[node] = mb
+        else:
+            minb[node] = min(minb[left[node]], minb[right[node]])
+    val = np.empty(n_b)
+    arg = np.empty(n_b, dtype=np.int64)
+    n_chunks = min(n_b, 64)
+    for c in prange(n_chunks):
+        stack = np.empty(m, np.int64)
+        for b in range(c * n_b // n_chunks, (c + 1) * n_b // n_chunks):
+            bv = np.inf
+            ba = -1
+            br = n_a
+            margin = 0.0
+            stack[0] = 0
+            top = 1
+            while top > 0:
+                top -= 1
+                node = stack[top]
+                if _box_bound(minb[node] + w1, lo, hi, node, targets, b, w2, inv_k) > bv:
+                    continue
+                if left[node] < 0:
+                    t2 = 0.0
+                    for d in range(k):
+                        t = cen[node, d] - targets[b, d]
+                        t2 += t * t
+                    dc = w1 + cc * np.sqrt(t2)
+                    for q in range(start[node], end[node]):
+                        if key[q] + dc > bv + margin:
+                            break
+                        a = lperm[q]
+                        base = best[a] + w1
+                        if base > bv:
+                            continue
+                        s = 0.0
+                        for d in range(k):
+                            t = pts[a, d] - targets[b, d]
+                            s += t * t
+                        v = base + w2 * np.sqrt(s * inv_k)
+                        if v < bv or (v == bv and rank[a] < br):
+                            bv = v
+                            ba = a
+                            br = rank[a]
+                            margin = 1e-9 * (1.0 + abs(bv))
+                    continue
+                lc, rc = left[node], right[node]
+                fl = _box_bound(minb[lc] + w1, lo, hi, lc, targets, b, w2, inv_k)
+                fr = _box_bound(minb[rc] + w1, lo, hi, rc, targets, b, w2, inv_k)
+                first, second, f1, f2 = (lc, rc, fl, fr) if fl <= fr else (rc, lc, fr, fl)
+                if f2 <= bv:  # the farther child is popped last
+                    stack[top] = second
+                    top += 1
+                if f1 <= bv:
+                    stack[top] = first
+                    top += 1
+            val[b] = bv
+            arg[b] = ba
+    return val, arg
+
+
+def jump_values(best: np.ndarray, states: np.ndarray, targets: np.ndarray, w1: float, w2: float, *,
+                tree: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The cheapest jump into each target: ``min_a best[a] + w1 + w2 * RMS(states[a], targets[b])``.
+
+    Parameters
+    ----------
+    best : ndarray, shape (K_a,)
+        Cost of each state.
+    states : ndarray, shape (K_a, k)
+        Each state's end frame (C order, float64).
+    targets : ndarray, shape (K_b, k)
+        Each target's start frame.
+    tree : tuple, optional
+        :func:`_kd_tree` of ``states`` (reused where the same states recur).
+
+    Returns
+    -------
+    value : ndarray, shape (K_b,)
+    winner : ndarray of int64, shape (K_b,)
+        The state reaching each target at that value; of equal values, the first state in
+        the stable order of ``best``. Bit for bit what the plain scan (:func:`_jump_step`)
+        gives, by a pruned search (branch and bound on a k-d tree, exact).
+    """
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    if tree is None:
+        tree = _kd_tree(states, _LEAF)
+    return _jump_step_tree(np.ascontiguousarray(best, dtype=np.float64), states,
+                           np.ascontiguousarray(targets, dtype=np.float64), float(w1), float(w2), *tree)
+
+
+def _tree(problem: SearchProblem, i: int, which: str) -> tuple:
+    """The k-d tree of the end frames (``which="last"``) or start frames (``"first"``) of the
+    candidates of phone i, shared by the steps whose candidates are the same nodes."""
+    c = problem.candidates[i]
+    key = (which, c.tobytes())
+    hit = problem._trees.get(key)
+    if hit is None:
+        rows = problem.last if which == "last" else problem.first
+        hit = problem._trees[key] = _kd_tree(np.ascontiguousarray(rows[c], dtype=np.float64), _LEAF)
+    return hit
+
+
+def _forward(problem: SearchProblem) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The forward Viterbi pass: per step the least cost of reaching each candidate (its own
+    cost included) and the candidate of the previous step it is reached from (``back``,
+    n - 1 arrays). Computed once per problem (the path and the min-marginals share it).
+
+    Per step, jumps come from :func:`jump_values` (exact branch and bound) and graph edges
+    (cost 0) are then checked for every target, so no candidate x candidate matrix is built;
+    an edge wins over a jump of equal cost.
+    """
+    if problem._fwd is not None:
+        return problem._fwd
     g, (w1, w2, _) = problem.graph, problem.weights
-    n = problem.n
-    last_all, first_all = problem.last, problem.first
     best = problem.unary(0)
-    back = []
-    for i in range(n - 1):
+    fwd, back = [best], []
+    for i in range(problem.n - 1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
-        order = np.argsort(best, kind="stable")
-        val, arg = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
-                              np.ascontiguousarray(first_all[b]), w1, w2)
+        val, arg = jump_values(best, problem.last[a], problem.first[b], w1, w2,
+                               tree=_tree(problem, i, "last"))
         # Graph edges: b's predecessor among this step's candidates reaches b for free.
-        pred = g.prev_[b]
-        pos = np.minimum(np.searchsorted(a, pred), len(a) - 1)
-        hit = np.flatnonzero((pred >= 0) & (a[pos] == pred))
-        better = hit[best[pos[hit]] <= val[hit]]
-        val[better] = best[pos[better]]
-        arg[better] = pos[better]
+        hb, ha = _edge_into(g, a, b)
+        better = best[ha] <= val[hb]
+        val[hb[better]] = best[ha[better]]
+        arg[hb[better]] = ha[better]
         best = val + problem.unary(i + 1)
+        fwd.append(best)
         back.append(arg)
+    problem._fwd = (fwd, back)
+    return problem._fwd
+
+
+def _exact(problem: SearchProblem) -> np.ndarray:
+    """Viterbi over the candidate chain (:func:`_forward`); returns the candidate index per step."""
+    n = problem.n
+    fwd, back = _forward(problem)
     idx = np.empty(n, dtype=np.int64)
-    idx[-1] = int(np.argmin(best))
+    idx[-1] = int(np.argmin(fwd[-1]))
     for i in range(n - 2, -1, -1):
         idx[i] = back[i][idx[i + 1]]
     return idx
@@ -476,30 +718,20 @@ def _edge_into(graph: AnimeGraph, a: np.ndarray, b: np.ndarray) -> tuple[np.ndar
 def min_marginals(problem: SearchProblem) -> list[np.ndarray]:
     """Per step, each candidate's min-marginal: the cost of the best path forced through it.
 
-    A forward and a backward Viterbi pass (the same exact scan as :func:`_exact`);
-    ``out[i][c]`` is the least total cost of any path whose node at step i is candidate c, so
-    the minimum of every ``out[i]`` is the optimum.
+    A forward (:func:`_forward`, shared with :func:`_exact`) and a backward Viterbi pass (the
+    same exact search); ``out[i][c]`` is the least total cost of any path whose node at step i
+    is candidate c, so the minimum of every ``out[i]`` is the optimum.
     """
     g, (w1, w2, _) = problem.graph, problem.weights
     n = problem.n
-    last_all, first_all = problem.last, problem.first
-    fwd = [problem.unary(0)]
-    for i in range(n - 1):
-        a, b, best = problem.candidates[i], problem.candidates[i + 1], fwd[-1]
-        order = np.argsort(best, kind="stable")
-        val, _ = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
-                            np.ascontiguousarray(first_all[b]), w1, w2)
-        hb, ha = _edge_into(g, a, b)
-        val[hb] = np.minimum(val[hb], best[ha])
-        fwd.append(val + problem.unary(i + 1))
+    fwd, _ = _forward(problem)
     bwd = [np.zeros(len(problem.candidates[-1]))]
     for i in range(n - 2, -1, -1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
         h = bwd[0] + problem.unary(i + 1)  # cost from step i+1 on, entering candidate b
-        order = np.argsort(h, kind="stable")
-        # RMS(last[a], first[b]) is symmetric, so the same scan runs backwards.
-        val, _ = _jump_step(h[order], order, np.ascontiguousarray(first_all[b[order]]),
-                            np.ascontiguousarray(last_all[a]), w1, w2)
+        # RMS(last[a], first[b]) is symmetric, so the same search runs backwards.
+        val, _ = jump_values(h, problem.first[b], problem.last[a], w1, w2,
+                             tree=_tree(problem, i + 1, "first"))
         hb, ha = _edge_into(g, a, b)
         np.minimum.at(val, ha, h[hb])
         bwd.insert(0, val)

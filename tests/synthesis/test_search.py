@@ -315,3 +315,47 @@ def test_emotion_view_moves_every_emotion_to_the_target_statistics(medium):
     phones, prosody = _inputs(g, 8, seed=2)
     r = search(v, phones=phones, prosody=prosody, emotion="sad", emotion_weight=1e4)
     assert set(r.steps["emotion"]) == {"sad"} and r.extra_cost == 0.0
+
+
+def _plain_jumps(best, states, targets, w1, w2):
+    """The reference: the plain scan over every state in the stable order of ``best``."""
+    from animepipe.synthesis.search import _jump_step
+
+    order = np.argsort(best, kind="stable")
+    return _jump_step(best[order], order, np.ascontiguousarray(states[order]), np.ascontiguousarray(targets),
+                      w1, w2)
+
+
+@pytest.mark.parametrize("case", ["spread", "clusters", "ties"])
+def test_pruned_jump_search_equals_the_plain_scan_bit_for_bit(case):
+    """The k-d tree branch and bound (:func:`jump_values`) gives the plain scan's values and
+    winners exactly, also on near-duplicate clusters (a tiled graph) and on exact ties (equal
+    costs, repeated frames), where the first state in the order of ``best`` must win."""
+    from animepipe.synthesis.search import _kd_tree, jump_values
+
+    rng = np.random.default_rng({"spread": 0, "clusters": 1, "ties": 2}[case])
+    k = 5
+    if case == "spread":
+        states = rng.normal(size=(3000, k))
+        best = rng.exponential(5.0, size=3000)
+    elif case == "clusters":
+        centres = rng.normal(size=(12, k))
+        states = np.repeat(centres, 250, axis=0) + 0.005 * rng.normal(size=(3000, k))
+        best = np.repeat(rng.exponential(1.0, size=12), 250) + 0.002 * rng.normal(size=3000)
+    else:
+        states = np.repeat(rng.normal(size=(40, k)), 50, axis=0)  # 50 copies of every frame
+        best = np.repeat(rng.integers(0, 4, size=40).astype(float), 50)  # and of every cost
+    targets = np.concatenate([rng.normal(size=(500, k)), states[::7]])
+    for w1, w2 in [(100.0, 1.0), (0.0, 1.0), (1.0, 0.0), (0.5, 3.0)]:
+        want_v, want_a = _plain_jumps(best, states, targets, w1, w2)
+        got_v, got_a = jump_values(best, states, targets, w1, w2)
+        np.testing.assert_array_equal(got_v, want_v)
+        np.testing.assert_array_equal(got_a, want_a)
+    # a tree built once serves any costs over the same states; leaves of any size
+    tree = _kd_tree(np.ascontiguousarray(states), 4)
+    for s in range(3):
+        b2 = rng.permutation(best) + s
+        want_v, want_a = _plain_jumps(b2, states, targets, 100.0, 1.0)
+        got_v, got_a = jump_values(b2, states, targets, 100.0, 1.0, tree=tree)
+        np.testing.assert_array_equal(got_v, want_v)
+        np.testing.assert_array_equal(got_a, want_a)
