@@ -164,6 +164,7 @@ class SearchProblem:
     _trans: dict = field(default_factory=dict, repr=False)
     _trees: dict = field(default_factory=dict, repr=False, init=False)
     _fwd: tuple | None = field(default=None, repr=False, init=False)
+    _deferred: tuple | None = field(default=None, repr=False, init=False)
 
     def __post_init__(self) -> None:
         if self.last is None:
@@ -311,8 +312,17 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
             jump_metric: str = _D.jump_metric, duration_weight: float = _D.duration_weight,
             silence_weight: float = _D.silence_weight, context_weight: float = _D.context_weight,
             context_width: int = _D.context_width, context_viseme_cost: float = _D.context_viseme_cost,
-            emotion_weight: float = _D.emotion_weight) -> SearchProblem:
-    """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
+            emotion_weight: float = _D.emotion_weight, audio: str = "exact") -> SearchProblem:
+    """Candidates and audio costs for each input phone (see :func:`search` for the parameters).
+
+    ``audio="deferred"`` leaves every audio cost at 0 (a lower bound) and keeps what the DTW
+    needs, for :func:`prune` (the exact search computes only the costs that can matter).
+    """
+    mode = audio
+    if mode not in ("exact", "deferred"):
+        raise ValueError(f"audio must be 'exact' or 'deferred', got {mode!r}")
+    if mode == "deferred" and max_candidates is not None:
+        raise ValueError("max_candidates needs every audio cost: audio='exact'")
     if jump_metric not in JUMP_METRICS:
         raise ValueError(f"jump_metric must be one of {JUMP_METRICS}, got {jump_metric!r}")
     if min(duration_weight, silence_weight, context_weight, emotion_weight) < 0:
@@ -336,16 +346,14 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
             raise ValueError(f"prosody of phone {i} ({p}) must be (n >= 1, {flat.shape[1]}), got {c.shape}")
         cands.append(graph.candidates(p, emotion))
         curves.append(c)
-    audio = []
-    if phones:
+    deferred = (np.concatenate(curves) if phones else np.zeros((0, flat.shape[1])),
+                np.concatenate([[0], np.cumsum([len(c) for c in curves])]).astype(np.int64), flat, offsets)
+    if mode == "deferred":
+        costs = [np.zeros(len(c)) for c in cands]
+    else:
         # Every (input phone, candidate) DTW in one parallel call.
-        xo = np.concatenate([[0], np.cumsum([len(c) for c in curves])])
-        sizes = np.array([len(c) for c in cands])
-        step = np.repeat(np.arange(len(cands)), sizes)
-        ids = np.concatenate(cands)
-        costs = dtw_costs_flat(np.concatenate(curves), xo[step], xo[step + 1], flat, offsets[ids],
-                               offsets[ids + 1])
-        audio = np.split(costs, np.cumsum(sizes)[:-1])
+        costs = _audio_costs(deferred, [np.arange(len(c)) for c in cands], cands)
+    audio = costs
     if max_candidates is not None:
         for i, (ids, cost) in enumerate(zip(cands, audio)):
             if len(ids) > max_candidates:
@@ -360,9 +368,23 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
                              viseme_cost=float(context_viseme_cost))
         extra = [x + y for x, y in zip(extra, ctx)]
     last, first = _marker_frames(graph, group) if jump_metric == "marker" else (None, None)
-    return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
-                         fallback=np.array([p not in present for p in phones], dtype=bool),
-                         weights=weights, group=group, last=last, first=first, extra=extra)
+    problem = SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
+                            fallback=np.array([p not in present for p in phones], dtype=bool),
+                            weights=weights, group=group, last=last, first=first, extra=extra)
+    problem._deferred = deferred if mode == "deferred" else None
+    return problem
+
+
+def _audio_costs(deferred: tuple, which: list[np.ndarray], cands: list[np.ndarray]) -> list[np.ndarray]:
+    """DTW costs of the candidates ``cands[i][which[i]]`` of every phone i, in one parallel call."""
+    xflat, xo, flat, offsets = deferred
+    sizes = np.array([len(w) for w in which], dtype=np.int64)
+    if sizes.sum() == 0:
+        return [np.zeros(0) for _ in which]
+    step = np.repeat(np.arange(len(which)), sizes)
+    ids = np.concatenate([c[w] for c, w in zip(cands, which)])
+    costs = dtw_costs_flat(xflat, xo[step], xo[step + 1], flat, offsets[ids], offsets[ids + 1])
+    return np.split(costs, np.cumsum(sizes)[:-1])
 
 
 def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float = 0.0) -> SearchResult:
@@ -715,27 +737,114 @@ def _edge_into(graph: AnimeGraph, a: np.ndarray, b: np.ndarray) -> tuple[np.ndar
     return hit, pos[hit]
 
 
-def min_marginals(problem: SearchProblem) -> list[np.ndarray]:
-    """Per step, each candidate's min-marginal: the cost of the best path forced through it.
-
-    A forward (:func:`_forward`, shared with :func:`_exact`) and a backward Viterbi pass (the
-    same exact search); ``out[i][c]`` is the least total cost of any path whose node at step i
-    is candidate c, so the minimum of every ``out[i]`` is the optimum.
-    """
+def _backward(problem: SearchProblem) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The backward Viterbi pass: per step the least cost from each candidate to the end (its
+    own cost excluded) and the candidate of the next step it continues to (n - 1 arrays)."""
     g, (w1, w2, _) = problem.graph, problem.weights
-    n = problem.n
-    fwd, _ = _forward(problem)
-    bwd = [np.zeros(len(problem.candidates[-1]))]
-    for i in range(n - 2, -1, -1):
+    bwd, nxt = [np.zeros(len(problem.candidates[-1]))], []
+    for i in range(problem.n - 2, -1, -1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
         h = bwd[0] + problem.unary(i + 1)  # cost from step i+1 on, entering candidate b
         # RMS(last[a], first[b]) is symmetric, so the same search runs backwards.
-        val, _ = jump_values(h, problem.first[b], problem.last[a], w1, w2,
-                             tree=_tree(problem, i + 1, "first"))
-        hb, ha = _edge_into(g, a, b)
-        np.minimum.at(val, ha, h[hb])
+        val, arg = jump_values(h, problem.first[b], problem.last[a], w1, w2,
+                               tree=_tree(problem, i + 1, "first"))
+        hb, ha = _edge_into(g, a, b)  # a node has one successor: ha holds no repeats
+        edge = h[hb] <= val[ha]
+        val[ha[edge]] = h[hb[edge]]
+        arg[ha[edge]] = hb[edge]
         bwd.insert(0, val)
+        nxt.insert(0, arg)
+    return bwd, nxt
+
+
+def min_marginals(problem: SearchProblem) -> list[np.ndarray]:
+    """Per step, each candidate's min-marginal: the cost of the best path forced through it.
+
+    A forward (:func:`_forward`, shared with :func:`_exact`) and a backward Viterbi pass
+    (:func:`_backward`, the same exact search); ``out[i][c]`` is the least total cost of any
+    path whose node at step i is candidate c, so the minimum of every ``out[i]`` is the optimum.
+    """
+    fwd, _ = _forward(problem)
+    bwd, _ = _backward(problem)
     return [f + b for f, b in zip(fwd, bwd)]
+
+
+#: relative and absolute slack of the pruning bound (far above the rounding of a path's cost)
+_PRUNE_SLACK = 1e-9
+
+
+def prune(problem: SearchProblem, *, n_best: int = 1) -> tuple[SearchProblem, SearchProblem]:
+    """The audio costs that can matter, computed; the candidates that cannot, dropped (exact).
+
+    ``problem`` comes from :func:`prepare` with ``audio="deferred"`` (every audio cost 0, a
+    lower bound of a DTW cost). The min-marginals under those bounds, ``mm_lb``, bound every
+    candidate's true min-marginal from below. Through each of the ``n_best`` candidates of
+    lowest ``mm_lb`` at every step runs a path (the bounds' best one through it) whose true
+    cost is computed; the largest, ``T``, is at least the ``n_best``-th smallest true
+    min-marginal of every step. A candidate with ``mm_lb > T`` (plus a relative 1e-9) is
+    therefore on no path of cost <= T: not on the optimum, not among any step's ``n_best``
+    alternatives, and on no path that decides either, so dropping it changes neither the
+    chosen path nor the alternatives nor their costs (bit for bit: the values that decide
+    them are the same sums). Only the kept candidates' DTW costs are computed.
+
+    Returns
+    -------
+    reduced : SearchProblem
+        The kept candidates with their exact audio costs, for :func:`_exact` and
+        :func:`min_marginals`.
+    full : SearchProblem
+        Every candidate; audio costs exact where kept, 0 (the bound) where dropped; for
+        :func:`path_cost` (which reads the path's own, kept, nodes) and the candidate counts.
+    """
+    if problem._deferred is None:
+        raise ValueError("prune needs a problem prepared with audio='deferred'")
+    g, (w1, w2, w3) = problem.graph, problem.weights
+    n, k = problem.n, max(1, int(n_best))
+    fwd, back = _forward(problem)
+    bwd, nxt = _backward(problem)
+    mm = [f + b for f, b in zip(fwd, bwd)]
+    # Paths through the k candidates of lowest bound at every step: (P, n) candidate indices.
+    starts = [(i, c) for i in range(n) for c in np.argsort(mm[i], kind="stable")[:k]]
+    idx = np.empty((len(starts), n), dtype=np.int64)
+    idx[np.arange(len(starts)), [i for i, _ in starts]] = [c for _, c in starts]
+    at = np.array([i for i, _ in starts])
+    for j in range(n - 2, -1, -1):  # backwards from each start through the forward pointers
+        rows = at > j
+        idx[rows, j] = back[j][idx[rows, j + 1]]
+    for j in range(1, n):  # forwards from each start through the backward pointers
+        rows = at < j
+        idx[rows, j] = nxt[j - 1][idx[rows, j - 1]]
+    # Their true costs: the DTW of the nodes they use, then equation 2 per path.
+    used = [np.unique(idx[:, j]) for j in range(n)]
+    exact = _audio_costs(problem._deferred, used, problem.candidates)
+    audio = [np.zeros(len(c)) for c in problem.candidates]
+    known = [np.zeros(len(c), dtype=bool) for c in problem.candidates]
+    for j in range(n):
+        audio[j][used[j]] = exact[j]
+        known[j][used[j]] = True
+    nodes = np.stack([problem.candidates[j][idx[:, j]] for j in range(n)], axis=1)
+    cost = sum(w3 * audio[j][idx[:, j]] + problem.extra[j][idx[:, j]] for j in range(n))
+    if n > 1:
+        jump = g.next_[nodes[:, :-1]] != nodes[:, 1:]
+        d = problem.last[nodes[:, :-1]] - problem.first[nodes[:, 1:]]
+        rms = np.sqrt(np.mean(d * d, axis=2))
+        cost = cost + np.sum(np.where(jump, w1 + w2 * rms, 0.0), axis=1)
+    bound = float(np.max(cost))
+    bound += _PRUNE_SLACK * (1.0 + abs(bound))
+    keep = [m <= bound for m in mm]
+    for j in range(n):
+        keep[j] |= known[j]
+    todo = [np.flatnonzero(kp & ~kn) for kp, kn in zip(keep, known)]
+    for j, cst in enumerate(_audio_costs(problem._deferred, todo, problem.candidates)):
+        audio[j][todo[j]] = cst
+    full = dataclasses.replace(problem, audio=audio, _trans={})
+    kept = [np.flatnonzero(kp) for kp in keep]
+    reduced = dataclasses.replace(problem, candidates=[c[w] for c, w in zip(problem.candidates, kept)],
+                                  audio=[a[w] for a, w in zip(audio, kept)],
+                                  extra=[x[w] for x, w in zip(problem.extra, kept)], _trans={})
+    log.debug("search pruning: bound %.6g, %d of %d candidates kept", bound, sum(len(w) for w in kept),
+              sum(len(c) for c in problem.candidates))
+    return reduced, full
 
 
 def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) -> np.ndarray:
@@ -925,16 +1034,25 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
     if lookahead < 1:
         raise ValueError(f"lookahead must be >= 1, got {lookahead}")
     t0 = time.perf_counter()
+    # The exact search computes only the audio costs that can matter (:func:`prune`), where
+    # nothing else needs every candidate's: no max_candidates, a ranking by min-marginals of
+    # the search's own objective.
+    deferred = method == "exact" and max_candidates is None and (
+        n_best <= 1 or (rank == "marginal" and not rank_context_weight and not rank_duration_weight))
     problem = prepare(graph, phones=phones, prosody=prosody, emotion=emotion, weights=weights,
                       max_candidates=max_candidates, group=group, jump_metric=jump_metric,
                       duration_weight=duration_weight, silence_weight=silence_weight,
                       context_weight=context_weight, context_width=context_width,
-                      context_viseme_cost=context_viseme_cost, emotion_weight=emotion_weight)
+                      context_viseme_cost=context_viseme_cost, emotion_weight=emotion_weight,
+                      audio="deferred" if deferred else "exact")
     if problem.n == 0:
         return path_cost(problem, [], method=method)
+    full = problem
+    if deferred:
+        problem, full = prune(problem, n_best=n_best)
     idx = _exact(problem) if method == "exact" else _windowed(problem, int(lookahead))
     path = np.array([problem.candidates[i][j] for i, j in enumerate(idx)], dtype=np.int64)
-    result = path_cost(problem, path, method=method)
+    result = path_cost(full, path, method=method)
     if n_best > 1:
         ranked = problem
         if rank_context_weight or rank_duration_weight:

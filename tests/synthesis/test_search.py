@@ -359,3 +359,35 @@ def test_pruned_jump_search_equals_the_plain_scan_bit_for_bit(case):
         got_v, got_a = jump_values(b2, states, targets, 100.0, 1.0, tree=tree)
         np.testing.assert_array_equal(got_v, want_v)
         np.testing.assert_array_equal(got_a, want_a)
+
+
+@pytest.mark.parametrize("n_best", [1, 5])
+def test_pruned_search_equals_the_exhaustive_one(medium, n_best):
+    """The exact search computes only the audio costs that can matter (``prune``); its path,
+    costs and alternatives are the exhaustive search's (every DTW computed) bit for bit, on a
+    graph and on the same graph tiled five times (near-duplicate candidates, as bench speed's
+    10x graph), with the extension terms on; and it does drop candidates."""
+    from animepipe.bench.speed import tile_graph
+    from animepipe.synthesis.search import prune
+
+    g = medium[0]
+    big = tile_graph(g, copies=5, seed=1)
+    kw = dict(silence_weight=50.0, emotion_weight=30.0)
+    dropped = 0
+    for graph, seed in [(g, 0), (g, 1), (big, 2), (big, 3)]:
+        phones, prosody = _inputs(graph, 9, seed=seed)
+        fast = search(graph, phones=phones, prosody=prosody, emotion="happy", n_best=n_best, **kw)
+        full = search(graph, phones=phones, prosody=prosody, emotion="happy", n_best=n_best,
+                      max_candidates=10**9, **kw)  # max_candidates: every DTW, nothing dropped
+        assert np.array_equal(fast.path, full.path)
+        assert fast.cost == full.cost and fast.audio_cost == full.audio_cost
+        assert fast.steps.equals(full.steps)
+        if n_best > 1:
+            np.testing.assert_array_equal(fast.alternatives, full.alternatives)
+            np.testing.assert_array_equal(fast.alternative_costs, full.alternative_costs)
+        problem = prepare(graph, phones=phones, prosody=prosody, emotion="happy", audio="deferred", **kw)
+        reduced, _ = prune(problem, n_best=n_best)
+        dropped += sum(len(c) for c in problem.candidates) - sum(len(c) for c in reduced.candidates)
+    assert dropped > 0
+    with pytest.raises(ValueError, match="deferred"):
+        prune(prepare(g, phones=phones[:3], prosody=prosody[:3], emotion=None), n_best=1)
