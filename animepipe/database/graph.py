@@ -327,7 +327,11 @@ class AnimeGraph:
 
     def utterance_curve(self, utterance: str, group: str = "lips") -> np.ndarray:
         """Every frame (T, k) of one training utterance."""
-        u = self.utterances.index(utterance)
+        if getattr(self, "_utt_index", None) is None or len(self._utt_index) != len(self.utterances):
+            self._utt_index = {u: i for i, u in enumerate(self.utterances)}
+        u = self._utt_index.get(utterance)
+        if u is None:
+            raise ValueError(f"{utterance!r} is not an utterance of the graph")
         return self._ctx(group)[self.context_offsets[u]:self.context_offsets[u + 1]]
 
     def frames_before(self, node_id: int, n: int, group: str = "lips") -> np.ndarray:

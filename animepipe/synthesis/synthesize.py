@@ -312,20 +312,25 @@ def emotion_view(graph: Any, emotion: str, *, max_gain: float = 4.0) -> Any:
     emo = np.asarray(graph.emotion_, dtype=object)
     if not np.any(emo == emotion):
         raise InputError(None, f"the database has no {emotion!r} nodes to normalise to")
-    rows = np.repeat(emo, np.diff(graph.offsets))
-    utt_emo = dict(zip(graph.nodes["utterance"], graph.nodes["emotion"]))
-    ctx_emo = np.repeat(
-        np.array([utt_emo.get(u, "") for u in graph.utterances], dtype=object), np.diff(graph.context_offsets)
-    )
+    # integer codes of the emotions (comparing a million-row object array per emotion is slow)
+    names = [str(e) for e in np.unique(emo)]
+    code = {e: i for i, e in enumerate(names)}
+    node_code = np.array([code[str(e)] for e in emo], dtype=np.int64)
+    rows = np.repeat(node_code, np.diff(graph.offsets))
+    utt_emo = dict(zip(graph.nodes["utterance"], node_code))
+    ctx_emo = np.repeat(np.array([utt_emo.get(u, -1) for u in graph.utterances], dtype=np.int64),
+                        np.diff(graph.context_offsets))
+    lo, hi = int(graph.context_offsets[0]), int(graph.context_offsets[-1])  # every utterance, in order
     curves = {PROSODY: graph.curve(PROSODY)}
-    context = {PROSODY: np.concatenate([graph.utterance_curve(u, PROSODY) for u in graph.utterances])}
+    context = {PROSODY: np.array(graph._ctx(PROSODY)[lo:hi])}
+    want = code[emotion]
     for g in graph.groups:
         x = graph.curve(g)
-        c = np.concatenate([graph.utterance_curve(u, g) for u in graph.utterances])
-        mt, st = x[rows == emotion].mean(axis=0), x[rows == emotion].std(axis=0)
+        c = graph._ctx(g)[lo:hi]
+        mt, st = x[rows == want].mean(axis=0), x[rows == want].std(axis=0)
         nx, nc = x.copy(), c.copy()
-        for e in np.unique(emo):
-            if e == emotion:
+        for e in range(len(names)):
+            if e == want:
                 continue
             sel, csel = rows == e, ctx_emo == e
             m, sd = x[sel].mean(axis=0), x[sel].std(axis=0)
