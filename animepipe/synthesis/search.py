@@ -52,10 +52,18 @@ Methods
 -------
 ``exact``
     Dynamic programming (Viterbi) over the chain of candidate sets: the global optimum. Per
-    step a compiled scan finds each target's cheapest jump, visiting states in order of cost
-    and stopping once no state can win even with a zero jump cost; graph edges are then
-    checked for every target. Every (input phone, candidate) DTW is computed in one parallel
-    numba call beforehand (:func:`animepipe.dtw.dtw_costs_flat`).
+    step each target's cheapest jump comes from a branch and bound over a k-d tree of the
+    states' end frames (:func:`jump_values`: subtrees and leaf rows whose lower bound exceeds
+    the best value found are skipped; the values and winners are the plain scan's bit for
+    bit, ties included); graph edges are then checked for every target. The forward pass is
+    shared by the path and the min-marginals. Audio costs: only those that can matter are
+    computed (:func:`prune`): the min-marginals with every audio cost at 0 bound each
+    candidate's from below; the true costs of paths through every step's ``n_best`` lowest
+    candidates bound the ``n_best``-th min-marginal of every step from above; a candidate
+    whose bound exceeds that is on no path that decides the result and is dropped before its
+    DTW is computed (:func:`animepipe.dtw.dtw_costs_flat`, one parallel numba call for the
+    rest). The result is the exhaustive search's, bit for bit (``tests/synthesis/test_search.py``);
+    with ``max_candidates``, another ``rank`` or ranking terms every DTW is computed.
 ``windowed``
     The paper's search: a priority-queue branch and bound (best-first, with an admissible
     bound from the cheapest remaining audio costs) over ``lookahead`` phones at a time,
@@ -73,7 +81,9 @@ max_candidates=None, group="lips") -> SearchResult``
 ``search_table(graph, phones_df, features, *, features_rate, emotion, **kw)``: the same from an
     alignment's phone table and the utterance's prosody features.
 ``min_marginals(problem) -> list of (K_i,) arrays`` (best path cost through each candidate);
-``prepare(graph, ...) -> SearchProblem`` (candidates, audio costs, transition matrices) and
+``jump_values(best, states, targets, w1, w2) -> (values, winners)`` (the cheapest jump into each
+target); ``prune(problem, n_best=1) -> (reduced, full)`` (see ``exact`` above);
+``prepare(graph, ..., audio="exact") -> SearchProblem`` (candidates, audio costs, transition matrices) and
 ``path_cost(problem, path) -> SearchResult`` (cost of any node path), ``brute_force(problem)``
 (reference, small problems only).
 
