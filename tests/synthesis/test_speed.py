@@ -120,3 +120,17 @@ def test_tiled_graph_for_the_scale_benchmark(db):  # noqa: F811
     assert np.isclose(a.cost, b.cost, rtol=1e-12)
     jittered = tile_graph(g, copies=2)
     assert not np.array_equal(jittered.curve("lips")[: g.offsets[-1]], g.curve("lips"))
+
+
+def test_bench_reads_the_step_times_from_the_log():
+    """meta.json holds no run times (reruns give the same bytes): bench speed takes a clip's
+    step times from the last ``step times`` line the process logs."""
+    from animepipe.bench.speed import step_times
+
+    log = ("2026-01-01 10:00:00,000 INFO animepipe.speech.align: aligned\n"
+           "2026-01-01 10:00:01,000 INFO animepipe.synthesis.synthesize: clip: step times phonemes 3.06 s, "
+           "prosody 0.09 s, emotion 0.71 s, search 0.25 s, post-processing 0.13 s, markers 0.28 s\n"
+           "2026-01-01 10:00:01,100 INFO animepipe.commands.synthesize: wrote out/\n")
+    assert step_times(log) == {"phonemes": 3.06, "prosody": 0.09, "emotion": 0.71, "search": 0.25,
+                               "post-processing": 0.13, "markers": 0.28}
+    assert step_times("no such line\n") == {}
