@@ -19,8 +19,9 @@ and the session sheet's transcripts):
 - ``search_s_10s_10x_graph``, ``peak_rss_mb_10x_graph``: the graph search of 10 s of speech
   (phones given) on a graph of ten times the paper preset's ~10,000 nodes, made by tiling the
   database's graph with small deterministic perturbations (0.5 % of each column's spread) of
-  every curve (:func:`tile_graph`), in a fresh process (its peak memory; one search: it takes
-  long enough); ``graph_nodes_10x`` its nodes.
+  every curve (:func:`tile_graph`), in a fresh process (its peak memory), the better of two
+  searches (the first also loads the compiled search from numba's cache);
+  ``search_s_10s_10x_graph_first`` the first; ``graph_nodes_10x`` its nodes.
 
 ``--against DIR`` runs the clip processes and the start-up with the code of another checkout
 (e.g. the commit before a change) in the same run as well, keys ending in ``_against``: on a
@@ -231,7 +232,7 @@ def tile_graph(graph, *, copies: int, seed: int = 0, jitter: float = 0.005):
                       min_candidates=graph.min_candidates)
 
 
-def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 1) -> dict:
+def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 2) -> dict:
     """In this process: the database's graph tiled to ``nodes``, the search of ``wav``'s phones."""
     import dataclasses
 
@@ -247,13 +248,13 @@ def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int 
     t0 = time.perf_counter()
     big = dataclasses.replace(base, graph=tile_graph(base.graph, copies=copies), _views={})
     build_s = time.perf_counter() - t0
-    best = None
+    times = []
     for _ in range(repeat):
         syn = synthesize(audio, db=big, phones=phones, name="speed")
-        s = float(syn.timings["search"])
-        best = s if best is None else min(best, s)
+        times.append(float(syn.timings["search"]))
     scale = 10.0 / audio.duration
-    return {"search_s_10s_10x_graph": round(best * scale, 4),
+    return {"search_s_10s_10x_graph": round(min(times) * scale, 4),
+            "search_s_10s_10x_graph_first": round(times[0] * scale, 4),
             "peak_rss_mb_10x_graph": round(peak_rss_mb(), 1),
             "graph_nodes_10x": len(big.graph), "graph_build_s_10x": round(build_s, 2),
             "search_input_s_10x": round(audio.duration, 2)}
