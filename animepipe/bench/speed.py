@@ -139,7 +139,9 @@ def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int
 
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        p = subprocess.Popen(cmd, env=_env(code), stdout=subprocess.DEVNULL, stderr=err)
+        # cwd: ``python -m`` puts the working folder first on sys.path, before PYTHONPATH
+        p = subprocess.Popen(cmd, env=_env(code), cwd=str(code) if code is not None else None,
+                             stdout=subprocess.DEVNULL, stderr=err)
         _, status, ru = os.wait4(p.pid, 0)  # this child's own rusage (not the children's maximum)
         wall = time.perf_counter() - t0
         p.returncode = os.waitstatus_to_exitcode(status)
