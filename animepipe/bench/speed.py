@@ -10,8 +10,8 @@ and the session sheet's transcripts):
   ``animepipe synthesize clip.wav --db DB -o OUT`` process (interpreter start, imports, the
   database opened, every step, the outputs written), with ``--transcript`` and without
   (phone recognition); ``wall_s_*`` the wall clock, ``peak_rss_mb_*`` the process's peak
-  memory, ``share_*`` each part's share of the wall clock (the steps of ``meta.json``'s
-  ``timings_s``; ``other``: interpreter start, imports, opening the database, writing);
+  memory, ``share_*`` each part's share of the wall clock (the step times the process logs,
+  :func:`step_times`; ``other``: interpreter start, imports, opening the database, writing);
 - ``startup_s``: wall clock of a process that imports the synthesis package and opens the
   database (interpreter start included), the best of three;
 - ``batch100_rtf_no_transcript``: audio seconds / wall clock of one ``animepipe synthesize
@@ -19,8 +19,9 @@ and the session sheet's transcripts):
 - ``search_s_10s_10x_graph``, ``peak_rss_mb_10x_graph``: the graph search of 10 s of speech
   (phones given) on a graph of ten times the paper preset's ~10,000 nodes, made by tiling the
   database's graph with small deterministic perturbations (0.5 % of each column's spread) of
-  every curve (:func:`tile_graph`), in a fresh process (its peak memory; one search: it takes
-  long enough); ``graph_nodes_10x`` its nodes.
+  every curve (:func:`tile_graph`), in a fresh process (its peak memory), the better of two
+  searches (the first also loads the compiled search from numba's cache);
+  ``search_s_10s_10x_graph_first`` the first; ``graph_nodes_10x`` its nodes.
 
 ``--against DIR`` runs the clip processes and the start-up with the code of another checkout
 (e.g. the commit before a change) in the same run as well, keys ending in ``_against``: on a
@@ -133,18 +134,20 @@ def _env(code: Path | None) -> dict:
 
 
 def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int, str]:
-    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, stderr's tail)."""
+    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, its stderr)."""
     import tempfile
 
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        p = subprocess.Popen(cmd, env=_env(code), stdout=subprocess.DEVNULL, stderr=err)
+        # cwd: ``python -m`` puts the working folder first on sys.path, before PYTHONPATH
+        p = subprocess.Popen(cmd, env=_env(code), cwd=str(code) if code is not None else None,
+                             stdout=subprocess.DEVNULL, stderr=err)
         _, status, ru = os.wait4(p.pid, 0)  # this child's own rusage (not the children's maximum)
         wall = time.perf_counter() - t0
         p.returncode = os.waitstatus_to_exitcode(status)
         err.seek(0)
-        tail = err.read()[-2000:].decode(errors="replace")
-    return wall, ru.ru_maxrss / 1024.0, p.returncode, tail
+        text = err.read().decode(errors="replace")
+    return wall, ru.ru_maxrss / 1024.0, p.returncode, text
 
 
 def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path, out: Path,
@@ -155,12 +158,24 @@ def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path
         cmd[5:5] = ["--transcript", transcript]
     wall, rss, rc, err = run_process(cmd, code=code)
     if rc != 0:
-        raise RuntimeError(f"synthesize failed ({rc}): {err}")
-    timings = json.loads((out / "meta.json").read_text())["timings_s"]
+        raise RuntimeError(f"synthesize failed ({rc}): {err[-2000:]}")
+    timings = step_times(err)
     shares = {k: float(timings.get(k, 0.0)) / wall for k in PARTS}
     shares["other"] = max(0.0, 1.0 - sum(shares.values()))
     return {"wall_s": round(wall, 3), "rtf": round(duration / wall, 2), "peak_rss_mb": round(rss, 1),
             "share": {k: round(v, 3) for k, v in shares.items()}}
+
+
+def step_times(log_text: str) -> dict[str, float]:
+    """The step times of the last ``<name>: step times phonemes 0.12 s, ...`` line of a
+    synthesize process's log (meta.json holds no run times: reruns give the same bytes)."""
+    import re
+
+    lines = [ln for ln in log_text.splitlines() if ": step times " in ln]
+    if not lines:
+        return {}
+    return {m.group(1): float(m.group(2))
+            for m in re.finditer(r"([A-Za-z-]+) ([0-9.]+) s", lines[-1].split(": step times ", 1)[1])}
 
 
 def startup_seconds(db: Path, *, code: Path | None, repeat: int = 3) -> float:
@@ -171,7 +186,7 @@ def startup_seconds(db: Path, *, code: Path | None, repeat: int = 3) -> float:
     for _ in range(repeat):
         wall, _, rc, err = run_process([sys.executable, "-c", src], code=code)
         if rc != 0:
-            raise RuntimeError(f"start-up failed: {err}")
+            raise RuntimeError(f"start-up failed: {err[-2000:]}")
         best = wall if best is None else min(best, wall)
     return float(best)
 
@@ -219,7 +234,7 @@ def tile_graph(graph, *, copies: int, seed: int = 0, jitter: float = 0.005):
                       min_candidates=graph.min_candidates)
 
 
-def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 1) -> dict:
+def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int = 2) -> dict:
     """In this process: the database's graph tiled to ``nodes``, the search of ``wav``'s phones."""
     import dataclasses
 
@@ -235,13 +250,13 @@ def search_10x(db: Path, wav: Path, transcript: str, *, nodes: int, repeat: int 
     t0 = time.perf_counter()
     big = dataclasses.replace(base, graph=tile_graph(base.graph, copies=copies), _views={})
     build_s = time.perf_counter() - t0
-    best = None
+    times = []
     for _ in range(repeat):
         syn = synthesize(audio, db=big, phones=phones, name="speed")
-        s = float(syn.meta["timings_s"]["search"])
-        best = s if best is None else min(best, s)
+        times.append(float(syn.timings["search"]))
     scale = 10.0 / audio.duration
-    return {"search_s_10s_10x_graph": round(best * scale, 4),
+    return {"search_s_10s_10x_graph": round(min(times) * scale, 4),
+            "search_s_10s_10x_graph_first": round(times[0] * scale, 4),
             "peak_rss_mb_10x_graph": round(peak_rss_mb(), 1),
             "graph_nodes_10x": len(big.graph), "graph_build_s_10x": round(build_s, 2),
             "search_input_s_10x": round(audio.duration, 2)}
@@ -287,7 +302,7 @@ def run(args) -> dict:
                "--db", str(db), "-o", str(work / "batch")]
         wall, rss, rc, err = run_process(cmd, code=code_self)
         if rc != 0:
-            raise RuntimeError(f"batch failed ({rc}): {err}")
+            raise RuntimeError(f"batch failed ({rc}): {err[-2000:]}")
         fig["batch100_rtf_no_transcript"] = round(total / wall, 2)
         fig["batch_clips"], fig["batch_audio_s"], fig["batch_wall_s"] = n, round(total, 1), round(wall, 2)
         fig["batch_peak_rss_mb"] = round(rss, 1)

@@ -52,10 +52,18 @@ Methods
 -------
 ``exact``
     Dynamic programming (Viterbi) over the chain of candidate sets: the global optimum. Per
-    step a compiled scan finds each target's cheapest jump, visiting states in order of cost
-    and stopping once no state can win even with a zero jump cost; graph edges are then
-    checked for every target. Every (input phone, candidate) DTW is computed in one parallel
-    numba call beforehand (:func:`animepipe.dtw.dtw_costs_flat`).
+    step each target's cheapest jump comes from a branch and bound over a k-d tree of the
+    states' end frames (:func:`jump_values`: subtrees and leaf rows whose lower bound exceeds
+    the best value found are skipped; the values and winners are the plain scan's bit for
+    bit, ties included); graph edges are then checked for every target. The forward pass is
+    shared by the path and the min-marginals. Audio costs: only those that can matter are
+    computed (:func:`prune`): the min-marginals with every audio cost at 0 bound each
+    candidate's from below; the true costs of paths through every step's ``n_best`` lowest
+    candidates bound the ``n_best``-th min-marginal of every step from above; a candidate
+    whose bound exceeds that is on no path that decides the result and is dropped before its
+    DTW is computed (:func:`animepipe.dtw.dtw_costs_flat`, one parallel numba call for the
+    rest). The result is the exhaustive search's, bit for bit (``tests/synthesis/test_search.py``);
+    with ``max_candidates``, another ``rank`` or ranking terms every DTW is computed.
 ``windowed``
     The paper's search: a priority-queue branch and bound (best-first, with an admissible
     bound from the cheapest remaining audio costs) over ``lookahead`` phones at a time,
@@ -73,7 +81,9 @@ max_candidates=None, group="lips") -> SearchResult``
 ``search_table(graph, phones_df, features, *, features_rate, emotion, **kw)``: the same from an
     alignment's phone table and the utterance's prosody features.
 ``min_marginals(problem) -> list of (K_i,) arrays`` (best path cost through each candidate);
-``prepare(graph, ...) -> SearchProblem`` (candidates, audio costs, transition matrices) and
+``jump_values(best, states, targets, w1, w2) -> (values, winners)`` (the cheapest jump into each
+target); ``prune(problem, n_best=1) -> (reduced, full)`` (see ``exact`` above);
+``prepare(graph, ..., audio="exact") -> SearchProblem`` (candidates, audio costs, transition matrices) and
 ``path_cost(problem, path) -> SearchResult`` (cost of any node path), ``brute_force(problem)``
 (reference, small problems only).
 
@@ -99,7 +109,7 @@ import numpy as np
 import pandas as pd
 
 from animepipe.database.graph import PROSODY, AnimeGraph, phone_curves
-from animepipe.dtw import dtw_costs_flat, njit
+from animepipe.dtw import dtw_costs_flat, njit, prange
 from animepipe.synthesis.params import SearchParams
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
 
@@ -162,6 +172,9 @@ class SearchProblem:
     first: np.ndarray | None = None
     extra: list[np.ndarray] | None = None
     _trans: dict = field(default_factory=dict, repr=False)
+    _trees: dict = field(default_factory=dict, repr=False, init=False)
+    _fwd: tuple | None = field(default=None, repr=False, init=False)
+    _deferred: tuple | None = field(default=None, repr=False, init=False)
 
     def __post_init__(self) -> None:
         if self.last is None:
@@ -309,8 +322,17 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
             jump_metric: str = _D.jump_metric, duration_weight: float = _D.duration_weight,
             silence_weight: float = _D.silence_weight, context_weight: float = _D.context_weight,
             context_width: int = _D.context_width, context_viseme_cost: float = _D.context_viseme_cost,
-            emotion_weight: float = _D.emotion_weight) -> SearchProblem:
-    """Candidates and audio costs for each input phone (see :func:`search` for the parameters)."""
+            emotion_weight: float = _D.emotion_weight, audio: str = "exact") -> SearchProblem:
+    """Candidates and audio costs for each input phone (see :func:`search` for the parameters).
+
+    ``audio="deferred"`` leaves every audio cost at 0 (a lower bound) and keeps what the DTW
+    needs, for :func:`prune` (the exact search computes only the costs that can matter).
+    """
+    mode = audio
+    if mode not in ("exact", "deferred"):
+        raise ValueError(f"audio must be 'exact' or 'deferred', got {mode!r}")
+    if mode == "deferred" and max_candidates is not None:
+        raise ValueError("max_candidates needs every audio cost: audio='exact'")
     if jump_metric not in JUMP_METRICS:
         raise ValueError(f"jump_metric must be one of {JUMP_METRICS}, got {jump_metric!r}")
     if min(duration_weight, silence_weight, context_weight, emotion_weight) < 0:
@@ -334,16 +356,14 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
             raise ValueError(f"prosody of phone {i} ({p}) must be (n >= 1, {flat.shape[1]}), got {c.shape}")
         cands.append(graph.candidates(p, emotion))
         curves.append(c)
-    audio = []
-    if phones:
+    deferred = (np.concatenate(curves) if phones else np.zeros((0, flat.shape[1])),
+                np.concatenate([[0], np.cumsum([len(c) for c in curves])]).astype(np.int64), flat, offsets)
+    if mode == "deferred":
+        costs = [np.zeros(len(c)) for c in cands]
+    else:
         # Every (input phone, candidate) DTW in one parallel call.
-        xo = np.concatenate([[0], np.cumsum([len(c) for c in curves])])
-        sizes = np.array([len(c) for c in cands])
-        step = np.repeat(np.arange(len(cands)), sizes)
-        ids = np.concatenate(cands)
-        costs = dtw_costs_flat(np.concatenate(curves), xo[step], xo[step + 1], flat, offsets[ids],
-                               offsets[ids + 1])
-        audio = np.split(costs, np.cumsum(sizes)[:-1])
+        costs = _audio_costs(deferred, [np.arange(len(c)) for c in cands], cands)
+    audio = costs
     if max_candidates is not None:
         for i, (ids, cost) in enumerate(zip(cands, audio)):
             if len(ids) > max_candidates:
@@ -358,9 +378,23 @@ def prepare(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], 
                              viseme_cost=float(context_viseme_cost))
         extra = [x + y for x, y in zip(extra, ctx)]
     last, first = _marker_frames(graph, group) if jump_metric == "marker" else (None, None)
-    return SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
-                         fallback=np.array([p not in present for p in phones], dtype=bool),
-                         weights=weights, group=group, last=last, first=first, extra=extra)
+    problem = SearchProblem(graph=graph, phones=phones, candidates=cands, audio=audio,
+                            fallback=np.array([p not in present for p in phones], dtype=bool),
+                            weights=weights, group=group, last=last, first=first, extra=extra)
+    problem._deferred = deferred if mode == "deferred" else None
+    return problem
+
+
+def _audio_costs(deferred: tuple, which: list[np.ndarray], cands: list[np.ndarray]) -> list[np.ndarray]:
+    """DTW costs of the candidates ``cands[i][which[i]]`` of every phone i, in one parallel call."""
+    xflat, xo, flat, offsets = deferred
+    sizes = np.array([len(w) for w in which], dtype=np.int64)
+    if sizes.sum() == 0:
+        return [np.zeros(0) for _ in which]
+    step = np.repeat(np.arange(len(which)), sizes)
+    ids = np.concatenate([c[w] for c, w in zip(cands, which)])
+    costs = dtw_costs_flat(xflat, xo[step], xo[step + 1], flat, offsets[ids], offsets[ids + 1])
+    return np.split(costs, np.cumsum(sizes)[:-1])
 
 
 def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float = 0.0) -> SearchResult:
@@ -401,11 +435,13 @@ def path_cost(problem: SearchProblem, path, *, method: str = "", seconds: float 
 # --------------------------------------------------------------------------- methods
 @njit(cache=True, nogil=True)
 def _jump_step(best_sorted, order, last, first, w1, w2):
-    """Best jump into each target: min over states a of best[a] + w1 + w2 * RMS(last[a], first[b]).
+    """Best jump into each target by a plain scan (the reference of :func:`_jump_step_tree`).
 
-    States come sorted by cost (``best_sorted``, ``order`` = their candidate indices, ``last`` in
-    that order), so the scan for a target stops at the first state that cannot win even with a
-    zero jump cost. Returns (value (K_b,), winning candidate index (K_b,)).
+    min over states a of best[a] + w1 + w2 * RMS(last[a], first[b]). States come sorted by cost
+    (``best_sorted``, ``order`` = their candidate indices, ``last`` in that order), so the scan
+    for a target stops at the first state that cannot win even with a zero jump cost. Returns
+    (value (K_b,), winning candidate index (K_b,)); of equal values the first state in that
+    order wins.
     """
     n_a, k = last.shape
     n_b = first.shape[0]
@@ -432,34 +468,272 @@ def _jump_step(best_sorted, order, last, first, w1, w2):
     return val, arg
 
 
-def _exact(problem: SearchProblem) -> np.ndarray:
-    """Viterbi over the candidate chain; returns the candidate index per step.
+#: rows per leaf of the jump step's k-d tree
+_LEAF = 64
 
-    Per step, jumps come from :func:`_jump_step` (a compiled scan that stops early, exact
-    because jump costs are non-negative) and graph edges (cost 0) are then checked for every
-    target, so no candidate x candidate matrix is built.
+
+@njit(cache=True, nogil=True)
+def _kd_tree(pts, leaf_size):
+    """k-d tree over the rows of ``pts`` (n, k): median splits of the widest side.
+
+    Returns ``perm`` (n,) (node ``j`` holds rows ``perm[start[j]:end[j]]``), per node its
+    bounding box ``lo``, ``hi`` (m, k), ``start``, ``end``, children ``left``, ``right`` (-1 for
+    a leaf), and per leaf its centre ``cen`` (m, k, the mean row) and per slot q the distance
+    ``rho[q]`` of row ``perm[q]`` from its leaf's centre.
     """
+    n, k = pts.shape
+    cap = 2 * (n // max(leaf_size // 2, 1) + 1) + 1
+    perm = np.arange(n)
+    lo = np.empty((cap, k))
+    hi = np.empty((cap, k))
+    start = np.empty(cap, np.int64)
+    end = np.empty(cap, np.int64)
+    left = np.full(cap, -1, np.int64)
+    right = np.full(cap, -1, np.int64)
+    m = 1
+    start[0], end[0] = 0, n
+    stack = np.empty(cap, np.int64)
+    stack[0] = 0
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        s, e = start[node], end[node]
+        for d in range(k):
+            a = pts[perm[s], d]
+            b = a
+            for q in range(s + 1, e):
+                v = pts[perm[q], d]
+                a = min(a, v)
+                b = max(b, v)
+            lo[node, d] = a
+            hi[node, d] = b
+        if e - s <= leaf_size:
+            continue
+        wd = 0
+        for d in range(1, k):
+            if hi[node, d] - lo[node, d] > hi[node, wd] - lo[node, wd]:
+                wd = d
+        if hi[node, wd] <= lo[node, wd]:
+            continue  # all rows equal: one leaf
+        sub = perm[s:e].copy()
+        o = np.argsort(pts[sub, wd], kind="mergesort")
+        perm[s:e] = sub[o]
+        mid = (s + e) // 2
+        left[node], right[node] = m, m + 1
+        start[m], end[m], start[m + 1], end[m + 1] = s, mid, mid, e
+        stack[top], stack[top + 1] = m, m + 1
+        top += 2
+        m += 2
+    cen = np.zeros((m, k))
+    rho = np.zeros(n)
+    for node in range(m):
+        if left[node] >= 0:
+            continue
+        s, e = start[node], end[node]
+        for q in range(s, e):
+            for d in range(k):
+                cen[node, d] += pts[perm[q], d]
+        for d in range(k):
+            cen[node, d] /= e - s
+        for q in range(s, e):
+            t2 = 0.0
+            for d in range(k):
+                t = pts[perm[q], d] - cen[node, d]
+                t2 += t * t
+            rho[q] = np.sqrt(t2)
+    return perm, lo[:m], hi[:m], start[:m], end[:m], left[:m], right[:m], cen[:m], rho
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_bound(base, lo, hi, node, y, b, w2, inv_k):
+    """``base + w2 * RMS distance`` from target row ``y[b]`` to the node's box: a lower bound,
+    in floating point too (each rounded step is monotone), of the value of every row in it."""
+    s = 0.0
+    for d in range(y.shape[1]):
+        if y[b, d] < lo[node, d]:
+            t = lo[node, d] - y[b, d]
+            s += t * t
+        elif y[b, d] > hi[node, d]:
+            t = y[b, d] - hi[node, d]
+            s += t * t
+    return base + w2 * np.sqrt(s * inv_k)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _jump_step_tree(best, pts, targets, w1, w2, perm, lo, hi, start, end, left, right, cen, rho):
+    """:func:`_jump_step`'s values and winners (bit for bit, ties included) by branch and bound.
+
+    Per target, a depth-first walk of the states' k-d tree (:func:`_kd_tree` of ``pts``, the
+    states' rows in candidate order; ``best`` their costs) skips a subtree whose bound (least
+    cost in it + the jump cost to its box) exceeds the best value found; in a leaf, its rows
+    are taken in order of ``best - c * rho`` (c = w2 / sqrt(k)): by the triangle inequality
+    ``best[a] + w1 + c * (|y - centre| - rho[a])`` bounds row a's value from below, so the scan
+    stops at the first row whose bound exceeds the best value by more than rounding could
+    (a relative 1e-9). A row is taken over an equal value only when it comes earlier in the
+    order of ``best`` (stable), as in the plain scan. Targets run in parallel.
+    """
+    n_a, k = pts.shape
+    n_b = targets.shape[0]
+    m = lo.shape[0]
+    order = np.argsort(best, kind="mergesort")
+    rank = np.empty(n_a, np.int64)
+    for q in range(n_a):
+        rank[order[q]] = q
+    inv_k = 1.0 / k
+    cc = w2 * np.sqrt(inv_k)
+    lperm = perm.copy()
+    key = np.empty(n_a)
+    minb = np.empty(m)
+    for node in range(m - 1, -1, -1):  # children come after their parent
+        if left[node] < 0:
+            s, e = start[node], end[node]
+            kk = np.empty(e - s)
+            mb = np.inf
+            for q in range(e - s):
+                kk[q] = best[perm[s + q]] - cc * rho[s + q]
+                mb = min(mb, best[perm[s + q]])
+            o = np.argsort(kk, kind="mergesort")
+            for q in range(e - s):
+                lperm[s + q] = perm[s + o[q]]
+                key[s + q] = kk[o[q]]
+            minb[node] = mb
+        else:
+            minb[node] = min(minb[left[node]], minb[right[node]])
+    val = np.empty(n_b)
+    arg = np.empty(n_b, dtype=np.int64)
+    n_chunks = min(n_b, 64)
+    for c in prange(n_chunks):
+        stack = np.empty(m, np.int64)
+        for b in range(c * n_b // n_chunks, (c + 1) * n_b // n_chunks):
+            bv = np.inf
+            ba = -1
+            br = n_a
+            margin = 0.0
+            stack[0] = 0
+            top = 1
+            while top > 0:
+                top -= 1
+                node = stack[top]
+                if _box_bound(minb[node] + w1, lo, hi, node, targets, b, w2, inv_k) > bv:
+                    continue
+                if left[node] < 0:
+                    t2 = 0.0
+                    for d in range(k):
+                        t = cen[node, d] - targets[b, d]
+                        t2 += t * t
+                    dc = w1 + cc * np.sqrt(t2)
+                    for q in range(start[node], end[node]):
+                        if key[q] + dc > bv + margin:
+                            break
+                        a = lperm[q]
+                        base = best[a] + w1
+                        if base > bv:
+                            continue
+                        s = 0.0
+                        for d in range(k):
+                            t = pts[a, d] - targets[b, d]
+                            s += t * t
+                        v = base + w2 * np.sqrt(s * inv_k)
+                        if v < bv or (v == bv and rank[a] < br):
+                            bv = v
+                            ba = a
+                            br = rank[a]
+                            margin = 1e-9 * (1.0 + abs(bv))
+                    continue
+                lc, rc = left[node], right[node]
+                fl = _box_bound(minb[lc] + w1, lo, hi, lc, targets, b, w2, inv_k)
+                fr = _box_bound(minb[rc] + w1, lo, hi, rc, targets, b, w2, inv_k)
+                first, second, f1, f2 = (lc, rc, fl, fr) if fl <= fr else (rc, lc, fr, fl)
+                if f2 <= bv:  # the farther child is popped last
+                    stack[top] = second
+                    top += 1
+                if f1 <= bv:
+                    stack[top] = first
+                    top += 1
+            val[b] = bv
+            arg[b] = ba
+    return val, arg
+
+
+def jump_values(best: np.ndarray, states: np.ndarray, targets: np.ndarray, w1: float, w2: float, *,
+                tree: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The cheapest jump into each target: ``min_a best[a] + w1 + w2 * RMS(states[a], targets[b])``.
+
+    Parameters
+    ----------
+    best : ndarray, shape (K_a,)
+        Cost of each state.
+    states : ndarray, shape (K_a, k)
+        Each state's end frame (C order, float64).
+    targets : ndarray, shape (K_b, k)
+        Each target's start frame.
+    tree : tuple, optional
+        :func:`_kd_tree` of ``states`` (reused where the same states recur).
+
+    Returns
+    -------
+    value : ndarray, shape (K_b,)
+    winner : ndarray of int64, shape (K_b,)
+        The state reaching each target at that value; of equal values, the first state in
+        the stable order of ``best``. Bit for bit what the plain scan (:func:`_jump_step`)
+        gives, by a pruned search (branch and bound on a k-d tree, exact).
+    """
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    if tree is None:
+        tree = _kd_tree(states, _LEAF)
+    return _jump_step_tree(np.ascontiguousarray(best, dtype=np.float64), states,
+                           np.ascontiguousarray(targets, dtype=np.float64), float(w1), float(w2), *tree)
+
+
+def _tree(problem: SearchProblem, i: int, which: str) -> tuple:
+    """The k-d tree of the end frames (``which="last"``) or start frames (``"first"``) of the
+    candidates of phone i, shared by the steps whose candidates are the same nodes."""
+    c = problem.candidates[i]
+    key = (which, c.tobytes())
+    hit = problem._trees.get(key)
+    if hit is None:
+        rows = problem.last if which == "last" else problem.first
+        hit = problem._trees[key] = _kd_tree(np.ascontiguousarray(rows[c], dtype=np.float64), _LEAF)
+    return hit
+
+
+def _forward(problem: SearchProblem) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The forward Viterbi pass: per step the least cost of reaching each candidate (its own
+    cost included) and the candidate of the previous step it is reached from (``back``,
+    n - 1 arrays). Computed once per problem (the path and the min-marginals share it).
+
+    Per step, jumps come from :func:`jump_values` (exact branch and bound) and graph edges
+    (cost 0) are then checked for every target, so no candidate x candidate matrix is built;
+    an edge wins over a jump of equal cost.
+    """
+    if problem._fwd is not None:
+        return problem._fwd
     g, (w1, w2, _) = problem.graph, problem.weights
-    n = problem.n
-    last_all, first_all = problem.last, problem.first
     best = problem.unary(0)
-    back = []
-    for i in range(n - 1):
+    fwd, back = [best], []
+    for i in range(problem.n - 1):
         a, b = problem.candidates[i], problem.candidates[i + 1]
-        order = np.argsort(best, kind="stable")
-        val, arg = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
-                              np.ascontiguousarray(first_all[b]), w1, w2)
+        val, arg = jump_values(best, problem.last[a], problem.first[b], w1, w2,
+                               tree=_tree(problem, i, "last"))
         # Graph edges: b's predecessor among this step's candidates reaches b for free.
-        pred = g.prev_[b]
-        pos = np.minimum(np.searchsorted(a, pred), len(a) - 1)
-        hit = np.flatnonzero((pred >= 0) & (a[pos] == pred))
-        better = hit[best[pos[hit]] <= val[hit]]
-        val[better] = best[pos[better]]
-        arg[better] = pos[better]
+        hb, ha = _edge_into(g, a, b)
+        better = best[ha] <= val[hb]
+        val[hb[better]] = best[ha[better]]
+        arg[hb[better]] = ha[better]
         best = val + problem.unary(i + 1)
+        fwd.append(best)
         back.append(arg)
+    problem._fwd = (fwd, back)
+    return problem._fwd
+
+
+def _exact(problem: SearchProblem) -> np.ndarray:
+    """Viterbi over the candidate chain (:func:`_forward`); returns the candidate index per step."""
+    n = problem.n
+    fwd, back = _forward(problem)
     idx = np.empty(n, dtype=np.int64)
-    idx[-1] = int(np.argmin(best))
+    idx[-1] = int(np.argmin(fwd[-1]))
     for i in range(n - 2, -1, -1):
         idx[i] = back[i][idx[i + 1]]
     return idx
@@ -473,37 +747,114 @@ def _edge_into(graph: AnimeGraph, a: np.ndarray, b: np.ndarray) -> tuple[np.ndar
     return hit, pos[hit]
 
 
+def _backward(problem: SearchProblem) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The backward Viterbi pass: per step the least cost from each candidate to the end (its
+    own cost excluded) and the candidate of the next step it continues to (n - 1 arrays)."""
+    g, (w1, w2, _) = problem.graph, problem.weights
+    bwd, nxt = [np.zeros(len(problem.candidates[-1]))], []
+    for i in range(problem.n - 2, -1, -1):
+        a, b = problem.candidates[i], problem.candidates[i + 1]
+        h = bwd[0] + problem.unary(i + 1)  # cost from step i+1 on, entering candidate b
+        # RMS(last[a], first[b]) is symmetric, so the same search runs backwards.
+        val, arg = jump_values(h, problem.first[b], problem.last[a], w1, w2,
+                               tree=_tree(problem, i + 1, "first"))
+        hb, ha = _edge_into(g, a, b)  # a node has one successor: ha holds no repeats
+        edge = h[hb] <= val[ha]
+        val[ha[edge]] = h[hb[edge]]
+        arg[ha[edge]] = hb[edge]
+        bwd.insert(0, val)
+        nxt.insert(0, arg)
+    return bwd, nxt
+
+
 def min_marginals(problem: SearchProblem) -> list[np.ndarray]:
     """Per step, each candidate's min-marginal: the cost of the best path forced through it.
 
-    A forward and a backward Viterbi pass (the same exact scan as :func:`_exact`);
-    ``out[i][c]`` is the least total cost of any path whose node at step i is candidate c, so
-    the minimum of every ``out[i]`` is the optimum.
+    A forward (:func:`_forward`, shared with :func:`_exact`) and a backward Viterbi pass
+    (:func:`_backward`, the same exact search); ``out[i][c]`` is the least total cost of any
+    path whose node at step i is candidate c, so the minimum of every ``out[i]`` is the optimum.
     """
-    g, (w1, w2, _) = problem.graph, problem.weights
-    n = problem.n
-    last_all, first_all = problem.last, problem.first
-    fwd = [problem.unary(0)]
-    for i in range(n - 1):
-        a, b, best = problem.candidates[i], problem.candidates[i + 1], fwd[-1]
-        order = np.argsort(best, kind="stable")
-        val, _ = _jump_step(best[order], order, np.ascontiguousarray(last_all[a[order]]),
-                            np.ascontiguousarray(first_all[b]), w1, w2)
-        hb, ha = _edge_into(g, a, b)
-        val[hb] = np.minimum(val[hb], best[ha])
-        fwd.append(val + problem.unary(i + 1))
-    bwd = [np.zeros(len(problem.candidates[-1]))]
-    for i in range(n - 2, -1, -1):
-        a, b = problem.candidates[i], problem.candidates[i + 1]
-        h = bwd[0] + problem.unary(i + 1)  # cost from step i+1 on, entering candidate b
-        order = np.argsort(h, kind="stable")
-        # RMS(last[a], first[b]) is symmetric, so the same scan runs backwards.
-        val, _ = _jump_step(h[order], order, np.ascontiguousarray(first_all[b[order]]),
-                            np.ascontiguousarray(last_all[a]), w1, w2)
-        hb, ha = _edge_into(g, a, b)
-        np.minimum.at(val, ha, h[hb])
-        bwd.insert(0, val)
+    fwd, _ = _forward(problem)
+    bwd, _ = _backward(problem)
     return [f + b for f, b in zip(fwd, bwd)]
+
+
+#: relative and absolute slack of the pruning bound (far above the rounding of a path's cost)
+_PRUNE_SLACK = 1e-9
+
+
+def prune(problem: SearchProblem, *, n_best: int = 1) -> tuple[SearchProblem, SearchProblem]:
+    """The audio costs that can matter, computed; the candidates that cannot, dropped (exact).
+
+    ``problem`` comes from :func:`prepare` with ``audio="deferred"`` (every audio cost 0, a
+    lower bound of a DTW cost). The min-marginals under those bounds, ``mm_lb``, bound every
+    candidate's true min-marginal from below. Through each of the ``n_best`` candidates of
+    lowest ``mm_lb`` at every step runs a path (the bounds' best one through it) whose true
+    cost is computed; the largest, ``T``, is at least the ``n_best``-th smallest true
+    min-marginal of every step. A candidate with ``mm_lb > T`` (plus a relative 1e-9) is
+    therefore on no path of cost <= T: not on the optimum, not among any step's ``n_best``
+    alternatives, and on no path that decides either, so dropping it changes neither the
+    chosen path nor the alternatives nor their costs (bit for bit: the values that decide
+    them are the same sums). Only the kept candidates' DTW costs are computed.
+
+    Returns
+    -------
+    reduced : SearchProblem
+        The kept candidates with their exact audio costs, for :func:`_exact` and
+        :func:`min_marginals`.
+    full : SearchProblem
+        Every candidate; audio costs exact where kept, 0 (the bound) where dropped; for
+        :func:`path_cost` (which reads the path's own, kept, nodes) and the candidate counts.
+    """
+    if problem._deferred is None:
+        raise ValueError("prune needs a problem prepared with audio='deferred'")
+    g, (w1, w2, w3) = problem.graph, problem.weights
+    n, k = problem.n, max(1, int(n_best))
+    fwd, back = _forward(problem)
+    bwd, nxt = _backward(problem)
+    mm = [f + b for f, b in zip(fwd, bwd)]
+    # Paths through the k candidates of lowest bound at every step: (P, n) candidate indices.
+    starts = [(i, c) for i in range(n) for c in np.argsort(mm[i], kind="stable")[:k]]
+    idx = np.empty((len(starts), n), dtype=np.int64)
+    idx[np.arange(len(starts)), [i for i, _ in starts]] = [c for _, c in starts]
+    at = np.array([i for i, _ in starts])
+    for j in range(n - 2, -1, -1):  # backwards from each start through the forward pointers
+        rows = at > j
+        idx[rows, j] = back[j][idx[rows, j + 1]]
+    for j in range(1, n):  # forwards from each start through the backward pointers
+        rows = at < j
+        idx[rows, j] = nxt[j - 1][idx[rows, j - 1]]
+    # Their true costs: the DTW of the nodes they use, then equation 2 per path.
+    used = [np.unique(idx[:, j]) for j in range(n)]
+    exact = _audio_costs(problem._deferred, used, problem.candidates)
+    audio = [np.zeros(len(c)) for c in problem.candidates]
+    known = [np.zeros(len(c), dtype=bool) for c in problem.candidates]
+    for j in range(n):
+        audio[j][used[j]] = exact[j]
+        known[j][used[j]] = True
+    nodes = np.stack([problem.candidates[j][idx[:, j]] for j in range(n)], axis=1)
+    cost = sum(w3 * audio[j][idx[:, j]] + problem.extra[j][idx[:, j]] for j in range(n))
+    if n > 1:
+        jump = g.next_[nodes[:, :-1]] != nodes[:, 1:]
+        d = problem.last[nodes[:, :-1]] - problem.first[nodes[:, 1:]]
+        rms = np.sqrt(np.mean(d * d, axis=2))
+        cost = cost + np.sum(np.where(jump, w1 + w2 * rms, 0.0), axis=1)
+    bound = float(np.max(cost))
+    bound += _PRUNE_SLACK * (1.0 + abs(bound))
+    keep = [m <= bound for m in mm]
+    for j in range(n):
+        keep[j] |= known[j]
+    todo = [np.flatnonzero(kp & ~kn) for kp, kn in zip(keep, known)]
+    for j, cst in enumerate(_audio_costs(problem._deferred, todo, problem.candidates)):
+        audio[j][todo[j]] = cst
+    full = dataclasses.replace(problem, audio=audio, _trans={})
+    kept = [np.flatnonzero(kp) for kp in keep]
+    reduced = dataclasses.replace(problem, candidates=[c[w] for c, w in zip(problem.candidates, kept)],
+                                  audio=[a[w] for a, w in zip(audio, kept)],
+                                  extra=[x[w] for x, w in zip(problem.extra, kept)], _trans={})
+    log.debug("search pruning: bound %.6g, %d of %d candidates kept", bound, sum(len(w) for w in kept),
+              sum(len(c) for c in problem.candidates))
+    return reduced, full
 
 
 def _window(problem: SearchProblem, s: int, e: int, start: np.ndarray | None) -> np.ndarray:
@@ -693,16 +1044,25 @@ def search(graph: AnimeGraph, *, phones: list[str], prosody: list[np.ndarray], e
     if lookahead < 1:
         raise ValueError(f"lookahead must be >= 1, got {lookahead}")
     t0 = time.perf_counter()
+    # The exact search computes only the audio costs that can matter (:func:`prune`), where
+    # nothing else needs every candidate's: no max_candidates, a ranking by min-marginals of
+    # the search's own objective.
+    deferred = method == "exact" and max_candidates is None and (
+        n_best <= 1 or (rank == "marginal" and not rank_context_weight and not rank_duration_weight))
     problem = prepare(graph, phones=phones, prosody=prosody, emotion=emotion, weights=weights,
                       max_candidates=max_candidates, group=group, jump_metric=jump_metric,
                       duration_weight=duration_weight, silence_weight=silence_weight,
                       context_weight=context_weight, context_width=context_width,
-                      context_viseme_cost=context_viseme_cost, emotion_weight=emotion_weight)
+                      context_viseme_cost=context_viseme_cost, emotion_weight=emotion_weight,
+                      audio="deferred" if deferred else "exact")
     if problem.n == 0:
         return path_cost(problem, [], method=method)
+    full = problem
+    if deferred:
+        problem, full = prune(problem, n_best=n_best)
     idx = _exact(problem) if method == "exact" else _windowed(problem, int(lookahead))
     path = np.array([problem.candidates[i][j] for i, j in enumerate(idx)], dtype=np.int64)
-    result = path_cost(problem, path, method=method)
+    result = path_cost(full, path, method=method)
     if n_best > 1:
         ranked = problem
         if rank_context_weight or rank_duration_weight:
