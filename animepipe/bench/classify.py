@@ -17,6 +17,11 @@ workdir (``classify_cache/``); ``--quick`` uses actors 01-04 and the tiny simula
 The real-speech classifier (:mod:`animepipe.emotion.real`), leave one actor out on RAVDESS,
 each test clip alone (no statistics of the test speaker):
 
+Each figure with a ``_ci95`` companion: the 95 % percentile bootstrap interval over the clips
+(2000 resamples). ``previous_...``: the same folds for the model before issue #20's second
+round (the 507 features without :func:`~animepipe.emotion.features.voice_features`, C 0.05, no
+class weights, corpus z-scores), and ``..._minus_previous`` (``_ci95``) the paired difference.
+
 - ``lao{4,8}_one_file`` / ``..._uar``: accuracy / unweighted average recall (argmax);
   ``lao4_one_file_decided``: accuracy of ``predict`` (with its "neutral" fallback);
 - ``lao{4,8}_speaker_adapted`` / ``..._uar``: the test actor's clips as one batch;
@@ -24,7 +29,8 @@ each test clip alone (no statistics of the test speaker):
 - ``urdu4_uar`` / ``urdu4_accuracy``: Urdu (``real2/emotion/urdu``, natural speech) by the
   model trained on all RAVDESS actors of the run; ``urdu4_speaker_adapted_uar`` with each
   Urdu speaker's clips as a batch;
-- ``baseline_mfcc_lao4_one_file`` (``_uar``): MFCC mean/std + RBF SVC, the same folds;
+- ``baseline_mfcc_lao4_one_file`` (``_uar``): MFCC mean/std + RBF SVC, the same folds, and
+  ``lao4_one_file_minus_baseline_mfcc`` the paired difference;
 - ``descriptor_peak_rss_mb``: peak memory of a fresh process loading the ``best``
   descriptors (with frames) of every RAVDESS clip of the run;
 - ``real_seconds_per_file``: features + prediction of one clip, median of 5 (warm).
@@ -197,7 +203,13 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     import pandas as pd
 
     from animepipe.audio import read_audio
-    from animepipe.emotion.evaluate_real import cross_corpus, leave_one_speaker_out_both, mfcc_baseline_lao
+    from animepipe.emotion.evaluate_real import (
+        cross_corpus,
+        leave_one_speaker_out_both,
+        mfcc_baseline_lao,
+        paired_bootstrap,
+    )
+    from animepipe.emotion.features import N_BEST, N_RELATIVE
     from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, describe_real
     from animepipe.emotion.table1 import RAVDESS_EMOTIONS
 
@@ -210,25 +222,42 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     out["real_features_seconds"] = round(t["seconds"], 1)
     labels = np.asarray(tab["emotion"], dtype=object)
     spk = np.asarray([f"actor{a:02d}" for a in tab["actor"]], dtype=object)
+    n_prev = N_BEST + N_RELATIVE
 
     def make():
         return RealSpeechClassifier(seed=seed)
 
+    def make_previous():  # the model before the voice features, pitch groups, class weights and C choice
+        return RealSpeechClassifier(C=0.05, class_weight=None, pitch_groups=False, seed=seed)
+
     four = np.isin(labels, list(REAL_CLASSES))
     for ncls, sel, classes in ((4, four, list(REAL_CLASSES)), (8, np.ones(len(labels), bool),
                                                                list(RAVDESS_EMOTIONS.values()))):
-        one, ada = leave_one_speaker_out_both(make, x[sel], labels[sel], spk[sel], classes=classes)
-        out.update(one.figures(f"lao{ncls}_one_file"))
-        out.update(ada.figures(f"lao{ncls}_speaker_adapted"))
+        with timer() as t:
+            one, ada = leave_one_speaker_out_both(make, x[sel], labels[sel], spk[sel], classes=classes)
+        out[f"lao{ncls}_seconds"] = round(t["seconds"], 1)
+        out.update(one.figures(f"lao{ncls}_one_file", ci=True))
+        out.update(ada.figures(f"lao{ncls}_speaker_adapted", ci=True))
         out["ece" if ncls == 4 else "ece_lao8"] = round(one.ece(), 4)
+        out["ece_ci95" if ncls == 4 else "ece_lao8_ci95"] = one.bootstrap("ece")
+        prev, _ = leave_one_speaker_out_both(make_previous, x[sel][:, :n_prev], labels[sel], spk[sel],
+                                             classes=classes)
+        out.update(prev.figures(f"previous_lao{ncls}_one_file", ci=True))
+        d = paired_bootstrap(one, prev)
+        out[f"lao{ncls}_one_file_minus_previous"] = d["mean"]
+        out[f"lao{ncls}_one_file_minus_previous_ci95"] = d["ci95"]
         if ncls == 4:
+            out["previous_ece"] = round(prev.ece(), 4)
             m = make()
             m.classes_ = classes
             decided = np.array(m.decide(one.proba), dtype=object)
             out["lao4_one_file_decided"] = round(float(np.mean(decided == labels[sel])), 4)
             out["lao4_one_file_neutral_fallbacks"] = int(np.sum(one.proba.max(1) < m.neutral_threshold))
             base = mfcc_baseline_lao(x[sel], labels[sel], spk[sel])
-            out.update(base.figures("baseline_mfcc_lao4_one_file"))
+            out.update(base.figures("baseline_mfcc_lao4_one_file", ci=True))
+            d = paired_bootstrap(one, base)
+            out["lao4_one_file_minus_baseline_mfcc"] = d["mean"]
+            out["lao4_one_file_minus_baseline_mfcc_ci95"] = d["ci95"]
 
     urdu = data / "real2" / "emotion" / "urdu"
     if (urdu / "labels.tsv").exists():
@@ -237,7 +266,13 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
         model = make().fit(x[four], labels[four], spk[four], classes=list(REAL_CLASSES))
         cc = cross_corpus(model, ux, ut["emotion"])
         out["urdu4_uar"], out["urdu4_accuracy"] = round(cc.uar(), 4), round(cc.accuracy(), 4)
+        out["urdu4_uar_ci95"] = cc.bootstrap("uar")
         out["ece_urdu4"] = round(cc.ece(), 4)
+        prev = make_previous().fit(x[four][:, :n_prev], labels[four], spk[four], classes=list(REAL_CLASSES))
+        pc = cross_corpus(prev, ux[:, :n_prev], ut["emotion"])
+        out["previous_urdu4_uar"], out["previous_urdu4_uar_ci95"] = round(pc.uar(), 4), pc.bootstrap("uar")
+        d = paired_bootstrap(cc, pc, "uar")
+        out["urdu4_uar_minus_previous"], out["urdu4_uar_minus_previous_ci95"] = d["mean"], d["ci95"]
         out["urdu4_speaker_adapted_uar"] = round(cross_corpus(model, ux, ut["emotion"],
                                                               speakers=ut["speaker"]).uar(), 4)
         out["urdu_clips"] = int(len(ut))

@@ -1,20 +1,24 @@
 """Emotion of real speech from speakers never heard: the classifier the synthesis uses on user audio.
 
-Features are :func:`animepipe.emotion.features.real_features` (utterance statistics plus
-within-utterance relative measures). Two heads, each a multinomial logistic regression
-(``model="mlp"``: one hidden layer of 64 ReLU units) on z-scored features with its own
-temperature:
+Features are :func:`animepipe.emotion.features.real_features` (utterance statistics,
+within-utterance relative measures, eGeMAPS-style voice functionals). Two heads, each a
+multinomial logistic regression (``model="mlp"``: one hidden layer of 64 ReLU units) on
+z-scored features with its own temperature:
 
 ``one_file``
-    z-scores with the training corpus's mean and standard deviation: works on one clip alone.
+    z-scores with the statistics of the clip's pitch group (the training speakers split in two
+    by their median pitch; a new clip's group predicted from its features): works on one clip
+    alone.
 ``speaker``
     z-scores with the speaker's own statistics (training: per training speaker; prediction:
     over the clips of that speaker in the batch), the unsupervised speaker adaptation. Used
     for a speaker with at least ``min_speaker_clips`` clips in the batch; it assumes the
     batch mixes emotions (a batch all in one emotion looks "neutral" to it).
 
-The temperature of each head is fitted on out-of-fold logits (folds by training speaker), so
-the probabilities are calibrated for unseen speakers; the synthesis blends emotions by them.
+The penalty ``C`` and the temperature of each head are chosen on out-of-fold logits (folds by
+training speaker), so the choice never sees a test speaker and the probabilities are
+calibrated for unseen speakers; the synthesis blends emotions by them. Training clips can be
+joined by perturbed copies (:mod:`animepipe.emotion.augment`: other speeds, microphones, noise).
 :meth:`RealSpeechClassifier.predict` answers ``"neutral"`` when no class reaches
 ``neutral_threshold``. The fitted model is a handful of arrays, saved as ``.npz`` (no pickle);
 :func:`load_real_speech_classifier` reads the one shipped in ``animepipe/emotion/data/``,
@@ -37,7 +41,7 @@ from animepipe.progress import progress
 
 FORMAT = "animepipe.emotion_real"
 #: Bump when :func:`animepipe.emotion.features.real_features` changes.
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2
 #: The emotions of the shipped model: the paper's that RAVDESS has.
 REAL_CLASSES = ("neutral", "happy", "sad", "angry")
 _HEADS = ("one_file", "speaker")
@@ -112,49 +116,150 @@ def expected_calibration_error(proba: np.ndarray, y: np.ndarray, *, n_bins: int 
     return float(err)
 
 
+def pitch_groups(pitch: np.ndarray) -> np.ndarray:
+    """Two groups of speakers by their median pitch: the exact 1-D 2-means split.
+
+    Parameters
+    ----------
+    pitch : ndarray, shape (n_speakers,)
+        Each speaker's median pitch (semitones).
+
+    Returns
+    -------
+    ndarray of int, shape (n_speakers,)
+        0 for the lower group, 1 for the higher; all 0 when fewer than two speakers fall on
+        either side of the best split.
+    """
+    order = np.argsort(pitch, kind="stable")
+    v = pitch[order]
+    best, cut = np.inf, 0
+    for k in range(1, len(v)):
+        sse = ((v[:k] - v[:k].mean()) ** 2).sum() + ((v[k:] - v[k:].mean()) ** 2).sum()
+        if sse < best:
+            best, cut = sse, k
+    g = np.zeros(len(v), int)
+    if 2 <= cut <= len(v) - 2:
+        g[order[cut:]] = 1
+    return g
+
+
+class _Norm:
+    """The ``one_file`` head's z-scoring: by the training corpus, or by the clip's pitch group.
+
+    The group of a training clip is its speaker's (:func:`pitch_groups`); a new clip's group is
+    predicted by a logistic regression on its corpus-z-scored features, since one emotional clip's
+    own pitch says little about its speaker's usual pitch (an angry low voice is high).
+    """
+
+    def __init__(self, x, spk, *, groups: bool, seed: int):
+        self.mean, self.std = x.mean(0), np.maximum(x.std(0), 1e-8)
+        self.gw = self.gb = None
+        if not groups:
+            return
+        from animepipe.emotion.features import PITCH_MEDIAN
+
+        if x.shape[1] <= PITCH_MEDIAN:
+            raise ValueError(f"pitch_groups needs the columns of real_features (pitch in column "
+                             f"{PITCH_MEDIAN}), not {x.shape[1]} columns: use pitch_groups=False")
+        names = sorted(set(spk))
+        g_spk = pitch_groups(np.array([np.median(x[spk == s, PITCH_MEDIAN]) for s in names]))
+        if g_spk.min() == g_spk.max():
+            return
+        g = g_spk[np.searchsorted(names, spk)]
+        from sklearn.linear_model import LogisticRegression
+
+        m = LogisticRegression(C=0.05, max_iter=5000, random_state=seed).fit((x - self.mean) / self.std, g)
+        self.gw, self.gb = np.asarray(m.coef_[0], np.float64), float(m.intercept_[0])
+        self.gmean = np.stack([x[g == k].mean(0) for k in (0, 1)])
+        self.gstd = np.stack([np.maximum(x[g == k].std(0), 1e-8) for k in (0, 1)])
+        self.train_groups = g
+
+    def group(self, x) -> np.ndarray:
+        return (((x - self.mean) / self.std) @ self.gw + self.gb > 0).astype(int)
+
+    def __call__(self, x, groups=None) -> np.ndarray:
+        if self.gw is None:
+            return (x - self.mean) / self.std
+        g = self.group(x) if groups is None else groups
+        return (x - self.gmean[g]) / self.gstd[g]
+
+    def arrays(self) -> dict:
+        out = {"mean": self.mean, "std": self.std}
+        if self.gw is not None:
+            out.update(group_w=self.gw, group_b=np.array(self.gb), group_mean=self.gmean, group_std=self.gstd)
+        return out
+
+    @classmethod
+    def from_arrays(cls, z) -> _Norm:
+        n = cls.__new__(cls)
+        n.mean, n.std = z["mean"], z["std"]
+        n.gw = n.gb = None
+        if "group_w" in z:
+            n.gw, n.gb = z["group_w"], float(z["group_b"])
+            n.gmean, n.gstd = z["group_mean"], z["group_std"]
+        return n
+
+
 class RealSpeechClassifier:
     """Speaker-independent emotion classifier on :func:`describe_real` features.
 
     Parameters
     ----------
-    model : {"mlp", "logistic"}
-        Each head's classifier: one hidden layer of ``hidden`` ReLU units (scikit-learn's
-        MLPClassifier, L2 penalty ``alpha``), or a logistic regression (inverse penalty ``C``).
+    model : {"logistic", "mlp"}
+        Each head's classifier: a logistic regression (inverse penalty ``C``) or one hidden
+        layer of ``hidden`` ReLU units (scikit-learn's MLPClassifier, L2 penalty ``alpha``).
         ``logistic`` is the default: ``mlp`` scored a few points higher one file at a time
         (leave one RAVDESS actor out, plain scikit-learn, no calibration), but each fit takes
         seconds where the logistic regression takes a fraction of one.
     hidden, alpha : int, float
         ``mlp`` only.
-    C : float
-        ``logistic`` only.
+    C : float or sequence of float
+        ``logistic`` only. Several values: each head takes the one with the best accuracy of
+        its out-of-fold predictions (folds by training speaker, the calibration folds), so the
+        choice never sees a test speaker.
+    class_weight : {"balanced", None}
+        ``balanced`` weighs each class by the inverse of its share of the training clips
+        (RAVDESS has half as many neutral clips as of each other emotion).
+    pitch_groups : bool
+        ``one_file`` head: z-score a clip by the statistics of its pitch group (the training
+        speakers split in two by their median pitch, :func:`pitch_groups`; a new clip's group
+        predicted from its features), rather than by the whole corpus: a coarse speaker
+        normalisation that one clip alone allows.
     neutral_threshold : float
         :meth:`predict` answers "neutral" (when it is a class) below this top probability.
     min_speaker_clips : int
         Clips of one speaker in a batch needed for the ``speaker`` head.
     calibration_folds : int
-        Speaker folds of the out-of-fold logits the temperatures are fitted on.
+        Speaker folds of the out-of-fold logits the temperatures (and ``C``) are chosen on.
     seed : int
 
     Attributes
     ----------
     classes_ : list of str
-    mean_, std_ : ndarray, shape (n_features,)
-        Training statistics of the ``one_file`` head.
+    norm_ : the ``one_file`` head's z-scoring (``mean_``, ``std_``: the corpus statistics)
     layers_ : dict head -> list of (W, b)
         The network of each head, W shape (n_in, n_out): ReLU between layers, logits last.
     beta_ : dict head -> float
         Inverse temperature of each head's logits.
+    C_ : dict head -> float
+        The chosen ``C`` of each head (``logistic``).
     """
 
-    def __init__(self, *, model: str = "logistic", hidden: int = 64, alpha: float = 10.0, C: float = 0.05,
-                 neutral_threshold: float = 0.4, min_speaker_clips: int = 8, calibration_folds: int = 4,
-                 seed: int = 0):
+    def __init__(self, *, model: str = "logistic", hidden: int = 64, alpha: float = 10.0,
+                 C: float | Sequence[float] = (0.005, 0.01, 0.02, 0.05, 0.1),
+                 class_weight: str | None = "balanced",
+                 pitch_groups: bool = True, neutral_threshold: float = 0.4, min_speaker_clips: int = 8,
+                 calibration_folds: int = 4, seed: int = 0):
         if model not in ("mlp", "logistic"):
             raise ValueError(f"model must be 'mlp' or 'logistic', not {model!r}")
+        if class_weight not in ("balanced", None):
+            raise ValueError(f"class_weight must be 'balanced' or None, not {class_weight!r}")
         self.model = model
         self.hidden = int(hidden)
         self.alpha = float(alpha)
-        self.C = float(C)
+        self.C = [float(c) for c in C] if isinstance(C, (list, tuple)) else float(C)
+        self.class_weight = class_weight
+        self.pitch_groups = bool(pitch_groups)
         self.neutral_threshold = float(neutral_threshold)
         self.min_speaker_clips = int(min_speaker_clips)
         self.calibration_folds = int(calibration_folds)
@@ -162,21 +267,31 @@ class RealSpeechClassifier:
 
     def get_params(self) -> dict:
         return {"model": self.model, "hidden": self.hidden, "alpha": self.alpha, "C": self.C,
+                "class_weight": self.class_weight, "pitch_groups": self.pitch_groups,
                 "neutral_threshold": self.neutral_threshold,
                 "min_speaker_clips": self.min_speaker_clips, "calibration_folds": self.calibration_folds,
                 "seed": self.seed}
 
-    def _estimator(self):
+    @property
+    def mean_(self) -> np.ndarray:
+        return self.norm_.mean
+
+    @property
+    def std_(self) -> np.ndarray:
+        return self.norm_.std
+
+    def _estimator(self, C: float):
         if self.model == "mlp":
             from sklearn.neural_network import MLPClassifier
 
             return MLPClassifier((self.hidden,), alpha=self.alpha, max_iter=2000, random_state=self.seed)
         from sklearn.linear_model import LogisticRegression
 
-        return LogisticRegression(C=self.C, max_iter=5000, random_state=self.seed)
+        return LogisticRegression(C=C, max_iter=5000, random_state=self.seed, class_weight=self.class_weight)
 
     def fit(self, features: np.ndarray, labels: Sequence[str], speakers: Sequence, *,
-            classes: Sequence[str] | None = None) -> RealSpeechClassifier:
+            classes: Sequence[str] | None = None,
+            augmented: Sequence[np.ndarray] = ()) -> RealSpeechClassifier:
         """Fit both heads.
 
         Parameters
@@ -189,7 +304,17 @@ class RealSpeechClassifier:
             least two speakers.
         classes : sequence of str, optional
             Class order; default the sorted labels.
+        augmented : sequence of ndarray, each shape (n, n_features)
+            Features of perturbed copies of the clips (:mod:`animepipe.emotion.augment`), row i
+            a copy of clip i: more training clips, each copy a speaker of its own for the
+            ``speaker`` head, in its original speaker's calibration fold, and never scored.
         """
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):  # small problems: BLAS threads cost more than they give
+            return self._fit(features, labels, speakers, classes, augmented)
+
+    def _fit(self, features, labels, speakers, classes, augmented):
         from sklearn.model_selection import GroupKFold
 
         x = np.asarray(features, dtype=np.float64)
@@ -197,6 +322,9 @@ class RealSpeechClassifier:
         spk = np.asarray([str(s) for s in speakers], dtype=object)
         if not (x.shape[0] == labels.shape[0] == spk.shape[0]):
             raise ValueError(f"{x.shape[0]} clips, {labels.shape[0]} labels, {spk.shape[0]} speakers")
+        aug = [np.asarray(a, dtype=np.float64) for a in augmented]
+        if any(a.shape != x.shape for a in aug):
+            raise ValueError(f"augmented copies must each be shaped like the features {x.shape}")
         self.classes_ = [str(c) for c in (classes if classes is not None else sorted(set(labels)))]
         unknown = sorted(set(labels) - set(self.classes_))
         if unknown:
@@ -206,22 +334,45 @@ class RealSpeechClassifier:
             raise InputError(None, f"need clips of at least two speakers and two emotions, got {n_spk} "
                                    f"speakers and {len(set(labels))} emotions")
         y = np.array([self.classes_.index(v) for v in labels])
-        self.mean_, self.std_ = x.mean(0), np.maximum(x.std(0), 1e-8)
-        inputs = {"one_file": (x - self.mean_) / self.std_, "speaker": speaker_zscores(x, spk)[0]}
-        self.layers_, self.beta_ = {}, {}
-        folds = list(GroupKFold(n_splits=min(self.calibration_folds, n_spk)).split(x, y, spk))
-        for head, z in inputs.items():
-            oof = np.zeros((x.shape[0], len(self.classes_)))
+        n = x.shape[0]
+        xa = np.vstack([x, *aug])
+        ya = np.tile(y, 1 + len(aug))
+        spk_a = np.concatenate([spk] + [np.array([f"{s}|copy{c}" for s in spk], dtype=object)
+                                        for c in range(len(aug))])
+        orig = np.tile(spk, 1 + len(aug))  # the calibration folds: a copy goes with its speaker
+        scored = np.arange(xa.shape[0]) < n
+        folds = list(GroupKFold(n_splits=min(self.calibration_folds, n_spk)).split(xa, ya, orig))
+        grid = self.C if isinstance(self.C, list) else [self.C]
+        if self.model == "mlp":
+            grid = grid[:1]
+
+        def one_file_inputs(tr, te):
+            """Inputs of the clips ``te`` with the z-scoring fitted on ``tr`` alone (groups predicted)."""
+            norm = _Norm(xa[tr], orig[tr], groups=self.pitch_groups, seed=self.seed)
+            return norm(xa[tr], getattr(norm, "train_groups", None)), norm(xa[te])
+
+        speaker_z = speaker_zscores(xa, spk_a)[0]
+        self.norm_ = _Norm(xa, orig, groups=self.pitch_groups, seed=self.seed)
+        full = {"one_file": self.norm_(xa, getattr(self.norm_, "train_groups", None)), "speaker": speaker_z}
+        self.layers_, self.beta_, self.C_ = {}, {}, {}
+        for head in _HEADS:
+            oof = {c: np.zeros((xa.shape[0], len(self.classes_))) for c in grid}
             for tr, te in folds:
-                oof[te] = self._logits(self._fit_head(z[tr], y[tr]), z[te])
-            self.layers_[head] = self._fit_head(z, y)
-            self.beta_[head] = _fit_temperature(oof, y)
+                ztr, zte = one_file_inputs(tr, te) if head == "one_file" else (speaker_z[tr], speaker_z[te])
+                for c in grid:
+                    oof[c][te] = self._logits(self._fit_head(ztr, ya[tr], c), zte)
+            # the best out-of-fold accuracy on the real clips; ties to the stronger penalty
+            acc = [np.mean(oof[c][scored].argmax(1) == ya[scored]) for c in grid]
+            c = grid[int(np.argmax(acc))]
+            self.C_[head] = c
+            self.layers_[head] = self._fit_head(full[head], ya, c)
+            self.beta_[head] = _fit_temperature(oof[c][scored], ya[scored])
         return self
 
-    def _fit_head(self, z, y) -> list:
+    def _fit_head(self, z, y, C) -> list:
         """The fitted head as layers; logits of a class absent from ``y`` stay at -1000 (never chosen)."""
         k = len(self.classes_)
-        m = self._estimator().fit(z, y)
+        m = self._estimator(C).fit(z, y)
         if self.model == "mlp":
             layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64))
                       for w, b in zip(m.coefs_, m.intercepts_)]
@@ -259,8 +410,7 @@ class RealSpeechClassifier:
         x = np.asarray(features, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.mean_.shape[0]:
             raise ValueError(f"features must be (n, {self.mean_.shape[0]}), not {x.shape}")
-        proba = _softmax(self.beta_["one_file"] * self._logits(self.layers_["one_file"],
-                                                               (x - self.mean_) / self.std_))
+        proba = _softmax(self.beta_["one_file"] * self._logits(self.layers_["one_file"], self.norm_(x)))
         if speakers is not None:
             spk = np.asarray([str(s) for s in speakers], dtype=object)
             if spk.shape[0] != x.shape[0]:
@@ -315,8 +465,8 @@ class RealSpeechClassifier:
         if not hasattr(self, "classes_"):
             raise RuntimeError("RealSpeechClassifier is not fitted")
         info = {"format": FORMAT, "feature_version": FEATURE_VERSION, "params": self.get_params(),
-                "classes": self.classes_, "beta": self.beta_, "meta": meta or {}}
-        arrays = {"info": np.array(json.dumps(info, sort_keys=True)), "mean": self.mean_, "std": self.std_}
+                "classes": self.classes_, "beta": self.beta_, "C": self.C_, "meta": meta or {}}
+        arrays = {"info": np.array(json.dumps(info, sort_keys=True)), **self.norm_.arrays()}
         for h in _HEADS:
             for i, (w, b) in enumerate(self.layers_[h]):
                 arrays[f"{h}_w{i}"], arrays[f"{h}_b{i}"] = w, b
@@ -342,27 +492,70 @@ class RealSpeechClassifier:
             model = cls(**info["params"])
             model.classes_ = list(info["classes"])
             model.beta_ = {h: float(info["beta"][h]) for h in _HEADS}
-            model.mean_, model.std_ = z["mean"], z["std"]
+            model.C_ = {h: float(info["C"][h]) for h in _HEADS}
+            model.norm_ = _Norm.from_arrays(z)
             model.layers_ = {h: [(z[f"{h}_w{i}"], z[f"{h}_b{i}"]) for i in range(sum(
                 k.startswith(f"{h}_w") for k in z.files))] for h in _HEADS}
             model.meta_ = info.get("meta", {})
         return model
 
 
+def describe_perturbed(audios: Sequence[Audio], keys: Sequence[str], *, seed: int = 0,
+                       copies: int = 1) -> list[np.ndarray]:
+    """Features of perturbed copies of clips (:func:`animepipe.emotion.augment.perturbed_copies`).
+
+    Parameters
+    ----------
+    audios : sequence of Audio, length n
+    keys : sequence of str, length n
+        A stable name of each clip (e.g. its file name): its copies are drawn from
+        ``crc32(key)``, so the same clip gets the same copies in any list.
+    seed : int
+    copies : int
+
+    Returns
+    -------
+    list of ``copies`` ndarrays, each shape (n, n_features)
+        Row i of array c: copy c of clip i.
+    """
+    import zlib
+
+    from animepipe.emotion.augment import perturbed_copies
+    from animepipe.emotion.classify import _prepare
+    from animepipe.emotion.features import real_features
+
+    if len(audios) != len(keys):
+        raise ValueError(f"{len(audios)} clips, {len(keys)} keys")
+    out: list[list[np.ndarray]] = [[] for _ in range(copies)]
+    for i, a in progress(list(enumerate(audios)), desc="perturbed copies", unit="clips"):
+        ys = perturbed_copies(_prepare(a, i), seed=seed, index=zlib.crc32(str(keys[i]).encode()),
+                              copies=copies)
+        for c, y in enumerate(ys):
+            out[c].append(real_features(y))
+    return [np.stack(v) for v in out]
+
+
 def fit_ravdess(root: str | os.PathLike, *, actors: Sequence[int] = tuple(range(1, 13)),
-                classes: Sequence[str] = REAL_CLASSES, **params) -> RealSpeechClassifier:
+                classes: Sequence[str] = REAL_CLASSES, augment: int = 0, **params) -> RealSpeechClassifier:
     """The real-speech model on RAVDESS clips of ``actors`` and ``classes`` under ``root``.
 
-    The model's ``meta_`` lists the training files (names relative to ``root``).
+    ``augment`` perturbed copies of each clip join the training clips (:func:`describe_perturbed`,
+    seeded by the model's ``seed``). The model's ``meta_`` lists the training files (names
+    relative to ``root``) and ``augment``.
     """
     from animepipe.audio import read_audio
     from animepipe.emotion.table1 import ravdess_table
 
     tab = ravdess_table(root, actors=actors, emotions=classes)
-    x = describe_real([read_audio(p) for p in tab["path"]])
-    model = RealSpeechClassifier(**params).fit(x, tab["emotion"], [f"actor{a:02d}" for a in tab["actor"]],
-                                               classes=list(classes))
-    model.meta_ = {"corpus": "RAVDESS", "files": [str(Path(p).relative_to(root)) for p in tab["path"]]}
+    audios = [read_audio(p) for p in tab["path"]]
+    x = describe_real(audios)
+    model = RealSpeechClassifier(**params)
+    aug = describe_perturbed(audios, [Path(p).name for p in tab["path"]], seed=model.seed,
+                             copies=augment) if augment else []
+    model.fit(x, tab["emotion"], [f"actor{a:02d}" for a in tab["actor"]], classes=list(classes),
+              augmented=aug)
+    model.meta_ = {"corpus": "RAVDESS", "augment": int(augment),
+                   "files": [str(Path(p).relative_to(root)) for p in tab["path"]]}
     return model
 
 

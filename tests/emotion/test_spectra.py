@@ -27,7 +27,7 @@ from animepipe.emotion.classify import (
     best_descriptors,
     pitch_track,
 )
-from animepipe.emotion.features import _runs, _stats5, real_features, relative_features
+from animepipe.emotion.features import _runs, _stats5, real_features, relative_features, voice_features
 
 librosa = pytest.importorskip("librosa")
 
@@ -156,7 +156,9 @@ def reference_relative_features(x):
 
 
 def reference_real_features(x):
-    return np.concatenate([reference_best_descriptors(x)[0], reference_relative_features(x)])
+    # the voice functionals were defined on this module's analysis (no librosa version of them)
+    return np.concatenate([reference_best_descriptors(x)[0], reference_relative_features(x),
+                           voice_features(x)])
 
 
 def _voice(seconds: float, seed: int = 0) -> np.ndarray:
@@ -189,8 +191,8 @@ def test_each_spectral_step_equals_librosa(seconds):
     mine = spectra.mel_filters(rate=RATE, n_fft=_N_FFT, n_mels=_N_MELS, fmax=RATE / 2)
     assert mine.dtype == basis.dtype == np.float32
     np.testing.assert_allclose(mine, basis, rtol=1e-6, atol=1e-9)
-    lm_ref = librosa.power_to_db(librosa.feature.melspectrogram(S=ref, sr=RATE, n_mels=_N_MELS, fmax=RATE / 2),
-                                 ref=1.0, amin=1e-10, top_db=None)
+    mel_ref = librosa.feature.melspectrogram(S=ref, sr=RATE, n_mels=_N_MELS, fmax=RATE / 2)
+    lm_ref = librosa.power_to_db(mel_ref, ref=1.0, amin=1e-10, top_db=None)
     np.testing.assert_allclose(spectra.log_mel(ref, rate=RATE, n_mels=_N_MELS, fmax=RATE / 2), lm_ref,
                                rtol=1e-9, atol=1e-9)
     mf = librosa.feature.mfcc(S=lm_ref, n_mfcc=_N_MFCC)
