@@ -71,7 +71,7 @@ def paired_bootstrap(a: Pooled, b: Pooled, metric: str = "accuracy", *, n_boot: 
     Both are resampled with the same clips, so clip difficulty cancels and the interval of the
     difference is narrower than the two intervals suggest.
     """
-    if not np.array_equal(a.y, b.y):
+    if [a.classes[i] for i in a.y] != [b.classes[i] for i in b.y]:
         raise ValueError("paired_bootstrap needs the outcomes of the same clips")
     rng = np.random.default_rng(seed)
     n = len(a.y)

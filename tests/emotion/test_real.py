@@ -190,6 +190,12 @@ def test_bootstrap_intervals_and_paired_differences():
     assert d["mean"] == pytest.approx(a.accuracy() - b.accuracy(), abs=1e-4)
     assert 0.2 < d["ci95"][0] < d["mean"] < d["ci95"][1]
     assert set(a.figures("k", ci=True)) == {"k", "k_uar", "k_ci95", "k_uar_ci95"}
+    # the same clips with the classes in another order pair up; other clips do not
+    order = [2, 0, 3, 1]
+    c = Pooled(bad[:, order], np.argsort(order)[y], [list(REAL_CLASSES)[i] for i in order])
+    assert paired_bootstrap(a, c)["mean"] == d["mean"]
+    with pytest.raises(ValueError, match="same clips"):
+        paired_bootstrap(a, Pooled(bad[::-1], y[::-1], list(REAL_CLASSES)))
 
 
 def test_speaker_zscores_only_for_large_groups():
