@@ -41,7 +41,8 @@ def run_emotion_real_fit(args: argparse.Namespace) -> int:
     model.save(args.output, meta=model.meta_)
     print(f"{args.output}: {len(model.meta_['files'])} RAVDESS clips, classes {', '.join(model.classes_)}, "
           f"temperatures {model.beta_['one_file']:.3f} (one file), {model.beta_['speaker']:.3f} (speaker), "
-          f"C {model.C_['one_file']:g} / {model.C_['speaker']:g}")
+          f"C {model.C_['one_file']:g} / {model.C_['speaker']:g}, class weights "
+          f"{model.class_weight_['one_file']} / {model.class_weight_['speaker']}")
     return 0
 
 

@@ -217,9 +217,10 @@ class RealSpeechClassifier:
         ``logistic`` only. Several values: each head takes the one with the best accuracy of
         its out-of-fold predictions (folds by training speaker, the calibration folds), so the
         choice never sees a test speaker.
-    class_weight : {"balanced", None}
+    class_weight : {"balanced", None} or a list of them
         ``balanced`` weighs each class by the inverse of its share of the training clips
-        (RAVDESS has half as many neutral clips as of each other emotion).
+        (RAVDESS has half as many neutral clips as of each other emotion). A list: each head
+        chooses, with ``C``, on the same out-of-fold accuracy.
     pitch_groups : bool
         ``one_file`` head: z-score a clip by the statistics of its pitch group (the training
         speakers split in two by their median pitch, :func:`pitch_groups`; a new clip's group
@@ -243,22 +244,25 @@ class RealSpeechClassifier:
         Inverse temperature of each head's logits.
     C_ : dict head -> float
         The chosen ``C`` of each head (``logistic``).
+    class_weight_ : dict head -> {"balanced", None}
+        The chosen class weighting of each head.
     """
 
     def __init__(self, *, model: str = "logistic", hidden: int = 64, alpha: float = 10.0,
                  C: float | Sequence[float] = (0.005, 0.01, 0.02, 0.05, 0.1),
-                 class_weight: str | None = "balanced",
+                 class_weight: str | None | Sequence[str | None] = ("balanced", None),
                  pitch_groups: bool = True, neutral_threshold: float = 0.4, min_speaker_clips: int = 8,
                  calibration_folds: int = 4, seed: int = 0):
         if model not in ("mlp", "logistic"):
             raise ValueError(f"model must be 'mlp' or 'logistic', not {model!r}")
-        if class_weight not in ("balanced", None):
-            raise ValueError(f"class_weight must be 'balanced' or None, not {class_weight!r}")
+        cws = list(class_weight) if isinstance(class_weight, (list, tuple)) else [class_weight]
+        if not cws or any(cw not in ("balanced", None) for cw in cws):
+            raise ValueError(f"class_weight must be 'balanced', None or a list of them, not {class_weight!r}")
         self.model = model
         self.hidden = int(hidden)
         self.alpha = float(alpha)
         self.C = [float(c) for c in C] if isinstance(C, (list, tuple)) else float(C)
-        self.class_weight = class_weight
+        self.class_weight = cws if isinstance(class_weight, (list, tuple)) else class_weight
         self.pitch_groups = bool(pitch_groups)
         self.neutral_threshold = float(neutral_threshold)
         self.min_speaker_clips = int(min_speaker_clips)
@@ -280,14 +284,14 @@ class RealSpeechClassifier:
     def std_(self) -> np.ndarray:
         return self.norm_.std
 
-    def _estimator(self, C: float):
+    def _estimator(self, C: float, class_weight: str | None):
         if self.model == "mlp":
             from sklearn.neural_network import MLPClassifier
 
             return MLPClassifier((self.hidden,), alpha=self.alpha, max_iter=2000, random_state=self.seed)
         from sklearn.linear_model import LogisticRegression
 
-        return LogisticRegression(C=C, max_iter=5000, random_state=self.seed, class_weight=self.class_weight)
+        return LogisticRegression(C=C, max_iter=5000, random_state=self.seed, class_weight=class_weight)
 
     def fit(self, features: np.ndarray, labels: Sequence[str], speakers: Sequence, *,
             classes: Sequence[str] | None = None,
@@ -342,8 +346,10 @@ class RealSpeechClassifier:
         orig = np.tile(spk, 1 + len(aug))  # the calibration folds: a copy goes with its speaker
         scored = np.arange(xa.shape[0]) < n
         folds = list(GroupKFold(n_splits=min(self.calibration_folds, n_spk)).split(xa, ya, orig))
-        grid = self.C if isinstance(self.C, list) else [self.C]
-        if self.model == "mlp":
+        cs = self.C if isinstance(self.C, list) else [self.C]
+        cws = self.class_weight if isinstance(self.class_weight, list) else [self.class_weight]
+        grid = [(c, cw) for cw in cws for c in cs]
+        if self.model == "mlp":  # neither C nor class weights
             grid = grid[:1]
 
         def one_file_inputs(tr, te):
@@ -354,25 +360,25 @@ class RealSpeechClassifier:
         speaker_z = speaker_zscores(xa, spk_a)[0]
         self.norm_ = _Norm(xa, orig, groups=self.pitch_groups, seed=self.seed)
         full = {"one_file": self.norm_(xa, getattr(self.norm_, "train_groups", None)), "speaker": speaker_z}
-        self.layers_, self.beta_, self.C_ = {}, {}, {}
+        self.layers_, self.beta_, self.C_, self.class_weight_ = {}, {}, {}, {}
         for head in _HEADS:
-            oof = {c: np.zeros((xa.shape[0], len(self.classes_))) for c in grid}
+            oof = {g: np.zeros((xa.shape[0], len(self.classes_))) for g in grid}
             for tr, te in folds:
                 ztr, zte = one_file_inputs(tr, te) if head == "one_file" else (speaker_z[tr], speaker_z[te])
-                for c in grid:
-                    oof[c][te] = self._logits(self._fit_head(ztr, ya[tr], c), zte)
+                for g in grid:
+                    oof[g][te] = self._logits(self._fit_head(ztr, ya[tr], *g), zte)
             # the best out-of-fold accuracy on the real clips; ties to the stronger penalty
-            acc = [np.mean(oof[c][scored].argmax(1) == ya[scored]) for c in grid]
-            c = grid[int(np.argmax(acc))]
-            self.C_[head] = c
-            self.layers_[head] = self._fit_head(full[head], ya, c)
-            self.beta_[head] = _fit_temperature(oof[c][scored], ya[scored])
+            acc = [np.mean(oof[g][scored].argmax(1) == ya[scored]) for g in grid]
+            g = grid[int(np.argmax(acc))]
+            self.C_[head], self.class_weight_[head] = g
+            self.layers_[head] = self._fit_head(full[head], ya, *g)
+            self.beta_[head] = _fit_temperature(oof[g][scored], ya[scored])
         return self
 
-    def _fit_head(self, z, y, C) -> list:
+    def _fit_head(self, z, y, C, class_weight) -> list:
         """The fitted head as layers; logits of a class absent from ``y`` stay at -1000 (never chosen)."""
         k = len(self.classes_)
-        m = self._estimator(C).fit(z, y)
+        m = self._estimator(C, class_weight).fit(z, y)
         if self.model == "mlp":
             layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64))
                       for w, b in zip(m.coefs_, m.intercepts_)]
@@ -465,7 +471,8 @@ class RealSpeechClassifier:
         if not hasattr(self, "classes_"):
             raise RuntimeError("RealSpeechClassifier is not fitted")
         info = {"format": FORMAT, "feature_version": FEATURE_VERSION, "params": self.get_params(),
-                "classes": self.classes_, "beta": self.beta_, "C": self.C_, "meta": meta or {}}
+                "classes": self.classes_, "beta": self.beta_, "C": self.C_,
+                "class_weight": self.class_weight_, "meta": meta or {}}
         arrays = {"info": np.array(json.dumps(info, sort_keys=True)), **self.norm_.arrays()}
         for h in _HEADS:
             for i, (w, b) in enumerate(self.layers_[h]):
@@ -493,6 +500,7 @@ class RealSpeechClassifier:
             model.classes_ = list(info["classes"])
             model.beta_ = {h: float(info["beta"][h]) for h in _HEADS}
             model.C_ = {h: float(info["C"][h]) for h in _HEADS}
+            model.class_weight_ = {h: info["class_weight"][h] for h in _HEADS}
             model.norm_ = _Norm.from_arrays(z)
             model.layers_ = {h: [(z[f"{h}_w{i}"], z[f"{h}_b{i}"]) for i in range(sum(
                 k.startswith(f"{h}_w") for k in z.files))] for h in _HEADS}

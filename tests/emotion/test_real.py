@@ -247,6 +247,7 @@ def test_save_load_roundtrip_without_pickle(tmp_path, model, groups):
         assert all(z[k].dtype.kind in "fiU" for k in z.files)
     back = RealSpeechClassifier.load(tmp_path / "m.npz")
     assert back.get_params() == m.get_params() and back.classes_ == m.classes_ and back.C_ == m.C_
+    assert back.class_weight_ == m.class_weight_
     assert back.meta_ == {"files": ["a", "b"]}
     for spk in (None, s):
         assert np.array_equal(back.predict_proba_features(x, speakers=spk),
@@ -286,7 +287,7 @@ def test_shipped_model_equals_a_refit_on_ravdess(shared_data):
     shipped = load_real_speech_classifier()
     refit = fit_ravdess(root, actors=range(1, 13), augment=shipped.meta_["augment"], **shipped.get_params())
     assert refit.meta_["files"] == shipped.meta_["files"]
-    assert refit.C_ == shipped.C_
+    assert refit.C_ == shipped.C_ and refit.class_weight_ == shipped.class_weight_
     for k, v in shipped.norm_.arrays().items():
         assert np.allclose(refit.norm_.arrays()[k], v, atol=1e-8), k
     for h in ("one_file", "speaker"):
