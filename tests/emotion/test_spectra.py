@@ -27,7 +27,7 @@ from animepipe.emotion.classify import (
     best_descriptors,
     pitch_track,
 )
-from animepipe.emotion.features import _runs, _stats5, real_features, relative_features
+from animepipe.emotion.features import _runs, _stats5, real_features, relative_features, voice_features
 
 librosa = pytest.importorskip("librosa")
 
@@ -156,7 +156,9 @@ def reference_relative_features(x):
 
 
 def reference_real_features(x):
-    return np.concatenate([reference_best_descriptors(x)[0], reference_relative_features(x)])
+    # the voice functionals were defined on this module's analysis (no librosa version of them)
+    return np.concatenate([reference_best_descriptors(x)[0], reference_relative_features(x),
+                           voice_features(x)])
 
 
 def _voice(seconds: float, seed: int = 0) -> np.ndarray:
