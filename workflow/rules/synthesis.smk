@@ -69,6 +69,9 @@ rule manifest:
         settings=settings(*(k for k in config if k not in ("render", "export", "batch", "regression",
                                                          "results", "logs", "benchmarks"))),
         config=CFG_PATH,
+        # the shipped real-speech emotion model the manifest records (package data, not a file
+        # of the results): a new one re-describes the database and re-synthesizes its clips
+        emotion_model=shipped_model_hash(),
         db=lambda wc, input: str(Path(input.model).parents[1]),
         files=lambda wc, input: " ".join({"svm": "classifier"}.get(k, k) for k in input.keys()),
     conda:
