@@ -731,7 +731,9 @@ def test_clean_cli_refuses_a_capture_in_metres(simulated_session, tmp_path, caps
 
 
 # ----------------------------------------------------------------------------- transcripts
-def test_a_transcript_of_another_sentence_warns(caplog):
+@pytest.fixture
+def mary():
+    """The praatio reference recording ("mary had a little lamb") at 16 kHz, and its path."""
     pytest.importorskip("pocketsphinx")
     from helpers import SHARED
 
@@ -739,9 +741,14 @@ def test_a_transcript_of_another_sentence_warns(caplog):
     if not wav.is_file():
         pytest.skip(f"reference data not found at {wav}")
     from animepipe.audio import read_audio
+
+    return read_audio(wav).mono().resample(16000), wav
+
+
+def test_a_transcript_of_another_sentence_warns(mary, caplog):
     from animepipe.speech.align import align
 
-    audio = read_audio(wav).mono().resample(16000)
+    audio, wav = mary
     with caplog.at_level("WARNING"):
         align(audio, "mary had a little lamb", path=wav)
     assert not any("does not match" in r.getMessage() for r in caplog.records)
@@ -752,18 +759,10 @@ def test_a_transcript_of_another_sentence_warns(caplog):
                                         for r in caplog.records)
 
 
-def test_a_german_transcript_with_the_english_model_warns(caplog):
-    pytest.importorskip("pocketsphinx")
-    from helpers import SHARED
-
-    wav = SHARED / "alignment" / "praatio" / "mary.wav"
-    if not wav.is_file():
-        pytest.skip(f"reference data not found at {wav}")
-    from animepipe.audio import read_audio
-    from animepipe.errors import InputError
+def test_a_german_transcript_with_the_english_model_warns(mary, caplog):
     from animepipe.speech.align import align
 
-    audio = read_audio(wav).mono().resample(16000)
+    audio, wav = mary
     with caplog.at_level("WARNING"):
         align(audio, "mary had a little lamb", path=wav)
     assert not any("not English" in r.getMessage() for r in caplog.records)

@@ -120,16 +120,27 @@ def build_manifest(db_dir: str | os.PathLike, *, config: Mapping, files: Iterabl
     cfg = json.loads(json.dumps(dict(config)))
     out = {"format": FORMAT, "package": "animepipe", "version": package_version(), "config": cfg,
            "settings": stage_settings(cfg), "files": listed}
-    if (cfg.get("synthesis") or {}).get("emotion_classifier", "real_speech") == "real_speech":
-        from importlib.resources import as_file
-
-        from animepipe.emotion.real import shipped_model_path
-
-        # the package's model, not a file of the database: recorded, so a clip can name it
-        with as_file(shipped_model_path()) as model:
-            out["emotion_classifier"] = {"source": "real_speech", "sha256": sha256(model),
-                                         "path": "animepipe/emotion/data/real_speech.npz"}
+    record = emotion_classifier_record(cfg)
+    if record is not None:
+        out["emotion_classifier"] = record
     return out
+
+
+def emotion_classifier_record(config: Mapping) -> dict | None:
+    """The shipped real-speech emotion model a database built under ``config`` synthesizes with
+    (source, sha256, path), or None when its synthesis uses the database's own classifier.
+
+    The package's model, not a file of the database: the manifest records it so that a clip can
+    name it, and the workflow reruns the manifest when it changes."""
+    if ((config.get("synthesis") or {}).get("emotion_classifier", "real_speech")) != "real_speech":
+        return None
+    from importlib.resources import as_file
+
+    from animepipe.emotion.real import shipped_model_path
+
+    with as_file(shipped_model_path()) as model:
+        return {"source": "real_speech", "sha256": sha256(model),
+                "path": "animepipe/emotion/data/real_speech.npz"}
 
 
 def write_manifest(db_dir: str | os.PathLike, *, config: Mapping, files: Iterable[str] | None = None,

@@ -64,16 +64,6 @@ def settings(*sections):
     return json.dumps({k: config[k] for k in sections}, sort_keys=True)
 
 
-def shipped_model_hash():
-    """SHA-256 of the real-speech emotion model shipped with the package, when synthesis uses it."""
-    if config["synthesis"].get("emotion_classifier", "real_speech") != "real_speech":
-        return None
-    import hashlib
-    from importlib.resources import files
-
-    return hashlib.sha256((files("animepipe.emotion") / "data" / "real_speech.npz").read_bytes()).hexdigest()
-
-
 def option_args(input, keys):
     """``--key 'path'`` for each named input in ``keys`` (shell-quoted)."""
     return " ".join(f"--{k} {shlex.quote(str(input[k]))}" for k in keys)

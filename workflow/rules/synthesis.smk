@@ -7,6 +7,7 @@
 import shlex
 
 from animepipe.capture.simulate.corpus import demo_clips as _demo_clips
+from animepipe.database.manifest import emotion_classifier_record
 from animepipe.synthesis.batch import batch_table
 from animepipe.synthesis.params import SynthesisParams
 from animepipe.synthesis.synthesize import database_files
@@ -71,7 +72,7 @@ rule manifest:
         config=CFG_PATH,
         # the shipped real-speech emotion model the manifest records (package data, not a file
         # of the results): a new one re-describes the database and re-synthesizes its clips
-        emotion_model=shipped_model_hash(),
+        emotion_model=(emotion_classifier_record(config) or {}).get("sha256"),
         db=lambda wc, input: str(Path(input.model).parents[1]),
         files=lambda wc, input: " ".join({"svm": "classifier"}.get(k, k) for k in input.keys()),
     conda:
