@@ -18,9 +18,11 @@ The real-speech classifier (:mod:`animepipe.emotion.real`), leave one actor out 
 each test clip alone (no statistics of the test speaker):
 
 Each figure with a ``_ci95`` companion: the 95 % percentile bootstrap interval over the clips
-(2000 resamples). ``previous_...``: the same folds for the model before issue #20's second
-round (the 507 features without :func:`~animepipe.emotion.features.voice_features`, C 0.05, no
-class weights, corpus z-scores), and ``..._minus_previous`` (``_ci95``) the paired difference.
+(2000 resamples). ``previous_...``: the same folds for the model before issue #20's third
+round (the 549 hand-written features of :func:`~animepipe.emotion.features.real_features`,
+pitch groups, C and class weights chosen on speaker folds, no z-score clipping), and
+``..._minus_previous`` (``_ci95``) the paired difference. The model now reads openSMILE's
+ComParE 2016 functionals of the speech region (:mod:`animepipe.emotion.smile`).
 
 - ``lao{4,8}_one_file`` / ``..._uar``: accuracy / unweighted average recall (argmax);
   ``lao4_one_file_decided``: accuracy of ``predict`` (with its "neutral" fallback);
@@ -29,7 +31,8 @@ class weights, corpus z-scores), and ``..._minus_previous`` (``_ci95``) the pair
 - ``urdu4_uar`` / ``urdu4_accuracy``: Urdu (``real2/emotion/urdu``, natural speech) by the
   model trained on all RAVDESS actors of the run; ``urdu4_speaker_adapted_uar`` with each
   Urdu speaker's clips as a batch;
-- ``baseline_mfcc_lao4_one_file`` (``_uar``): MFCC mean/std + RBF SVC, the same folds, and
+- ``baseline_mfcc_lao4_one_file`` (``_uar``): MFCC mean/std (of the hand-written features) +
+  RBF SVC, the same folds, and
   ``lao4_one_file_minus_baseline_mfcc`` the paired difference;
 - ``descriptor_peak_rss_mb``: peak memory of a fresh process loading the ``best``
   descriptors (with frames) of every RAVDESS clip of the run;
@@ -172,17 +175,17 @@ def run(args) -> dict:
     return out
 
 
-def _real_features(cache: Path, name: str, paths: list[str]) -> np.ndarray:
+def _real_features(cache: Path, name: str, paths: list[str], features: str) -> np.ndarray:
     """:func:`describe_real` of the files, cached in ``cache`` (recomputed for other files or versions)."""
     from animepipe.audio import read_audio
     from animepipe.emotion.real import FEATURE_VERSION, describe_real
 
-    path = cache / f"{name}_real_v{FEATURE_VERSION}.npz"
+    path = cache / f"{name}_real_{features}_v{FEATURE_VERSION}.npz"
     if path.exists():
         with np.load(path, allow_pickle=False) as z:
             if list(z["paths"]) == [Path(p).name for p in paths]:
                 return z["x"]
-    x = describe_real([read_audio(p) for p in paths])
+    x = describe_real([read_audio(p) for p in paths], features=features)
     np.savez(path, x=x, paths=np.array([Path(p).name for p in paths]))
     return x
 
@@ -209,8 +212,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
         mfcc_baseline_lao,
         paired_bootstrap,
     )
-    from animepipe.emotion.features import N_BEST, N_RELATIVE
-    from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, describe_real
+    from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, describe_real, shipped_params
     from animepipe.emotion.table1 import RAVDESS_EMOTIONS
 
     out: dict = {}
@@ -218,17 +220,17 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     if best.exists():
         out["descriptor_peak_rss_mb"] = round(_descriptor_rss(best), 1)
     with timer() as t:
-        x = _real_features(cache, name, list(tab["path"]))
+        xh = _real_features(cache, name, list(tab["path"]), "hand")  # the previous model, the MFCC baseline
+        x = np.hstack([_real_features(cache, name, list(tab["path"]), "compare"), xh])  # "compare+hand"
     out["real_features_seconds"] = round(t["seconds"], 1)
     labels = np.asarray(tab["emotion"], dtype=object)
     spk = np.asarray([f"actor{a:02d}" for a in tab["actor"]], dtype=object)
-    n_prev = N_BEST + N_RELATIVE
 
-    def make():
-        return RealSpeechClassifier(seed=seed)
+    def make():  # the shipped model
+        return RealSpeechClassifier(**shipped_params("compare"), seed=seed)
 
-    def make_previous():  # the model before the voice features, pitch groups, class weights and C choice
-        return RealSpeechClassifier(C=0.05, class_weight=None, pitch_groups=False, seed=seed)
+    def make_previous():  # the model before openSMILE and the z-score clipping
+        return RealSpeechClassifier(**shipped_params("hand"), seed=seed)
 
     four = np.isin(labels, list(REAL_CLASSES))
     for ncls, sel, classes in ((4, four, list(REAL_CLASSES)), (8, np.ones(len(labels), bool),
@@ -240,8 +242,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
         out.update(ada.figures(f"lao{ncls}_speaker_adapted", ci=True))
         out["ece" if ncls == 4 else "ece_lao8"] = round(one.ece(), 4)
         out["ece_ci95" if ncls == 4 else "ece_lao8_ci95"] = one.bootstrap("ece")
-        prev, _ = leave_one_speaker_out_both(make_previous, x[sel][:, :n_prev], labels[sel], spk[sel],
-                                             classes=classes)
+        prev, _ = leave_one_speaker_out_both(make_previous, xh[sel], labels[sel], spk[sel], classes=classes)
         out.update(prev.figures(f"previous_lao{ncls}_one_file", ci=True))
         d = paired_bootstrap(one, prev)
         out[f"lao{ncls}_one_file_minus_previous"] = d["mean"]
@@ -253,7 +254,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
             decided = np.array(m.decide(one.proba), dtype=object)
             out["lao4_one_file_decided"] = round(float(np.mean(decided == labels[sel])), 4)
             out["lao4_one_file_neutral_fallbacks"] = int(np.sum(one.proba.max(1) < m.neutral_threshold))
-            base = mfcc_baseline_lao(x[sel], labels[sel], spk[sel])
+            base = mfcc_baseline_lao(xh[sel], labels[sel], spk[sel])
             out.update(base.figures("baseline_mfcc_lao4_one_file", ci=True))
             d = paired_bootstrap(one, base)
             out["lao4_one_file_minus_baseline_mfcc"] = d["mean"]
@@ -262,14 +263,16 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
     urdu = data / "real2" / "emotion" / "urdu"
     if (urdu / "labels.tsv").exists():
         ut = pd.read_csv(urdu / "labels.tsv", sep="\t")
-        ux = _real_features(cache, "urdu", [str(urdu / f) for f in ut["file"]])
+        upaths = [str(urdu / f) for f in ut["file"]]
+        uxc, uxh = (_real_features(cache, "urdu", upaths, f) for f in ("compare", "hand"))
+        ux = np.hstack([uxc, uxh])
         model = make().fit(x[four], labels[four], spk[four], classes=list(REAL_CLASSES))
         cc = cross_corpus(model, ux, ut["emotion"])
         out["urdu4_uar"], out["urdu4_accuracy"] = round(cc.uar(), 4), round(cc.accuracy(), 4)
         out["urdu4_uar_ci95"] = cc.bootstrap("uar")
         out["ece_urdu4"] = round(cc.ece(), 4)
-        prev = make_previous().fit(x[four][:, :n_prev], labels[four], spk[four], classes=list(REAL_CLASSES))
-        pc = cross_corpus(prev, ux[:, :n_prev], ut["emotion"])
+        prev = make_previous().fit(xh[four], labels[four], spk[four], classes=list(REAL_CLASSES))
+        pc = cross_corpus(prev, uxh, ut["emotion"])
         out["previous_urdu4_uar"], out["previous_urdu4_uar_ci95"] = round(pc.uar(), 4), pc.bootstrap("uar")
         d = paired_bootstrap(cc, pc, "uar")
         out["urdu4_uar_minus_previous"], out["urdu4_uar_minus_previous_ci95"] = d["mean"], d["ci95"]
@@ -280,7 +283,7 @@ def real_speech_figures(cache: Path, name: str, tab, data: Path, *, seed: int = 
         times = []
         for f in ut["file"][:5]:
             t0 = time.perf_counter()
-            model.predict_proba_features(describe_real([read_audio(urdu / f)]))
+            model.predict_proba_features(describe_real([read_audio(urdu / f)], features=model.features))
             times.append(time.perf_counter() - t0)
         out["real_seconds_per_file"] = round(float(np.median(times)), 3)
     else:

@@ -10,6 +10,10 @@ def add_arguments_emotion_real_fit(p: argparse.ArgumentParser) -> None:
                                                     "../shared/data/real/ravdess16k")
     p.add_argument("--actors", default="1-12", help="training actors, a range or list (default %(default)s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--features", choices=("compare", "hand"), default="compare",
+                   help="compare: openSMILE ComParE functionals of the speech region one file at a "
+                        "time, the hand-written features for a speaker's batch (the shipped model, "
+                        "default); hand: the 549 hand-written features for both (the previous model)")
     p.add_argument("--augment", type=int, default=0,
                    help="perturbed copies of each clip added to the training clips (other speed, "
                         "microphone, noise; default %(default)s: measured no better on unseen actors)")
@@ -31,15 +35,17 @@ def _actors(spec: str) -> list[int]:
 
 
 def run_emotion_real_fit(args: argparse.Namespace) -> int:
-    from animepipe.emotion.real import fit_ravdess
+    from animepipe.emotion.real import fit_ravdess, shipped_params
 
     if args.augment < 0:
         from animepipe.errors import InputError
 
         raise InputError(None, f"--augment: copies per clip must be 0 or more, not {args.augment}")
-    model = fit_ravdess(args.ravdess, actors=_actors(args.actors), seed=args.seed, augment=args.augment)
+    model = fit_ravdess(args.ravdess, actors=_actors(args.actors), seed=args.seed, augment=args.augment,
+                        **shipped_params(args.features))
     model.save(args.output, meta=model.meta_)
-    print(f"{args.output}: {len(model.meta_['files'])} RAVDESS clips, classes {', '.join(model.classes_)}, "
+    print(f"{args.output}: {model.features} features, {len(model.meta_['files'])} RAVDESS clips, "
+          f"classes {', '.join(model.classes_)}, "
           f"temperatures {model.beta_['one_file']:.3f} (one file), {model.beta_['speaker']:.3f} (speaker), "
           f"C {model.C_['one_file']:g} / {model.C_['speaker']:g}, class weights "
           f"{model.class_weight_['one_file']} / {model.class_weight_['speaker']}")

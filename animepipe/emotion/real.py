@@ -1,9 +1,11 @@
 """Emotion of real speech from speakers never heard: the classifier the synthesis uses on user audio.
 
-Features are :func:`animepipe.emotion.features.real_features` (utterance statistics,
-within-utterance relative measures, eGeMAPS-style voice functionals). Two heads, each a
-multinomial logistic regression (``model="mlp"``: one hidden layer of 64 ReLU units) on
-z-scored features with its own temperature:
+Features (the model's ``features``): ``"compare"``, the openSMILE ComParE 2016 functionals of
+the speech region (:func:`animepipe.emotion.smile.compare_features`, 6373 values, the default),
+or ``"hand"``, :func:`animepipe.emotion.features.real_features` (utterance statistics,
+within-utterance relative measures, eGeMAPS-style voice functionals; 549 values, the model of
+the previous round). Two heads, each a multinomial logistic regression (``model="mlp"``: one
+hidden layer of 64 ReLU units) on z-scored features with its own temperature:
 
 ``one_file``
     z-scores with the statistics of the clip's pitch group (the training speakers split in two
@@ -40,22 +42,76 @@ from animepipe.errors import InputError
 from animepipe.progress import progress
 
 FORMAT = "animepipe.emotion_real"
-#: Bump when :func:`animepipe.emotion.features.real_features` changes.
-FEATURE_VERSION = 2
+#: Bump when the features change (:func:`describe_real`): 3 added openSMILE ComParE on the speech region.
+FEATURE_VERSION = 3
+#: The feature sets of :func:`describe_real`; "compare+hand" is the two side by side.
+FEATURE_SETS = ("compare", "hand", "compare+hand")
 #: The emotions of the shipped model: the paper's that RAVDESS has.
 REAL_CLASSES = ("neutral", "happy", "sad", "angry")
 _HEADS = ("one_file", "speaker")
 _SHIPPED = "real_speech.npz"
 
 
-def describe_real(audios: Sequence[Audio]) -> np.ndarray:
-    """:func:`~animepipe.emotion.features.real_features` of each clip, shape (n_clips, n_features)."""
-    from animepipe.emotion.classify import _prepare
-    from animepipe.emotion.features import real_features
+def _feature_function(features: str):
+    if features == "compare+hand":
+        f, g = _feature_function("compare"), _feature_function("hand")
+        return lambda x: np.concatenate([f(x), g(x)])
+    if features == "compare":
+        from animepipe.emotion.smile import compare_features
 
+        return compare_features
+    if features == "hand":
+        from animepipe.emotion.features import real_features
+
+        return real_features
+    raise ValueError(f"features must be one of {FEATURE_SETS}, not {features!r}")
+
+
+def feature_columns(features: str, part: str | None) -> slice:
+    """The columns of the feature set ``part`` within the set ``features`` (None: all of them)."""
+    from animepipe.emotion.features import N_BEST, N_RELATIVE, N_VOICE
+    from animepipe.emotion.smile import N_COMPARE
+
+    width = {"compare": N_COMPARE, "hand": N_BEST + N_RELATIVE + N_VOICE}
+    if part is None or part == features:
+        return slice(None)
+    parts = features.split("+")
+    if part not in parts:
+        raise ValueError(f"a head cannot read {part!r} features from the feature set {features!r}")
+    start = sum(width[f] for f in parts[:parts.index(part)])
+    return slice(start, start + width[part])
+
+
+def pitch_column(features: str) -> int:
+    """The column of the feature set ``features`` that holds the speaker's pitch (pitch groups)."""
+    if features == "compare":
+        from animepipe.emotion.smile import COMPARE_PITCH
+
+        return COMPARE_PITCH
+    if features == "hand":
+        from animepipe.emotion.features import PITCH_MEDIAN
+
+        return PITCH_MEDIAN
+    raise ValueError(f"features must be one of {FEATURE_SETS}, not {features!r}")
+
+
+def describe_real(audios: Sequence[Audio], *, features: str = "compare") -> np.ndarray:
+    """The features of each clip, shape (n_clips, n_features).
+
+    Parameters
+    ----------
+    audios : sequence of Audio
+        Any rate (resampled to 16 kHz), channels averaged.
+    features : {"compare", "hand", "compare+hand"}
+        :func:`~animepipe.emotion.smile.compare_features` (6373 columns),
+        :func:`~animepipe.emotion.features.real_features` (549) or both side by side.
+    """
+    from animepipe.emotion.classify import _prepare
+
+    fn = _feature_function(features)
     if len(audios) == 0:
         raise InputError(None, "no audio clips given")
-    return np.stack([real_features(_prepare(a, i))
+    return np.stack([fn(_prepare(a, i))
                      for i, a in progress(list(enumerate(audios)), desc="features", unit="clips")])
 
 
@@ -143,6 +199,25 @@ def pitch_groups(pitch: np.ndarray) -> np.ndarray:
     return g
 
 
+def _row_basis(z: np.ndarray) -> np.ndarray | None:
+    """Orthonormal basis (rows) of the span of the rows of ``z``, shape (rank, n_features); None
+    when ``z`` has no more columns than rows (the plain fit is as cheap)."""
+    if z.shape[1] <= z.shape[0]:
+        return None
+    _, sv, vt = np.linalg.svd(z, full_matrices=False)
+    return vt[sv > sv[0] * 1e-10]
+
+
+def _logistic_in_row_space(z, y, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """Binary L2 logistic regression fitted in the row space of ``z`` (see ``_fit_head``): (w, b)."""
+    from sklearn.linear_model import LogisticRegression
+
+    basis = _row_basis(z)
+    m = LogisticRegression(**kwargs).fit(z if basis is None else z @ basis.T, y)
+    w = np.asarray(m.coef_[0], np.float64)
+    return (w if basis is None else basis.T @ w), float(m.intercept_[0])
+
+
 class _Norm:
     """The ``one_file`` head's z-scoring: by the training corpus, or by the clip's pitch group.
 
@@ -151,25 +226,21 @@ class _Norm:
     own pitch says little about its speaker's usual pitch (an angry low voice is high).
     """
 
-    def __init__(self, x, spk, *, groups: bool, seed: int):
+    def __init__(self, x, spk, *, groups: bool, seed: int, pitch: int):
         self.mean, self.std = x.mean(0), np.maximum(x.std(0), 1e-8)
         self.gw = self.gb = None
         if not groups:
             return
-        from animepipe.emotion.features import PITCH_MEDIAN
-
-        if x.shape[1] <= PITCH_MEDIAN:
-            raise ValueError(f"pitch_groups needs the columns of real_features (pitch in column "
-                             f"{PITCH_MEDIAN}), not {x.shape[1]} columns: use pitch_groups=False")
+        if x.shape[1] <= pitch:
+            raise ValueError(f"pitch_groups needs the speaker's pitch in column {pitch}, the "
+                             f"features have {x.shape[1]} columns: use pitch_groups=False")
         names = sorted(set(spk))
-        g_spk = pitch_groups(np.array([np.median(x[spk == s, PITCH_MEDIAN]) for s in names]))
+        g_spk = pitch_groups(np.array([np.median(x[spk == s, pitch]) for s in names]))
         if g_spk.min() == g_spk.max():
             return
         g = g_spk[np.searchsorted(names, spk)]
-        from sklearn.linear_model import LogisticRegression
-
-        m = LogisticRegression(C=0.05, max_iter=5000, random_state=seed).fit((x - self.mean) / self.std, g)
-        self.gw, self.gb = np.asarray(m.coef_[0], np.float64), float(m.intercept_[0])
+        self.gw, self.gb = _logistic_in_row_space((x - self.mean) / self.std, g, C=0.05, max_iter=5000,
+                                                  random_state=seed)
         self.gmean = np.stack([x[g == k].mean(0) for k in (0, 1)])
         self.gstd = np.stack([np.maximum(x[g == k].std(0), 1e-8) for k in (0, 1)])
         self.train_groups = g
@@ -205,6 +276,12 @@ class RealSpeechClassifier:
 
     Parameters
     ----------
+    features : {"compare", "hand", "compare+hand"}
+        The feature set of :func:`describe_real` the model reads (``predict_proba`` computes it).
+    one_file_features, speaker_features : {"compare", "hand"} or None
+        The part of ``features`` each head reads (None: all of it). The shipped model reads
+        ComParE one file at a time (it crosses corpora) and the hand-written features with a
+        speaker's batch (they adapt better: 0.80 against 0.74 on unseen RAVDESS actors).
     model : {"logistic", "mlp"}
         Each head's classifier: a logistic regression (inverse penalty ``C``) or one hidden
         layer of ``hidden`` ReLU units (scikit-learn's MLPClassifier, L2 penalty ``alpha``).
@@ -221,11 +298,17 @@ class RealSpeechClassifier:
         ``balanced`` weighs each class by the inverse of its share of the training clips
         (RAVDESS has half as many neutral clips as of each other emotion). A list: each head
         chooses, with ``C``, on the same out-of-fold accuracy.
+    z_clip : float or None
+        Both heads' z-scores are clipped to [-z_clip, z_clip]: a feature nearly constant in the
+        training clips (many of the 6373 ComParE functionals are, within a pitch group) gives a
+        new clip z-scores in the tens, which swamped the logits and made the out-of-fold
+        probabilities useless for the temperature. None: no clipping (the previous model).
     pitch_groups : bool
         ``one_file`` head: z-score a clip by the statistics of its pitch group (the training
         speakers split in two by their median pitch, :func:`pitch_groups`; a new clip's group
         predicted from its features), rather than by the whole corpus: a coarse speaker
-        normalisation that one clip alone allows.
+        normalisation that one clip alone allows. The pitch is the feature set's
+        :func:`pitch_column`.
     neutral_threshold : float
         :meth:`predict` answers "neutral" (when it is a class) below this top probability.
     min_speaker_clips : int
@@ -248,30 +331,42 @@ class RealSpeechClassifier:
         The chosen class weighting of each head.
     """
 
-    def __init__(self, *, model: str = "logistic", hidden: int = 64, alpha: float = 10.0,
+    def __init__(self, *, features: str = "compare", one_file_features: str | None = None,
+                 speaker_features: str | None = None, model: str = "logistic", hidden: int = 64,
+                 alpha: float = 10.0,
                  C: float | Sequence[float] = (0.005, 0.01, 0.02, 0.05, 0.1),
                  class_weight: str | None | Sequence[str | None] = ("balanced", None),
-                 pitch_groups: bool = True, neutral_threshold: float = 0.4, min_speaker_clips: int = 8,
+                 pitch_groups: bool = True, z_clip: float | None = 5.0, neutral_threshold: float = 0.4,
+                 min_speaker_clips: int = 8,
                  calibration_folds: int = 4, seed: int = 0):
+        if features not in FEATURE_SETS:
+            raise ValueError(f"features must be one of {FEATURE_SETS}, not {features!r}")
         if model not in ("mlp", "logistic"):
             raise ValueError(f"model must be 'mlp' or 'logistic', not {model!r}")
         cws = list(class_weight) if isinstance(class_weight, (list, tuple)) else [class_weight]
         if not cws or any(cw not in ("balanced", None) for cw in cws):
             raise ValueError(f"class_weight must be 'balanced', None or a list of them, not {class_weight!r}")
+        self.features = features
+        self.one_file_features, self.speaker_features = one_file_features, speaker_features
+        self._cols = {"one_file": feature_columns(features, one_file_features),
+                      "speaker": feature_columns(features, speaker_features)}
         self.model = model
         self.hidden = int(hidden)
         self.alpha = float(alpha)
         self.C = [float(c) for c in C] if isinstance(C, (list, tuple)) else float(C)
         self.class_weight = cws if isinstance(class_weight, (list, tuple)) else class_weight
         self.pitch_groups = bool(pitch_groups)
+        self.z_clip = None if z_clip is None else float(z_clip)
         self.neutral_threshold = float(neutral_threshold)
         self.min_speaker_clips = int(min_speaker_clips)
         self.calibration_folds = int(calibration_folds)
         self.seed = int(seed)
 
     def get_params(self) -> dict:
-        return {"model": self.model, "hidden": self.hidden, "alpha": self.alpha, "C": self.C,
-                "class_weight": self.class_weight, "pitch_groups": self.pitch_groups,
+        return {"features": self.features, "one_file_features": self.one_file_features,
+                "speaker_features": self.speaker_features, "model": self.model, "hidden": self.hidden,
+                "alpha": self.alpha, "C": self.C,
+                "class_weight": self.class_weight, "pitch_groups": self.pitch_groups, "z_clip": self.z_clip,
                 "neutral_threshold": self.neutral_threshold,
                 "min_speaker_clips": self.min_speaker_clips, "calibration_folds": self.calibration_folds,
                 "seed": self.seed}
@@ -354,36 +449,58 @@ class RealSpeechClassifier:
 
         def one_file_inputs(tr, te):
             """Inputs of the clips ``te`` with the z-scoring fitted on ``tr`` alone (groups predicted)."""
-            norm = _Norm(xa[tr], orig[tr], groups=self.pitch_groups, seed=self.seed)
-            return norm(xa[tr], getattr(norm, "train_groups", None)), norm(xa[te])
+            norm = _Norm(xa[tr], orig[tr], groups=self.pitch_groups, seed=self.seed, pitch=pitch)
+            return self._clip(norm(xa[tr], getattr(norm, "train_groups", None))), self._clip(norm(xa[te]))
 
-        speaker_z = speaker_zscores(xa, spk_a)[0]
-        self.norm_ = _Norm(xa, orig, groups=self.pitch_groups, seed=self.seed)
-        full = {"one_file": self.norm_(xa, getattr(self.norm_, "train_groups", None)), "speaker": speaker_z}
+        if "+" in self.features and x.shape[1] != sum(
+                feature_columns(self.features, f).stop - feature_columns(self.features, f).start
+                for f in self.features.split("+")):
+            raise ValueError(f"{x.shape[1]} columns are not the {self.features!r} features")
+        self.n_features_ = x.shape[1]
+        xs = xa[:, self._cols["speaker"]]
+        xa = xa[:, self._cols["one_file"]]
+        pitch = pitch_column(self.one_file_features or self.features) if self.pitch_groups else 0
+        speaker_z = self._clip(speaker_zscores(xs, spk_a)[0])
+        self.norm_ = _Norm(xa, orig, groups=self.pitch_groups, seed=self.seed, pitch=pitch)
+        full = {"one_file": self._clip(self.norm_(xa, getattr(self.norm_, "train_groups", None))),
+                "speaker": speaker_z}
         self.layers_, self.beta_, self.C_, self.class_weight_ = {}, {}, {}, {}
         for head in _HEADS:
             oof = {g: np.zeros((xa.shape[0], len(self.classes_))) for g in grid}
             for tr, te in folds:
                 ztr, zte = one_file_inputs(tr, te) if head == "one_file" else (speaker_z[tr], speaker_z[te])
+                basis = _row_basis(ztr) if self.model == "logistic" else None
                 for g in grid:
-                    oof[g][te] = self._logits(self._fit_head(ztr, ya[tr], *g), zte)
+                    oof[g][te] = self._logits(self._fit_head(ztr, ya[tr], *g, basis=basis), zte)
             # the best out-of-fold accuracy on the real clips; ties to the stronger penalty
             acc = [np.mean(oof[g][scored].argmax(1) == ya[scored]) for g in grid]
             g = grid[int(np.argmax(acc))]
             self.C_[head], self.class_weight_[head] = g
-            self.layers_[head] = self._fit_head(full[head], ya, *g)
+            self.layers_[head] = self._fit_head(full[head], ya, *g, basis=_row_basis(full[head]))
             self.beta_[head] = _fit_temperature(oof[g][scored], ya[scored])
         return self
 
-    def _fit_head(self, z, y, C, class_weight) -> list:
-        """The fitted head as layers; logits of a class absent from ``y`` stay at -1000 (never chosen)."""
+    def _fit_head(self, z, y, C, class_weight, *, basis: np.ndarray | None = None) -> list:
+        """The fitted head as layers; logits of a class absent from ``y`` stay at -1000 (never chosen).
+
+        ``logistic`` with more features than clips is fitted in the clips' row space: with an
+        L2 penalty the weights lie in the span of the training rows (the gradient does), so the
+        regression on the coordinates ``z @ V.T`` (``V`` an orthonormal basis of that span,
+        from the SVD of ``z``) has the same optimum, ``w = V.T @ a``, at a fraction of the cost
+        (6373 ComParE columns, about 300 clips). ``basis``: :func:`_row_basis` of ``z`` (None:
+        the plain fit).
+        """
         k = len(self.classes_)
-        m = self._estimator(C, class_weight).fit(z, y)
+        if self.model != "logistic":
+            basis = None
+        zin = z if basis is None else z @ basis.T
+        m = self._estimator(C, class_weight).fit(zin, y)
         if self.model == "mlp":
             layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64))
                       for w, b in zip(m.coefs_, m.intercepts_)]
         else:
-            layers = [(np.asarray(m.coef_, np.float64).T, np.asarray(m.intercept_, np.float64))]
+            w = np.asarray(m.coef_, np.float64).T
+            layers = [(w if basis is None else basis.T @ w, np.asarray(m.intercept_, np.float64))]
         w, b = layers[-1]
         if w.shape[1] == 1:  # two classes: one logistic output, the logits (0, f)
             w, b = np.hstack([np.zeros_like(w), w]), np.concatenate([[0.0], b])
@@ -391,12 +508,15 @@ class RealSpeechClassifier:
         wk[:, m.classes_], bk[m.classes_] = w, b
         layers[-1] = (wk, bk)
         # the numpy forward pass must be scikit-learn's, or a saved model would mean something else
-        ref = m.predict_proba(z)
+        ref = m.predict_proba(zin)
         mine = _softmax(self._logits(layers, z))[:, m.classes_]
         if not np.allclose(mine, ref, rtol=0, atol=1e-6):
             raise RuntimeError(f"numpy forward pass disagrees with scikit-learn by "
                                f"{np.abs(mine - ref).max():.3g}")
         return layers
+
+    def _clip(self, z: np.ndarray) -> np.ndarray:
+        return z if self.z_clip is None else np.clip(z, -self.z_clip, self.z_clip)
 
     @staticmethod
     def _logits(layers, z):
@@ -414,17 +534,18 @@ class RealSpeechClassifier:
         if not hasattr(self, "classes_"):
             raise RuntimeError("RealSpeechClassifier is not fitted")
         x = np.asarray(features, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != self.mean_.shape[0]:
-            raise ValueError(f"features must be (n, {self.mean_.shape[0]}), not {x.shape}")
-        proba = _softmax(self.beta_["one_file"] * self._logits(self.layers_["one_file"], self.norm_(x)))
+        if x.ndim != 2 or x.shape[1] != self.n_features_:
+            raise ValueError(f"features must be (n, {self.n_features_}), not {x.shape}")
+        z = self._clip(self.norm_(x[:, self._cols["one_file"]]))
+        proba = _softmax(self.beta_["one_file"] * self._logits(self.layers_["one_file"], z))
         if speakers is not None:
             spk = np.asarray([str(s) for s in speakers], dtype=object)
             if spk.shape[0] != x.shape[0]:
                 raise ValueError(f"{spk.shape[0]} speakers for {x.shape[0]} clips")
-            z, adapted = speaker_zscores(x, spk, min_clips=self.min_speaker_clips)
+            z, adapted = speaker_zscores(x[:, self._cols["speaker"]], spk, min_clips=self.min_speaker_clips)
             if adapted.any():
                 proba[adapted] = _softmax(self.beta_["speaker"] * self._logits(self.layers_["speaker"],
-                                                                               z[adapted]))
+                                                                               self._clip(z[adapted])))
         return proba
 
     def predict_proba(self, audios: Sequence[Audio], *, speakers: Sequence | None = None) -> np.ndarray:
@@ -444,7 +565,7 @@ class RealSpeechClassifier:
         ndarray, shape (n, n_classes)
             Columns follow ``classes_``; rows sum to 1.
         """
-        return self.predict_proba_features(describe_real(audios), speakers=speakers)
+        return self.predict_proba_features(describe_real(audios, features=self.features), speakers=speakers)
 
     def decide(self, proba: np.ndarray) -> list[str]:
         """Most probable class, or "neutral" when the top probability is below ``neutral_threshold``."""
@@ -472,7 +593,7 @@ class RealSpeechClassifier:
             raise RuntimeError("RealSpeechClassifier is not fitted")
         info = {"format": FORMAT, "feature_version": FEATURE_VERSION, "params": self.get_params(),
                 "classes": self.classes_, "beta": self.beta_, "C": self.C_,
-                "class_weight": self.class_weight_, "meta": meta or {}}
+                "class_weight": self.class_weight_, "n_features": self.n_features_, "meta": meta or {}}
         arrays = {"info": np.array(json.dumps(info, sort_keys=True)), **self.norm_.arrays()}
         for h in _HEADS:
             for i, (w, b) in enumerate(self.layers_[h]):
@@ -498,6 +619,7 @@ class RealSpeechClassifier:
                                        f"{FEATURE_VERSION}: refit it (animepipe emotion-real-fit)")
             model = cls(**info["params"])
             model.classes_ = list(info["classes"])
+            model.n_features_ = int(info["n_features"])
             model.beta_ = {h: float(info["beta"][h]) for h in _HEADS}
             model.C_ = {h: float(info["C"][h]) for h in _HEADS}
             model.class_weight_ = {h: info["class_weight"][h] for h in _HEADS}
@@ -508,8 +630,22 @@ class RealSpeechClassifier:
         return model
 
 
+def shipped_params(features: str = "compare") -> dict:
+    """The feature parameters of the shipped model (``features="compare"``) or of the previous one ("hand").
+
+    ``compare``: ComParE for one file at a time (it crosses corpora: Urdu UAR 0.47 against 0.38 of
+    the hand-written features), the hand-written features for a speaker's batch (0.80 against
+    0.74 on unseen RAVDESS actors), both computed for every clip.
+    """
+    if features == "compare":
+        return {"features": "compare+hand", "one_file_features": "compare", "speaker_features": "hand"}
+    if features == "hand":
+        return {"features": "hand", "z_clip": None}
+    raise ValueError(f"features must be 'compare' or 'hand', not {features!r}")
+
+
 def describe_perturbed(audios: Sequence[Audio], keys: Sequence[str], *, seed: int = 0,
-                       copies: int = 1) -> list[np.ndarray]:
+                       copies: int = 1, features: str = "compare") -> list[np.ndarray]:
     """Features of perturbed copies of clips (:func:`animepipe.emotion.augment.perturbed_copies`).
 
     Parameters
@@ -520,6 +656,8 @@ def describe_perturbed(audios: Sequence[Audio], keys: Sequence[str], *, seed: in
         ``crc32(key)``, so the same clip gets the same copies in any list.
     seed : int
     copies : int
+    features : {"compare", "hand"}
+        The feature set (:func:`describe_real`).
 
     Returns
     -------
@@ -530,8 +668,8 @@ def describe_perturbed(audios: Sequence[Audio], keys: Sequence[str], *, seed: in
 
     from animepipe.emotion.augment import perturbed_copies
     from animepipe.emotion.classify import _prepare
-    from animepipe.emotion.features import real_features
 
+    fn = _feature_function(features)
     if len(audios) != len(keys):
         raise ValueError(f"{len(audios)} clips, {len(keys)} keys")
     out: list[list[np.ndarray]] = [[] for _ in range(copies)]
@@ -539,7 +677,7 @@ def describe_perturbed(audios: Sequence[Audio], keys: Sequence[str], *, seed: in
         ys = perturbed_copies(_prepare(a, i), seed=seed, index=zlib.crc32(str(keys[i]).encode()),
                               copies=copies)
         for c, y in enumerate(ys):
-            out[c].append(real_features(y))
+            out[c].append(fn(y))
     return [np.stack(v) for v in out]
 
 
@@ -556,10 +694,10 @@ def fit_ravdess(root: str | os.PathLike, *, actors: Sequence[int] = tuple(range(
 
     tab = ravdess_table(root, actors=actors, emotions=classes)
     audios = [read_audio(p) for p in tab["path"]]
-    x = describe_real(audios)
     model = RealSpeechClassifier(**params)
+    x = describe_real(audios, features=model.features)
     aug = describe_perturbed(audios, [Path(p).name for p in tab["path"]], seed=model.seed,
-                             copies=augment) if augment else []
+                             copies=augment, features=model.features) if augment else []
     model.fit(x, tab["emotion"], [f"actor{a:02d}" for a in tab["actor"]], classes=list(classes),
               augmented=aug)
     model.meta_ = {"corpus": "RAVDESS", "augment": int(augment),

@@ -29,6 +29,7 @@ from animepipe.emotion.real import (
     pitch_groups,
     speaker_zscores,
 )
+from animepipe.emotion.smile import N_COMPARE
 from animepipe.errors import InputError
 
 SR = 16000
@@ -142,11 +143,14 @@ def grouped_corpus(n_speakers=8, n_per=6, seed=0):
 
 def test_pitch_groups_remove_the_offsets_of_low_and_high_voices():
     x, y, s = grouped_corpus()
-    make = {g: (lambda g=g: RealSpeechClassifier(C=0.1, pitch_groups=g)) for g in (False, True)}
+    make = {g: (lambda g=g: RealSpeechClassifier(features="hand", C=0.1, pitch_groups=g))
+            for g in (False, True)}
     plain = leave_one_speaker_out_both(make[False], x, y, s, classes=list(REAL_CLASSES))[0]
     grouped = leave_one_speaker_out_both(make[True], x, y, s, classes=list(REAL_CLASSES))[0]
     assert grouped.accuracy() > 0.6 and grouped.accuracy() > plain.accuracy() + 0.08
     with pytest.raises(ValueError, match="pitch_groups"):
+        RealSpeechClassifier(features="hand").fit(*features_corpus(n_speakers=3, n_per=2))
+    with pytest.raises(ValueError, match="column 3660"):  # the ComParE pitch column
         RealSpeechClassifier().fit(*features_corpus(n_speakers=3, n_per=2))
 
 
@@ -169,11 +173,12 @@ def test_perturbed_copies_are_reproducible_other_voices():
     assert not np.array_equal(a[0], perturb(x, speed=1.1, seed=0, index=8, copy=0))
     # index 7: copy 0 at speed 1.1 (shorter, higher), copy 1 at 0.9
     assert abs(a[0].size - x.size / 1.1) < 20 and abs(a[1].size - x.size / 0.9) < 20
-    f = describe_perturbed([Audio(x.astype(np.float32), SR)] * 2, ["c.wav", "c.wav"], copies=1)
+    f = describe_perturbed([Audio(x.astype(np.float32), SR)] * 2, ["c.wav", "c.wav"], copies=1,
+                           features="hand")
     assert len(f) == 1 and f[0].shape == (2, N_BEST + N_RELATIVE + N_VOICE)
     assert np.array_equal(f[0][0], f[0][1])  # the same key, the same copy
     # the speed-1.1 copy speaks about 1.65 semitones higher (the median pitch column)
-    rows = describe_perturbed([Audio(x.astype(np.float32), SR)], ["k"], copies=2)
+    rows = describe_perturbed([Audio(x.astype(np.float32), SR)], ["k"], copies=2, features="hand")
     shift = [r[0, PITCH_MEDIAN] - real_features(x)[PITCH_MEDIAN] for r in rows]
     assert min(shift) < -1.0 and max(shift) > 1.0, shift  # 0.9: -1.8 semitones, 1.1: +1.65
 
@@ -239,7 +244,7 @@ def test_save_load_roundtrip_without_pickle(tmp_path, model, groups):
         x, y, s = grouped_corpus(n_speakers=4, n_per=4)
     else:
         x, y, s = features_corpus(n_speakers=3, n_per=6)
-    m = RealSpeechClassifier(model=model, C=[0.03, 0.3], hidden=8, pitch_groups=groups,
+    m = RealSpeechClassifier(features="hand", model=model, C=[0.03, 0.3], hidden=8, pitch_groups=groups,
                              seed=2).fit(x, y, s, classes=list(REAL_CLASSES))
     assert (m.norm_.gw is not None) == groups
     m.save(tmp_path / "m.npz", meta={"files": ["a", "b"]})
@@ -268,7 +273,7 @@ def test_fit_needs_two_speakers():
 def test_shipped_model_loads_and_classifies_one_file():
     model = load_real_speech_classifier()
     assert model.classes_ == list(REAL_CLASSES)
-    assert model.mean_.shape == (N_BEST + N_RELATIVE + N_VOICE,)
+    assert model.features == "compare" and model.mean_.shape == (N_COMPARE,)
     assert model.meta_["corpus"] == "RAVDESS" and len(model.meta_["files"]) == 12 * 28
     assert model.norm_.gw is not None  # the pitch groups of the RAVDESS actors
     audio = Audio(voice(180.0, seconds=1.5).astype(np.float32), 22050)  # resampled to 16 kHz inside

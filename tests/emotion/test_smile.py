@@ -1,0 +1,104 @@
+"""openSMILE ComParE functionals of the speech region, and the classifier's fit in the row space."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from animepipe.emotion.real import REAL_CLASSES, RealSpeechClassifier, _row_basis
+from animepipe.emotion.smile import COMPARE_PITCH, N_COMPARE, compare_features, compare_names, speech_region
+
+SR = 16000
+
+
+def voice(f0: float, *, seconds: float = 1.0, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * SR)) / SR
+    ph = 2 * np.pi * np.cumsum(f0 * (1 + 0.08 * np.sin(2 * np.pi * 0.9 * t))) / SR
+    x = sum(np.sin(h * ph) / h for h in range(1, 20))
+    env = np.clip(np.sin(2 * np.pi * 3.0 * t), 0, None) ** 0.5
+    return 0.3 * env * x / np.abs(x).max() + 1e-3 * rng.standard_normal(t.size)
+
+
+def test_compare_features_are_the_named_functionals_and_deterministic():
+    x = voice(150.0)
+    f = compare_features(x)
+    assert f.shape == (N_COMPARE,) and f.dtype == np.float64 and np.all(np.isfinite(f))
+    assert np.array_equal(f, compare_features(x.copy()))
+    names = compare_names()
+    assert len(names) == N_COMPARE and names[COMPARE_PITCH] == "F0final_sma_posamean"
+    # the pitch column follows the voice: about 150 Hz (the glide is +-8 %)
+    assert 130.0 < f[COMPARE_PITCH] < 175.0, f[COMPARE_PITCH]
+    assert compare_features(voice(250.0))[COMPARE_PITCH] > 200.0
+
+
+def test_silence_around_the_speech_changes_little():
+    """RAVDESS clips carry a second of silence, conversation cuts none: the region is the same."""
+    x = voice(150.0, seconds=1.2)
+    rng = np.random.default_rng(1)
+    pad = np.concatenate([1e-4 * rng.standard_normal(SR), x, 1e-4 * rng.standard_normal(SR)])
+    assert abs(speech_region(pad).size - speech_region(x).size) < 0.05 * SR
+    names = compare_names()
+    col = names.index("pcm_RMSenergy_sma_percentile1.0")
+    a, b = compare_features(x), compare_features(pad)
+    assert abs(b[col] - a[col]) <= 0.05 * abs(a[col]) + 1e-6, (a[col], b[col])
+    # the whole padded clip (what openSMILE alone measures) puts the 1st energy percentile in the
+    # silence: what the region avoids
+    import opensmile
+
+    whole = opensmile.Smile(feature_set=opensmile.FeatureSet.ComParE_2016,
+                            feature_level=opensmile.FeatureLevel.Functionals).process_signal(
+        pad.astype(np.float32), SR).to_numpy()[0]
+    assert whole[col] < 0.2 * a[col]
+
+
+def test_short_clip_still_describes():
+    f = compare_features(voice(200.0, seconds=0.15))
+    assert f.shape == (N_COMPARE,) and np.all(np.isfinite(f))
+
+
+def wide_corpus(n_speakers=4, n_per=5, d=800, seed=0):
+    rng = np.random.default_rng(seed)
+    pattern = rng.standard_normal((len(REAL_CLASSES), d))
+    x, y, s = [], [], []
+    for k in range(n_speakers):
+        off = rng.standard_normal(d)
+        for c, name in enumerate(REAL_CLASSES):
+            for _ in range(n_per):
+                x.append(pattern[c] + off + rng.standard_normal(d))
+                y.append(name)
+                s.append(f"spk{k}")
+    return np.array(x), np.array(y, dtype=object), np.array(s, dtype=object)
+
+
+def test_row_space_fit_equals_the_plain_fit():
+    """More features than clips: the fit in the span of the rows is the plain L2 logistic regression."""
+    from sklearn.linear_model import LogisticRegression
+
+    x, y, s = wide_corpus()
+    z = (x - x.mean(0)) / x.std(0)
+    assert _row_basis(z).shape == (len(z) - 1, z.shape[1])  # centred: rank n - 1
+    assert _row_basis(z[:, :10]) is None
+    m = RealSpeechClassifier(C=0.01, class_weight=None, pitch_groups=False, z_clip=None)
+    m.classes_ = list(REAL_CLASSES)
+    yi = np.array([m.classes_.index(v) for v in y])
+    (w, b), = m._fit_head(z, yi, 0.01, None, basis=_row_basis(z))
+    ref = LogisticRegression(C=0.01, max_iter=5000, tol=1e-10).fit(z, yi)
+    # equal to the solver tolerance (the head uses the default tol 1e-4)
+    assert np.allclose(w, ref.coef_.T, atol=2e-3 * np.abs(ref.coef_).max())
+    assert np.allclose(b, ref.intercept_, atol=1e-3)
+
+
+def test_z_clip_bounds_what_a_near_constant_feature_does():
+    x, y, s = wide_corpus(d=40)
+    x[:, 0] = 1.0 + 1e-9 * np.arange(len(x))  # nearly constant in training
+    new = x[:3].copy()
+    new[:, 0] = 2.0  # a new clip: z about 1e8 unclipped
+    for clip in (None, 5.0):
+        m = RealSpeechClassifier(C=0.1, pitch_groups=False, z_clip=clip).fit(x, y, s,
+                                                                             classes=list(REAL_CLASSES))
+        z = m._clip(m.norm_(new))
+        assert (np.abs(z[:, 0]).max() > 1e6) if clip is None else (np.abs(z).max() <= 5.0)
+    assert m.get_params()["z_clip"] == 5.0
+    with pytest.raises(ValueError, match="features"):
+        RealSpeechClassifier(features="mfcc")
