@@ -102,3 +102,28 @@ def test_z_clip_bounds_what_a_near_constant_feature_does():
     assert m.get_params()["z_clip"] == 5.0
     with pytest.raises(ValueError, match="features"):
         RealSpeechClassifier(features="mfcc")
+
+
+def test_heads_read_their_own_part_of_compare_plus_hand():
+    from animepipe.emotion.features import N_BEST, N_RELATIVE, N_VOICE
+    from animepipe.emotion.real import feature_columns, shipped_params
+
+    n_hand = N_BEST + N_RELATIVE + N_VOICE
+    assert feature_columns("compare+hand", "hand") == slice(N_COMPARE, N_COMPARE + n_hand)
+    assert feature_columns("compare+hand", None) == slice(None)
+    with pytest.raises(ValueError, match="cannot read"):
+        feature_columns("hand", "compare")
+    x, y, s = wide_corpus(n_speakers=4, n_per=3, d=N_COMPARE + n_hand)
+    x[:, COMPARE_PITCH] = np.repeat([120.0, 220.0, 125.0, 230.0], 12) + np.arange(48) % 3
+    m = RealSpeechClassifier(**shipped_params("compare"), C=0.1, min_speaker_clips=4).fit(
+        x, y, s, classes=list(REAL_CLASSES))
+    assert m.layers_["one_file"][0][0].shape == (N_COMPARE, 4)
+    assert m.layers_["speaker"][0][0].shape == (n_hand, 4)
+    assert m.norm_.gw is not None  # pitch groups on the ComParE pitch column
+    other = x.copy()
+    other[:, N_COMPARE:] = 0.0  # the hand part: the one-file answer does not read it
+    assert np.array_equal(m.predict_proba_features(other), m.predict_proba_features(x))
+    batch = m.predict_proba_features(x, speakers=s)
+    assert not np.allclose(m.predict_proba_features(other, speakers=s), batch)
+    with pytest.raises(ValueError, match="columns"):
+        RealSpeechClassifier(**shipped_params("compare")).fit(x[:, :100], y, s)
