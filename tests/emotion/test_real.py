@@ -273,7 +273,9 @@ def test_fit_needs_two_speakers():
 def test_shipped_model_loads_and_classifies_one_file():
     model = load_real_speech_classifier()
     assert model.classes_ == list(REAL_CLASSES)
-    assert model.features == "compare" and model.mean_.shape == (N_COMPARE,)
+    assert model.get_params()["features"] == "compare+hand" and model.one_file_features == "compare"
+    assert model.mean_.shape == (N_COMPARE,)
+    assert model.n_features_ == N_COMPARE + N_BEST + N_RELATIVE + N_VOICE
     assert model.meta_["corpus"] == "RAVDESS" and len(model.meta_["files"]) == 12 * 28
     assert model.norm_.gw is not None  # the pitch groups of the RAVDESS actors
     audio = Audio(voice(180.0, seconds=1.5).astype(np.float32), 22050)  # resampled to 16 kHz inside
