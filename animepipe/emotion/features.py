@@ -324,11 +324,12 @@ def voice_features(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> 
     return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
 
 
-def real_features(x: np.ndarray) -> np.ndarray:
+def real_features(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> np.ndarray:
     """The ``best`` statistics, :func:`relative_features`, :func:`voice_features` of one clip, shape (549,).
 
-    One :func:`~animepipe.emotion.classify.speech_analysis` serves all three.
+    One :func:`~animepipe.emotion.classify.speech_analysis` serves all three (``analysis``: the
+    caller's, when it has it).
     """
-    an = speech_analysis(x)
+    an = speech_analysis(x) if analysis is None else analysis
     stats, _ = best_descriptors(x, analysis=an)
     return np.concatenate([stats, relative_features(x, analysis=an), voice_features(x, analysis=an)])

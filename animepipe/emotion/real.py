@@ -53,9 +53,16 @@ _SHIPPED = "real_speech.npz"
 
 
 def _feature_function(features: str):
-    if features == "compare+hand":
-        f, g = _feature_function("compare"), _feature_function("hand")
-        return lambda x: np.concatenate([f(x), g(x)])
+    if features == "compare+hand":  # one speech analysis for both
+        from animepipe.emotion.classify import speech_analysis
+        from animepipe.emotion.features import real_features
+        from animepipe.emotion.smile import compare_features
+
+        def both(x):
+            an = speech_analysis(x)
+            return np.concatenate([compare_features(x, analysis=an), real_features(x, analysis=an)])
+
+        return both
     if features == "compare":
         from animepipe.emotion.smile import compare_features
 

@@ -20,7 +20,7 @@ import threading
 
 import numpy as np
 
-from animepipe.emotion.classify import _HOP, RATE, speech_analysis
+from animepipe.emotion.classify import _HOP, RATE, SpeechAnalysis, speech_analysis
 
 #: Number of ComParE 2016 functionals.
 N_COMPARE = 6373
@@ -47,37 +47,42 @@ def compare_names() -> list[str]:
     return list(_smile().feature_names)
 
 
-def speech_region(x: np.ndarray) -> np.ndarray:
+def speech_region(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> np.ndarray:
     """The samples from the first to the last frame within 40 dB of the loudest.
 
     Parameters
     ----------
     x : ndarray, shape (n_samples,)
         Mono samples at 16 kHz.
+    analysis : SpeechAnalysis, optional
+        :func:`~animepipe.emotion.classify.speech_analysis` of ``x`` when the caller has it.
 
     Returns
     -------
     ndarray, shape (n_region,)
         A view of ``x``.
     """
-    where = np.flatnonzero(speech_analysis(x).active)
+    where = np.flatnonzero((speech_analysis(x) if analysis is None else analysis).active)
     return x[where[0] * _HOP: (where[-1] + 1) * _HOP + _FRAME]
 
 
-def compare_features(x: np.ndarray) -> np.ndarray:
+def compare_features(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> np.ndarray:
     """ComParE 2016 functionals of the speech region of one clip.
 
     Parameters
     ----------
     x : ndarray, shape (n_samples,)
         Mono samples at 16 kHz (float, full scale 1).
+    analysis : SpeechAnalysis, optional
+        :func:`~animepipe.emotion.classify.speech_analysis` of ``x`` when the caller has it.
 
     Returns
     -------
     ndarray, shape (N_COMPARE,), float64
         Non-finite values (a functional of an empty descriptor) are 0.
     """
-    seg = np.ascontiguousarray(speech_region(np.asarray(x, dtype=np.float64)), dtype=np.float32)
+    seg = np.ascontiguousarray(speech_region(np.asarray(x, dtype=np.float64), analysis=analysis),
+                               dtype=np.float32)
     out = _smile().process_signal(seg, RATE).to_numpy(dtype=np.float64)[0]
     if out.shape != (N_COMPARE,):
         raise RuntimeError(f"openSMILE gave {out.shape[0]} ComParE functionals, expected {N_COMPARE}")

@@ -127,3 +127,13 @@ def test_heads_read_their_own_part_of_compare_plus_hand():
     assert not np.allclose(m.predict_proba_features(other, speakers=s), batch)
     with pytest.raises(ValueError, match="columns"):
         RealSpeechClassifier(**shipped_params("compare")).fit(x[:, :100], y, s)
+
+
+def test_compare_plus_hand_shares_one_analysis_and_equals_the_two_apart():
+    from animepipe.audio import Audio
+    from animepipe.emotion.real import describe_real
+
+    clips = [Audio(voice(f0, seed=i).astype(np.float32), SR) for i, f0 in enumerate((120.0, 210.0))]
+    both = describe_real(clips, features="compare+hand")
+    assert np.array_equal(both, np.hstack([describe_real(clips, features="compare"),
+                                           describe_real(clips, features="hand")]))
