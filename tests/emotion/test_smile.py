@@ -137,3 +137,26 @@ def test_compare_plus_hand_shares_one_analysis_and_equals_the_two_apart():
     both = describe_real(clips, features="compare+hand")
     assert np.array_equal(both, np.hstack([describe_real(clips, features="compare"),
                                            describe_real(clips, features="hand")]))
+
+
+def test_a_model_of_another_feature_version_refuses_in_one_line(tmp_path, capsys):
+    import json
+
+    from animepipe.audio import Audio, write_wav
+    from animepipe.cli import main
+    from animepipe.errors import InputError
+
+    x, y, s = wide_corpus(d=20)
+    RealSpeechClassifier(features="hand", pitch_groups=False).fit(x, y, s).save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    info = json.loads(str(arrays["info"]))
+    info["feature_version"] = 2  # the hand-written features alone, before openSMILE
+    arrays["info"] = np.array(json.dumps(info))
+    np.savez(tmp_path / "old.npz", **arrays)
+    with pytest.raises(InputError, match="feature version 2.*refit it"):
+        RealSpeechClassifier.load(tmp_path / "old.npz")
+    write_wav(tmp_path / "c.wav", Audio(voice(150.0).astype(np.float32), SR))
+    assert main(["emotion-real", "--model", str(tmp_path / "old.npz"), str(tmp_path / "c.wav")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "old.npz" in err[0] and "refit it" in err[0]
