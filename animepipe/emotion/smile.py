@@ -31,20 +31,77 @@ _FRAME = 400  # samples of one analysis frame (25 ms): the region ends with the 
 
 _local = threading.local()
 
+#: openSMILE's config files (package data of the ``opensmile`` wheel), relative to its config root.
+_CONFIG = "compare/ComParE_2016.conf"
+_OPTIONS = {"source": "shared/standard_external_wave_input.conf.inc",
+            "sink": "shared/standard_external_data_output_single.conf.inc",
+            "bufferModeRbConf": "shared/BufferModeRb.conf.inc",
+            "frameModeFunctionalsConf": "shared/FrameModeFunctionals.conf.inc"}
 
-def _smile():
-    """One ``opensmile.Smile`` per thread (building it parses the config: about 50 ms)."""
-    if getattr(_local, "smile", None) is None:
-        import opensmile
 
-        _local.smile = opensmile.Smile(feature_set=opensmile.FeatureSet.ComParE_2016,
-                                       feature_level=opensmile.FeatureLevel.Functionals)
-    return _local.smile
+def _smile_lib():
+    """openSMILE's ctypes binding (``opensmile/core/lib.py``), loaded without the package's ``__init__``.
+
+    ``import opensmile`` costs about a second (pandas, audinterface, audobject) for the
+    front end this module does not use; ``lib.py`` itself needs only ctypes and numpy. The
+    values are those of ``opensmile.Smile(ComParE_2016, Functionals).process_signal``
+    (``tests/emotion/test_smile.py`` compares them).
+    """
+    mod = getattr(_local, "lib", None)
+    if mod is None:
+        import importlib.util
+        import sys
+        from pathlib import Path
+
+        spec = importlib.util.find_spec("opensmile")
+        if spec is None or not spec.submodule_search_locations:
+            raise RuntimeError("the opensmile package is not installed (pip install opensmile)")
+        root = Path(next(iter(spec.submodule_search_locations))) / "core"
+        name = "animepipe._opensmile_lib"
+        mod = sys.modules.get(name)
+        if mod is None:
+            lib_spec = importlib.util.spec_from_file_location(name, root / "lib.py")
+            mod = importlib.util.module_from_spec(lib_spec)
+            lib_spec.loader.exec_module(mod)
+            sys.modules[name] = mod
+        mod.CONFIG_ROOT = root / "config"
+        _local.lib = mod
+    return mod
+
+
+def _run_smile(seg: np.ndarray) -> list[np.ndarray]:
+    """Run the ComParE 2016 functionals config on 16-bit samples; the sink's frames (each (N,))."""
+    lib = _smile_lib()
+    root = lib.CONFIG_ROOT
+    options = {k: str(root / v) for k, v in _OPTIONS.items()}
+    options |= {"sinkLevel": "func", "sampleRate": RATE, "nBits": 16}
+    # opensmile.Smile's conversion: scale by 32768, then truncate to int16.
+    pcm = (seg.astype(np.float32) * np.float32(32768)).astype(np.int16)
+    frames: list[np.ndarray] = []
+    smile = lib.OpenSMILE()
+    smile.initialize(config_file=str(root / _CONFIG), options=options, loglevel=2)
+    try:
+        smile.external_sink_set_callback_ex("extsink", lambda data, meta: frames.append(data.copy()))
+        smile.external_audio_source_write_data("extsource", bytes(pcm))
+        smile.external_audio_source_set_eoi("extsource")
+        smile.run()
+    finally:
+        smile.free()
+    return frames
 
 
 def compare_names() -> list[str]:
     """The names of the :func:`compare_features` columns, in order (length :data:`N_COMPARE`)."""
-    return list(_smile().feature_names)
+    lib = _smile_lib()
+    root = lib.CONFIG_ROOT
+    options = {k: str(root / v) for k, v in _OPTIONS.items()} | {"sinkLevel": "func"}
+    smile = lib.OpenSMILE()
+    smile.initialize(config_file=str(root / _CONFIG), options=options, loglevel=2)
+    try:
+        n = smile.external_sink_get_num_elements("extsink")
+        return [smile.external_sink_get_element_name("extsink", i) for i in range(n)]
+    finally:
+        smile.free()
 
 
 def speech_region(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -> np.ndarray:
@@ -83,7 +140,10 @@ def compare_features(x: np.ndarray, *, analysis: SpeechAnalysis | None = None) -
     """
     seg = np.ascontiguousarray(speech_region(np.asarray(x, dtype=np.float64), analysis=analysis),
                                dtype=np.float32)
-    out = _smile().process_signal(seg, RATE).to_numpy(dtype=np.float64)[0]
+    frames = _run_smile(seg)
+    if not frames:  # opensmile.Smile fills a too-short segment with NaN the same way
+        frames = [np.full(N_COMPARE, np.nan)]
+    out = np.vstack(frames)[0].astype(np.float64)
     if out.shape != (N_COMPARE,):
         raise RuntimeError(f"openSMILE gave {out.shape[0]} ComParE functionals, expected {N_COMPARE}")
     return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)

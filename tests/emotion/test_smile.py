@@ -52,6 +52,39 @@ def test_silence_around_the_speech_changes_little():
     assert whole[col] < 0.2 * a[col]
 
 
+def _smile_reference(seg: np.ndarray) -> np.ndarray:
+    import opensmile
+
+    return opensmile.Smile(feature_set=opensmile.FeatureSet.ComParE_2016,
+                           feature_level=opensmile.FeatureLevel.Functionals).process_signal(
+        np.ascontiguousarray(seg, dtype=np.float32), SR).to_numpy(dtype=np.float64)[0]
+
+
+def test_the_direct_driver_equals_opensmile_smile():
+    """``compare_features`` drives openSMILE's library without ``import opensmile`` (a second of
+    pandas/audinterface): bit-identical to ``opensmile.Smile`` on a synthetic and a real clip."""
+    import sys
+
+    from helpers import SHARED
+
+    from animepipe.audio import read_audio
+
+    clips = [voice(180.0, seconds=1.5)]
+    ravdess = SHARED / "real" / "ravdess16k" / "Actor_03"  # also the real clip when it is here
+    if ravdess.is_dir():
+        clips.append(read_audio(sorted(ravdess.glob("*.flac"))[7]).mono().samples)
+    for x in clips:
+        seg = speech_region(np.asarray(x, dtype=np.float64))
+        ref = np.nan_to_num(_smile_reference(seg), nan=0.0, posinf=0.0, neginf=0.0)
+        assert np.array_equal(compare_features(x), ref)
+    import opensmile
+
+    assert compare_names() == list(opensmile.Smile(feature_set=opensmile.FeatureSet.ComParE_2016,
+                                                   feature_level=opensmile.FeatureLevel.Functionals)
+                                   .feature_names)
+    assert "animepipe._opensmile_lib" in sys.modules
+
+
 def test_short_clip_still_describes():
     f = compare_features(voice(200.0, seconds=0.15))
     assert f.shape == (N_COMPARE,) and np.all(np.isfinite(f))
