@@ -13,8 +13,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from animepipe.errors import InputError
 
 #: the package's schema folder (``animepipe/schemas``), a Traversable
@@ -27,7 +25,11 @@ def load_schema(name: str) -> dict:
         p = SCHEMAS / f"{name}.schema{ext}"
         if p.is_file():
             text = p.read_text(encoding="utf-8")
-            return json.loads(text) if ext == ".json" else yaml.safe_load(text)
+            if ext == ".json":
+                return json.loads(text)
+            import yaml
+
+            return yaml.safe_load(text)
     raise FileNotFoundError(f"no schema {name!r} in the package's schemas")
 
 
@@ -70,6 +72,8 @@ def load_config(path: str | os.PathLike | None = None) -> dict:
     """
     if path is None:
         return validate({}, "config", source="(default config)")
+    import yaml
+
     try:
         cfg = yaml.safe_load(Path(path).read_text()) or {}
     except UnicodeDecodeError:

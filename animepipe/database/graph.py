@@ -43,9 +43,9 @@ import json
 import logging
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from animepipe.atomic import atomic_dir
 from animepipe.database.decompose import MotionModel, _head_params_many
@@ -53,6 +53,9 @@ from animepipe.errors import InputError
 from animepipe.progress import progress
 from animepipe.track import Track, interp_gaps
 from animepipe.vocab import SILENCE, normalize_phone, viseme_of
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
 
@@ -175,11 +178,14 @@ class AnimeGraph:
         With an emotion, :meth:`candidates` keeps that emotion's nodes only if at least this many.
     """
 
-    def __init__(self, *, nodes: pd.DataFrame, curves: dict[str, np.ndarray], offsets: np.ndarray,
+    def __init__(self, *, nodes, curves: dict[str, np.ndarray], offsets: np.ndarray,
                  context: dict[str, np.ndarray], context_offsets: np.ndarray, utterances: list[str],
                  rate: float, model: MotionModel | None = None, min_candidates: int = 10,
                  context_path: str | os.PathLike | None = None):
-        self.nodes = nodes
+        if isinstance(nodes, dict):  # the columns (as :meth:`load` reads them): no DataFrame until asked
+            self._nodes, self._columns = None, {c: np.asarray(v) for c, v in nodes.items()}
+        else:
+            self._nodes, self._columns = nodes, None
         self._curves = curves
         self.offsets = np.asarray(offsets, dtype=np.int64)
         self._context = context
@@ -193,30 +199,50 @@ class AnimeGraph:
         self.min_candidates = int(min_candidates)
         self.groups = tuple(g for g in GROUPS if g in curves)
         self.dims = {g: int(curves[g].shape[1]) for g in (*self.groups, PROSODY)}
-        self.next_ = nodes["next"].to_numpy(dtype=np.int64)
-        self.prev_ = nodes["prev"].to_numpy(dtype=np.int64)
-        self.phone_ = nodes["phone"].to_numpy(dtype=object)
-        self.emotion_ = nodes["emotion"].to_numpy(dtype=object)
-        self.start_frame_ = nodes["start_frame"].to_numpy(dtype=np.int64)
-        self.end_frame_ = nodes["end_frame"].to_numpy(dtype=np.int64)
+        self.next_ = self.column("next").astype(np.int64)
+        self.prev_ = self.column("prev").astype(np.int64)
+        self.phone_ = self.column("phone").astype(object)
+        self.emotion_ = self.column("emotion").astype(object)
+        self.start_frame_ = self.column("start_frame").astype(np.int64)
+        self.end_frame_ = self.column("end_frame").astype(np.int64)
+        self._n = len(self.next_)
         # Vectorised lookups (Arrow-backed string columns are slow to iterate).
-        self.utt_row_ = pd.Index(self.utterances).get_indexer(nodes["utterance"]).astype(np.int64)
+        row_of = {u: i for i, u in enumerate(self.utterances)}
+        self.utt_row_ = np.array([row_of.get(u, -1) for u in self.column("utterance").tolist()],
+                                 dtype=np.int64)
         if np.any(self.utt_row_ < 0):
             raise ValueError("node table names an utterance without context curves")
         self._cand_cache: dict = {}
         self._ends: dict = {}
-        codes, labels = pd.factorize(nodes["phone"], sort=True)
+        labels, codes = np.unique(self.column("phone").astype(str), return_inverse=True)
+        codes = codes.reshape(-1)
         order = np.argsort(codes, kind="stable").astype(np.int64)
         cuts = np.searchsorted(codes[order], np.arange(1, len(labels)))
         self._by_phone = {str(p): ids for p, ids in zip(labels, np.split(order, cuts))}
 
+    @property
+    def nodes(self):
+        """The node table as a DataFrame (:data:`COLUMNS`; built from the columns on first use)."""
+        if self._nodes is None:
+            import pandas as pd
+
+            self._nodes = pd.DataFrame({c: self._columns[c] for c in COLUMNS if c in self._columns}
+                                       | {c: v for c, v in self._columns.items() if c not in COLUMNS})
+        return self._nodes
+
+    def column(self, name: str) -> np.ndarray:
+        """One node-table column as an array (N,): int32 numbers, or str objects."""
+        if self._columns is not None:
+            return self._columns[name]
+        return self._nodes[name].to_numpy()
+
     # ------------------------------------------------------------- basic facts
     def __len__(self) -> int:
-        return len(self.nodes)
+        return self._n
 
     @property
     def n_nodes(self) -> int:
-        return len(self.nodes)
+        return self._n
 
     @property
     def phones_present(self) -> list[str]:
@@ -406,21 +432,13 @@ class AnimeGraph:
             them now. Keeps loading fast and memory low when only node curves are used.
         """
         import h5py
-        import pyarrow.parquet as pq
 
         path = Path(path)
         nodes_path, curves_path = path / "nodes.parquet", path / "curves.h5"
         for p in (nodes_path, curves_path):
             if not p.exists():
                 raise InputError(p, "missing: not an Anime Graph folder")
-        try:
-            table = pq.read_table(nodes_path)
-        except Exception as exc:  # pyarrow raises several types for broken files
-            raise InputError(nodes_path, f"cannot read node table: {exc}") from None
-        missing = [c for c in COLUMNS if c not in table.column_names]
-        if missing:
-            raise InputError(nodes_path, f"node table lacks columns {missing}")
-        nodes = table.to_pandas()
+        nodes = read_node_columns(nodes_path)
         from animepipe.checks import reading, require_finite
 
         with reading(curves_path, "Anime Graph curves"), h5py.File(curves_path, "r") as f:
@@ -435,15 +453,84 @@ class AnimeGraph:
             utterances = [s.decode() if isinstance(s, bytes) else s for s in f["context/utterances"][()]]
             rate = float(f.attrs["rate"])
             mc = int(f.attrs.get("min_candidates", 10)) if min_candidates is None else int(min_candidates)
-            model = MotionModel.from_arrays(f["model"], source=curves_path) if "model" in f else None
+            model = (MotionModel.from_arrays(f["model"], source=curves_path)
+                     if "model" in f and model_path is None else None)
         require_finite(curves_path, "the Anime Graph's curves", curves)
-        if len(offsets) != len(nodes) + 1:
-            raise InputError(curves_path, f"{len(offsets) - 1} curve spans for {len(nodes)} nodes")
+        n_nodes = len(nodes["node_id"])
+        if len(offsets) != n_nodes + 1:
+            raise InputError(curves_path, f"{len(offsets) - 1} curve spans for {n_nodes} nodes")
         if model_path is not None:
             model = MotionModel.load(model_path)
         return cls(nodes=nodes, curves=curves, offsets=offsets, context=context,
                    context_offsets=context_offsets, utterances=utterances, rate=rate, model=model,
                    min_candidates=mc, context_path=curves_path)
+
+
+def read_node_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The node table of ``path`` (``nodes.parquet``) as columns, {name: (N,) array}: int32
+    numbers and str objects, in :data:`COLUMNS` order.
+
+    Parsing Parquet needs pyarrow (and a DataFrame pandas), a third of a second of imports
+    in a process that only synthesizes; so the columns are derived once per version of the
+    file and kept as an ``.npz`` (no pickle) in :func:`animepipe.cache.cache_dir`, named by the
+    file's sha256 (:func:`animepipe.database.manifest.cached_sha256`, itself cached by size,
+    mtime and inode): a stale entry cannot be read, an unreadable or unwritable cache is
+    skipped (the file is parsed).
+
+    Raises
+    ------
+    InputError
+        The file cannot be read as a node table, or lacks a column.
+    """
+    from animepipe.cache import cache_dir
+    from animepipe.database.manifest import cached_sha256
+
+    path = Path(path)
+    try:
+        cache = cache_dir() / f"nodes-{NODES_CACHE_VERSION}-{cached_sha256(path)}.npz"
+    except OSError as exc:
+        raise InputError(path, f"cannot read node table: {exc}") from None
+    try:
+        with np.load(cache, allow_pickle=False) as z:
+            if sorted(z.files) == sorted(COLUMNS):
+                return {c: (z[c].astype(object) if c in _STR_COLUMNS else z[c]) for c in COLUMNS}
+    except (OSError, ValueError, KeyError):
+        pass
+    cols = _parse_node_table(path)
+    try:
+        from animepipe.atomic import atomic_path
+
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(cache, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **{c: (v.astype(str) if c in _STR_COLUMNS else v) for c, v in cols.items()})
+    except OSError as exc:  # a read-only home: parsed again next time
+        log.debug("node table cache %s not written: %s", cache, exc)
+    return cols
+
+
+#: bump when :func:`read_node_columns`'s cached form changes
+NODES_CACHE_VERSION = 1
+
+
+def _parse_node_table(path: Path) -> dict[str, np.ndarray]:
+    """The node table's columns read with pyarrow (see :func:`read_node_columns`)."""
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for broken files
+        raise InputError(path, f"cannot read node table: {exc}") from None
+    missing = [c for c in COLUMNS if c not in table.column_names]
+    if missing:
+        raise InputError(path, f"node table lacks columns {missing}")
+    out = {}
+    for c in COLUMNS:
+        col = table.column(c)
+        if c in _INT_COLUMNS:
+            out[c] = col.to_numpy().astype(np.int32)
+        else:
+            out[c] = np.array([("" if v is None else str(v)) for v in col.to_pylist()], dtype=object)
+    return out
 
 
 # --------------------------------------------------------------------------- building
@@ -559,6 +646,8 @@ def build_graph(*, tracks: dict[str, Track], phones: dict[str, pd.DataFrame],
         lengths.append(e - s)
         ctx_lengths.append(track.n_frames)
         n += p
+    import pandas as pd
+
     nodes = pd.DataFrame({c: (np.concatenate(v).astype(np.int32) if c in _INT_COLUMNS
                               else [x for part in v for x in part]) for c, v in cols.items()})
     offsets = np.concatenate([[0], np.cumsum(np.concatenate(lengths))]).astype(np.int64)

@@ -49,10 +49,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from animepipe.audio import Audio
 from animepipe.errors import InputError
@@ -61,6 +60,9 @@ from animepipe.synthesis.params import SmoothingParams, SynthesisParams
 from animepipe.synthesis.postprocess import LowPassSmoother, Stitched, stitch
 from animepipe.track import Track
 from animepipe.vocab import EMOTIONS, SILENCE, normalize_phone
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
 
@@ -212,7 +214,6 @@ class Database:
             No graph or motion model; a manifest of another format, or a listed file missing,
             changed or damaged; an override of a setting a loaded model was trained under.
         """
-        from animepipe.database.decompose import MotionModel
         from animepipe.database.graph import AnimeGraph
         from animepipe.database.manifest import database_settings, merge, read_manifest, verify
         from animepipe.layout import Layout
@@ -239,9 +240,9 @@ class Database:
         model_path, graph_dir = Path(lay.db("model")), Path(lay.db("nodes")).parent
         if not graph_dir.is_dir():
             raise InputError(graph_dir, "no Anime Graph here (build the database first)")
-        model = MotionModel.load(model_path) if model_path.exists() else None
+        # the motion model is read once: the database's own file, else the copy in the graph
         graph = AnimeGraph.load(graph_dir, model_path=model_path if model_path.exists() else None)
-        model = model or graph.model
+        model = graph.model
         if model is None:
             raise InputError(model_path, "missing: the database has no motion model")
         sm_file = present("smoother")
@@ -402,6 +403,8 @@ def segment(phones: pd.DataFrame, *, n_frames: int, rate: float, min_gap_s: floa
         Columns phone, start, end (seconds), word, start_frame, end_frame (half-open; the first
         starts at 0, the last ends at ``n_frames``, each follows the previous one).
     """
+    import pandas as pd
+
     if n_frames < 1:
         raise InputError(None, "the audio is shorter than one motion frame")
     need = {"phone", "start", "end"}
