@@ -52,11 +52,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; ``only``: just that subcommand's parser (its module alone imported:
+    a synthesize process does not import the 20 other stages' command modules)."""
     parser = argparse.ArgumentParser(prog="animepipe", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_) in COMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             mod = importlib.import_module(f"animepipe.commands.{module}")
         except ModuleNotFoundError as exc:
@@ -75,8 +79,18 @@ def _unraisable(hook_args) -> None:
     logging.getLogger("animepipe").debug("ignored in %r: %s", hook_args.object, hook_args.exc_value)
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word after the global options), if a known one."""
+    for a in argv:
+        if a in ("-v", "--verbose"):
+            continue
+        return a if a in COMMANDS else None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_of(argv)).parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     if not args.verbose:

@@ -15,7 +15,8 @@ and the session sheet's transcripts):
 - ``startup_s``: wall clock of a process that imports the synthesis package and opens the
   database (interpreter start included), the best of three;
 - ``batch100_rtf_no_transcript``: audio seconds / wall clock of one ``animepipe synthesize
-  --sheet batch.tsv`` process over 100 clips without transcripts (``--quick``: 20);
+  --sheet batch.tsv --jobs N`` process over 100 clips without transcripts (``--quick``: 20),
+  ``N`` (``batch_jobs``) the CPUs the bench may use (``--jobs`` to choose);
 - ``search_s_10s_10x_graph``, ``peak_rss_mb_10x_graph``: the graph search of 10 s of speech
   (phones given) on a graph of ten times the paper preset's ~10,000 nodes, made by tiling the
   database's graph with small deterministic perturbations (0.5 % of each column's spread) of
@@ -191,6 +192,12 @@ def startup_seconds(db: Path, *, code: Path | None, repeat: int = 3) -> float:
     return float(best)
 
 
+def _cpus() -> int:
+    from animepipe.synthesis.batch import default_jobs
+
+    return default_jobs()
+
+
 # ------------------------------------------------------------------ the 10x graph
 def tile_graph(graph, *, copies: int, seed: int = 0, jitter: float = 0.005):
     """``copies`` copies of ``graph`` side by side, each copy's curves perturbed.
@@ -298,14 +305,16 @@ def run(args) -> dict:
         pd.DataFrame({"clip": [f"b{k:03d}" for k in range(n)], "audio": [str(p) for p, _ in rows]}).to_csv(
             work / "batch.tsv", sep="\t", index=False)
         total = sum(read_audio(p).duration for p, _ in rows)
+        jobs = int(getattr(args, "jobs", None) or 0) or _cpus()
         cmd = [sys.executable, "-m", "animepipe", "synthesize", "--sheet", str(work / "batch.tsv"),
-               "--db", str(db), "-o", str(work / "batch")]
+               "--jobs", str(jobs), "--db", str(db), "-o", str(work / "batch")]
         wall, rss, rc, err = run_process(cmd, code=code_self)
         if rc != 0:
             raise RuntimeError(f"batch failed ({rc}): {err[-2000:]}")
         fig["batch100_rtf_no_transcript"] = round(total / wall, 2)
         fig["batch_clips"], fig["batch_audio_s"], fig["batch_wall_s"] = n, round(total, 1), round(wall, 2)
-        fig["batch_peak_rss_mb"] = round(rss, 1)
+        fig["batch_peak_rss_mb"] = round(rss, 1)  # the parent's (each worker holds its own database)
+        fig["batch_jobs"] = jobs
         # the 10x graph, in a fresh process for its peak memory
         wav, text, _ = inputs[10]
         src = ("import json, sys; from pathlib import Path; from animepipe.bench.speed import search_10x; "

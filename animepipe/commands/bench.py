@@ -30,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "those (default: %(default)s)")
     p.add_argument("--against", metavar="DIR", help="bench speed: also run the clip processes with the code "
                    "of this checkout (e.g. the commit before a change), in the same run")
+    p.add_argument("--jobs", type=int, metavar="N", help="bench speed: worker processes of the batch "
+                   "(default: the CPUs the bench may use)")
 
 
 def run(args: argparse.Namespace) -> int:

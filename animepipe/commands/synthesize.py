@@ -44,6 +44,9 @@ def add_arguments_synthesize(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clip", help="the batch sheet row to use")
     p.add_argument("--clips", nargs="+", metavar="CLIP", help="with --sheet alone: only these rows")
     p.add_argument("--table", help="with --sheet alone: the result table (default OUTDIR/batch.tsv)")
+    p.add_argument("--jobs", type=int, metavar="N", help="with --sheet alone: clips synthesized N at a "
+                   "time in worker processes, each opening the database once (default: the CPUs this "
+                   "process may use; 1: in this process)")
     p.add_argument("-o", "--outdir", required=True, help="output folder: motion.h5, motion.c3d, meta.json "
                    "(a batch: one folder per clip)")
 
@@ -100,10 +103,10 @@ def run_synthesize(args: argparse.Namespace) -> int:
         from animepipe.errors import InputError
 
         raise InputError(None, "give the audio to synthesize (or --sheet alone for a whole batch)")
-    if args.clips or args.table:
+    if args.clips or args.table or args.jobs is not None:
         from animepipe.errors import InputError
 
-        raise InputError(args.sheet, "--clips and --table go with --sheet alone (a batch)")
+        raise InputError(args.sheet, "--clips, --table and --jobs go with --sheet alone (a batch)")
     if args.sheet or args.clip:
         from animepipe.errors import InputError
         from animepipe.synthesis.batch import batch_row
@@ -165,17 +168,20 @@ def run_synthesize(args: argparse.Namespace) -> int:
 def _run_batch(args: argparse.Namespace, overrides: dict | None) -> int:
     """``--sheet`` alone: the batch in this process, the database opened once."""
     from animepipe.errors import InputError
-    from animepipe.synthesis.batch import read_batch_sheet, synthesize_sheet
+    from animepipe.synthesis.batch import default_jobs, read_batch_sheet, synthesize_sheet
     from animepipe.synthesis.synthesize import Database
 
     given = [o for o in ("transcript", "phones", "emotion", "intensity", "spans", "name")
              if getattr(args, o) is not None]
     if given:
         raise InputError(args.sheet, f"a batch takes its options from the sheet, not --{given[0]}")
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise InputError(None, f"--jobs must be at least 1, got {jobs}")
     read_batch_sheet(args.sheet)  # a sheet that cannot be read fails before the database is opened
-    db = Database.load(args.db, config=overrides)
+    db = Database.load(args.db, config=overrides)  # here too: a bad database fails before any worker
     table = synthesize_sheet(args.sheet, db=db, outdir=args.outdir, clips=args.clips, spans_reader=_spans,
-                             table=args.table)
+                             table=args.table, jobs=jobs, db_config=overrides)
     failed = table[table["status"] != "ok"]
     log.info("batch: %d clips, %d failed, %.1f s -> %s", len(table), len(failed), table["seconds"].sum(),
              args.table or Path(args.outdir) / "batch.tsv")

@@ -127,8 +127,10 @@ RESULT_COLUMNS = ("clip", "status", "error", "seconds")
 
 def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
                      clips: Sequence[str] | None = None, spans_reader=None,
-                     table: str | os.PathLike | None = None) -> pd.DataFrame:
-    """Synthesize every row of a batch sheet with one open database, one clip after another.
+                     table: str | os.PathLike | None = None, jobs: int = 1,
+                     db_config: dict | None = None) -> pd.DataFrame:
+    """Synthesize every row of a batch sheet with one open database, one clip after another
+    (``jobs`` > 1: in that many worker processes, each opening the database once).
 
     Each clip's folder ``outdir/<clip>`` (motion.h5, motion.c3d, meta.json) appears whole: a
     new one is written under a temporary name and renamed; in a folder that exists already
@@ -149,9 +151,18 @@ def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
         alone like a bad row.
     spans_reader : callable, optional
         Spans text -> list of spans (the CLI's ``--spans`` reader); required for rows with spans.
+        With ``jobs`` > 1 it must be a module-level function (it is sent to the workers).
     table : path-like, optional
         Where the result table goes (default ``outdir/batch.tsv``; a chunk of a batch in the
         workflow writes its own).
+    jobs : int
+        Worker processes (1: this process). Each worker opens the database itself
+        (``db.path`` with ``db_config``) and takes the next row when it is done with one, so
+        the clips run ``jobs`` at a time; the result table keeps the sheet's order and every
+        clip's files are those one process writes (a clip's synthesis depends on its row
+        alone). Each worker holds its own copy of the database in memory.
+    db_config : dict, optional
+        The overrides ``db`` was loaded with (the workers load it the same way).
 
     Returns
     -------
@@ -160,55 +171,101 @@ def synthesize_sheet(sheet: str | os.PathLike, *, db, outdir: str | os.PathLike,
         (wall clock of the clip: audio read, synthesis, writing). Also written, atomically, to
         ``table``.
     """
-    import logging
-    import time
-    import traceback
+    from animepipe.atomic import atomic_path
 
-    from animepipe.atomic import atomic_dir, atomic_path
-    from animepipe.audio import read_audio
-    from animepipe.synthesis.synthesize import synthesize, write_synthesis
-
-    log = logging.getLogger(__name__)
     df = read_batch_sheet(sheet)
     by_clip = {str(r["clip"]): r for r in df.to_dict("records")}
     names = list(by_clip) if clips is None else [str(c) for c in clips]
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for clip in names:
-        t0 = time.perf_counter()
-        try:
-            if clip not in by_clip:
-                raise InputError(sheet, f"clip {clip!r} is not in the batch sheet")
-            opts = row_options(sheet, by_clip[clip])
-            if not opts["audio"]:
-                raise InputError(sheet, f"clip {clip!r}: no audio")
-            spans = opts["spans"]
-            if spans is not None:
-                if spans_reader is None:
-                    raise InputError(sheet, f"clip {clip!r}: spans given but no reader for them")
-                spans = spans_reader(spans)
-            audio = read_audio(opts["audio"])
-            syn = synthesize(audio, db=db, transcript=opts["transcript"], emotion=opts["emotion"],
-                             intensity=1.0 if opts["intensity"] is None else opts["intensity"],
-                             spans=spans, name=clip)
-            syn.meta["audio"] = str(opts["audio"])
-            folder = out / clip
-            if folder.is_dir():
-                write_synthesis(folder, syn, audio=audio)
-            else:
-                with atomic_dir(folder) as tmp:
-                    write_synthesis(tmp, syn, audio=audio)
-            status, error = "ok", ""
-        except Exception as exc:  # noqa: BLE001 - a bad row fails alone, its error in the table
-            status, error = "failed", (str(exc) if isinstance(exc, InputError)
-                                       else f"{type(exc).__name__}: {exc}")
-            log.error("%s: %s", clip, error)
-            log.debug("%s", traceback.format_exc())
-        seconds = time.perf_counter() - t0
-        results.append({"clip": clip, "status": status, "error": " ".join(error.split()), "seconds": seconds})
-        log.info("%s: %s in %.2f s", clip, status, seconds)
+    jobs = max(1, min(int(jobs), len(names)))
+    if jobs == 1:
+        results = [_clip(clip, sheet=sheet, by_clip=by_clip, db=db, out=out, spans_reader=spans_reader)
+                   for clip in names]
+    else:
+        import multiprocessing
+
+        if db.path is None:
+            raise ValueError("a batch in worker processes needs a database loaded from a folder")
+        # spawn: a fresh interpreter per worker (no fork of a process whose libraries hold threads)
+        ctx = multiprocessing.get_context("spawn")
+        init = (os.fspath(sheet), by_clip, os.fspath(db.path), db_config, os.fspath(out), spans_reader,
+                logging.getLogger().getEffectiveLevel())
+        with ctx.Pool(jobs, initializer=_worker_start, initargs=init) as pool:
+            results = list(pool.imap(_worker_clip, names, chunksize=1))  # in the sheet's order
     result = pd.DataFrame(results, columns=list(RESULT_COLUMNS))
     with atomic_path(out / "batch.tsv" if table is None else table) as tmp:
         result.to_csv(tmp, sep="\t", index=False, float_format="%.4f")
     return result
+
+
+def _clip(clip: str, *, sheet, by_clip: dict, db, out: Path, spans_reader) -> dict:
+    """One row of :func:`synthesize_sheet`: synthesized and written, or its error; its result row."""
+    import time
+    import traceback
+
+    from animepipe.atomic import atomic_dir
+    from animepipe.audio import read_audio
+    from animepipe.synthesis.synthesize import synthesize, write_synthesis
+
+    t0 = time.perf_counter()
+    try:
+        if clip not in by_clip:
+            raise InputError(sheet, f"clip {clip!r} is not in the batch sheet")
+        opts = row_options(sheet, by_clip[clip])
+        if not opts["audio"]:
+            raise InputError(sheet, f"clip {clip!r}: no audio")
+        spans = opts["spans"]
+        if spans is not None:
+            if spans_reader is None:
+                raise InputError(sheet, f"clip {clip!r}: spans given but no reader for them")
+            spans = spans_reader(spans)
+        audio = read_audio(opts["audio"])
+        syn = synthesize(audio, db=db, transcript=opts["transcript"], emotion=opts["emotion"],
+                         intensity=1.0 if opts["intensity"] is None else opts["intensity"],
+                         spans=spans, name=clip)
+        syn.meta["audio"] = str(opts["audio"])
+        folder = out / clip
+        if folder.is_dir():
+            write_synthesis(folder, syn, audio=audio)
+        else:
+            with atomic_dir(folder) as tmp:
+                write_synthesis(tmp, syn, audio=audio)
+        status, error = "ok", ""
+    except Exception as exc:  # noqa: BLE001 - a bad row fails alone, its error in the table
+        status, error = "failed", (str(exc) if isinstance(exc, InputError)
+                                   else f"{type(exc).__name__}: {exc}")
+        log.error("%s: %s", clip, error)
+        log.debug("%s", traceback.format_exc())
+    seconds = time.perf_counter() - t0
+    log.info("%s: %s in %.2f s", clip, status, seconds)
+    return {"clip": clip, "status": status, "error": " ".join(error.split()), "seconds": seconds}
+
+
+_WORKER: dict = {}
+
+
+def _worker_start(sheet: str, by_clip: dict, db_path: str, db_config: dict | None, out: str,
+                  spans_reader, level: int) -> None:
+    """A batch worker process: its logging like the parent's, one thread for the compiled
+    search (the workers are the parallelism), the database opened once."""
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    from animepipe.synthesis.synthesize import Database
+
+    _WORKER.update(sheet=sheet, by_clip=by_clip, db=Database.load(db_path, config=db_config),
+                   out=Path(out), spans_reader=spans_reader)
+
+
+def _worker_clip(clip: str) -> dict:
+    w = _WORKER
+    return _clip(clip, sheet=w["sheet"], by_clip=w["by_clip"], db=w["db"], out=w["out"],
+                 spans_reader=w["spans_reader"])
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on (what the user, ``taskset`` or a cluster job gives it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)

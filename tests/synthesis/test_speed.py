@@ -66,7 +66,7 @@ def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_al
         "intensity": ["", "", "1", "very"],
     }).to_csv(sheet, sep="\t", index=False)
     out = tmp_path / "out"
-    assert main(["synthesize", "--sheet", str(sheet), "--db", str(db["path"]), "-o", str(out)]) == 1
+    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "1", "--db", str(db["path"]), "-o", str(out)]) == 1
     table = pd.read_csv(out / "batch.tsv", sep="\t", keep_default_na=False)
     assert list(table.columns) == ["clip", "status", "error", "seconds"]
     assert list(table["status"]) == ["ok", "failed", "ok", "failed"]
@@ -82,6 +82,18 @@ def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_al
         np.testing.assert_array_equal(a.head, b.head)
         ma, mb = (json.loads((d / "meta.json").read_text()) for d in (out / clip, one))
         assert ma["path"] == mb["path"] and ma["utterance"] == clip
+    # two worker processes: the same table (in the sheet's order) and the same clips, bad rows alone
+    two = tmp_path / "two"
+    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "2", "--db", str(db["path"]), "-o", str(two)]) == 1
+    t2 = pd.read_csv(two / "batch.tsv", sep="\t", keep_default_na=False)
+    pd.testing.assert_frame_equal(t2.drop(columns="seconds"), table.drop(columns="seconds"))
+    assert sorted(p.name for p in two.iterdir()) == ["a", "b", "batch.tsv"]
+    for clip in ("a", "b"):
+        a, b = Track.load(out / clip / "motion.h5"), Track.load(two / clip / "motion.h5")
+        np.testing.assert_array_equal(a.markers, b.markers)
+        np.testing.assert_array_equal(a.head, b.head)
+        assert (out / clip / "meta.json").read_bytes() == (two / clip / "meta.json").read_bytes()
+        assert (out / clip / "motion.c3d").read_bytes() == (two / clip / "motion.c3d").read_bytes()
     # a chunk of the sheet: only the rows named, all good -> exit status 0
     assert main(["synthesize", "--sheet", str(sheet), "--clips", "b", "--db", str(db["path"]),
                  "-o", str(tmp_path / "chunk")]) == 0
@@ -89,6 +101,8 @@ def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_al
     # options belong to the sheet in a batch
     assert main(["synthesize", "--sheet", str(sheet), "--emotion", "sad", "--db", str(db["path"]),
                  "-o", str(tmp_path / "x")]) == 2
+    assert main(["synthesize", str(tmp_path / "h00_t1.wav"), "--jobs", "2", "--db", str(db["path"]),
+                 "-o", str(tmp_path / "x")]) == 2  # --jobs is a batch's
 
 
 def table_text(sheet, clip: str) -> str:

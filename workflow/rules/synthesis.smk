@@ -183,6 +183,8 @@ rule synthesize_heldout:
 # one process that opens the database once and synthesizes them one after another
 # (`animepipe synthesize --sheet S --clips ...`), so that a cluster job synthesizes many clips;
 # the per-clip outputs are the same either way, and each chunk's result table lists its clips.
+# A chunk's job runs its clips `threads` at a time in worker processes (`--jobs`; 1 by default,
+# raise it with e.g. `snakemake --set-threads synthesize_batch_chunk0=8`).
 CHUNK = int(config["batch"].get("chunk_clips") or 0)
 CHUNKS = [CLIPS[i : i + CHUNK] for i in range(0, len(CLIPS), CHUNK)] if CHUNK else []
 
@@ -250,8 +252,9 @@ for _k, _chunk in enumerate(CHUNKS):
             mem_mb=2000,
             runtime=10 + 2 * len(_chunk),
         shell:
-            "OMP_NUM_THREADS={threads} animepipe synthesize --sheet {input.sheet:q} --clips {params.clips} "
-            "--db {params.db:q} --config {params.config:q} -o {params.outdir:q} --table {output.table:q} "
+            "OMP_NUM_THREADS=1 animepipe synthesize --sheet {input.sheet:q} --clips {params.clips} "
+            "--jobs {threads} --db {params.db:q} --config {params.config:q} -o {params.outdir:q} "
+            "--table {output.table:q} "
             "> {log:q} 2>&1"
 
 
