@@ -113,6 +113,18 @@ class AlignParams(Params):
     #: Recognised words: ``sub_frame_shifts`` of their alignment (a second phone pass cost 60 %
     #: more alignment time and gave no more boundaries within 20 ms of the transcript's).
     recognized_sub_frame_shifts: int = 1
+    #: Word recognition (with ``recognized_alignment: realign``) decodes only the speech an
+    #: energy detector finds: 10 ms frames within ``speech_threshold_db`` of the clip's
+    #: 95th-percentile level are speech; runs of it, each with ``speech_margin_ms`` of pause on
+    #: either side, are decoded one after another, a pause longer than ``speech_min_gap_ms``
+    #: separating two runs (leading and trailing pauses are left out); the words' times are
+    #: offset back. On bench align's 89 real clips: CPU of recognition 61.0 -> 58.0 s, PER
+    #: 0.3949 -> 0.3938, VER 0.2895 -> 0.2825 (a margin of 0.3 s, or runs split at 0.6 s
+    #: pauses, cost phone errors: 0.3971, 0.4014). False: the whole clip in one decode.
+    word_speech_only: bool = True
+    speech_threshold_db: float = 25.0
+    speech_margin_ms: float = 500.0
+    speech_min_gap_ms: float = 1000.0
 
     @property
     def margin_db(self) -> float | None:

@@ -26,6 +26,7 @@ import logging
 import os
 import re
 
+import numpy as np
 import pandas as pd
 
 from animepipe.audio import Audio
@@ -99,6 +100,47 @@ def _decode_words(dec, pcm: bytes) -> list[tuple]:
     return out
 
 
+def speech_runs(pcm: bytes, *, threshold_db: float, margin_s: float,
+                min_gap_s: float) -> list[tuple[int, int]]:
+    """Where 16 kHz 16-bit PCM holds speech, by frame energy: [(first sample, end sample), ...].
+
+    10 ms frames whose level is within ``threshold_db`` of the clip's 95th-percentile frame
+    level are speech; speech frames closer than ``min_gap_s`` form one run; each run is
+    widened by ``margin_s`` on both sides (clipped to the clip's whole frames; overlapping runs
+    merged). A clip without any frame above the threshold is one run, the whole clip.
+    """
+    x = np.frombuffer(pcm, dtype="<i2").astype(np.float64) / 32767.0
+    hop = 160
+    n = len(x) // hop
+    if n == 0:
+        return [(0, len(x))]
+    level = 10.0 * np.log10(np.mean(x[: n * hop].reshape(n, hop) ** 2, axis=1) + 1e-12)
+    idx = np.flatnonzero(level > np.percentile(level, 95) - float(threshold_db))
+    if len(idx) == 0:
+        return [(0, len(x))]
+    cut = np.flatnonzero(np.diff(idx) > float(min_gap_s) * 100.0)
+    firsts, lasts = idx[np.concatenate([[0], cut + 1])], idx[np.concatenate([cut, [len(idx) - 1]])]
+    m = int(round(float(margin_s) * 100.0))
+    runs: list[tuple[int, int]] = []
+    for a, b in zip(firsts, lasts):
+        lo, hi = max(0, int(a) - m) * hop, min(n, int(b) + 1 + m) * hop
+        if runs and lo <= runs[-1][1]:
+            runs[-1] = (runs[-1][0], max(runs[-1][1], hi))
+        else:
+            runs.append((lo, hi))
+    return runs
+
+
+def _decode_speech(dec, pcm: bytes, s: AlignParams) -> list[tuple]:
+    """:func:`_decode_words` of each speech run (:func:`speech_runs`), times offset back."""
+    words = []
+    for a, b in speech_runs(pcm, threshold_db=s.speech_threshold_db, margin_s=s.speech_margin_ms / 1000.0,
+                            min_gap_s=s.speech_min_gap_ms / 1000.0):
+        for w, t0, t1, p in _decode_words(dec, pcm[2 * a:2 * b]):
+            words.append((w, t0 + a / 16000.0, t1 + a / 16000.0, p))
+    return words
+
+
 def recognize_phones(audio: Audio, *, utterance: str = "",
                      config: dict | AlignParams | None = None) -> pd.DataFrame:
     """Phone-loop recognition (``recognizer: phones``): a phoneme table without words.
@@ -155,7 +197,10 @@ def recognize(audio: Audio, *, utterance: str = "", config: dict | AlignParams |
                                 f"got {s.recognized_alignment!r}")
     pcm = _pcm16(audio)
     dec = word_decoder(s)
-    words = _decode_words(dec, pcm)
+    if s.word_speech_only and s.recognized_alignment == "realign":
+        words = _decode_speech(dec, pcm, s)
+    else:  # "decoded" aligns phones within the decoder's last hypothesis: the whole clip
+        words = _decode_words(dec, pcm)
     conf = sum(w[3] for w in words) / len(words) if words else 0.0
     reason = None
     if not words:

@@ -150,6 +150,47 @@ def test_save_load_round_trip(tmp_path, graph):
                                                      graph.model.groups_["lips"].mixing_)
 
 
+def test_node_table_is_read_once_then_from_its_cache_without_pandas(tmp_path, graph, monkeypatch):
+    """Issue 17: the node table's columns are kept in the cache folder, named by the file's
+    sha256; the next load reads them there (no pyarrow, no pandas in a fresh process); the
+    DataFrame built from them on first use equals the Parquet file's; another file, another entry."""
+    import subprocess
+    import sys
+
+    import pyarrow.parquet as pq
+
+    from animepipe.database.graph import read_node_columns
+
+    monkeypatch.setenv("ANIMEPIPE_CACHE", str(tmp_path / "cache"))
+    graph.save(tmp_path / "g")
+    g1 = AnimeGraph.load(tmp_path / "g")
+    entries = sorted(p.name for p in (tmp_path / "cache").glob("nodes-*.npz"))
+    assert len(entries) == 1
+    g2 = AnimeGraph.load(tmp_path / "g")
+    truth = pq.read_table(tmp_path / "g" / "nodes.parquet").to_pandas()
+    for g in (g1, g2):
+        pd.testing.assert_frame_equal(g.nodes, truth)
+        assert g.phones_present == sorted(set(truth["phone"]))
+        assert np.array_equal(g.utt_row_, [g.utterances.index(u) for u in truth["utterance"]])
+    cols = read_node_columns(tmp_path / "g" / "nodes.parquet")
+    assert [c for c in cols] == COLUMNS and cols["phone"].dtype == object and cols["prev"].dtype == np.int32
+    code = ("import sys; from animepipe.database.graph import AnimeGraph; "
+            f"g = AnimeGraph.load({str(tmp_path / 'g')!r}); "
+            "print(len(g), 'pandas' in sys.modules, 'pyarrow' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "ANIMEPIPE_CACHE": str(tmp_path / "cache")})
+    assert out.stdout.split() == [str(len(graph)), "False", "False"]
+    # a changed node table is another file: parsed again, a second entry
+    other = graph.nodes.copy()
+    other.loc[0, "word"] = "changed"
+    AnimeGraph(nodes=other, curves={g: graph.curve(g) for g in (*graph.groups, "prosody")},
+               offsets=graph.offsets, context={g: graph._ctx(g) for g in (*graph.groups, "prosody")},
+               context_offsets=graph.context_offsets, utterances=graph.utterances, rate=graph.rate,
+               model=graph.model).save(tmp_path / "h")
+    assert AnimeGraph.load(tmp_path / "h").nodes["word"].iloc[0] == "changed"
+    assert len(list((tmp_path / "cache").glob("nodes-*.npz"))) == 2
+
+
 def test_node_schema_document_matches_parquet(tmp_path, graph):
     import pyarrow.parquet as pq
 

@@ -75,6 +75,30 @@ def test_decoder_is_reused(praatio):
     assert A.decoder(wide=True) is not A.decoder()
 
 
+def test_the_small_dictionary_aligner_gives_the_full_decoders_alignment(praatio):
+    """Issue 17: forced alignment on a decoder whose dictionary holds only the transcript's CMU
+    entries (no language model) gives the segments of the full 135,000-word decoder."""
+    for name, (_tg, text) in REAL.items():
+        audio = read_audio(praatio / f"{name}.wav").resample(16000)
+        pcm = F._pcm16(audio)
+        words = F.normalize_text(text)
+        small = F.align_decoder(None, words)
+        assert small is F.align_decoder(None, words)  # kept for the next clip of the same words
+        assert small.lookup_word("door") is None and F.decoder().lookup_word("door") is not None
+        F.pronunciations(words, dec=small)
+        F.pronunciations(words, dec=F.decoder())
+        a = F._decode_align(small, pcm, " ".join(words), shifts=2)
+        b = F._decode_align(F.decoder(), pcm, " ".join(words), shifts=2)
+        assert a == b
+    # every pronunciation variant, as the full dictionary has them
+    ent = F.cmu_entries(["the", "barrel", "zorbled"])
+    assert [n for n, _ in ent["the"]] == ["the", "the(2)"] and "zorbled" not in ent
+    full = F.decoder()
+    for variants in ent.values():
+        for n, pron in variants:
+            assert full.lookup_word(n) == pron
+
+
 def test_oov_words_get_espeak_pronunciations(praatio, caplog):
     audio = read_audio(praatio / "mary.wav").resample(16000)
     with caplog.at_level(logging.INFO, logger="animepipe.speech"):

@@ -112,3 +112,41 @@ def test_bench_edit_distance_and_clip_list(shared_data):
     rav = [p.stem.split("-") for c, p, _ in clips if c == "ravdess"]
     assert {r[4] for r in rav} == {"01", "02"} and {r[5] for r in rav} == {"01", "02"}  # sentences, takes
     assert len({r[2] for r in rav}) == 8  # every emotion
+
+
+def test_speech_runs_leave_out_long_pauses():
+    """Issue 17: word recognition decodes the speech runs an energy detector finds; pauses
+    longer than the gap split runs, shorter ones stay inside, margins on both sides."""
+    import numpy as np
+
+    rate = 16000
+    t = np.arange(rate) / rate
+    tone = 0.3 * np.sin(2 * np.pi * 220 * t)
+
+    def quiet(s):
+        return np.zeros(int(s * rate))
+
+    x = np.concatenate([quiet(1.0), tone[: rate // 2], quiet(2.0), tone[: rate // 2], quiet(0.3),
+                        tone[: int(0.3 * rate)], quiet(1.0)])
+    pcm = (x * 32767).astype("<i2").tobytes()
+    runs = R.speech_runs(pcm, threshold_db=25.0, margin_s=0.5, min_gap_s=1.0)
+    assert runs == [(int(0.5 * rate), int(2.0 * rate)), (int(3.0 * rate), int(5.1 * rate))]
+    one = R.speech_runs(pcm, threshold_db=25.0, margin_s=0.5, min_gap_s=3.0)  # no pause that long
+    assert one == [(int(0.5 * rate), int(5.1 * rate))]
+    assert R.speech_runs(b"\0\0" * rate, threshold_db=25.0, margin_s=0.5, min_gap_s=1.0) == [(0, rate)]
+
+
+def test_speech_only_recognition_keeps_the_clips_time(mary):
+    """A clip with two seconds of silence before it: the words are recognised in its speech run
+    and their times are the clip's (offset back), as the whole-clip decode's."""
+    import numpy as np
+
+    from animepipe.audio import Audio
+
+    audio = read_audio(mary).resample(16000)
+    padded = Audio(np.concatenate([np.zeros(2 * 16000, dtype=np.float32), audio.samples]), 16000)
+    whole = A.align(padded, None, config={"word_speech_only": False})
+    runs = A.align(padded, None)
+    assert [w[0] for w in runs.attrs["recognized"]] == [w[0] for w in whole.attrs["recognized"]]
+    for a, b in zip(runs.attrs["recognized"], whole.attrs["recognized"]):
+        assert abs(a[1] - b[1]) <= 0.05 and a[1] >= 1.5  # in the clip's time, after the pause

@@ -66,7 +66,8 @@ def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_al
         "intensity": ["", "", "1", "very"],
     }).to_csv(sheet, sep="\t", index=False)
     out = tmp_path / "out"
-    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "1", "--db", str(db["path"]), "-o", str(out)]) == 1
+    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "1", "--db", str(db["path"]),
+                 "-o", str(out)]) == 1
     table = pd.read_csv(out / "batch.tsv", sep="\t", keep_default_na=False)
     assert list(table.columns) == ["clip", "status", "error", "seconds"]
     assert list(table["status"]) == ["ok", "failed", "ok", "failed"]
@@ -84,7 +85,8 @@ def test_batch_in_one_process_equals_one_process_per_clip_and_a_bad_row_fails_al
         assert ma["path"] == mb["path"] and ma["utterance"] == clip
     # two worker processes: the same table (in the sheet's order) and the same clips, bad rows alone
     two = tmp_path / "two"
-    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "2", "--db", str(db["path"]), "-o", str(two)]) == 1
+    assert main(["synthesize", "--sheet", str(sheet), "--jobs", "2", "--db", str(db["path"]),
+                 "-o", str(two)]) == 1
     t2 = pd.read_csv(two / "batch.tsv", sep="\t", keep_default_na=False)
     pd.testing.assert_frame_equal(t2.drop(columns="seconds"), table.drop(columns="seconds"))
     assert sorted(p.name for p in two.iterdir()) == ["a", "b", "batch.tsv"]
