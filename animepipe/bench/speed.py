@@ -9,7 +9,8 @@ and the session sheet's transcripts):
 - ``rtf_{transcript,no_transcript}_{10s,60s}``: audio seconds / wall-clock seconds of one
   ``animepipe synthesize clip.wav --db DB -o OUT`` process (interpreter start, imports, the
   database opened, every step, the outputs written), with ``--transcript`` and without
-  (phone recognition); ``wall_s_*`` the wall clock, ``peak_rss_mb_*`` the process's peak
+  (phone recognition); ``wall_s_*`` the wall clock, ``cpu_s_*`` its CPU seconds (user +
+  system: what a loaded machine changes least), ``peak_rss_mb_*`` the process's peak
   memory, ``share_*`` each part's share of the wall clock (the step times the process logs,
   :func:`step_times`; ``other``: interpreter start, imports, opening the database, writing);
 - ``startup_s``: wall clock of a process that imports the synthesis package and opens the
@@ -134,8 +135,10 @@ def _env(code: Path | None) -> dict:
     return env
 
 
-def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int, str]:
-    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, its stderr)."""
+def run_process(cmd: list[str], *, code: Path | None,
+                cpu: list | None = None) -> tuple[float, float, int, str]:
+    """Run ``cmd``: (wall s, its own peak RSS MiB, exit status, its stderr); ``cpu``, when
+    given, gets the CPU seconds (user + system) of the process and of the children it waited for."""
     import tempfile
 
     with tempfile.TemporaryFile() as err:
@@ -145,6 +148,8 @@ def run_process(cmd: list[str], *, code: Path | None) -> tuple[float, float, int
                              stdout=subprocess.DEVNULL, stderr=err)
         _, status, ru = os.wait4(p.pid, 0)  # this child's own rusage (not the children's maximum)
         wall = time.perf_counter() - t0
+        if cpu is not None:
+            cpu.append(ru.ru_utime + ru.ru_stime)
         p.returncode = os.waitstatus_to_exitcode(status)
         err.seek(0)
         text = err.read().decode(errors="replace")
@@ -157,13 +162,15 @@ def clip_figures(wav: Path, transcript: str | None, duration: float, *, db: Path
     cmd = [sys.executable, "-m", "animepipe", "synthesize", str(wav), "--db", str(db), "-o", str(out)]
     if transcript:
         cmd[5:5] = ["--transcript", transcript]
-    wall, rss, rc, err = run_process(cmd, code=code)
+    cpu: list = []
+    wall, rss, rc, err = run_process(cmd, code=code, cpu=cpu)
     if rc != 0:
         raise RuntimeError(f"synthesize failed ({rc}): {err[-2000:]}")
     timings = step_times(err)
     shares = {k: float(timings.get(k, 0.0)) / wall for k in PARTS}
     shares["other"] = max(0.0, 1.0 - sum(shares.values()))
     return {"wall_s": round(wall, 3), "rtf": round(duration / wall, 2), "peak_rss_mb": round(rss, 1),
+            "cpu_s": round(cpu[0], 3),
             "share": {k: round(v, 3) for k, v in shares.items()}}
 
 
@@ -293,6 +300,7 @@ def run(args) -> dict:
                     fig[f"rtf_{kind}_{s}s{tag}"] = f["rtf"]
                     fig[f"wall_s_{kind}_{s}s{tag}"] = f["wall_s"]
                     fig[f"peak_rss_mb_{kind}_{s}s{tag}"] = f["peak_rss_mb"]
+                    fig[f"cpu_s_{kind}_{s}s{tag}"] = f["cpu_s"]
                     fig[f"share_{kind}_{s}s{tag}"] = f["share"]
             fig[f"input_s_10s{tag}"], fig[f"input_s_60s{tag}"] = (round(inputs[s][2], 2) for s in (10, 60))
         # the batch: one process, the database opened once, clips without transcripts
@@ -308,9 +316,11 @@ def run(args) -> dict:
         jobs = int(getattr(args, "jobs", None) or 0) or _cpus()
         cmd = [sys.executable, "-m", "animepipe", "synthesize", "--sheet", str(work / "batch.tsv"),
                "--jobs", str(jobs), "--db", str(db), "-o", str(work / "batch")]
-        wall, rss, rc, err = run_process(cmd, code=code_self)
+        cpu = []
+        wall, rss, rc, err = run_process(cmd, code=code_self, cpu=cpu)
         if rc != 0:
             raise RuntimeError(f"batch failed ({rc}): {err[-2000:]}")
+        fig["batch_cpu_s"] = round(cpu[0], 2)  # the workers' included
         fig["batch100_rtf_no_transcript"] = round(total / wall, 2)
         fig["batch_clips"], fig["batch_audio_s"], fig["batch_wall_s"] = n, round(total, 1), round(wall, 2)
         fig["batch_peak_rss_mb"] = round(rss, 1)  # the parent's (each worker holds its own database)
