@@ -87,6 +87,7 @@ def test_batch_clips_in_chunks_of_one_process_each(tmp_path):
     rules = _planned_rules(r.stdout)
     assert {"synthesize_batch_chunk0", "synthesize_batch_chunk1"} <= rules and "synthesize_batch" not in rules
     assert "--clips clip_happy " in r.stdout and "clips/clip_happy/motion.h5" in r.stdout
+    assert "--jobs 1 " in r.stdout  # the job's threads: clips synthesized that many at a time
     whole = _smk(_config(tmp_path, batch__chunk_clips=2), "-n")
     assert "synthesize_batch_chunk0" in _planned_rules(whole.stdout)
     assert "synthesize_batch_chunk1" not in _planned_rules(whole.stdout)
