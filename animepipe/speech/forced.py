@@ -120,7 +120,8 @@ class AlignParams(Params):
     #: separating two runs (leading and trailing pauses are left out); the words' times are
     #: offset back. On bench align's 89 real clips: CPU of recognition 61.0 -> 58.0 s, PER
     #: 0.3949 -> 0.3938, VER 0.2895 -> 0.2825 (a margin of 0.3 s, or runs split at 0.6 s
-    #: pauses, cost phone errors: 0.3971, 0.4014). False: the whole clip in one decode.
+    #: pauses, cost phone errors: 0.3971, 0.4014; so did cheaper decoder settings on top of it:
+    #: maxwpf 20 0.3976, topn 2 0.4237, maxhmmpf 2000 0.4112). False: the whole clip in one decode.
     word_speech_only: bool = True
     speech_threshold_db: float = 25.0
     speech_margin_ms: float = 500.0
