@@ -127,11 +127,7 @@ properties:
       word_fwdflat: {type: boolean, default: false, description: "word recognition: pocketsphinx's second, flat-lexicon pass"}
       recognized_alignment: {type: string, enum: [realign, decoded], default: realign, description: "recognised words: aligned again like a transcript, or phones aligned within the decoded words (one pass)"}
       recognized_sub_frame_shifts: {type: integer, minimum: 1, maximum: 8, default: 1, description: "sub_frame_shifts of the alignment of recognised words"}
-      word_speech_only: {type: boolean, default: true, description: "word recognition decodes only the speech an energy detector finds (leading, trailing and long inner pauses left out, times offset back); with recognized_alignment realign"}
-      speech_threshold_db: {type: number, exclusiveMinimum: 0, default: 25.0, description: "speech detector: 10 ms frames within this many dB of the clip's 95th-percentile level are speech"}
-      speech_margin_ms: {type: number, minimum: 0, default: 500.0, description: "speech detector: pause kept on each side of a speech run, ms"}
-      speech_min_gap_ms: {type: number, exclusiveMinimum: 0, default: 1000.0, description: "speech detector: a pause longer than this splits the clip into separately decoded runs, ms"}
-      word_speech_only: {type: boolean, default: true, description: "word recognition decodes only the speech an energy detector finds (leading, trailing and long inner pauses left out, times offset back); with recognized_alignment realign"}
+      word_speech_only: {type: boolean, default: true, description: "word recognition decodes only the speech an energy detector finds (leading, trailing and long inner pauses left out, times offset back; a clip where that leaves out less than speech_min_gap_ms is decoded whole); with recognized_alignment realign"}
       speech_threshold_db: {type: number, exclusiveMinimum: 0, default: 25.0, description: "speech detector: 10 ms frames within this many dB of the clip's 95th-percentile level are speech"}
       speech_margin_ms: {type: number, minimum: 0, default: 500.0, description: "speech detector: pause kept on each side of a speech run, ms"}
       speech_min_gap_ms: {type: number, exclusiveMinimum: 0, default: 1000.0, description: "speech detector: a pause longer than this splits the clip into separately decoded runs, ms"}

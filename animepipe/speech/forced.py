@@ -118,10 +118,16 @@ class AlignParams(Params):
     #: 95th-percentile level are speech; runs of it, each with ``speech_margin_ms`` of pause on
     #: either side, are decoded one after another, a pause longer than ``speech_min_gap_ms``
     #: separating two runs (leading and trailing pauses are left out); the words' times are
-    #: offset back. On bench align's 89 real clips: CPU of recognition 61.0 -> 58.0 s, PER
-    #: 0.3949 -> 0.3938, VER 0.2895 -> 0.2825 (a margin of 0.3 s, or runs split at 0.6 s
-    #: pauses, cost phone errors: 0.3971, 0.4014; so did cheaper decoder settings on top of it:
-    #: maxwpf 20 0.3976, topn 2 0.4237, maxhmmpf 2000 0.4112). False: the whole clip in one decode.
+    #: offset back. A clip of which the runs would leave out less than ``speech_min_gap_ms``
+    #: is decoded whole, as before (on short clips trimming only their edges moved words both
+    #: ways: GRID and CREMA-D got worse, RAVDESS better). Measured on bench align's 89 real
+    #: clips (RAVDESS stride 12): PER 0.3949 -> 0.3905, VER 0.2895 -> 0.2852, 4 clips changed,
+    #: GRID / LRS2 / CREMA-D unchanged; the language-model decode of the bench speed clips
+    #: (three and eighteen RAVDESS sentences back to back) 30 % less CPU. Tried and not taken:
+    #: without the whole-clip rule (0.3938 / 0.2825 here, but PER 0.3978 against 0.3968 in
+    #: ``bench align --quick``), a margin of 0.3 s (PER 0.3971), runs split at 0.6 s pauses
+    #: (0.4014), and cheaper decoder settings (maxwpf 20: 0.3976, topn 2: 0.4237, maxhmmpf 2000:
+    #: 0.4112). False: the whole clip in one decode.
     word_speech_only: bool = True
     speech_threshold_db: float = 25.0
     speech_margin_ms: float = 500.0

@@ -106,8 +106,8 @@ def speech_runs(pcm: bytes, *, threshold_db: float, margin_s: float,
 
     10 ms frames whose level is within ``threshold_db`` of the clip's 95th-percentile frame
     level are speech; speech frames closer than ``min_gap_s`` form one run; each run is
-    widened by ``margin_s`` on both sides (clipped to the clip's whole frames; overlapping runs
-    merged). A clip without any frame above the threshold is one run, the whole clip.
+    widened by ``margin_s`` on both sides (clipped to the clip; overlapping runs merged). A
+    clip without any frame above the threshold is one run, the whole clip.
     """
     x = np.frombuffer(pcm, dtype="<i2").astype(np.float64) / 32767.0
     hop = 160
@@ -128,14 +128,22 @@ def speech_runs(pcm: bytes, *, threshold_db: float, margin_s: float,
             runs[-1] = (runs[-1][0], max(runs[-1][1], hi))
         else:
             runs.append((lo, hi))
+    if runs[-1][1] == n * hop:  # the samples after the last whole frame go with it
+        runs[-1] = (runs[-1][0], len(x))
     return runs
 
 
 def _decode_speech(dec, pcm: bytes, s: AlignParams) -> list[tuple]:
-    """:func:`_decode_words` of each speech run (:func:`speech_runs`), times offset back."""
+    """:func:`_decode_words` of each speech run (:func:`speech_runs`), times offset back; the
+    whole clip in one decode when the runs would leave out less than ``speech_min_gap_ms`` in
+    all (a short clip's edges: little to save, and the decode of the whole is the reference)."""
+    runs = speech_runs(pcm, threshold_db=s.speech_threshold_db, margin_s=s.speech_margin_ms / 1000.0,
+                       min_gap_s=s.speech_min_gap_ms / 1000.0)
+    left_out = len(pcm) // 2 - sum(b - a for a, b in runs)
+    if left_out < s.speech_min_gap_ms / 1000.0 * 16000:
+        return _decode_words(dec, pcm)
     words = []
-    for a, b in speech_runs(pcm, threshold_db=s.speech_threshold_db, margin_s=s.speech_margin_ms / 1000.0,
-                            min_gap_s=s.speech_min_gap_ms / 1000.0):
+    for a, b in runs:
         for w, t0, t1, p in _decode_words(dec, pcm[2 * a:2 * b]):
             words.append((w, t0 + a / 16000.0, t1 + a / 16000.0, p))
     return words
