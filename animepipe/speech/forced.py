@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -112,6 +113,25 @@ class AlignParams(Params):
     #: Recognised words: ``sub_frame_shifts`` of their alignment (a second phone pass cost 60 %
     #: more alignment time and gave no more boundaries within 20 ms of the transcript's).
     recognized_sub_frame_shifts: int = 1
+    #: Word recognition (with ``recognized_alignment: realign``) decodes only the speech an
+    #: energy detector finds: 10 ms frames within ``speech_threshold_db`` of the clip's
+    #: 95th-percentile level are speech; runs of it, each with ``speech_margin_ms`` of pause on
+    #: either side, are decoded one after another, a pause longer than ``speech_min_gap_ms``
+    #: separating two runs (leading and trailing pauses are left out); the words' times are
+    #: offset back. A clip of which the runs would leave out less than ``speech_min_gap_ms``
+    #: is decoded whole, as before (on short clips trimming only their edges moved words both
+    #: ways: GRID and CREMA-D got worse, RAVDESS better). Measured on bench align's 89 real
+    #: clips (RAVDESS stride 12): PER 0.3949 -> 0.3905, VER 0.2895 -> 0.2852, 4 clips changed,
+    #: GRID / LRS2 / CREMA-D unchanged; the language-model decode of the bench speed clips
+    #: (three and eighteen RAVDESS sentences back to back) 30 % less CPU. Tried and not taken:
+    #: without the whole-clip rule (0.3938 / 0.2825 here, but PER 0.3978 against 0.3968 in
+    #: ``bench align --quick``), a margin of 0.3 s (PER 0.3971), runs split at 0.6 s pauses
+    #: (0.4014), and cheaper decoder settings (maxwpf 20: 0.3976, topn 2: 0.4237, maxhmmpf 2000:
+    #: 0.4112). False: the whole clip in one decode.
+    word_speech_only: bool = True
+    speech_threshold_db: float = 25.0
+    speech_margin_ms: float = 500.0
+    speech_min_gap_ms: float = 1000.0
 
     @property
     def margin_db(self) -> float | None:
@@ -155,6 +175,99 @@ def decoder(config: dict | AlignParams | None = None, *, wide: bool = False):
             dec.reinit_feat()
         _DECODERS[key] = dec
     return _DECODERS[key]
+
+
+_ALIGNERS: dict[tuple, object] = {}
+
+
+def align_decoder(config: dict | AlignParams | None, words: list[str], *, wide: bool = False):
+    """A forced-alignment decoder whose dictionary holds only ``words``' CMU entries.
+
+    The same model, beams and settings as :func:`decoder`, but no language model (the
+    alignment search never reads it) and, instead of the 135,000-word CMU dictionary, those
+    of its entries (every pronunciation variant, in the dictionary's order) that the
+    transcript uses (:func:`cmu_entries`): start-up 0.02 s against 0.37 s. An alignment's
+    search graph is built from the transcript's words alone, so its result is the same.
+    Words not in the CMU dictionary are added by :func:`pronunciations`. The last decoder
+    of each setting is kept (a batch of one sentence builds it once).
+    """
+    import tempfile
+
+    s = align_params(config)
+    beams = (s.retry_beam,) * 3 if wide else (s.beam, s.wbeam, s.pbeam)
+    entries = cmu_entries(words)
+    known = tuple(sorted(entries))
+    key = (*(float(b) for b in beams), float(s.silprob), bool(s.remove_noise))
+    held = _ALIGNERS.get(key)
+    if held is not None and held[0] == known:
+        return held[1]
+    from pocketsphinx import Decoder
+
+    lines = [f"{name} {pron}\n" for w in known for name, pron in entries[w]]
+    if not lines:  # pocketsphinx refuses an empty dictionary: a word the text does not use
+        lines = [f"{name} {pron}\n" for name, pron in cmu_entries(["a"]).get("a", [])]
+    with tempfile.TemporaryDirectory(prefix="animepipe-dict-") as tmp:
+        path = Path(tmp) / "words.dict"
+        path.write_text("".join(lines), encoding="utf-8")
+        dec = Decoder(samprate=16000, bestpath=False, beam=key[0], wbeam=key[1], pbeam=key[2],
+                      silprob=key[3], loglevel="FATAL", dict=str(path), lm=None)
+    if dec.config["remove_noise"] != key[4]:  # as in :func:`decoder`
+        dec.config["remove_noise"] = key[4]
+        dec.reinit_feat()
+    _ALIGNERS[key] = (known, dec)
+    return dec
+
+
+_CMU: dict[str, object] = {}
+
+
+def _cmu_lines():
+    """The pocketsphinx model's CMU dictionary: its bytes and the byte offset of every line."""
+    if "data" not in _CMU:
+        from pocketsphinx import Config
+
+        data = Path(Config()["dict"]).read_bytes()
+        nl = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
+        starts = np.concatenate([[0], nl + 1])
+        starts = starts[starts < len(data)]
+        _CMU["data"], _CMU["starts"] = data, starts
+    return _CMU["data"], _CMU["starts"]
+
+
+def cmu_entries(words: list[str]) -> dict[str, list[tuple[str, str]]]:
+    """Each word's entries in the CMU dictionary pocketsphinx uses: {word: [(name, pron), ...]}
+    (names ``word``, ``word(2)``, ...; words it lacks are left out).
+
+    The file is sorted by word (variants follow their word), so each word is a binary search
+    over its lines (no 135,000-entry table is built).
+    """
+    import bisect
+
+    data, starts = _cmu_lines()
+    n = len(starts)
+
+    def line(i: int) -> bytes:
+        a = int(starts[i])
+        b = int(starts[i + 1]) - 1 if i + 1 < n else len(data)
+        return data[a:b].rstrip(b"\r")
+
+    def base(i: int) -> bytes:
+        name = line(i).split(b" ", 1)[0]
+        k = name.find(b"(")
+        return name[:k] if k > 0 and name.endswith(b")") else name
+
+    out: dict[str, list[tuple[str, str]]] = {}
+    for w in dict.fromkeys(words):
+        key = w.encode("utf-8")
+        i = bisect.bisect_left(range(n), key, key=base)
+        found = []
+        while i < n and base(i) == key:
+            name, pron = line(i).decode("utf-8").split(" ", 1)
+            found.append((name, pron.strip()))
+            i += 1
+        if found:
+            out[w] = found
+    return out
 
 
 def _pcm16(audio: Audio) -> bytes:
@@ -310,13 +423,14 @@ def force_align(audio: Audio, transcript: str, *, utterance: str = "",
     words = normalize_text(transcript)
     if not words:
         raise InputError(where, f"transcript has no words to align: {transcript!r}")
-    oov = pronunciations(words, config=s, where=where)
+    dec = align_decoder(s, words)
+    oov = pronunciations(words, config=s, where=where, dec=dec)
     _warn_foreign(transcript, words, oov, where=where, max_share=s.max_foreign_share)
     text = " ".join(words)
     segs = None
     for wide in (False, True):
-        dec = decoder(s, wide=wide)
         if wide:
+            dec = align_decoder(s, words, wide=True)
             pronunciations(words, where=where, dec=dec)
         try:
             segs = _decode_align(dec, pcm, text, shifts=int(s.sub_frame_shifts))
