@@ -122,8 +122,10 @@ synthesis:
     viseme_step_s: 0.025
     phone_context_s: 0.1
     phone_step_s: 0.05     # the emotion and viseme x emotion
-    audio_context_s: [null, 0.2]  # RASTA-PLP audio features: none, or +-0.2 s (every 1/30 s); the CV picks
+    audio_context_s: [null, 0.2]  # audio features: none, or +-0.2 s (every 1/30 s); the CV picks
     audio_step_s: 0.0333
+    audio_features: rasta_mfcc  # RASTA-PLP + 13 MFCCs (rasta: RASTA-PLP only); better on real speech (bench lipsync)
+    audio_norm: utterance  # each audio column standardised over the clip (none: as they are)
     alphas: [10, 100, 300, 1000, 3000, 10000, 30000, 100000]  # ridge penalty: 5-fold CV over the training sentences
     n_folds: 5
   baselines:

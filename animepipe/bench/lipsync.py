@@ -19,7 +19,8 @@ transcript only). Methods, all learned from the same fold's training clips:
 - ``acoustic_ridge``: ridge regression from MFCC (13) + RASTA-PLP at 120 Hz, +-10 taps of 5
   frames (+-0.42 s, about +-10 video frames) to the lip and upper-face components;
 - ``refiner_without_graph``: :class:`~animepipe.synthesis.refine.LipRefiner` with the same
-  features (phones, visemes, emotion, audio) but the synthesized lips held at zero.
+  features (phones, visemes, emotion, the same audio inputs: ``refine.audio_features`` and
+  ``audio_norm``) but the synthesized lips held at zero.
 
 Figures per clip, at the video's frame times against the raw MediaPipe inner-lip gap over mouth
 width (landmarks 13-14 over 61-291; frames without a face left out): Pearson r at lag 0 and the
@@ -317,13 +318,16 @@ def _labels(phones: pd.DataFrame, *, n: int, rate: float, cfg: dict):
 
 def _fit_fold_baselines(r: Path, train: list[str], *, model, tracks: dict, emotion: dict, cfg: dict):
     """The acoustic ridge and the refiner without the graph, from the fold's training tracks."""
+    from animepipe.audio import read_audio
     from animepipe.evaluation.baselines import RidgeBaseline
     from animepipe.evaluation.heldout import interp_gaps
     from animepipe.layout import Layout
     from animepipe.speech.align import load_phones
-    from animepipe.synthesis.refine import LipRefiner, Sample
+    from animepipe.synthesis.params import SynthesisParams
+    from animepipe.synthesis.refine import LipRefiner, Sample, audio_features
 
     lr = Layout(r)
+    ropts = SynthesisParams.from_config(cfg, whole=True).refine
     feats, coeffs, samples = [], [], []
     for u in train:
         t = tracks[u]
@@ -334,8 +338,11 @@ def _fit_fold_baselines(r: Path, train: list[str], *, model, tracks: dict, emoti
         lips = c["lips"]
         phone, viseme = _labels(load_phones(lr.phones(u)), n=len(lips), rate=t.rate, cfg=cfg)
         emo = emotion[u] if emotion[u] in EMOTIONS_OK else None
+        # the same audio inputs as the method's refinement (refine.audio_features, audio_norm)
+        aud = audio_features(x[:, 13:], audio=read_audio(lr.audio(u)), rate=t.rate,
+                             features=ropts.audio_features, norm=ropts.audio_norm)
         samples.append(Sample(synthesized=np.zeros_like(lips), recorded=lips, phone=phone, viseme=viseme,
-                              emotion=emo, group=u, prosody=x[:, 13:]))
+                              emotion=emo, group=u, prosody=aud))
     ridge = RidgeBaseline(context=10, stride=5).fit(feats, coeffs, groups=("lips", "upper"))
     refiner = LipRefiner.from_config(cfg, rate=float(tracks[train[0]].rate)).fit(samples)
     # its fallback, "the synthesized lips as they are", would be a constant mouth here: the
@@ -482,7 +489,8 @@ def _evaluate(wd: Path, r: Path, cap: Path, folds, *, cfg, sheet, speakers, emot
                         k = ref0.n_components_
                         phone, viseme = _labels(phones, n=rec.n_frames, rate=rec.rate, cfg=cfg)
                         lips = ref0.predict(np.zeros((rec.n_frames, k)), phone, viseme,
-                                            emo if emo in EMOTIONS_OK else None, x[:, 13:])
+                                            emo if emo in EMOTIONS_OK else None,
+                                            ref0.audio(x[:, 13:], audio=audio))
                         up = db.model.transform(tmpl)["upper"]
                         pred = db.model.inverse_transform(
                             {"lips": lips, "upper": np.zeros((rec.n_frames, up.shape[1]))}, template=tmpl)

@@ -230,8 +230,10 @@ properties:
           viseme_step_s: {type: number, exclusiveMinimum: 0, default: 0.025}
           phone_context_s: {type: number, minimum: 0, default: 0.1, description: phone labels this far each side (s)}
           phone_step_s: {type: number, exclusiveMinimum: 0, default: 0.05}
-          audio_context_s: {type: array, items: {type: [number, "null"], minimum: 0}, minItems: 1, default: [null, 0.2], description: "candidate windows (s each side) of the audio's RASTA-PLP features as inputs; null: no audio features; chosen with the penalty by the cross-validation"}
+          audio_context_s: {type: array, items: {type: [number, "null"], minimum: 0}, minItems: 1, default: [null, 0.2], description: "candidate windows (s each side) of the audio features (audio_features) as inputs; null: no audio features; chosen with the penalty by the cross-validation"}
           audio_step_s: {type: number, exclusiveMinimum: 0, default: 0.0333}
+          audio_features: {type: string, enum: [rasta, rasta_mfcc], default: rasta_mfcc, description: "audio inputs: the RASTA-PLP prosody features, or those and 13 MFCCs (better on real speech of unseen speakers, bench lipsync)"}
+          audio_norm: {type: string, enum: [none, utterance], default: utterance, description: "utterance: every audio column standardised over the clip (another voice or microphone compares like with like); none: as they are"}
           alphas: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 1, default: [10, 100, 300, 1000, 3000, 10000, 30000, 100000], description: ridge penalties tried by cross-validation}
           n_folds: {type: integer, minimum: 2, default: 5, description: cross-validation folds (whole sentences)}
       baselines:

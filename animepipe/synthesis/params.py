@@ -62,7 +62,14 @@ class SmoothingParams(Params):
 class RefineParams(Params):
     """The learned lip refinement (:mod:`animepipe.synthesis.refine`): feature windows in seconds,
     candidate audio windows (``None``: no audio features) and ridge penalties tried by
-    ``n_folds``-fold cross-validation over whole sentences."""
+    ``n_folds``-fold cross-validation over whole sentences.
+
+    ``audio_features``: ``rasta`` (the graph's RASTA-PLP prosody features) or ``rasta_mfcc``
+    (those and 13 MFCCs); ``audio_norm``: ``utterance`` standardises every audio column over
+    the clip (another voice or microphone than the database's compares like with like) or
+    ``none``. Measured on real speech of unseen speakers (``bench lipsync``):
+    ``rasta_mfcc`` + ``utterance`` was best.
+    """
 
     enabled: bool = True
     group: str = "lips"
@@ -74,6 +81,8 @@ class RefineParams(Params):
     phone_step_s: float = 0.05
     audio_context_s: tuple[float | None, ...] = (None, 0.2)
     audio_step_s: float = 0.0333
+    audio_features: str = "rasta_mfcc"
+    audio_norm: str = "utterance"
     alphas: tuple[float, ...] = (10.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0, 30000.0, 100000.0)
     n_folds: int = 5
 

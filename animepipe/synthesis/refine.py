@@ -19,10 +19,14 @@ Features of frame t (rate-independent, the offsets are given in seconds):
 - the viseme class one-hot at ``t + j * viseme_step_s`` within ``viseme_context_s``;
 - the phone one-hot at ``t + j * phone_step_s`` within ``phone_context_s``;
 - the emotion one-hot and its product with the viseme at t;
-- optionally the audio's RASTA-PLP trajectories (the graph search's prosody features) at
-  ``t + j * audio_step_s`` within ``audio_context_s``: real speech carries how wide the mouth
-  opens, which phone labels alone do not. ``audio_context_s`` is a list of candidates (``None``:
-  no audio features), chosen by the same cross-validation as the penalty.
+- optionally audio features at ``t + j * audio_step_s`` within ``audio_context_s``: real speech
+  carries how wide the mouth opens, which phone labels alone do not. ``audio_context_s`` is a
+  list of candidates (``None``: no audio features), chosen by the same cross-validation as the
+  penalty. The audio features (:func:`audio_features`) are the graph search's RASTA-PLP
+  prosody features, with ``audio_features: rasta_mfcc`` also 13 MFCCs, and with ``audio_norm:
+  utterance`` every column standardised over the clip: on real speech of speakers the
+  database has never heard (``bench lipsync``) that raised the mouth-opening r at lag 0 by
+  about 0.06 over RASTA-PLP as it is.
 
 Columns are standardised (a column that never varies keeps scale 1); the ridge penalty is
 chosen from ``alphas`` by k-fold cross-validation with whole sentences per fold, scored as lip
@@ -53,6 +57,76 @@ log = logging.getLogger(__name__)
 
 _VISEMES = tuple(VISEMES)
 _D = RefineParams  # the defaults
+AUDIO_FEATURES = ("rasta", "rasta_mfcc")
+AUDIO_NORMS = ("none", "utterance")
+#: what a model file saved before ``audio_features`` / ``audio_norm`` existed was fitted with
+_LEGACY_AUDIO = {"audio_features": "rasta", "audio_norm": "none"}
+N_MFCC = 13
+
+
+def mfcc_features(audio, *, rate: float, n_frames: int) -> np.ndarray:
+    """13 MFCCs of the audio at the motion frame rate (25-40 ms Hann frames at 16 kHz, 128 mel bands).
+
+    Parameters
+    ----------
+    audio : Audio
+        Speech (any rate; mono-mixed and resampled to 16 kHz).
+    rate : float
+        Output frame rate, Hz.
+    n_frames : int
+
+    Returns
+    -------
+    ndarray, shape (n_frames, 13), float64
+        Row ``i`` is linearly interpolated at ``i / rate`` seconds.
+    """
+    from animepipe.emotion.spectra import log_mel, mfcc, power_spectrogram
+
+    a = audio.mono().resample(16000)
+    x = np.asarray(a.samples, dtype=np.float64).reshape(-1)
+    hop = max(1, int(round(a.rate / float(rate))))
+    spec = power_spectrogram(x, n_fft=512, hop=hop)
+    m = mfcc(log_mel(spec, rate=a.rate, n_mels=128, fmax=a.rate / 2), n_mfcc=N_MFCC).T
+    t_in = np.arange(len(m)) * hop / a.rate
+    t_out = np.arange(int(n_frames)) / float(rate)
+    return np.stack([np.interp(t_out, t_in, m[:, j]) for j in range(N_MFCC)], axis=1)
+
+
+def audio_features(prosody: np.ndarray, *, audio=None, rate: float, features: str = _D.audio_features,
+                   norm: str = _D.audio_norm) -> np.ndarray:
+    """The refinement's audio inputs of one clip.
+
+    Parameters
+    ----------
+    prosody : ndarray, shape (n_frames, n_coeffs)
+        The clip's RASTA-PLP prosody features at the motion rate
+        (:func:`animepipe.speech.prosody.prosody_features`).
+    audio : Audio, optional
+        The clip's audio (needed for ``rasta_mfcc``).
+    rate : float
+        Motion frame rate, Hz.
+    features : {"rasta", "rasta_mfcc"}
+    norm : {"none", "utterance"}
+        ``utterance``: every column standardised over the clip (a constant column stays 0).
+
+    Returns
+    -------
+    ndarray, shape (n_frames, n_coeffs [+ 13]), float64
+    """
+    if features not in AUDIO_FEATURES:
+        raise InputError(None, f"unknown refine.audio_features {features!r}; "
+                               f"known: {', '.join(AUDIO_FEATURES)}")
+    if norm not in AUDIO_NORMS:
+        raise InputError(None, f"unknown refine.audio_norm {norm!r}; known: {', '.join(AUDIO_NORMS)}")
+    x = np.asarray(prosody, dtype=np.float64)
+    if features == "rasta_mfcc":
+        if audio is None:
+            raise ValueError("rasta_mfcc audio features need the audio")
+        x = np.hstack([x, mfcc_features(audio, rate=rate, n_frames=len(x))])
+    if norm == "utterance" and len(x) > 1:
+        sd = x.std(axis=0)
+        x = (x - x.mean(axis=0)) / np.where(sd > 1e-9, sd, 1.0)
+    return x
 
 
 def frame_labels(table: pd.DataFrame, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +185,9 @@ class Sample:
     emotion : str or None
     group : str
         Cross-validation group (the sentence).
-    prosody : ndarray (T, n_coeffs), optional
-        The audio's prosody features at the motion rate (needed for audio features).
+    prosody : ndarray (T, d), optional
+        The audio features at the motion rate (:func:`audio_features` with the refiner's
+        settings; needed when an audio window is tried).
     """
 
     synthesized: np.ndarray
@@ -136,6 +211,8 @@ class LipRefiner:
     audio_context_s : sequence of (float or None)
         Audio feature windows tried (seconds each side; None: no audio features).
     audio_step_s : float
+    audio_features, audio_norm : str
+        How the audio inputs are made (:func:`audio_features`; :meth:`audio` applies them).
     alphas : sequence of float
         Ridge penalties tried (on standardised columns).
     n_folds : int
@@ -168,7 +245,8 @@ class LipRefiner:
                  viseme_step_s: float = _D.viseme_step_s, phone_context_s: float = _D.phone_context_s,
                  phone_step_s: float = _D.phone_step_s,
                  audio_context_s: Sequence[float | None] = _D.audio_context_s,
-                 audio_step_s: float = _D.audio_step_s, alphas: Sequence[float] = _D.alphas,
+                 audio_step_s: float = _D.audio_step_s, audio_features: str = _D.audio_features,
+                 audio_norm: str = _D.audio_norm, alphas: Sequence[float] = _D.alphas,
                  n_folds: int = _D.n_folds) -> None:
         self.rate = float(rate)
         self.synth_context_s = float(synth_context_s)
@@ -183,6 +261,11 @@ class LipRefiner:
         if not self.audio_context_s:
             raise ValueError("audio_context_s needs at least one candidate (None: no audio features)")
         self.audio_step_s = float(audio_step_s)
+        if audio_features not in AUDIO_FEATURES or audio_norm not in AUDIO_NORMS:
+            raise InputError(None, f"unknown refine audio_features {audio_features!r} "
+                                   f"or audio_norm {audio_norm!r}")
+        self.audio_features = str(audio_features)
+        self.audio_norm = str(audio_norm)
         self.audio_context_s_ = self.audio_context_s[0]
         self.alphas = [float(a) for a in alphas]
         self.n_folds = int(n_folds)
@@ -198,7 +281,16 @@ class LipRefiner:
     def _params(self) -> dict:
         return {k: getattr(self, k) for k in ("rate", "synth_context_s", "synth_step_s", "viseme_context_s",
                                               "viseme_step_s", "phone_context_s", "phone_step_s",
-                                              "audio_context_s", "audio_step_s", "alphas", "n_folds")}
+                                              "audio_context_s", "audio_step_s", "audio_features",
+                                              "audio_norm", "alphas", "n_folds")}
+
+    def audio(self, prosody: np.ndarray, *, audio=None) -> np.ndarray | None:
+        """This refiner's audio inputs of a clip (:func:`audio_features` with its settings);
+        None when the fitted model uses no audio window."""
+        if self.audio_context_s_ is None:
+            return None
+        return audio_features(prosody, audio=audio, rate=self.rate, features=self.audio_features,
+                              norm=self.audio_norm)
 
     # ------------------------------------------------------------------ features
     def features(self, synthesized: np.ndarray, phone: np.ndarray, viseme: np.ndarray,
@@ -313,8 +405,9 @@ class LipRefiner:
 
     def predict(self, synthesized: np.ndarray, phone: np.ndarray, viseme: np.ndarray,
                 emotion: str | None, prosody: np.ndarray | None = None) -> np.ndarray:
-        """Refined lip components (T, k) of one synthesized utterance (``prosody`` (T, n_coeffs):
-        the audio's prosody features at the motion rate, needed when audio features were chosen)."""
+        """Refined lip components (T, k) of one synthesized utterance (``prosody`` (T, d): the
+        clip's audio features at the motion rate, :meth:`audio`; needed when an audio window was
+        chosen)."""
         if not hasattr(self, "coef_"):
             raise RuntimeError("LipRefiner is not fitted")
         s = np.asarray(synthesized, dtype=np.float64)
@@ -356,7 +449,7 @@ class LipRefiner:
 
     @classmethod
     def _from(cls, meta: dict, arrays: dict, path) -> LipRefiner:
-        self = cls(**meta["params"])
+        self = cls(**{**_LEGACY_AUDIO, **meta["params"]})
         self.mean_, self.scale_, self.coef_, self.intercept_ = (arrays[k] for k in ("mean", "scale", "coef",
                                                                                    "intercept"))
         self.alpha_, self.cv_rmse_ = float(meta["alpha"]), dict(meta["cv_rmse"])

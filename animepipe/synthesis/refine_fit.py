@@ -17,7 +17,7 @@ import pandas as pd
 
 from animepipe.errors import InputError
 from animepipe.synthesis.params import SynthesisParams
-from animepipe.synthesis.refine import LipRefiner, Sample, frame_labels
+from animepipe.synthesis.refine import LipRefiner, Sample, audio_features, frame_labels
 from animepipe.synthesis.synthesize import Database, segment, synthesize
 
 
@@ -47,7 +47,7 @@ def loso_samples(db: Database, utterances: Sequence[dict], *, config: dict | Non
     cfg = {**dict(config or {}), "synthesis": params.replace(refine=opts.replace(enabled=False)).to_dict()}
     group = opts.group
     rate = float(db.graph.rate)
-    audio_features = any(a is not None for a in opts.audio_context_s)
+    wants_audio = any(a is not None for a in opts.audio_context_s)
     sentence = db.graph.nodes["sentence"].astype(str).to_numpy()
     by_sentence: dict[str, list[dict]] = {}
     for u in utterances:
@@ -69,10 +69,13 @@ def loso_samples(db: Database, utterances: Sequence[dict], *, config: dict | Non
             table = segment(u["phones"], n_frames=n, rate=rate, min_gap_s=params.min_gap_s)
             phone, viseme = frame_labels(table, n)
             pros = None
-            if audio_features:  # as synthesize computes them: the whole clip at the motion rate
+            if wants_audio:  # as synthesize computes them: the whole clip at the motion rate
                 mono = u["audio"].mono()
                 pros = prosody_features(mono, frame_rate=rate, n_frames=int(round(mono.duration * rate)),
                                         config=cfg)[:n]
+                # the refiner's audio inputs, made as LipRefiner.audio makes them at synthesis
+                pros = audio_features(pros, audio=mono, rate=rate, features=opts.audio_features,
+                                      norm=opts.audio_norm)
             out.append(Sample(synthesized=syn.curves[group][:n], recorded=rec[:n], phone=phone, viseme=viseme,
                               emotion=emotion, group=s, prosody=pros))
     return out

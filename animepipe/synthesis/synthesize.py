@@ -611,7 +611,7 @@ def synthesize(
     result = _search(emo.graph, table, targets, emotion=emo.search_emotion, params=params)
     path = [int(i) for i in result.path]
     t = tick("search", t)
-    post = _post_process(db, emo, table, targets, feats, result, params=params)
+    post = _post_process(db, emo, table, targets, feats, result, params=params, mono=mono)
     t = tick("post-processing", t)
     track, path_emotion, applied = _markers(db, emo, post.curves, table, path, intensity=float(intensity),
                                             spans=spans, name=name)
@@ -699,7 +699,8 @@ def _search(graph: Any, table: pd.DataFrame, targets: list[np.ndarray], *, emoti
 
 
 def _post_process(db: Database, emo: _Emotion, table: pd.DataFrame, targets: list[np.ndarray],
-                  feats: np.ndarray, result: Any, *, params: SynthesisParams) -> _Post:
+                  feats: np.ndarray, result: Any, *, params: SynthesisParams,
+                  mono: Audio | None = None) -> _Post:
     """Step 5: time-warping and blending (:func:`stitch`), the n-best average, the expression
     groups from the wanted emotion's own nodes, smoothing and the lip refinement."""
     graph, rate = emo.graph, float(db.graph.rate)
@@ -738,7 +739,9 @@ def _post_process(db: Database, emo: _Emotion, table: pd.DataFrame, targets: lis
 
         g = ropts.group
         phone, viseme = frame_labels(table, len(curves[g]))
-        fine = {g: db.refiner.predict(curves[g], phone, viseme, emo.search_emotion, feats[: len(curves[g])])}
+        n = len(curves[g])
+        fine = {g: db.refiner.predict(curves[g], phone, viseme, emo.search_emotion,
+                                      db.refiner.audio(feats[:n], audio=mono))}
         # the regression's output keeps to the database's band like every other curve
         curves = {**curves, g: (db.smoother.transform(fine) if params.smooth else fine)[g]}
         refined = {"group": g, "alpha": db.refiner.alpha_, "audio_context_s": db.refiner.audio_context_s_,

@@ -175,3 +175,85 @@ def test_cli_names_the_missing_database(tmp_path):
     assert "nowhere" in r.stderr and "graph" in r.stderr.lower()
     assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out.npz").exists()
+
+
+def _voice(seconds: float = 1.5, rate: int = 16000, seed: int = 0):
+    """A vowel-like tone whose loudness moves at 4 Hz (syllables), with a little noise."""
+    from animepipe.audio import Audio
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * rate)) / rate
+    env = 0.5 + 0.5 * np.sin(2 * np.pi * 4 * t)
+    x = env * (np.sin(2 * np.pi * 180 * t) + 0.4 * np.sin(2 * np.pi * 720 * t)) + 0.01 * rng.normal(size=t.size)
+    return Audio(samples=(0.3 * x).astype(np.float32)[:, None], rate=rate)
+
+
+def test_audio_features_mfcc_and_per_utterance_norm():
+    from animepipe.speech.prosody import prosody_features
+    from animepipe.synthesis.refine import audio_features, mfcc_features
+
+    quiet = _voice()
+    loud = quiet.__class__(samples=quiet.samples * 8.0, rate=quiet.rate)
+    n = int(round(quiet.duration * RATE))
+    pq, pl = (prosody_features(a, frame_rate=RATE, n_frames=n) for a in (quiet, loud))
+    m = mfcc_features(quiet, rate=RATE, n_frames=n)
+    assert m.shape == (n, 13) and np.isfinite(m).all()
+    # c0 (log energy) follows the 4 Hz loudness: its spectrum peaks near 4 Hz
+    c0 = m[:, 0] - m[:, 0].mean()
+    freqs = np.fft.rfftfreq(n, 1 / RATE)
+    assert abs(freqs[1:][np.argmax(np.abs(np.fft.rfft(c0))[1:])] - 4.0) < 1.0
+    plain = audio_features(pq, audio=quiet, rate=RATE, features="rasta", norm="none")
+    np.testing.assert_array_equal(plain, pq)
+    both = audio_features(pq, audio=quiet, rate=RATE, features="rasta_mfcc", norm="none")
+    assert both.shape == (n, pq.shape[1] + 13)
+    zq = audio_features(pq, audio=quiet, rate=RATE, features="rasta_mfcc", norm="utterance")
+    zl = audio_features(pl, audio=loud, rate=RATE, features="rasta_mfcc", norm="utterance")
+    np.testing.assert_allclose(zq.mean(0), 0.0, atol=1e-9)
+    sd = zq.std(0)
+    assert np.all(np.isclose(sd, 1.0) | (sd < 1e-9)) and np.isclose(sd, 1.0).sum() >= 20
+    # 18 dB louder: the raw MFCC c0 moves, the standardised columns do not
+    assert abs(mfcc_features(loud, rate=RATE, n_frames=n)[:, 0].mean() - m[:, 0].mean()) > 5
+    np.testing.assert_allclose(zl[:, pq.shape[1]:], zq[:, pq.shape[1]:], atol=1e-3)
+    with pytest.raises(InputError, match="audio_features"):
+        audio_features(pq, audio=quiet, rate=RATE, features="wav2vec")
+    with pytest.raises(InputError, match="audio_norm"):
+        audio_features(pq, audio=quiet, rate=RATE, norm="global")
+    with pytest.raises(ValueError, match="need the audio"):
+        audio_features(pq, rate=RATE, features="rasta_mfcc")
+
+
+def test_the_refiner_makes_its_own_audio_inputs_and_old_files_keep_theirs(tmp_path):
+    import json
+
+    from animepipe.speech.prosody import prosody_features
+
+    voice = _voice()
+    n = int(round(voice.duration * RATE))
+    pros = prosody_features(voice, frame_rate=RATE, n_frames=n)
+    train = _samples(8)
+    for s in train:  # any audio columns of the right length: what the fit sees
+        s.prosody = np.random.default_rng(1).normal(size=(len(s.synthesized), pros.shape[1] + 13))
+    ref = LipRefiner(rate=RATE, audio_context_s=[0.05], alphas=[1.0]).fit(train)
+    assert (ref.audio_features, ref.audio_norm) == ("rasta_mfcc", "utterance")  # the defaults
+    assert ref.audio(pros, audio=voice).shape == (n, pros.shape[1] + 13)
+    assert LipRefiner(rate=RATE, audio_context_s=[None], alphas=[1.0]).fit(_samples(4)).audio(pros) is None
+    p = tmp_path / "refiner.npz"
+    ref.save(p)
+    back = LipRefiner.load(p)
+    assert (back.audio_features, back.audio_norm) == ("rasta_mfcc", "utterance")
+    np.testing.assert_array_equal(back.audio(pros, audio=voice), ref.audio(pros, audio=voice))
+    # a model saved before these settings existed was fitted on the RASTA-PLP features as they are
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    for k in ("audio_features", "audio_norm"):
+        del meta["params"][k]
+    arrays["meta"] = np.array(json.dumps(meta))
+    old = tmp_path / "old.npz"
+    with open(old, "wb") as fh:
+        np.savez(fh, **arrays)
+    legacy = LipRefiner.load(old)
+    assert (legacy.audio_features, legacy.audio_norm) == ("rasta", "none")
+    np.testing.assert_array_equal(legacy.audio(pros, audio=voice), pros)
+    with pytest.raises(InputError, match="audio_norm"):
+        LipRefiner(rate=RATE, audio_norm="global")
