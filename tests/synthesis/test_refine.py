@@ -184,7 +184,8 @@ def _voice(seconds: float = 1.5, rate: int = 16000, seed: int = 0):
     rng = np.random.default_rng(seed)
     t = np.arange(int(seconds * rate)) / rate
     env = 0.5 + 0.5 * np.sin(2 * np.pi * 4 * t)
-    x = env * (np.sin(2 * np.pi * 180 * t) + 0.4 * np.sin(2 * np.pi * 720 * t)) + 0.01 * rng.normal(size=t.size)
+    x = env * (np.sin(2 * np.pi * 180 * t) + 0.4 * np.sin(2 * np.pi * 720 * t))
+    x = x + 0.01 * rng.normal(size=t.size)
     return Audio(samples=(0.3 * x).astype(np.float32)[:, None], rate=rate)
 
 
