@@ -84,23 +84,24 @@ def demo_database(wd: Path, *, table: dict | None, tag: str, cfg: dict, seed: in
 
     base = wd / "demo_db" / tag
     utts = demo_utterances()
+    # The simulated, cleaned and aligned session is cached by what simulates it; the database
+    # built from it by ``_fold``'s own stamp (its training tracks and the synthesis settings),
+    # so a change of the synthesis settings (the refinement's inputs) rebuilds only that.
     stamp = json.dumps({"table": table, "utterances": utts, "seed": int(seed)}, sort_keys=True)
-    done = base / "stamp.json"
-    db = base / "db"
-    if done.exists() and done.read_text() == stamp and (db / "inputs.json").exists():
-        return db
-    if base.exists():
-        shutil.rmtree(base)
-    base.mkdir(parents=True)
-    cap, r = base / "capture", base / "R"
-    simulate_session(cap, preset="demo", seed=int(seed), threads=2, only=utts,
-                     articulation=table if table is not None else "hand")
-    _prepare(cap, r, cfg=cfg)
+    done = base / "session.json"
+    cap, r, db = base / "capture", base / "R", base / "db"
+    if not (done.exists() and done.read_text() == stamp):
+        if base.exists():
+            shutil.rmtree(base)
+        base.mkdir(parents=True)
+        simulate_session(cap, preset="demo", seed=int(seed), threads=2, only=utts,
+                         articulation=table if table is not None else "hand")
+        _prepare(cap, r, cfg=cfg)
+        done.write_text(stamp)
     sheet = read_sheet(capture_layout(cap).capture_sheet())
     train = [str(u) for u, s in zip(sheet["utterance"], sheet["split"]) if s == "train"]
     _fold(r, db, train, None, cfg=cfg, sheet=sheet, speakers={u: "simulated" for u in train},
           refine_config=cfg)
-    done.write_text(stamp)
     return db
 
 
