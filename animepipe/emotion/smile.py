@@ -69,17 +69,22 @@ def _smile_lib():
     return mod
 
 
-def _run_smile(seg: np.ndarray) -> list[np.ndarray]:
-    """Run the ComParE 2016 functionals config on 16-bit samples; the sink's frames (each (N,))."""
+def _open_smile(**extra):
+    """A new openSMILE instance with the ComParE 2016 functionals config (caller frees it)."""
     lib = _smile_lib()
     root = lib.CONFIG_ROOT
-    options = {k: str(root / v) for k, v in _OPTIONS.items()}
-    options |= {"sinkLevel": "func", "sampleRate": RATE, "nBits": 16}
+    options = {k: str(root / v) for k, v in _OPTIONS.items()} | {"sinkLevel": "func", **extra}
+    smile = lib.OpenSMILE()
+    smile.initialize(config_file=str(root / _CONFIG), options=options, loglevel=2)
+    return smile
+
+
+def _run_smile(seg: np.ndarray) -> list[np.ndarray]:
+    """Run the ComParE 2016 functionals config on 16-bit samples; the sink's frames (each (N,))."""
     # opensmile.Smile's conversion: scale by 32768, then truncate to int16.
     pcm = (seg.astype(np.float32) * np.float32(32768)).astype(np.int16)
     frames: list[np.ndarray] = []
-    smile = lib.OpenSMILE()
-    smile.initialize(config_file=str(root / _CONFIG), options=options, loglevel=2)
+    smile = _open_smile(sampleRate=RATE, nBits=16)
     try:
         smile.external_sink_set_callback_ex("extsink", lambda data, meta: frames.append(data.copy()))
         smile.external_audio_source_write_data("extsource", bytes(pcm))
@@ -92,11 +97,7 @@ def _run_smile(seg: np.ndarray) -> list[np.ndarray]:
 
 def compare_names() -> list[str]:
     """The names of the :func:`compare_features` columns, in order (length :data:`N_COMPARE`)."""
-    lib = _smile_lib()
-    root = lib.CONFIG_ROOT
-    options = {k: str(root / v) for k, v in _OPTIONS.items()} | {"sinkLevel": "func"}
-    smile = lib.OpenSMILE()
-    smile.initialize(config_file=str(root / _CONFIG), options=options, loglevel=2)
+    smile = _open_smile()
     try:
         n = smile.external_sink_get_num_elements("extsink")
         return [smile.external_sink_get_element_name("extsink", i) for i in range(n)]
